@@ -1,0 +1,169 @@
+//! The output contract of a run directory: `summary.json` (schema `cogswarm.summary/1`),
+//! `robots.csv`, `modes.csv`, `scenario.toml` and `maps/robot-<id>.json`, all written atomically.
+
+use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::Path;
+
+/// Version tag of `summary.json`; bump it when a field changes meaning or disappears.
+pub const SUMMARY_SCHEMA: &str = "cogswarm.summary/1";
+
+/// One robot's line of the summary.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RobotDetail {
+    pub id: u32,
+    pub kind: String,
+    /// "survived", "starved" or "crashed".
+    pub fate: String,
+    pub died_at: Option<u64>,
+    /// Tick of first discovery of each goal type (index k-1), `null` if never.
+    pub discovered_at: Vec<Option<u64>>,
+    pub all_goals_at: Option<u64>,
+    pub place_cells: u32,
+    pub transition_cells: u32,
+    pub imitation_ticks: u64,
+}
+
+/// Wall-clock figures of a run; the only part of the summary that may differ between runs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Timing {
+    pub wall_seconds: f64,
+    pub ticks_per_second: f64,
+}
+
+/// `summary.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    pub schema: String,
+    pub scenario: String,
+    /// "inproc" or "process".
+    pub engine: String,
+    pub seed: u64,
+    pub trial: u64,
+    pub robots: usize,
+    pub steps: u64,
+    pub imitation: bool,
+    pub goal_types: u32,
+    /// Whether the run went to its last tick (false when it was interrupted).
+    pub complete: bool,
+    pub survivors: usize,
+    pub starved: usize,
+    pub crashed: usize,
+    pub survival_rate: f64,
+    pub all_goals_discovered: usize,
+    pub mean_all_goals_at: Option<f64>,
+    pub median_all_goals_at: Option<f64>,
+    pub robots_detail: Vec<RobotDetail>,
+    pub timing: Timing,
+}
+
+/// Robots in each mode at one tick, and the dead so far.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ModeCounts {
+    pub tick: u64,
+    pub exploring: u32,
+    pub planning: u32,
+    pub imitating: u32,
+    pub starved: u32,
+    pub crashed: u32,
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file beside it, flushed, then renamed.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir)?;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    {
+        let mut file = std::fs::File::create(&tmp)?;
+        file.write_all(bytes)?;
+        file.sync_all()?;
+    }
+    std::fs::rename(&tmp, path)
+}
+
+/// `robots.csv`: the summary's per-robot fields, flattened (one `discovered_at_k` per goal type).
+pub fn robots_csv(summary: &Summary) -> String {
+    let mut out = String::from("id,kind,fate,died_at");
+    for k in 1..=summary.goal_types {
+        let _ = write!(out, ",discovered_at_{k}");
+    }
+    out.push_str(",all_goals_at,place_cells,transition_cells,imitation_ticks\n");
+    let opt = |v: Option<u64>| v.map(|t| t.to_string()).unwrap_or_default();
+    for r in &summary.robots_detail {
+        let _ = write!(out, "{},{},{},{}", r.id, r.kind, r.fate, opt(r.died_at));
+        for d in &r.discovered_at {
+            let _ = write!(out, ",{}", opt(*d));
+        }
+        let _ = writeln!(
+            out,
+            ",{},{},{},{}",
+            opt(r.all_goals_at),
+            r.place_cells,
+            r.transition_cells,
+            r.imitation_ticks
+        );
+    }
+    out
+}
+
+/// `modes.csv`: one row per tick.
+pub fn modes_csv(modes: &[ModeCounts]) -> String {
+    let mut out = String::from("tick,exploring,planning,imitating,starved,crashed\n");
+    for m in modes {
+        let _ = writeln!(
+            out,
+            "{},{},{},{},{},{}",
+            m.tick, m.exploring, m.planning, m.imitating, m.starved, m.crashed
+        );
+    }
+    out
+}
+
+/// Mean and median of a list of ticks; `None` for an empty list.
+pub fn mean_and_median(values: &[u64]) -> (Option<f64>, Option<f64>) {
+    if values.is_empty() {
+        return (None, None);
+    }
+    let mut sorted = values.to_vec();
+    sorted.sort_unstable();
+    let n = sorted.len();
+    let mean = sorted.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
+    let median = if n % 2 == 1 {
+        sorted[n / 2] as f64
+    } else {
+        (sorted[n / 2 - 1] as f64 + sorted[n / 2] as f64) / 2.0
+    };
+    (Some(mean), Some(median))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mean_and_median_of_odd_and_even_lists() {
+        assert_eq!(mean_and_median(&[]), (None, None));
+        assert_eq!(mean_and_median(&[5, 1, 3]), (Some(3.0), Some(3.0)));
+        assert_eq!(mean_and_median(&[4, 1, 3, 10]), (Some(4.5), Some(3.5)));
+    }
+
+    #[test]
+    fn atomic_write_leaves_only_the_final_file() {
+        let dir = std::env::temp_dir().join(format!("cogswarm-atomic-{}", std::process::id()));
+        let path = dir.join("a.json");
+        write_atomic(&path, b"one").unwrap();
+        write_atomic(&path, b"two").unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"two");
+        let names: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names.len(), 1);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

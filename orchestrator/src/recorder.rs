@@ -1,0 +1,195 @@
+//! The recorder: what a trial measures, fed tick by tick by either engine from the same data
+//! (the commands' modes, the world's events, the robots' published poses), so that both engines
+//! write the same summary.
+
+use crate::outputs::{mean_and_median, ModeCounts, RobotDetail, Summary, Timing, SUMMARY_SCHEMA};
+use proto::{Command, Mode, PeerPose, RobotKind, Scenario};
+use world_server::{Fate, TickEvents};
+
+/// Per-robot and per-tick measurements of one trial.
+#[derive(Clone, Debug)]
+pub struct Recorder {
+    scenario: String,
+    seed: u64,
+    trial: u64,
+    steps: u64,
+    imitation: bool,
+    goal_types: u32,
+    kinds: Vec<RobotKind>,
+    fates: Vec<(Fate, Option<u64>)>,
+    discovered_at: Vec<Vec<Option<u64>>>,
+    imitation_ticks: Vec<u64>,
+    place_cells: Vec<u32>,
+    transition_cells: Vec<u32>,
+    modes: Vec<ModeCounts>,
+    starved: u32,
+    crashed: u32,
+    ticks_done: u64,
+}
+
+impl Recorder {
+    pub fn new(scenario: &Scenario) -> Recorder {
+        let n = scenario.robot_count();
+        let k = scenario.goal_types() as usize;
+        Recorder {
+            scenario: scenario.name.clone(),
+            seed: scenario.seed,
+            trial: scenario.trial,
+            steps: scenario.steps,
+            imitation: scenario.imitation.enabled,
+            goal_types: scenario.goal_types(),
+            kinds: scenario.robot_kinds(),
+            fates: vec![(Fate::Alive, None); n],
+            discovered_at: vec![vec![None; k]; n],
+            imitation_ticks: vec![0; n],
+            place_cells: vec![0; n],
+            transition_cells: vec![0; n],
+            modes: Vec::with_capacity(scenario.steps as usize),
+            starved: 0,
+            crashed: 0,
+            ticks_done: 0,
+        }
+    }
+
+    /// Records tick `tick`: the commands the live robots sent (indexed by id), the poses they
+    /// published, and the events the world emitted while applying them.
+    pub fn record_tick(
+        &mut self,
+        tick: u64,
+        commands: &[Option<Command>],
+        poses: &[PeerPose],
+        events: &TickEvents,
+    ) {
+        let mut counts = ModeCounts {
+            tick,
+            ..ModeCounts::default()
+        };
+        for (id, command) in commands.iter().enumerate() {
+            let Some(command) = command else { continue };
+            if self.fates[id].0 != Fate::Alive {
+                continue;
+            }
+            match Mode::from_byte(command.mode) {
+                Some(Mode::Exploring) | None => counts.exploring += 1,
+                Some(Mode::Planning) => counts.planning += 1,
+                Some(Mode::Imitating) => {
+                    counts.imitating += 1;
+                    self.imitation_ticks[id] += 1;
+                }
+            }
+        }
+        for pose in poses {
+            let id = pose.robot_id as usize;
+            if pose.tick == tick && pose.alive != 0 && id < self.place_cells.len() {
+                self.place_cells[id] = pose.place_cells;
+                self.transition_cells[id] = pose.transition_cells;
+            }
+        }
+        for d in &events.discoveries {
+            let slot = &mut self.discovered_at[d.robot as usize][d.goal_type as usize - 1];
+            slot.get_or_insert(d.tick);
+        }
+        for death in &events.deaths {
+            self.record_death(death.robot, death.fate, death.tick);
+        }
+        counts.starved = self.starved;
+        counts.crashed = self.crashed;
+        self.modes.push(counts);
+        self.ticks_done = tick + 1;
+    }
+
+    fn record_death(&mut self, robot: u32, fate: Fate, tick: u64) {
+        let slot = &mut self.fates[robot as usize];
+        if slot.0 == Fate::Alive {
+            *slot = (fate, Some(tick));
+            match fate {
+                Fate::Starved => self.starved += 1,
+                Fate::Crashed => self.crashed += 1,
+                Fate::Alive => {}
+            }
+        }
+    }
+
+    /// Ticks recorded so far.
+    pub fn ticks_done(&self) -> u64 {
+        self.ticks_done
+    }
+
+    pub fn modes(&self) -> &[ModeCounts] {
+        &self.modes
+    }
+
+    /// The summary of what was recorded; `complete` says whether the trial reached its end.
+    pub fn summary(&self, engine: &str, wall_seconds: f64) -> Summary {
+        let k = self.goal_types as usize;
+        let robots_detail: Vec<RobotDetail> = (0..self.kinds.len())
+            .map(|id| {
+                let discovered = &self.discovered_at[id];
+                let all_goals_at = if k > 0 && discovered.iter().all(Option::is_some) {
+                    discovered.iter().flatten().max().copied()
+                } else {
+                    None
+                };
+                let (fate, died_at) = self.fates[id];
+                RobotDetail {
+                    id: id as u32,
+                    kind: self.kinds[id].name().to_string(),
+                    fate: match fate {
+                        Fate::Alive => "survived",
+                        Fate::Starved => "starved",
+                        Fate::Crashed => "crashed",
+                    }
+                    .to_string(),
+                    died_at,
+                    discovered_at: discovered.clone(),
+                    all_goals_at,
+                    place_cells: self.place_cells[id],
+                    transition_cells: self.transition_cells[id],
+                    imitation_ticks: self.imitation_ticks[id],
+                }
+            })
+            .collect();
+        let robots = robots_detail.len();
+        let survivors = robots_detail
+            .iter()
+            .filter(|r| r.fate == "survived")
+            .count();
+        let all_goals: Vec<u64> = robots_detail
+            .iter()
+            .filter_map(|r| r.all_goals_at)
+            .collect();
+        let (mean_all_goals_at, median_all_goals_at) = mean_and_median(&all_goals);
+        Summary {
+            schema: SUMMARY_SCHEMA.to_string(),
+            scenario: self.scenario.clone(),
+            engine: engine.to_string(),
+            seed: self.seed,
+            trial: self.trial,
+            robots,
+            steps: self.steps,
+            imitation: self.imitation,
+            goal_types: self.goal_types,
+            complete: self.ticks_done >= self.steps,
+            survivors,
+            starved: self.starved as usize,
+            crashed: self.crashed as usize,
+            survival_rate: if robots == 0 {
+                0.0
+            } else {
+                survivors as f64 / robots as f64
+            },
+            all_goals_discovered: all_goals.len(),
+            mean_all_goals_at,
+            median_all_goals_at,
+            robots_detail,
+            timing: Timing {
+                wall_seconds,
+                ticks_per_second: if wall_seconds > 0.0 {
+                    self.ticks_done as f64 / wall_seconds
+                } else {
+                    0.0
+                },
+            },
+        }
+    }
+}

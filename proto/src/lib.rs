@@ -1,0 +1,14 @@
+//! `proto` owns the contract every other crate speaks: the scenario (world, population, model
+//! parameters, seed) read from TOML, the fixed-size messages exchanged each tick between the world
+//! and the robots ([`Perception`], [`Command`], [`PeerPose`]), and the derivation of every random
+//! stream's seed from (scenario seed, trial, robot id).
+//!
+//! It holds no behaviour: the brain lives in `robot-agent`, the world in `world-server`.
+
+pub mod math;
+pub mod messages;
+pub mod scenario;
+pub mod seeds;
+
+pub use messages::*;
+pub use scenario::*;

@@ -1,0 +1,655 @@
+//! The scenario: world geometry, population, every model parameter and the seed, read from TOML.
+//!
+//! Every section has defaults (those of `docs/model.md`), unknown keys are errors, and
+//! [`Scenario::validate`] checks every value's range, naming the key that is wrong.
+
+use crate::messages::{MAX_GOAL_TYPES, MAX_LANDMARKS, MAX_RAYS};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The embedded default scenario, also shipped as `scenarios/paper.toml`.
+pub const PAPER_SCENARIO_TOML: &str = include_str!("../../scenarios/paper.toml");
+
+/// A scenario that cannot be used, with where and why.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    #[error("{file}: cannot read: {source}")]
+    Read {
+        file: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{file}: invalid TOML: {message}")]
+    Parse { file: String, message: String },
+    #[error("{file}: `{key}`: {reason}")]
+    Invalid {
+        file: String,
+        key: String,
+        reason: String,
+    },
+}
+
+/// A whole experiment: one world, one population, one set of parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Short name, used in run directory names.
+    pub name: String,
+    /// The scenario seed: every random stream derives from (seed, trial, robot id).
+    #[serde(default = "defaults::seed")]
+    pub seed: u64,
+    /// Trial number within a sweep (a second coordinate of every random stream).
+    #[serde(default)]
+    pub trial: u64,
+    /// Ticks in a trial.
+    #[serde(default = "defaults::steps")]
+    pub steps: u64,
+    pub arena: Arena,
+    #[serde(default, rename = "goal")]
+    pub goals: Vec<Goal>,
+    #[serde(default, rename = "robots")]
+    pub robot_groups: Vec<RobotGroup>,
+    #[serde(default)]
+    pub body: BodyParams,
+    #[serde(default)]
+    pub perception: PerceptionParams,
+    #[serde(default)]
+    pub brain: BrainParams,
+    #[serde(default)]
+    pub imitation: ImitationParams,
+}
+
+/// The arena: an outer box centred on the origin, inner walls and landmarks.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Arena {
+    /// Width of the outer box along x (m); the box spans [-width/2, width/2].
+    pub width: f64,
+    /// Height of the outer box along y (m).
+    pub height: f64,
+    /// Inner walls as segments `[x1, y1, x2, y2]`.
+    #[serde(default)]
+    pub walls: Vec<[f64; 4]>,
+    /// Landmarks as points `[x, y]`; their ids are their order, after those of `landmark_ring`.
+    #[serde(default)]
+    pub landmarks: Vec<[f64; 2]>,
+    /// Landmarks evenly spaced on a circle around the origin.
+    #[serde(default)]
+    pub landmark_ring: Option<LandmarkRing>,
+}
+
+/// `count` landmarks evenly spaced on a circle of `radius` centred on the origin.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LandmarkRing {
+    pub count: usize,
+    pub radius: f64,
+    /// Angle of the first landmark (degrees).
+    #[serde(default)]
+    pub phase_deg: f64,
+}
+
+/// A goal disc of type `goal_type` (1..=K).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Goal {
+    #[serde(rename = "type")]
+    pub goal_type: u32,
+    pub x: f64,
+    pub y: f64,
+    #[serde(default = "defaults::goal_radius")]
+    pub radius: f64,
+}
+
+/// Which brain a robot carries.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum RobotKind {
+    /// The full cognitive map of the paper.
+    #[default]
+    Cognitive,
+    /// No map: exploration, obstacle avoidance and imitation only.
+    Reactive,
+}
+
+impl RobotKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            RobotKind::Cognitive => "cognitive",
+            RobotKind::Reactive => "reactive",
+        }
+    }
+}
+
+/// `count` robots of one kind.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotGroup {
+    pub count: usize,
+    #[serde(default)]
+    pub kind: RobotKind,
+}
+
+/// What happens to the body of a dead robot.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum DeadBodies {
+    /// It stays where it died, an obstacle to the living.
+    #[default]
+    Obstacle,
+    /// It leaves the arena.
+    Removed,
+}
+
+/// The robots' bodies: size, motion and metabolism.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BodyParams {
+    /// Body radius (m).
+    pub radius: f64,
+    /// Top speed (m per tick).
+    pub speed: f64,
+    /// Largest turn per tick (rad).
+    pub max_turn: f64,
+    /// Decay rate alpha of every essential variable (per tick): e <- e * exp(-alpha).
+    pub alpha: f64,
+    /// A robot starves the first tick any e_k falls below this.
+    pub death_threshold: f64,
+    /// Initial essential variables are drawn uniformly in [1 - spread, 1] (0: all born at 1).
+    pub initial_e_spread: f64,
+    pub dead_bodies: DeadBodies,
+}
+
+/// What the sensors report.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PerceptionParams {
+    /// Field of view of the landmark camera and robot sight, centred on the heading (degrees).
+    pub fov_deg: f64,
+    /// Landmarks farther than this are not seen (m; 0 means no limit).
+    pub landmark_range: f64,
+    /// Whether walls hide landmarks behind them.
+    pub landmark_occlusion: bool,
+    /// Number of proximity rays, evenly spread around the body.
+    pub n_proximity: usize,
+    /// Range of a proximity ray (m).
+    pub proximity_range: f64,
+    /// Robots farther than this are not seen (m).
+    pub robot_sight_range: f64,
+    /// Goals whose centre is within this distance are sensed (m): the "accuracy radius".
+    pub goal_sense_range: f64,
+}
+
+/// How propagation is computed; both give the same activities.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum PropagationMethod {
+    /// Exact max-product shortest path (Dijkstra on -ln W).
+    #[default]
+    Dijkstra,
+    /// The paper's iterative flooding, run to its fixed point.
+    Flooding,
+}
+
+/// The cognitive map and behaviour selection.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BrainParams {
+    /// Recruit a new place cell when the best activity is below this, in (0, 1].
+    pub vigilance: f64,
+    /// Cap on place cells; past it the best match wins without recruiting.
+    pub max_place_cells: usize,
+    /// Weight of a just-travelled transition, in (0, 1).
+    pub gamma: f64,
+    /// Active forgetting: a followed transition that failed is multiplied by (1 - lambda1).
+    pub lambda1: f64,
+    /// Passive forgetting per tick: every weight is multiplied by (1 - lambda2).
+    pub lambda2: f64,
+    /// A transition whose weight falls below this is forgotten.
+    pub w_min: f64,
+    /// Drive k is active while e_k is below this.
+    pub motivation_threshold: f64,
+    /// Smallest propagated value worth following.
+    pub min_activity: f64,
+    pub propagation: PropagationMethod,
+    /// Standard deviation of the heading change of the correlated random walk (rad per tick).
+    pub exploration_turn: f64,
+    /// A proximity ray shorter than this triggers obstacle avoidance (m).
+    pub avoid_distance: f64,
+    /// Steer to a sensed goal of a type never discovered, even when not in need of it.
+    pub approach_unknown_goals: bool,
+}
+
+/// Who may start imitating.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ImitatorRule {
+    /// Any robot that is not planning (MODEL.md).
+    #[default]
+    NotPlanning,
+    /// Only a robot with an active drive and no known path.
+    Needy,
+    /// Only a robot with no active drive.
+    Satisfied,
+}
+
+/// How an imitator steers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum FollowRule {
+    /// Sum of the unit vector to the target and the target's direction of movement (MODEL.md).
+    #[default]
+    AzimuthAndHeading,
+    /// Towards the target only.
+    Azimuth,
+    /// Along the target's direction of movement only.
+    Heading,
+}
+
+/// Which visible robot becomes the target.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum TargetRule {
+    /// The visible robot whose azimuth is closest to the imitator's heading (the paper).
+    #[default]
+    ClosestAzimuth,
+    /// The nearest visible robot.
+    Nearest,
+}
+
+/// Imitation (eq. 4).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ImitationParams {
+    pub enabled: bool,
+    /// P = eta * exp(-rho * N_D) per tick.
+    pub eta: f64,
+    pub rho: f64,
+    /// Stop after the target has been out of sight this many ticks.
+    pub lost_ticks: u32,
+    /// Stop after imitating this many ticks.
+    pub max_ticks: u32,
+    pub who: ImitatorRule,
+    pub follow: FollowRule,
+    pub target: TargetRule,
+}
+
+mod defaults {
+    pub fn seed() -> u64 {
+        1
+    }
+    pub fn steps() -> u64 {
+        20_000
+    }
+    pub fn goal_radius() -> f64 {
+        0.5
+    }
+}
+
+impl Default for BodyParams {
+    fn default() -> Self {
+        BodyParams {
+            radius: 0.1,
+            speed: 0.05,
+            max_turn: 0.35,
+            alpha: 0.00051,
+            death_threshold: 0.05,
+            initial_e_spread: 0.0,
+            dead_bodies: DeadBodies::Obstacle,
+        }
+    }
+}
+
+impl Default for PerceptionParams {
+    fn default() -> Self {
+        PerceptionParams {
+            fov_deg: 360.0,
+            landmark_range: 0.0,
+            landmark_occlusion: false,
+            n_proximity: 8,
+            proximity_range: 0.4,
+            robot_sight_range: 2.0,
+            goal_sense_range: 1.0,
+        }
+    }
+}
+
+impl Default for BrainParams {
+    fn default() -> Self {
+        BrainParams {
+            vigilance: 0.98,
+            max_place_cells: 2000,
+            gamma: 0.9,
+            lambda1: 0.7,
+            lambda2: 1e-4,
+            w_min: 1e-3,
+            motivation_threshold: 0.5,
+            min_activity: 1e-6,
+            propagation: PropagationMethod::Dijkstra,
+            exploration_turn: 0.1,
+            avoid_distance: 0.25,
+            approach_unknown_goals: true,
+        }
+    }
+}
+
+impl Default for ImitationParams {
+    fn default() -> Self {
+        ImitationParams {
+            enabled: true,
+            eta: 0.01,
+            rho: 0.5,
+            lost_ticks: 20,
+            max_ticks: 300,
+            who: ImitatorRule::NotPlanning,
+            follow: FollowRule::AzimuthAndHeading,
+            target: TargetRule::ClosestAzimuth,
+        }
+    }
+}
+
+impl Scenario {
+    /// The embedded `paper` scenario.
+    pub fn paper() -> Scenario {
+        Scenario::from_toml_str(PAPER_SCENARIO_TOML, "<embedded paper scenario>")
+            .expect("the embedded paper scenario is valid")
+    }
+
+    /// Reads and validates a scenario file.
+    pub fn from_file(path: &Path) -> Result<Scenario, ScenarioError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
+            file: file.clone(),
+            source,
+        })?;
+        Scenario::from_toml_str(&text, &file)
+    }
+
+    /// Parses and validates scenario text; `file` names it in error messages.
+    pub fn from_toml_str(text: &str, file: &str) -> Result<Scenario, ScenarioError> {
+        let scenario: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
+            file: file.to_string(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        scenario.validate(file)?;
+        Ok(scenario)
+    }
+
+    /// The scenario as TOML (what a run directory keeps as `scenario.toml`).
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string_pretty(self).expect("a scenario always serialises")
+    }
+
+    /// Number of robots in all groups.
+    pub fn robot_count(&self) -> usize {
+        self.robot_groups.iter().map(|g| g.count).sum()
+    }
+
+    /// The kind of every robot, in id order.
+    pub fn robot_kinds(&self) -> Vec<RobotKind> {
+        self.robot_groups
+            .iter()
+            .flat_map(|g| std::iter::repeat_n(g.kind, g.count))
+            .collect()
+    }
+
+    /// Replaces the population by `n` robots, keeping the kinds' proportions of the first group
+    /// (all robots take the first group's kind).
+    pub fn set_robot_count(&mut self, n: usize) {
+        let kind = self
+            .robot_groups
+            .first()
+            .map(|g| g.kind)
+            .unwrap_or_default();
+        self.robot_groups = vec![RobotGroup { count: n, kind }];
+    }
+
+    /// Number of goal types K (the largest goal type).
+    pub fn goal_types(&self) -> u32 {
+        self.goals.iter().map(|g| g.goal_type).max().unwrap_or(0)
+    }
+
+    /// All landmark positions, ring first, in id order.
+    pub fn landmark_positions(&self) -> Vec<[f64; 2]> {
+        let mut out = Vec::new();
+        if let Some(ring) = &self.arena.landmark_ring {
+            for i in 0..ring.count {
+                let a = ring.phase_deg.to_radians()
+                    + std::f64::consts::TAU * i as f64 / ring.count as f64;
+                let (sin, cos) = crate::math::sin_cos(a);
+                out.push([ring.radius * cos, ring.radius * sin]);
+            }
+        }
+        out.extend(self.arena.landmarks.iter().copied());
+        out
+    }
+
+    /// Checks every value's range; the error names the file, the key and the reason.
+    pub fn validate(&self, file: &str) -> Result<(), ScenarioError> {
+        let bad = |key: &str, reason: String| ScenarioError::Invalid {
+            file: file.to_string(),
+            key: key.to_string(),
+            reason,
+        };
+        let finite_pos = |key: &str, v: f64| -> Result<(), ScenarioError> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(bad(key, format!("must be a positive number, got {v}")))
+            }
+        };
+        let finite_nonneg = |key: &str, v: f64| -> Result<(), ScenarioError> {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(bad(key, format!("must be zero or positive, got {v}")))
+            }
+        };
+        let unit_open = |key: &str, v: f64| -> Result<(), ScenarioError> {
+            if v > 0.0 && v < 1.0 {
+                Ok(())
+            } else {
+                Err(bad(key, format!("must lie in (0, 1), got {v}")))
+            }
+        };
+        let unit_closed = |key: &str, v: f64| -> Result<(), ScenarioError> {
+            if (0.0..=1.0).contains(&v) {
+                Ok(())
+            } else {
+                Err(bad(key, format!("must lie in [0, 1], got {v}")))
+            }
+        };
+
+        if self.name.trim().is_empty()
+            || !self
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return Err(bad(
+                "name",
+                format!(
+                    "must be non-empty and use only letters, digits, '-' and '_', got {:?}",
+                    self.name
+                ),
+            ));
+        }
+        if self.steps == 0 {
+            return Err(bad("steps", "must be at least 1".into()));
+        }
+        // Arena.
+        finite_pos("arena.width", self.arena.width)?;
+        finite_pos("arena.height", self.arena.height)?;
+        for (i, w) in self.arena.walls.iter().enumerate() {
+            if w.iter().any(|v| !v.is_finite()) {
+                return Err(bad(
+                    &format!("arena.walls[{i}]"),
+                    "coordinates must be finite".into(),
+                ));
+            }
+            if (w[0] - w[2]).hypot(w[1] - w[3]) == 0.0 {
+                return Err(bad(
+                    &format!("arena.walls[{i}]"),
+                    "a wall must have two distinct ends".into(),
+                ));
+            }
+        }
+        if let Some(ring) = &self.arena.landmark_ring {
+            finite_pos("arena.landmark_ring.radius", ring.radius)?;
+            if !ring.phase_deg.is_finite() {
+                return Err(bad(
+                    "arena.landmark_ring.phase_deg",
+                    "must be finite".into(),
+                ));
+            }
+        }
+        for (i, l) in self.arena.landmarks.iter().enumerate() {
+            if l.iter().any(|v| !v.is_finite()) {
+                return Err(bad(
+                    &format!("arena.landmarks[{i}]"),
+                    "coordinates must be finite".into(),
+                ));
+            }
+        }
+        let landmarks = self.landmark_positions().len();
+        if landmarks == 0 {
+            return Err(bad(
+                "arena.landmarks",
+                "the arena needs at least one landmark".into(),
+            ));
+        }
+        if landmarks > MAX_LANDMARKS {
+            return Err(bad(
+                "arena.landmarks",
+                format!("at most {MAX_LANDMARKS} landmarks, got {landmarks}"),
+            ));
+        }
+        // Goals.
+        if self.goals.is_empty() {
+            return Err(bad("goal", "the scenario needs at least one goal".into()));
+        }
+        let (hw, hh) = (self.arena.width / 2.0, self.arena.height / 2.0);
+        for (i, g) in self.goals.iter().enumerate() {
+            let key = |f: &str| format!("goal[{i}].{f}");
+            if g.goal_type == 0 || g.goal_type as usize > MAX_GOAL_TYPES {
+                return Err(bad(
+                    &key("type"),
+                    format!("must lie in 1..={MAX_GOAL_TYPES}, got {}", g.goal_type),
+                ));
+            }
+            finite_pos(&key("radius"), g.radius)?;
+            if !(g.x.is_finite() && g.y.is_finite())
+                || g.x.abs() + g.radius > hw
+                || g.y.abs() + g.radius > hh
+            {
+                return Err(bad(
+                    &key("x"),
+                    format!(
+                        "goal disc at ({}, {}) of radius {} lies outside the arena [-{hw}, {hw}] x [-{hh}, {hh}]",
+                        g.x, g.y, g.radius
+                    ),
+                ));
+            }
+        }
+        let k = self.goal_types();
+        for t in 1..=k {
+            if !self.goals.iter().any(|g| g.goal_type == t) {
+                return Err(bad(
+                    "goal",
+                    format!("goal types must be 1..={k} with none missing; type {t} has no goal"),
+                ));
+            }
+        }
+        // Robots.
+        if self.robot_groups.is_empty() || self.robot_count() == 0 {
+            return Err(bad(
+                "robots",
+                "the population needs at least one robot".into(),
+            ));
+        }
+        if self.robot_count() > 10_000 {
+            return Err(bad(
+                "robots",
+                format!("at most 10000 robots, got {}", self.robot_count()),
+            ));
+        }
+        // Body.
+        let b = &self.body;
+        finite_pos("body.radius", b.radius)?;
+        finite_pos("body.speed", b.speed)?;
+        finite_pos("body.max_turn", b.max_turn)?;
+        finite_nonneg("body.alpha", b.alpha)?;
+        unit_open("body.death_threshold", b.death_threshold)?;
+        if !(0.0..1.0).contains(&b.initial_e_spread) {
+            return Err(bad(
+                "body.initial_e_spread",
+                format!("must lie in [0, 1), got {}", b.initial_e_spread),
+            ));
+        }
+        if b.radius * 2.0 >= hw.min(hh) {
+            return Err(bad(
+                "body.radius",
+                "robots are too large for the arena".into(),
+            ));
+        }
+        // Perception.
+        let p = &self.perception;
+        if !(p.fov_deg > 0.0 && p.fov_deg <= 360.0) {
+            return Err(bad(
+                "perception.fov_deg",
+                format!("must lie in (0, 360], got {}", p.fov_deg),
+            ));
+        }
+        finite_nonneg("perception.landmark_range", p.landmark_range)?;
+        if p.n_proximity > MAX_RAYS {
+            return Err(bad(
+                "perception.n_proximity",
+                format!("at most {MAX_RAYS} rays, got {}", p.n_proximity),
+            ));
+        }
+        finite_pos("perception.proximity_range", p.proximity_range)?;
+        finite_nonneg("perception.robot_sight_range", p.robot_sight_range)?;
+        finite_nonneg("perception.goal_sense_range", p.goal_sense_range)?;
+        // Brain.
+        let br = &self.brain;
+        if !(br.vigilance > 0.0 && br.vigilance <= 1.0) {
+            return Err(bad(
+                "brain.vigilance",
+                format!("must lie in (0, 1], got {}", br.vigilance),
+            ));
+        }
+        if br.max_place_cells == 0 {
+            return Err(bad("brain.max_place_cells", "must be at least 1".into()));
+        }
+        unit_open("brain.gamma", br.gamma)?;
+        unit_closed("brain.lambda1", br.lambda1)?;
+        if !(0.0..1.0).contains(&br.lambda2) {
+            return Err(bad(
+                "brain.lambda2",
+                format!("must lie in [0, 1), got {}", br.lambda2),
+            ));
+        }
+        unit_open("brain.w_min", br.w_min)?;
+        if br.w_min >= br.gamma {
+            return Err(bad(
+                "brain.w_min",
+                format!("must be below gamma ({}), got {}", br.gamma, br.w_min),
+            ));
+        }
+        unit_closed("brain.motivation_threshold", br.motivation_threshold)?;
+        unit_open("brain.min_activity", br.min_activity)?;
+        finite_nonneg("brain.exploration_turn", br.exploration_turn)?;
+        finite_nonneg("brain.avoid_distance", br.avoid_distance)?;
+        // Imitation.
+        let im = &self.imitation;
+        unit_closed("imitation.eta", im.eta)?;
+        finite_nonneg("imitation.rho", im.rho)?;
+        if im.lost_ticks == 0 {
+            return Err(bad("imitation.lost_ticks", "must be at least 1".into()));
+        }
+        if im.max_ticks == 0 {
+            return Err(bad("imitation.max_ticks", "must be at least 1".into()));
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,517 @@
+//! One robot's brain: perception in, command and published pose out, one tick at a time.
+//!
+//! Behaviour selection each tick, in MODEL.md's order: obstacle avoidance overrides the heading
+//! when something is close; planning when a drive is active and the map (or the goal sensor)
+//! gives a way; imitation otherwise; exploration last.
+
+use crate::angles::{heading_of, unit, wrap};
+use crate::imitation::{
+    choose_target, follow_heading, imitation_probability, Imitation, StopReason,
+};
+use crate::place_cells::{LandmarkPattern, PlaceCell, PlaceCellMap};
+use crate::propagation::{dijkstra, flood, DijkstraScratch};
+use crate::transitions::{TransitionGraph, TransitionRates, TransitionRecord};
+use proto::seeds::{stream_seed, Stream};
+use proto::{
+    BrainParams, Command, ImitationParams, ImitatorRule, Mode, PeerPose, Perception,
+    PropagationMethod, RobotKind, Scenario,
+};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde::{Deserialize, Serialize};
+use std::f64::consts::TAU;
+
+/// Ticks between two sweeps that drop forgotten transitions (reading a weight is exact anyway).
+const PRUNE_EVERY: u64 = 256;
+
+/// What a brain needs from the scenario.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BrainConfig {
+    pub kind: RobotKind,
+    pub goal_types: u32,
+    pub brain: BrainParams,
+    pub imitation: ImitationParams,
+}
+
+impl BrainConfig {
+    /// The configuration of robot `id` in `scenario`.
+    pub fn for_robot(scenario: &Scenario, id: u32) -> BrainConfig {
+        BrainConfig {
+            kind: scenario
+                .robot_kinds()
+                .get(id as usize)
+                .copied()
+                .unwrap_or_default(),
+            goal_types: scenario.goal_types(),
+            brain: scenario.brain.clone(),
+            imitation: scenario.imitation.clone(),
+        }
+    }
+}
+
+/// What one step produces.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepOutput {
+    pub command: Command,
+    pub pose: PeerPose,
+}
+
+/// Counters of one brain's life.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct BrainStats {
+    pub imitation_ticks: u64,
+    pub imitation_episodes: u64,
+    pub planning_ticks: u64,
+    pub failed_transitions: u64,
+}
+
+/// A place cell as dumped, its motivation tags spelled out as goal types.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlaceCellRecord {
+    pub id: u32,
+    pub pattern: Vec<(u8, f64)>,
+    pub recruited_at: [f64; 2],
+    pub motivations: Vec<u32>,
+}
+
+/// A robot's cognitive map as written to `maps/robot-<id>.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CognitiveMapDump {
+    pub robot_id: u32,
+    pub kind: RobotKind,
+    pub tick: u64,
+    pub goal_types: u32,
+    pub place_cells: Vec<PlaceCellRecord>,
+    pub transitions: Vec<TransitionRecord>,
+}
+
+/// The brain of one robot: its private cognitive map and its behaviour state.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Brain {
+    id: u32,
+    config: BrainConfig,
+    places: PlaceCellMap,
+    graph: TransitionGraph,
+    winner: Option<u32>,
+    /// Sum of the unit vectors of the headings moved with since entering the winner.
+    dwell_heading: [f64; 2],
+    /// The transition being followed by planning (from, to).
+    following: Option<(u32, u32)>,
+    /// Bit k-1 set once goal type k was discovered.
+    discovered: u32,
+    imitation: Option<Imitation>,
+    wander_heading: Option<f64>,
+    rng: ChaCha8Rng,
+    tags_version: u64,
+    /// Key of the propagation now held in `activity`: (winner, active drives, graph, tags).
+    propagated_for: Option<(u32, u32, u64, u64)>,
+    activity: Vec<f64>,
+    #[serde(skip)]
+    sources: Vec<bool>,
+    #[serde(skip)]
+    scratch: DijkstraScratch,
+    stats: BrainStats,
+    last_tick: u64,
+}
+
+impl Brain {
+    /// A newborn brain with an empty map, its random stream seeded from (seed, trial, id).
+    pub fn new(id: u32, config: BrainConfig, seed: u64, trial: u64) -> Brain {
+        let rates = TransitionRates {
+            gamma: config.brain.gamma,
+            lambda1: config.brain.lambda1,
+            lambda2: config.brain.lambda2,
+            w_min: config.brain.w_min,
+        };
+        Brain {
+            id,
+            places: PlaceCellMap::new(),
+            graph: TransitionGraph::new(rates),
+            winner: None,
+            dwell_heading: [0.0, 0.0],
+            following: None,
+            discovered: 0,
+            imitation: None,
+            wander_heading: None,
+            rng: ChaCha8Rng::from_seed(stream_seed(seed, trial, Stream::Robot(id))),
+            tags_version: 0,
+            propagated_for: None,
+            activity: Vec::new(),
+            sources: Vec::new(),
+            scratch: DijkstraScratch::default(),
+            stats: BrainStats::default(),
+            last_tick: 0,
+            config,
+        }
+    }
+
+    pub fn id(&self) -> u32 {
+        self.id
+    }
+
+    pub fn config(&self) -> &BrainConfig {
+        &self.config
+    }
+
+    pub fn place_cells(&self) -> &PlaceCellMap {
+        &self.places
+    }
+
+    pub fn transitions(&self) -> &TransitionGraph {
+        &self.graph
+    }
+
+    pub fn stats(&self) -> &BrainStats {
+        &self.stats
+    }
+
+    /// The current place (winner place cell), if any.
+    pub fn current_place(&self) -> Option<u32> {
+        self.winner
+    }
+
+    /// N_D: how many goal types this robot has discovered.
+    pub fn discovered_count(&self) -> u32 {
+        self.discovered.count_ones()
+    }
+
+    /// The robot being imitated, if any.
+    pub fn imitation_target(&self) -> Option<u32> {
+        self.imitation.as_ref().map(|i| i.target)
+    }
+
+    /// The propagated activity of every place cell for the given active drives, computed now.
+    pub fn propagate(&mut self, active_drives: u32, tick: u64) -> &[f64] {
+        self.graph.ensure_nodes(self.places.len());
+        self.sources.clear();
+        self.sources.extend(
+            self.places
+                .cells()
+                .iter()
+                .map(|c| c.tags & active_drives != 0),
+        );
+        match self.config.brain.propagation {
+            PropagationMethod::Dijkstra => dijkstra(
+                &self.graph,
+                &self.sources,
+                tick,
+                &mut self.activity,
+                &mut self.scratch,
+            ),
+            PropagationMethod::Flooding => {
+                flood(&self.graph, &self.sources, tick, &mut self.activity)
+            }
+        }
+        &self.activity
+    }
+
+    /// One tick: learn from the perception, choose a behaviour, steer.
+    pub fn step(&mut self, perception: &Perception, peers: &[PeerPose]) -> StepOutput {
+        let tick = perception.tick;
+        self.last_tick = tick;
+        if perception.alive == 0 {
+            self.imitation = None;
+            return self.output(perception, Mode::Exploring, perception.compass, 0.0);
+        }
+        self.discovered |= perception.satisfied_mask;
+        if self.config.kind == RobotKind::Cognitive {
+            self.learn(perception);
+        }
+        let active = self.active_drives(perception);
+
+        let (mode, heading) = if let Some(heading) = self.plan(perception, active) {
+            if self.imitation.take().is_some() {
+                tracing::trace!(robot = self.id, tick, reason = ?StopReason::Planning, "imitation stops");
+            }
+            (Mode::Planning, heading)
+        } else if let Some(heading) = self.imitate(perception, peers, active) {
+            (Mode::Imitating, heading)
+        } else {
+            (Mode::Exploring, self.explore(perception, active))
+        };
+        if mode != Mode::Planning {
+            self.following = None;
+        }
+        let heading = self.avoid_obstacles(perception, heading);
+        if mode == Mode::Exploring {
+            self.wander_heading = Some(heading);
+        } else {
+            self.wander_heading = None;
+        }
+        match mode {
+            Mode::Imitating => self.stats.imitation_ticks += 1,
+            Mode::Planning => self.stats.planning_ticks += 1,
+            Mode::Exploring => {}
+        }
+        self.output(perception, mode, heading, 1.0)
+    }
+
+    fn output(&self, p: &Perception, mode: Mode, heading: f64, speed: f64) -> StepOutput {
+        let command = Command {
+            tick: p.tick,
+            robot_id: self.id,
+            mode: mode.to_byte(),
+            _pad: [0; 3],
+            heading: wrap(heading),
+            speed,
+        };
+        let pose = PeerPose {
+            tick: p.tick,
+            robot_id: self.id,
+            alive: u8::from(p.alive != 0),
+            mode: mode.to_byte(),
+            _pad: [0; 2],
+            x: p.odometry[0],
+            y: p.odometry[1],
+            heading: p.odometry[2],
+            move_heading: command.heading,
+            discovered: self.discovered_count(),
+            place_cells: self.places.len() as u32,
+            transition_cells: self.graph.len() as u32,
+            imitation_target: self.imitation_target().map_or(-1, |t| t as i32),
+        };
+        StepOutput { command, pose }
+    }
+
+    /// Place recognition, transition learning, active forgetting and motivation tagging.
+    fn learn(&mut self, p: &Perception) {
+        let tick = p.tick;
+        if self.winner.is_some() {
+            // The heading the body moved with on the last tick, which ended here.
+            let u = unit(p.compass);
+            self.dwell_heading[0] += u[0];
+            self.dwell_heading[1] += u[1];
+        }
+        let pattern = LandmarkPattern::from_sightings(p.landmarks());
+        if !pattern.is_empty() {
+            let b = &self.config.brain;
+            let position = [p.odometry[0], p.odometry[1]];
+            let recognition =
+                self.places
+                    .recognise(&pattern, b.vigilance, b.max_place_cells, position);
+            let now = recognition.winner;
+            if let Some(before) = self.winner.filter(|&w| w != now) {
+                self.graph
+                    .learn(before, now, heading_of(self.dwell_heading), tick);
+                if let Some((from, to)) = self.following.take() {
+                    if from == before && to != now {
+                        self.graph.punish(from, to, tick);
+                        self.stats.failed_transitions += 1;
+                    }
+                }
+                self.dwell_heading = [0.0, 0.0];
+            }
+            self.winner = Some(now);
+        }
+        // Without any landmark in view the robot cannot recognise a place: it keeps the last one.
+        if let (Some(w), true) = (self.winner, p.satisfied_mask != 0) {
+            if self.places.tag(w, p.satisfied_mask) {
+                self.tags_version += 1;
+            }
+        }
+        if tick.is_multiple_of(PRUNE_EVERY) {
+            self.graph.prune(tick);
+        }
+    }
+
+    fn active_drives(&self, p: &Perception) -> u32 {
+        p.essential()
+            .iter()
+            .enumerate()
+            .filter(|(_, &e)| e < self.config.brain.motivation_threshold)
+            .fold(0, |mask, (k, _)| mask | 1 << k)
+    }
+
+    /// Planning: the heading to a needed goal, by the goal sensor or the propagated map.
+    fn plan(&mut self, p: &Perception, active: u32) -> Option<f64> {
+        if active == 0 {
+            return None;
+        }
+        let sensed = p
+            .goals()
+            .iter()
+            .find(|g| g.goal_type >= 1 && active & (1 << (g.goal_type - 1)) != 0);
+        if self.config.kind != RobotKind::Cognitive {
+            return None;
+        }
+        if let Some(goal) = sensed {
+            return Some(goal.azimuth);
+        }
+        let here = self.winner?;
+        let key = (here, active, self.graph.version(), self.tags_version);
+        if self.propagated_for != Some(key) {
+            self.propagate(active, p.tick);
+            self.propagated_for = Some(key);
+        }
+        let min = self.config.brain.min_activity;
+        let best = self
+            .graph
+            .out_edges(here)
+            .iter()
+            .map(|e| {
+                (
+                    e,
+                    self.graph.edge_weight(e, p.tick) * self.activity[e.to as usize],
+                )
+            })
+            .filter(|&(_, v)| v > min)
+            .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.to.cmp(&a.0.to)));
+        match best {
+            Some((edge, _)) => {
+                self.following = Some((here, edge.to));
+                Some(edge.action_heading())
+            }
+            None if self.places.cell(here).tags & active != 0 => {
+                // On the tagged place, the goal out of sense: walk randomly around it.
+                self.following = None;
+                Some(self.random_walk(p))
+            }
+            None => None,
+        }
+    }
+
+    /// Imitation: go on following the target, or start with probability eta*exp(-rho*N_D).
+    fn imitate(&mut self, p: &Perception, peers: &[PeerPose], active: u32) -> Option<f64> {
+        let params = &self.config.imitation;
+        if !params.enabled {
+            return None;
+        }
+        let published = |target: u32| {
+            peers
+                .get(target as usize)
+                .filter(|pose| {
+                    pose.robot_id == target && pose.tick + 1 == p.tick && pose.alive != 0
+                })
+                .copied()
+        };
+        if let Some(episode) = self.imitation.as_mut() {
+            let sighting = p.robots().iter().find(|r| r.id == episode.target);
+            let stop = match published(episode.target) {
+                None => Some(StopReason::TargetDead),
+                Some(_) if episode.ticks >= params.max_ticks => Some(StopReason::MaxTicks),
+                Some(_) => {
+                    if let Some(s) = sighting {
+                        episode.unseen_ticks = 0;
+                        episode.last_azimuth = s.azimuth;
+                    } else {
+                        episode.unseen_ticks += 1;
+                    }
+                    (episode.unseen_ticks >= params.lost_ticks).then_some(StopReason::Lost)
+                }
+            };
+            if let Some(reason) = stop {
+                tracing::trace!(robot = self.id, tick = p.tick, ?reason, "imitation stops");
+                self.imitation = None;
+                return None;
+            }
+            episode.ticks += 1;
+            let motion = published(episode.target).map(|pose| pose.move_heading);
+            return Some(follow_heading(params.follow, episode.last_azimuth, motion));
+        }
+        let eligible = match params.who {
+            ImitatorRule::NotPlanning => true,
+            ImitatorRule::Needy => active != 0,
+            ImitatorRule::Satisfied => active == 0,
+        };
+        if !eligible || p.robots().is_empty() {
+            return None;
+        }
+        let probability = imitation_probability(params.eta, params.rho, self.discovered_count());
+        if self.rng.random::<f64>() >= probability {
+            return None;
+        }
+        let target = choose_target(p.robots(), p.compass, params.target)?;
+        let sighting = p.robots().iter().find(|r| r.id == target)?;
+        let pose = published(target)?;
+        self.stats.imitation_episodes += 1;
+        self.imitation = Some(Imitation {
+            target,
+            ticks: 1,
+            unseen_ticks: 0,
+            last_azimuth: sighting.azimuth,
+        });
+        Some(follow_heading(
+            params.follow,
+            sighting.azimuth,
+            Some(pose.move_heading),
+        ))
+    }
+
+    /// Exploration: a sensed goal of a type never found (or needed, for a reactive robot) draws
+    /// the robot in; otherwise a correlated random walk.
+    fn explore(&mut self, p: &Perception, active: u32) -> f64 {
+        let wanted = |goal_type: u32| {
+            let bit = 1u32 << (goal_type.max(1) - 1);
+            (self.config.brain.approach_unknown_goals && self.discovered & bit == 0)
+                || (self.config.kind == RobotKind::Reactive && active & bit != 0)
+        };
+        if let Some(goal) = p.goals().iter().find(|g| wanted(g.goal_type)) {
+            return goal.azimuth;
+        }
+        self.random_walk(p)
+    }
+
+    fn random_walk(&mut self, p: &Perception) -> f64 {
+        let base = self.wander_heading.unwrap_or(p.compass);
+        let sigma = self.config.brain.exploration_turn;
+        let turn = if sigma > 0.0 {
+            Normal::new(0.0, sigma)
+                .map(|n| n.sample(&mut self.rng))
+                .unwrap_or(0.0)
+        } else {
+            0.0
+        };
+        wrap(base + turn)
+    }
+
+    /// Obstacle avoidance: close proximity rays push the heading away from what they hit.
+    fn avoid_obstacles(&self, p: &Perception, heading: f64) -> f64 {
+        let rays = p.rays();
+        let range = self.config.brain.avoid_distance;
+        if rays.is_empty() || range <= 0.0 {
+            return heading;
+        }
+        let n = rays.len() as f64;
+        let mut push = [0.0, 0.0];
+        for (i, &d) in rays.iter().enumerate() {
+            if d < range {
+                let strength = 1.0 - d / range;
+                let u = unit(p.compass + TAU * i as f64 / n);
+                push[0] -= strength * u[0];
+                push[1] -= strength * u[1];
+            }
+        }
+        if push == [0.0, 0.0] {
+            return heading;
+        }
+        let want = unit(heading);
+        heading_of([want[0] + 2.0 * push[0], want[1] + 2.0 * push[1]]).unwrap_or(heading)
+    }
+
+    /// The cognitive map as dumped to `maps/robot-<id>.json`.
+    pub fn dump(&self) -> CognitiveMapDump {
+        let tick = self.last_tick;
+        CognitiveMapDump {
+            robot_id: self.id,
+            kind: self.config.kind,
+            tick,
+            goal_types: self.config.goal_types,
+            place_cells: self
+                .places
+                .cells()
+                .iter()
+                .map(|c: &PlaceCell| PlaceCellRecord {
+                    id: c.id,
+                    pattern: c.pattern.clone(),
+                    recruited_at: c.recruited_at,
+                    motivations: (0..32)
+                        .filter(|k| c.tags & (1 << k) != 0)
+                        .map(|k| k + 1)
+                        .collect(),
+                })
+                .collect(),
+            transitions: self.graph.records(tick),
+        }
+    }
+}

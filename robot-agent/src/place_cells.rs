@@ -1,0 +1,325 @@
+//! Place cells: landmark/azimuth patterns recognised by winner-take-all under a vigilance threshold.
+
+use crate::angles::similarity;
+use proto::{LandmarkSighting, MAX_LANDMARKS};
+use serde::{Deserialize, Serialize};
+
+/// The current visual pattern, dense by landmark id: what place cells are matched against.
+#[derive(Clone, Debug)]
+pub struct LandmarkPattern {
+    visible: u64,
+    azimuth: [f64; MAX_LANDMARKS],
+}
+
+impl LandmarkPattern {
+    /// The pattern of a list of sightings (ids past [`MAX_LANDMARKS`] are ignored).
+    pub fn from_sightings(sightings: &[LandmarkSighting]) -> LandmarkPattern {
+        let mut pattern = LandmarkPattern {
+            visible: 0,
+            azimuth: [0.0; MAX_LANDMARKS],
+        };
+        for s in sightings {
+            let id = s.id as usize;
+            if id < MAX_LANDMARKS {
+                pattern.visible |= 1 << id;
+                pattern.azimuth[id] = s.azimuth;
+            }
+        }
+        pattern
+    }
+
+    /// Whether no landmark is in view.
+    pub fn is_empty(&self) -> bool {
+        self.visible == 0
+    }
+
+    /// The (landmark id, azimuth) pairs in id order.
+    pub fn pairs(&self) -> impl Iterator<Item = (u8, f64)> + '_ {
+        (0..MAX_LANDMARKS)
+            .filter(|&id| self.visible & (1 << id) != 0)
+            .map(|id| (id as u8, self.azimuth[id]))
+    }
+}
+
+/// One place cell as stored and dumped: its pattern, where it was recruited (for drawing only,
+/// never used by the brain) and its motivation tags.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlaceCell {
+    pub id: u32,
+    /// (landmark id, absolute azimuth) pairs.
+    pub pattern: Vec<(u8, f64)>,
+    /// Odometry position at recruitment, kept for figures only.
+    pub recruited_at: [f64; 2],
+    /// Bit `k-1` set when the cell is tagged with motivation `k` (W^MC = 1).
+    pub tags: u32,
+}
+
+/// The outcome of one recognition.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Recognition {
+    /// The winning place cell.
+    pub winner: u32,
+    /// Its activity before any recruitment (0 when the map was empty).
+    pub best_activity: f64,
+    /// Whether a new cell was recruited for this pattern (and won).
+    pub recruited: bool,
+    /// Whether recruitment was due but refused by `max_place_cells`.
+    pub capped: bool,
+}
+
+/// All place cells of one robot, stored flat for a fast matching loop.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct PlaceCellMap {
+    cells: Vec<PlaceCell>,
+    /// Flat copy of every pattern: landmark ids and azimuths, with per-cell ranges.
+    flat_ids: Vec<u8>,
+    flat_azimuths: Vec<f64>,
+    starts: Vec<u32>,
+    /// How many recruitments the cap refused.
+    pub capped_recruitments: u64,
+}
+
+impl PlaceCellMap {
+    pub fn new() -> PlaceCellMap {
+        PlaceCellMap::default()
+    }
+
+    /// Number of place cells.
+    pub fn len(&self) -> usize {
+        self.cells.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.cells.is_empty()
+    }
+
+    pub fn cells(&self) -> &[PlaceCell] {
+        &self.cells
+    }
+
+    pub fn cell(&self, id: u32) -> &PlaceCell {
+        &self.cells[id as usize]
+    }
+
+    /// Adds a cell storing `pattern`; returns its id.
+    pub fn recruit(&mut self, pattern: &LandmarkPattern, recruited_at: [f64; 2]) -> u32 {
+        let id = self.cells.len() as u32;
+        let pairs: Vec<(u8, f64)> = pattern.pairs().collect();
+        self.starts.push(self.flat_ids.len() as u32);
+        for &(lm, az) in &pairs {
+            self.flat_ids.push(lm);
+            self.flat_azimuths.push(az);
+        }
+        self.cells.push(PlaceCell {
+            id,
+            pattern: pairs,
+            recruited_at,
+            tags: 0,
+        });
+        id
+    }
+
+    /// Activity of cell `id` for `pattern`: `(1/|L_k|) * sum_j [j visible] * s(phi_j - phi_kj)`.
+    pub fn activity(&self, id: u32, pattern: &LandmarkPattern) -> f64 {
+        let start = self.starts[id as usize] as usize;
+        let end = self
+            .starts
+            .get(id as usize + 1)
+            .map_or(self.flat_ids.len(), |&s| s as usize);
+        Self::activity_of(
+            &self.flat_ids[start..end],
+            &self.flat_azimuths[start..end],
+            pattern,
+        )
+    }
+
+    #[inline]
+    fn activity_of(ids: &[u8], azimuths: &[f64], pattern: &LandmarkPattern) -> f64 {
+        if ids.is_empty() {
+            return 0.0;
+        }
+        let mut sum = 0.0;
+        for (&lm, &az) in ids.iter().zip(azimuths) {
+            if pattern.visible & (1u64 << lm) != 0 {
+                sum += similarity(pattern.azimuth[lm as usize], az);
+            }
+        }
+        sum / ids.len() as f64
+    }
+
+    /// The most active cell and its activity (the lowest id wins a tie); `None` on an empty map.
+    pub fn best_match(&self, pattern: &LandmarkPattern) -> Option<(u32, f64)> {
+        let mut best: Option<(u32, f64)> = None;
+        let n = self.starts.len();
+        for k in 0..n {
+            let start = self.starts[k] as usize;
+            let end = if k + 1 < n {
+                self.starts[k + 1] as usize
+            } else {
+                self.flat_ids.len()
+            };
+            let a = Self::activity_of(
+                &self.flat_ids[start..end],
+                &self.flat_azimuths[start..end],
+                pattern,
+            );
+            if best.is_none_or(|(_, b)| a > b) {
+                best = Some((k as u32, a));
+            }
+        }
+        best
+    }
+
+    /// Winner-take-all with vigilance: the best cell wins unless its activity is below
+    /// `vigilance`, in which case a new cell is recruited for the pattern and wins (unless the map
+    /// already holds `max_cells`, when the best cell wins anyway).
+    pub fn recognise(
+        &mut self,
+        pattern: &LandmarkPattern,
+        vigilance: f64,
+        max_cells: usize,
+        position: [f64; 2],
+    ) -> Recognition {
+        match self.best_match(pattern) {
+            Some((winner, best_activity)) if best_activity >= vigilance => Recognition {
+                winner,
+                best_activity,
+                recruited: false,
+                capped: false,
+            },
+            Some((winner, best_activity)) if self.cells.len() >= max_cells => {
+                self.capped_recruitments += 1;
+                Recognition {
+                    winner,
+                    best_activity,
+                    recruited: false,
+                    capped: true,
+                }
+            }
+            best => Recognition {
+                winner: self.recruit(pattern, position),
+                best_activity: best.map_or(0.0, |(_, a)| a),
+                recruited: true,
+                capped: false,
+            },
+        }
+    }
+
+    /// Tags cell `id` with the goal types in `mask`; returns whether a tag was new.
+    pub fn tag(&mut self, id: u32, mask: u32) -> bool {
+        let cell = &mut self.cells[id as usize];
+        let before = cell.tags;
+        cell.tags |= mask;
+        cell.tags != before
+    }
+
+    /// Rebuilds the map from dumped cells (ids must be 0..n in order).
+    pub fn from_cells(cells: Vec<PlaceCell>) -> Result<PlaceCellMap, String> {
+        let mut map = PlaceCellMap::new();
+        for (i, cell) in cells.into_iter().enumerate() {
+            if cell.id as usize != i {
+                return Err(format!("place cell {i} carries id {}", cell.id));
+            }
+            if let Some(&(lm, _)) = cell
+                .pattern
+                .iter()
+                .find(|(lm, _)| *lm as usize >= MAX_LANDMARKS)
+            {
+                return Err(format!("place cell {i} names landmark {lm}"));
+            }
+            let mut pattern = LandmarkPattern {
+                visible: 0,
+                azimuth: [0.0; MAX_LANDMARKS],
+            };
+            for &(lm, az) in &cell.pattern {
+                pattern.visible |= 1 << lm;
+                pattern.azimuth[lm as usize] = az;
+            }
+            let id = map.recruit(&pattern, cell.recruited_at);
+            map.cells[id as usize].tags = cell.tags;
+        }
+        Ok(map)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use std::f64::consts::PI;
+
+    fn pattern(pairs: &[(u32, f64)]) -> LandmarkPattern {
+        let s: Vec<LandmarkSighting> = pairs
+            .iter()
+            .map(|&(id, azimuth)| LandmarkSighting {
+                id,
+                _pad: 0,
+                azimuth,
+            })
+            .collect();
+        LandmarkPattern::from_sightings(&s)
+    }
+
+    #[test]
+    fn a_cell_matches_its_own_pattern_fully_and_a_missing_landmark_adds_zero() {
+        let mut map = PlaceCellMap::new();
+        let p = pattern(&[(0, 0.1), (1, 1.5), (2, -2.0), (3, 3.0)]);
+        let id = map.recruit(&p, [0.0, 0.0]);
+        assert_eq!(map.activity(id, &p), 1.0);
+        let missing = pattern(&[(0, 0.1), (1, 1.5), (2, -2.0)]);
+        assert!((map.activity(id, &missing) - 0.75).abs() < 1e-12);
+        let opposite = pattern(&[(0, 0.1 - PI), (1, 1.5 - PI), (2, -2.0 + PI), (3, 3.0 - PI)]);
+        assert!(map.activity(id, &opposite) < 1e-12);
+    }
+
+    proptest! {
+        /// Recruitment happens exactly when the best activity is below vigilance.
+        #[test]
+        fn recruits_exactly_below_vigilance(
+            stored in proptest::collection::vec(proptest::collection::vec(-PI..PI, 8), 1..12),
+            probe in proptest::collection::vec(-PI..PI, 8),
+            vigilance in 0.5f64..1.0,
+        ) {
+            let mut map = PlaceCellMap::new();
+            for azimuths in &stored {
+                let pairs: Vec<(u32, f64)> = azimuths.iter().enumerate().map(|(i, &a)| (i as u32, a)).collect();
+                map.recruit(&pattern(&pairs), [0.0, 0.0]);
+            }
+            let pairs: Vec<(u32, f64)> = probe.iter().enumerate().map(|(i, &a)| (i as u32, a)).collect();
+            let p = pattern(&pairs);
+            let best = (0..map.len() as u32).map(|k| map.activity(k, &p)).fold(f64::MIN, f64::max);
+            let before = map.len();
+            let r = map.recognise(&p, vigilance, 10_000, [0.0, 0.0]);
+            prop_assert_eq!(r.recruited, best < vigilance);
+            prop_assert_eq!(map.len(), before + usize::from(best < vigilance));
+            if !r.recruited {
+                prop_assert_eq!(map.activity(r.winner, &p), best);
+            } else {
+                prop_assert_eq!(map.activity(r.winner, &p), 1.0);
+            }
+        }
+    }
+
+    #[test]
+    fn the_cap_stops_recruitment_and_is_counted() {
+        let mut map = PlaceCellMap::new();
+        map.recognise(&pattern(&[(0, 0.0)]), 0.99, 1, [0.0, 0.0]);
+        let r = map.recognise(&pattern(&[(0, 2.0)]), 0.99, 1, [0.0, 0.0]);
+        assert!(!r.recruited && r.capped);
+        assert_eq!(map.len(), 1);
+        assert_eq!(map.capped_recruitments, 1);
+    }
+
+    #[test]
+    fn ties_go_to_the_lowest_id_and_cells_round_trip() {
+        let mut map = PlaceCellMap::new();
+        let p = pattern(&[(0, 0.5), (5, -1.0)]);
+        map.recruit(&p, [1.0, 2.0]);
+        map.recruit(&p, [3.0, 4.0]);
+        assert_eq!(map.best_match(&p), Some((0, 1.0)));
+        map.tag(1, 0b10);
+        let copy = PlaceCellMap::from_cells(map.cells().to_vec()).unwrap();
+        assert_eq!(copy.cells(), map.cells());
+        assert_eq!(copy.activity(1, &p), 1.0);
+    }
+}

@@ -1,0 +1,60 @@
+//! `tests` owns the end-to-end tests of cogswarm (in `tests/tests/`): they start the real
+//! `cogswarm` binary on real scenario files and read the run directories it writes. This library
+//! only finds the binaries and runs them.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The directory of the workspace's built binaries (the profile the tests were built with).
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("the test binary knows its path");
+    // target/<profile>/deps/<test binary>
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("test binaries live in target/<profile>/deps")
+        .to_path_buf()
+}
+
+/// The path of a workspace binary, checked to exist.
+pub fn binary(name: &str) -> PathBuf {
+    let path = bin_dir().join(name);
+    assert!(
+        path.exists(),
+        "{} is not built: run the tests with `cargo test --workspace --release`, which builds it",
+        path.display()
+    );
+    path
+}
+
+/// Runs `cogswarm` with `args` and returns what it did.
+pub fn cogswarm(args: &[&str]) -> Output {
+    Command::new(binary("cogswarm"))
+        .args(args)
+        .env("COGSWARM_LOG", "warn")
+        .output()
+        .expect("cogswarm starts")
+}
+
+/// A fresh temporary directory, removed when dropped.
+pub fn temp_dir() -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix("cogswarm-test-")
+        .tempdir()
+        .expect("a temporary directory")
+}
+
+/// Reads and parses a JSON file.
+pub fn read_json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("{}: cannot read: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: not JSON: {e}", path.display()))
+}
+
+/// A summary with its wall-clock `timing` and `engine` removed: what must be equal between runs.
+pub fn comparable(mut summary: serde_json::Value) -> serde_json::Value {
+    if let Some(map) = summary.as_object_mut() {
+        map.remove("timing");
+        map.remove("engine");
+    }
+    summary
+}

@@ -1,0 +1,28 @@
+//! `world-server` owns the physical world of a cogswarm run: the arena (outer box, inner walls,
+//! distal landmarks, goal discs), the robots' bodies with their essential variables and fates,
+//! unicycle kinematics, collisions with walls and bodies, the synthesis of every robot's
+//! [`proto::Perception`], and the clock (the tick).
+//!
+//! The library is pure and deterministic: no threads, no clock, no IPC, no platform libm (see
+//! [`geometry`]). Its only randomness, the placement at birth, comes from the stream
+//! `stream_seed(seed, trial, Stream::World)`. Given the same scenario and the same commands it
+//! reaches the same state, bit for bit, on every machine. The transport (the iceoryx2 server and
+//! the in-process engine) lives outside and calls [`World::perceive`] and [`World::step`].
+//!
+//! One tick `t`: [`World::perceive`] describes the state at the start of `t`;
+//! [`World::step`] applies the commands of `t` in robot-id order (turn, then move unless blocked),
+//! then decays, refuels and kills, and moves the clock to `t + 1`.
+
+pub mod arena;
+pub mod body;
+pub mod geometry;
+mod perception;
+pub mod world;
+
+pub use arena::Arena;
+pub use body::{Body, Death, Discovery, Fate, TickEvents};
+pub use geometry::Segment;
+pub use world::{World, WorldError};
+
+#[cfg(test)]
+mod tests;
