@@ -32,7 +32,7 @@ pub fn run(scenario: &Scenario, options: &TrialOptions) -> Result<TrialOutput, T
     let mut published: Vec<PeerPose> = vec![PeerPose::default(); n];
     let mut next_poses: Vec<PeerPose> = vec![PeerPose::default(); n];
     let mut commands: Vec<Option<Command>> = vec![None; n];
-    let mut recorder = Recorder::new(scenario);
+    let mut recorder = Recorder::new(scenario, options.trajectory_every);
 
     for tick in 0..scenario.steps {
         if options.stop.load(Ordering::Relaxed) {
@@ -73,5 +73,7 @@ pub fn run(scenario: &Scenario, options: &TrialOptions) -> Result<TrialOutput, T
         summary,
         modes: recorder.modes().to_vec(),
         maps,
+        trajectories: recorder.trajectories().to_vec(),
+        dropped: None,
     })
 }

@@ -5,6 +5,7 @@
 
 pub mod inproc;
 pub mod outputs;
+pub mod process;
 pub mod recorder;
 pub mod trial;
 

@@ -52,11 +52,18 @@ struct RunArgs {
     #[arg(long)]
     trial: Option<u64>,
     /// Engine.
-    #[arg(long, value_enum, default_value = "inproc")]
+    #[arg(long, value_enum, default_value = "process")]
     engine: EngineKind,
     /// Write every robot's cognitive map to DIR/maps/robot-<id>.json.
     #[arg(long)]
     dump_maps: bool,
+    /// Keep every robot's pose every N ticks in DIR/trajectories.csv (0: none).
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    trajectory_every: u64,
+    /// Run id of the process engine (a-z, 0-9, '-'; default: a fresh one): lets other processes
+    /// (a bridge, a viewer) find the run's services.
+    #[arg(long)]
+    run_id: Option<String>,
     /// Output directory (default: runs/<scenario>-<seed>-<timestamp>/).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -164,6 +171,9 @@ fn run(args: RunArgs) -> Result<()> {
     };
     let options = TrialOptions {
         dump_maps: args.dump_maps,
+        trajectory_every: args.trajectory_every,
+        log_dir: (args.engine == EngineKind::Process).then(|| out.join("logs")),
+        run_id: args.run_id.clone(),
         stop: stop.clone(),
         progress,
     };

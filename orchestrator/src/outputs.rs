@@ -69,6 +69,33 @@ pub struct ModeCounts {
     pub crashed: u32,
 }
 
+/// One robot's published pose at one tick, as kept in `trajectories.csv`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrajectoryPoint {
+    pub tick: u64,
+    pub id: u32,
+    pub x: f64,
+    pub y: f64,
+    pub heading: f64,
+    /// "exploring", "planning" or "imitating".
+    pub mode: u8,
+    pub discovered: u32,
+}
+
+/// `trajectories.csv`: tick, id, x, y, heading, mode, discovered.
+pub fn trajectories_csv(points: &[TrajectoryPoint]) -> String {
+    let mut out = String::from("tick,id,x,y,heading,mode,discovered\n");
+    for p in points {
+        let mode = proto::Mode::from_byte(p.mode).unwrap_or_default().name();
+        let _ = writeln!(
+            out,
+            "{},{},{:.4},{:.4},{:.4},{},{}",
+            p.tick, p.id, p.x, p.y, p.heading, mode, p.discovered
+        );
+    }
+    out
+}
+
 /// Writes `bytes` to `path` atomically: a temporary file beside it, flushed, then renamed.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let dir = path.parent().unwrap_or(Path::new("."));

@@ -2,7 +2,9 @@
 //! (the commands' modes, the world's events, the robots' published poses), so that both engines
 //! write the same summary.
 
-use crate::outputs::{mean_and_median, ModeCounts, RobotDetail, Summary, Timing, SUMMARY_SCHEMA};
+use crate::outputs::{
+    mean_and_median, ModeCounts, RobotDetail, Summary, Timing, TrajectoryPoint, SUMMARY_SCHEMA,
+};
 use proto::{Command, Mode, PeerPose, RobotKind, Scenario};
 use world_server::{Fate, TickEvents};
 
@@ -25,10 +27,15 @@ pub struct Recorder {
     starved: u32,
     crashed: u32,
     ticks_done: u64,
+    /// Keep every live robot's pose every this many ticks (0: none).
+    trajectory_every: u64,
+    trajectories: Vec<TrajectoryPoint>,
 }
 
 impl Recorder {
-    pub fn new(scenario: &Scenario) -> Recorder {
+    /// A recorder for `scenario`; with `trajectory_every > 0` it also keeps every live robot's
+    /// published pose every that many ticks.
+    pub fn new(scenario: &Scenario, trajectory_every: u64) -> Recorder {
         let n = scenario.robot_count();
         let k = scenario.goal_types() as usize;
         Recorder {
@@ -48,6 +55,8 @@ impl Recorder {
             starved: 0,
             crashed: 0,
             ticks_done: 0,
+            trajectory_every,
+            trajectories: Vec::new(),
         }
     }
 
@@ -78,11 +87,24 @@ impl Recorder {
                 }
             }
         }
+        let keep_trajectory =
+            self.trajectory_every > 0 && tick.is_multiple_of(self.trajectory_every);
         for pose in poses {
             let id = pose.robot_id as usize;
             if pose.tick == tick && pose.alive != 0 && id < self.place_cells.len() {
                 self.place_cells[id] = pose.place_cells;
                 self.transition_cells[id] = pose.transition_cells;
+                if keep_trajectory {
+                    self.trajectories.push(TrajectoryPoint {
+                        tick,
+                        id: pose.robot_id,
+                        x: pose.x,
+                        y: pose.y,
+                        heading: pose.heading,
+                        mode: pose.mode,
+                        discovered: pose.discovered,
+                    });
+                }
             }
         }
         for d in &events.discoveries {
@@ -117,6 +139,11 @@ impl Recorder {
 
     pub fn modes(&self) -> &[ModeCounts] {
         &self.modes
+    }
+
+    /// The poses kept so far (empty unless trajectories were asked for).
+    pub fn trajectories(&self) -> &[TrajectoryPoint] {
+        &self.trajectories
     }
 
     /// The summary of what was recorded; `complete` says whether the trial reached its end.

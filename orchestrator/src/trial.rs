@@ -1,6 +1,8 @@
 //! One trial, whichever engine runs it: options, output, and writing the run directory.
 
-use crate::outputs::{modes_csv, robots_csv, write_atomic, ModeCounts, Summary};
+use crate::outputs::{
+    modes_csv, robots_csv, trajectories_csv, write_atomic, ModeCounts, Summary, TrajectoryPoint,
+};
 use proto::Scenario;
 use robot_agent::CognitiveMapDump;
 use std::path::Path;
@@ -10,6 +12,8 @@ use std::sync::Arc;
 /// Which engine runs a trial.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum EngineKind {
+    /// A world-server process and one robot-agent process per robot, over iceoryx2.
+    Process,
     /// World and brains in one process.
     Inproc,
 }
@@ -18,6 +22,7 @@ impl EngineKind {
     pub fn name(self) -> &'static str {
         match self {
             EngineKind::Inproc => "inproc",
+            EngineKind::Process => "process",
         }
     }
 }
@@ -28,6 +33,12 @@ pub type Progress = Box<dyn Fn(u64) + Send + Sync>;
 /// How to run a trial.
 pub struct TrialOptions {
     pub dump_maps: bool,
+    /// Keep every live robot's pose every this many ticks in `trajectories.csv` (0: none).
+    pub trajectory_every: u64,
+    /// Where the process engine writes the per-process logs (default: a scratch directory).
+    pub log_dir: Option<std::path::PathBuf>,
+    /// The process engine's run id (default: a fresh one); it names the run's services.
+    pub run_id: Option<String>,
     /// Set to stop the trial early (Ctrl-C); what was gathered is kept, marked incomplete.
     pub stop: Arc<AtomicBool>,
     pub progress: Option<Progress>,
@@ -37,6 +48,9 @@ impl Default for TrialOptions {
     fn default() -> Self {
         TrialOptions {
             dump_maps: false,
+            trajectory_every: 0,
+            log_dir: None,
+            run_id: None,
             stop: Arc::new(AtomicBool::new(false)),
             progress: None,
         }
@@ -49,6 +63,9 @@ pub struct TrialOutput {
     pub summary: Summary,
     pub modes: Vec<ModeCounts>,
     pub maps: Option<Vec<CognitiveMapDump>>,
+    pub trajectories: Vec<TrajectoryPoint>,
+    /// Messages the transport dropped (process engine only), written to `transport.json`.
+    pub dropped: Option<proto::wire::DropCounts>,
 }
 
 /// Why a trial could not run.
@@ -56,6 +73,8 @@ pub struct TrialOutput {
 pub enum TrialError {
     #[error(transparent)]
     World(#[from] world_server::WorldError),
+    #[error(transparent)]
+    Process(#[from] crate::process::ProcessError),
     #[error("{path}: cannot write: {source}")]
     Write {
         path: String,
@@ -72,6 +91,7 @@ pub fn run_trial(
 ) -> Result<TrialOutput, TrialError> {
     match engine {
         EngineKind::Inproc => crate::inproc::run(scenario, options),
+        EngineKind::Process => crate::process::run(scenario, options),
     }
 }
 
@@ -89,6 +109,17 @@ impl TrialOutput {
         put("scenario.toml", scenario.to_toml_string().as_bytes())?;
         put("robots.csv", robots_csv(&self.summary).as_bytes())?;
         put("modes.csv", modes_csv(&self.modes).as_bytes())?;
+        if let Some(dropped) = &self.dropped {
+            let json = serde_json::to_vec_pretty(&serde_json::json!({ "dropped": dropped }))
+                .expect("counts serialise");
+            put("transport.json", &json)?;
+        }
+        if !self.trajectories.is_empty() {
+            put(
+                "trajectories.csv",
+                trajectories_csv(&self.trajectories).as_bytes(),
+            )?;
+        }
         if let Some(maps) = &self.maps {
             for map in maps {
                 let json = serde_json::to_vec(map).expect("maps serialise");

@@ -5,6 +5,7 @@
 //!
 //! It holds no behaviour: the brain lives in `robot-agent`, the world in `world-server`.
 
+pub mod events;
 pub mod math;
 pub mod messages;
 pub mod scenario;
@@ -12,3 +13,5 @@ pub mod seeds;
 
 pub use messages::*;
 pub use scenario::*;
+pub mod transport;
+pub mod wire;

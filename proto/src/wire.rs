@@ -1,0 +1,298 @@
+//! The wire: envelopes of the fixed-size messages, the variable-size control and event messages,
+//! and the one bincode codec every variable-size message goes through.
+//!
+//! Every message carries the protocol version and the run's tag; a receiver drops (and counts)
+//! any message of another version, another run, an unexpected tick, or a robot id that is not its
+//! publisher's.
+
+use crate::events::TickEvents;
+use crate::messages::{Command, PeerPose, Perception};
+use crate::scenario::Scenario;
+use iceoryx2::prelude::ZeroCopySend;
+use serde::{Deserialize, Serialize};
+
+/// Version of the wire protocol; bumped on any change of a message's layout or meaning.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// The header of every fixed-size message (and the user header of the perception batch).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("cogswarm.WireHeader.v1")]
+#[repr(C)]
+pub struct WireHeader {
+    pub protocol: u32,
+    /// One of the `KIND_*` constants.
+    pub kind: u32,
+    /// Tag of the run (derived from the run id): messages of another run are dropped.
+    pub run_tag: u64,
+    pub tick: u64,
+    pub robot_id: u32,
+    /// `FLAG_*` bits.
+    pub flags: u32,
+}
+
+/// The perception batch of one tick (world -> agents).
+pub const KIND_PERCEPTION: u32 = 1;
+/// An agent asks to drive a body (agent -> world).
+pub const KIND_JOIN: u32 = 2;
+/// An agent's command and pose for a tick (agent -> world).
+pub const KIND_COMMAND: u32 = 3;
+/// A robot's pose (agent -> peers).
+pub const KIND_POSE: u32 = 4;
+
+/// On a perception batch: the run is over, agents exit.
+pub const FLAG_STOP: u32 = 1;
+
+impl WireHeader {
+    pub fn new(kind: u32, run_tag: u64, tick: u64, robot_id: u32) -> WireHeader {
+        WireHeader {
+            protocol: PROTOCOL_VERSION,
+            kind,
+            run_tag,
+            tick,
+            robot_id,
+            flags: 0,
+        }
+    }
+}
+
+/// One robot's slot of the perception batch of tick t: its perception, and the pose that robot
+/// published for tick t-1, relayed verbatim by the world (default when it published none), so that
+/// every agent reads its peers' published poses from the one batch instead of N subscriptions.
+#[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
+#[type_name("cogswarm.TickSlot.v1")]
+#[repr(C)]
+pub struct TickSlot {
+    pub perception: Perception,
+    pub published_pose: PeerPose,
+}
+
+/// An agent's message to the world: a join request or a command (with the pose it published).
+#[derive(Clone, Copy, Debug, PartialEq, Default, ZeroCopySend)]
+#[type_name("cogswarm.AgentMessage.v1")]
+#[repr(C)]
+pub struct AgentMessage {
+    pub header: WireHeader,
+    pub command: Command,
+    pub pose: PeerPose,
+    /// On a join: the run's secret (0 when the run has none).
+    pub secret: u64,
+    /// On a join: the id of the agent's iceoryx2 node and of its pose publisher, as (high, low).
+    pub node_id: [u64; 2],
+    pub pose_publisher: [u64; 2],
+}
+
+/// A robot's pose as published to its peers.
+#[derive(Clone, Copy, Debug, PartialEq, Default, ZeroCopySend)]
+#[type_name("cogswarm.PoseMessage.v1")]
+#[repr(C)]
+pub struct PoseMessage {
+    pub header: WireHeader,
+    pub pose: PeerPose,
+}
+
+/// Splits a u128 id into the (high, low) pair carried on the wire.
+pub fn split_id(id: u128) -> [u64; 2] {
+    [(id >> 64) as u64, id as u64]
+}
+
+/// Joins a (high, low) pair back into a u128 id.
+pub fn join_id(parts: [u64; 2]) -> u128 {
+    (u128::from(parts[0]) << 64) | u128::from(parts[1])
+}
+
+/// The world's control messages to agents.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Control {
+    /// Robot `robot` may drive its body, from the agent whose node is `node`; here is the
+    /// scenario its brain is built from.
+    JoinAccepted {
+        robot: u32,
+        node: [u64; 2],
+        scenario: Box<Scenario>,
+    },
+    /// The join of the agent whose node is `node` was refused.
+    JoinRefused {
+        robot: u32,
+        node: [u64; 2],
+        reason: String,
+    },
+}
+
+/// A control message with the header that ties it to a run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ControlEnvelope {
+    pub protocol: u32,
+    pub run_tag: u64,
+    pub control: Control,
+}
+
+/// Everything the recorder needs of one tick, exactly what the in-process engine hands it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TickRecord {
+    pub tick: u64,
+    pub commands: Vec<Option<Command>>,
+    pub poses: Vec<PeerPose>,
+    pub events: TickEvents,
+}
+
+/// Messages that the transport dropped, by reason.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DropCounts {
+    pub wrong_protocol: u64,
+    pub wrong_run: u64,
+    pub wrong_tick: u64,
+    pub wrong_robot: u64,
+    pub malformed: u64,
+}
+
+impl DropCounts {
+    pub fn total(&self) -> u64 {
+        self.wrong_protocol + self.wrong_run + self.wrong_tick + self.wrong_robot + self.malformed
+    }
+
+    /// Checks a header against what is expected; counts and returns false when it must be dropped.
+    pub fn admit(&mut self, header: &WireHeader, run_tag: u64, kind: u32) -> bool {
+        if header.protocol != PROTOCOL_VERSION {
+            self.wrong_protocol += 1;
+            false
+        } else if header.run_tag != run_tag {
+            self.wrong_run += 1;
+            false
+        } else if header.kind != kind {
+            self.malformed += 1;
+            false
+        } else {
+            true
+        }
+    }
+
+    pub fn add(&mut self, other: &DropCounts) {
+        self.wrong_protocol += other.wrong_protocol;
+        self.wrong_run += other.wrong_run;
+        self.wrong_tick += other.wrong_tick;
+        self.wrong_robot += other.wrong_robot;
+        self.malformed += other.malformed;
+    }
+}
+
+/// The world's messages to the orchestrator (or whoever records the run).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum WorldEvent {
+    /// Every agent joined; tick 0 follows.
+    Started { robots: u32 },
+    /// A robot's agent was refused.
+    Refused { robot: u32, reason: String },
+    /// One tick was applied.
+    Tick(TickRecord),
+    /// The run ended: at its last tick (`complete`) or stopped early.
+    Finished {
+        ticks: u64,
+        complete: bool,
+        dropped: DropCounts,
+    },
+    /// The world could not go on.
+    Failed { reason: String },
+}
+
+/// A [`WorldEvent`] with the header that ties it to a run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EventEnvelope {
+    pub protocol: u32,
+    pub run_tag: u64,
+    pub event: WorldEvent,
+}
+
+/// The bincode codec of every variable-size message.
+pub mod codec {
+    use serde::{de::DeserializeOwned, Serialize};
+
+    /// A message that could not be decoded.
+    #[derive(Debug, thiserror::Error)]
+    #[error("undecodable message: {0}")]
+    pub struct DecodeError(pub String);
+
+    fn config() -> impl bincode::config::Config {
+        bincode::config::standard().with_limit::<{ 64 * 1024 * 1024 }>()
+    }
+
+    /// Encodes a message.
+    pub fn encode<T: Serialize>(value: &T) -> Vec<u8> {
+        bincode::serde::encode_to_vec(value, config()).expect("in-memory encoding cannot fail")
+    }
+
+    /// Decodes a message, refusing trailing bytes.
+    pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, DecodeError> {
+        let (value, used) = bincode::serde::decode_from_slice(bytes, config())
+            .map_err(|e| DecodeError(e.to_string()))?;
+        if used != bytes.len() {
+            return Err(DecodeError(format!(
+                "{} trailing bytes after the message",
+                bytes.len() - used
+            )));
+        }
+        Ok(value)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn events_round_trip() {
+        let event = EventEnvelope {
+            protocol: PROTOCOL_VERSION,
+            run_tag: 42,
+            event: WorldEvent::Tick(TickRecord {
+                tick: 7,
+                commands: vec![None, Some(Command::default())],
+                poses: vec![PeerPose::default(); 2],
+                events: TickEvents::default(),
+            }),
+        };
+        let bytes = codec::encode(&event);
+        assert_eq!(codec::decode::<EventEnvelope>(&bytes).unwrap(), event);
+        assert!(codec::decode::<EventEnvelope>(&bytes[..bytes.len() - 1]).is_err());
+        let mut longer = bytes.clone();
+        longer.push(0);
+        assert!(codec::decode::<EventEnvelope>(&longer).is_err());
+    }
+
+    #[test]
+    fn ids_split_and_join() {
+        let id = 0x0123_4567_89ab_cdef_fedc_ba98_7654_3210u128;
+        assert_eq!(join_id(split_id(id)), id);
+    }
+
+    #[test]
+    fn headers_of_another_version_or_run_are_dropped_and_counted() {
+        let mut drops = DropCounts::default();
+        let good = WireHeader::new(KIND_COMMAND, 9, 0, 1);
+        assert!(drops.admit(&good, 9, KIND_COMMAND));
+        assert!(!drops.admit(
+            &WireHeader {
+                protocol: 2,
+                ..good
+            },
+            9,
+            KIND_COMMAND
+        ));
+        assert!(!drops.admit(&good, 8, KIND_COMMAND));
+        assert!(!drops.admit(&good, 9, KIND_POSE));
+        assert_eq!(
+            (drops.wrong_protocol, drops.wrong_run, drops.malformed),
+            (1, 1, 1)
+        );
+        assert_eq!(drops.total(), 3);
+    }
+
+    proptest! {
+        /// No byte string makes a decoder panic.
+        #[test]
+        fn decoding_garbage_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..512)) {
+            let _ = codec::decode::<EventEnvelope>(&bytes);
+            let _ = codec::decode::<ControlEnvelope>(&bytes);
+        }
+    }
+}

@@ -1,0 +1,340 @@
+//! `robot-agent`: one robot's brain in its own process, wired to the world and its peers over
+//! iceoryx2.
+//!
+//! It joins the run (naming its robot id, with the run's secret), receives the scenario from the
+//! world, then each tick: reads its slot of the perception batch, reads the poses its peers
+//! published for the previous tick, steps its brain, publishes its own pose and its command.
+
+use anyhow::{anyhow, bail, Context, Result};
+use clap::Parser;
+use iceoryx2::prelude::*;
+use proto::transport::{self, services, TransportError};
+use proto::wire::{
+    codec, split_id, AgentMessage, Control, ControlEnvelope, DropCounts, PoseMessage, TickSlot,
+    WireHeader, FLAG_STOP, KIND_COMMAND, KIND_JOIN, KIND_PERCEPTION, KIND_POSE, PROTOCOL_VERSION,
+};
+use proto::{PeerPose, Scenario};
+use robot_agent::{Brain, BrainConfig};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(
+    name = "robot-agent",
+    version,
+    about = "Run one cogswarm robot's brain over iceoryx2"
+)]
+struct Args {
+    /// Run id of the world to join.
+    #[arg(long)]
+    run_id: String,
+    /// The robot this agent drives.
+    #[arg(long)]
+    id: u32,
+    /// Write the cognitive map to DIR/robot-<id>.json when the robot dies or the run ends.
+    #[arg(long, value_name = "DIR")]
+    maps_dir: Option<PathBuf>,
+    /// Give up joining after this long (s).
+    #[arg(long, default_value_t = 60)]
+    connect_timeout_s: u64,
+    /// Check that the world lives after this long without a tick (ms).
+    #[arg(long, default_value_t = 1000)]
+    world_timeout_ms: u64,
+}
+
+/// Exit code of an agent whose join was refused.
+const EXIT_REFUSED: u8 = 2;
+
+fn main() -> std::process::ExitCode {
+    transport::exit_with_parent();
+    let filter = tracing_subscriber::EnvFilter::try_from_env("COGSWARM_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
+    transport::set_iceoryx_log_level(false);
+    let args = Args::parse();
+    match run(&args) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            let refused = e.downcast_ref::<Refused>().is_some();
+            eprintln!("robot-agent {}: error: {e:#}", args.id);
+            std::process::ExitCode::from(if refused { EXIT_REFUSED } else { 1 })
+        }
+    }
+}
+
+/// The world refused this agent's join.
+#[derive(Debug, thiserror::Error)]
+#[error("the world refused robot {robot}: {reason}")]
+struct Refused {
+    robot: u32,
+    reason: String,
+}
+
+fn iox<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> TransportError + '_ {
+    move |e| TransportError::iceoryx(what, e)
+}
+
+/// Retries `open` until the world has created the service or `deadline` passes.
+fn open_retrying<T, E: std::fmt::Debug>(
+    what: &str,
+    deadline: Instant,
+    mut open: impl FnMut() -> Result<T, E>,
+) -> Result<T> {
+    loop {
+        match open() {
+            Ok(v) => return Ok(v),
+            Err(e) if Instant::now() < deadline => {
+                tracing::debug!(what, ?e, "not there yet");
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            Err(e) => return Err(TransportError::iceoryx(what, e).into()),
+        }
+    }
+}
+
+fn run(args: &Args) -> Result<()> {
+    let run_id = args.run_id.as_str();
+    let id = args.id;
+    let tag = transport::run_tag(run_id);
+    let secret: u64 = match std::env::var(transport::SECRET_ENV) {
+        Ok(v) => v
+            .parse()
+            .with_context(|| format!("{} is not a number", transport::SECRET_ENV))?,
+        Err(_) => 0,
+    };
+    let config = transport::run_config(run_id)?;
+    let node = transport::create_node(&config, &format!("robot-{id}"))?;
+    let deadline = Instant::now() + Duration::from_secs(args.connect_timeout_s);
+    let name = |s: &str| transport::service_name(run_id, s);
+
+    let perception = open_retrying("open the perception service", deadline, || {
+        node.service_builder(&name(services::PERCEPTION).expect("valid name"))
+            .publish_subscribe::<[TickSlot]>()
+            .user_header::<WireHeader>()
+            .open()
+    })?;
+    let perception_event = open_retrying("open the perception event", deadline, || {
+        node.service_builder(&name(services::PERCEPTION).expect("valid name"))
+            .event()
+            .open()
+    })?;
+    let command = open_retrying("open the command service", deadline, || {
+        node.service_builder(&name(services::COMMAND).expect("valid name"))
+            .publish_subscribe::<AgentMessage>()
+            .open()
+    })?;
+    let command_event = open_retrying("open the command event", deadline, || {
+        node.service_builder(&name(services::COMMAND).expect("valid name"))
+            .event()
+            .open()
+    })?;
+    let pose = open_retrying("open the pose service", deadline, || {
+        node.service_builder(&name(services::POSE).expect("valid name"))
+            .publish_subscribe::<PoseMessage>()
+            .open()
+    })?;
+    let control = open_retrying("open the control service", deadline, || {
+        node.service_builder(&name(services::CONTROL).expect("valid name"))
+            .publish_subscribe::<[u8]>()
+            .open()
+    })?;
+
+    let perception_in = perception
+        .subscriber_builder()
+        .create()
+        .map_err(iox("perception subscriber"))?;
+    let tick_listener = perception_event
+        .listener_builder()
+        .create()
+        .map_err(iox("perception listener"))?;
+    let command_out = command
+        .publisher_builder()
+        .create()
+        .map_err(iox("command publisher"))?;
+    let command_notifier = command_event
+        .notifier_builder()
+        .create()
+        .map_err(iox("command notifier"))?;
+    let pose_out = pose
+        .publisher_builder()
+        .create()
+        .map_err(iox("pose publisher"))?;
+    let control_in = control
+        .subscriber_builder()
+        .create()
+        .map_err(iox("control subscriber"))?;
+
+    // Join: ask for the body until the world answers.
+    let node_id = split_id(node.id().value());
+    let join = AgentMessage {
+        header: WireHeader::new(KIND_JOIN, tag, 0, id),
+        secret,
+        node_id,
+        pose_publisher: split_id(pose_out.id().value()),
+        ..AgentMessage::default()
+    };
+    let mut scenario: Option<Scenario> = None;
+    let mut last_join = None::<Instant>;
+    let mut drops = DropCounts::default();
+    while scenario.is_none() {
+        if Instant::now() > deadline {
+            bail!("no answer from the world of run {run_id} to the join of robot {id}");
+        }
+        if last_join.is_none_or(|t| t.elapsed() > Duration::from_millis(500)) {
+            command_out
+                .send_copy(join)
+                .map_err(iox("send the join request"))?;
+            command_notifier.notify().map_err(iox("notify the join"))?;
+            last_join = Some(Instant::now());
+        }
+        while let Some(control) = receive_control(&control_in, tag, &mut drops)? {
+            match control {
+                Control::JoinAccepted {
+                    robot,
+                    node,
+                    scenario: s,
+                } if robot == id && node == node_id => scenario = Some(*s),
+                Control::JoinRefused {
+                    robot,
+                    node,
+                    reason,
+                } if robot == id && node == node_id => return Err(Refused { robot, reason }.into()),
+                _ => {}
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let scenario = scenario.expect("joined");
+    let n = scenario.robot_count();
+    tracing::info!(robot = id, run_id, "joined");
+    let mut brain = Brain::new(
+        id,
+        BrainConfig::for_robot(&scenario, id),
+        scenario.seed,
+        scenario.trial,
+    );
+
+    // The lockstep loop: the batch of tick t holds this robot's perception and the poses its
+    // peers published for tick t-1.
+    let mut peers = vec![PeerPose::default(); n];
+    let mut next_tick = 0u64;
+    let mut silent_since = Instant::now();
+    loop {
+        let _ = tick_listener.timed_wait(|_| {}, Duration::from_millis(100));
+        let mut batch = None;
+        while let Some(sample) = perception_in
+            .receive()
+            .map_err(iox("receive perceptions"))?
+        {
+            if !drops.admit(sample.user_header(), tag, KIND_PERCEPTION) {
+                continue;
+            }
+            batch = Some(sample);
+        }
+        let Some(batch) = batch else {
+            if silent_since.elapsed() > Duration::from_millis(args.world_timeout_ms) {
+                if transport::node_alive(&config, "world") == Some(false) {
+                    bail!("the world of run {run_id} is gone");
+                }
+                silent_since = Instant::now();
+            }
+            continue;
+        };
+        silent_since = Instant::now();
+        let header = *batch.user_header();
+        if header.flags & FLAG_STOP != 0 {
+            tracing::info!(robot = id, tick = header.tick, "the run is over");
+            break;
+        }
+        if header.tick != next_tick {
+            drops.wrong_tick += 1;
+            continue;
+        }
+        let tick = header.tick;
+        let slots = batch.payload();
+        let Some(slot) = slots.get(id as usize) else {
+            bail!("the perception batch of tick {tick} has no slot for robot {id}");
+        };
+        let perception = slot.perception;
+        for (peer, (board, slot)) in peers.iter_mut().zip(slots).enumerate() {
+            *board = if slot.published_pose.robot_id as usize == peer {
+                slot.published_pose
+            } else {
+                PeerPose::default()
+            };
+        }
+        drop(batch);
+        next_tick = tick + 1;
+        if perception.robot_id != id {
+            drops.wrong_robot += 1;
+            continue;
+        }
+        if perception.alive == 0 {
+            tracing::info!(robot = id, tick, "the body died");
+            break;
+        }
+        let out = brain.step(&perception, &peers);
+        pose_out
+            .send_copy(PoseMessage {
+                header: WireHeader::new(KIND_POSE, tag, tick, id),
+                pose: out.pose,
+            })
+            .map_err(iox("publish the pose"))?;
+        command_out
+            .send_copy(AgentMessage {
+                header: WireHeader::new(KIND_COMMAND, tag, tick, id),
+                command: out.command,
+                pose: out.pose,
+                ..AgentMessage::default()
+            })
+            .map_err(iox("send the command"))?;
+        command_notifier
+            .notify()
+            .map_err(iox("notify the command"))?;
+    }
+    if drops.total() > 0 {
+        tracing::warn!(robot = id, ?drops, "messages dropped");
+    }
+    if let Some(dir) = &args.maps_dir {
+        write_map(dir, &brain)?;
+    }
+    Ok(())
+}
+
+/// The next control message of this run, if any (others are dropped and counted).
+fn receive_control(
+    subscriber: &iceoryx2::port::subscriber::Subscriber<ipc::Service, [u8], ()>,
+    tag: u64,
+    drops: &mut DropCounts,
+) -> Result<Option<Control>> {
+    while let Some(sample) = subscriber
+        .receive()
+        .map_err(iox("receive control messages"))?
+    {
+        match codec::decode::<ControlEnvelope>(sample.payload()) {
+            Ok(envelope) if envelope.protocol != PROTOCOL_VERSION => drops.wrong_protocol += 1,
+            Ok(envelope) if envelope.run_tag != tag => drops.wrong_run += 1,
+            Ok(envelope) => return Ok(Some(envelope.control)),
+            Err(e) => {
+                tracing::warn!(%e, "undecodable control message dropped");
+                drops.malformed += 1;
+            }
+        }
+    }
+    Ok(None)
+}
+
+/// Writes the brain's cognitive map atomically to DIR/robot-<id>.json.
+fn write_map(dir: &std::path::Path, brain: &Brain) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    let path = dir.join(format!("robot-{}.json", brain.id()));
+    let tmp = dir.join(format!(".robot-{}.json.tmp", brain.id()));
+    let json = serde_json::to_vec(&brain.dump()).map_err(|e| anyhow!("{e}"))?;
+    std::fs::write(&tmp, json).with_context(|| format!("{}: cannot write", tmp.display()))?;
+    std::fs::rename(&tmp, &path).with_context(|| format!("{}: cannot write", path.display()))?;
+    Ok(())
+}

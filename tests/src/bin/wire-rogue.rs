@@ -1,0 +1,77 @@
+//! `wire-rogue`: a process the orchestrator did not start, sending bad messages into a running
+//! world, for the end-to-end tests: a message of another protocol version, of another run, for a
+//! tick out of order, and a command for a robot that is not its publisher's. The world must drop
+//! and count every one of them and apply none.
+
+use proto::transport::{self, services};
+use proto::wire::{AgentMessage, TickSlot, WireHeader, KIND_COMMAND, KIND_PERCEPTION};
+use std::time::{Duration, Instant};
+
+fn main() {
+    let mut args = std::env::args().skip(1);
+    let (Some(run_id), Some(robot)) = (args.next(), args.next()) else {
+        eprintln!("usage: wire-rogue RUN_ID ROBOT_ID");
+        std::process::exit(2);
+    };
+    let robot: u32 = robot.parse().expect("a robot id");
+    transport::set_iceoryx_log_level(false);
+    let config = transport::run_config(&run_id).expect("a valid run id");
+    let node = transport::create_node(&config, "rogue").expect("a node");
+    let until = Instant::now() + Duration::from_secs(30);
+    let open = |service: &str| transport::service_name(&run_id, service).expect("a name");
+    let (perception, command) = loop {
+        let p = node
+            .service_builder(&open(services::PERCEPTION))
+            .publish_subscribe::<[TickSlot]>()
+            .user_header::<WireHeader>()
+            .open();
+        let c = node
+            .service_builder(&open(services::COMMAND))
+            .publish_subscribe::<AgentMessage>()
+            .open();
+        if let (Ok(p), Ok(c)) = (p, c) {
+            break (p, c);
+        }
+        assert!(Instant::now() < until, "the run's services never appeared");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let ticks = perception.subscriber_builder().create().expect("a subscriber");
+    let out = command.publisher_builder().create().expect("a publisher");
+    let tag = transport::run_tag(&run_id);
+    let mut sent_rounds = 0;
+    while sent_rounds < 20 {
+        assert!(Instant::now() < until, "the run never ticked");
+        let Ok(Some(batch)) = ticks.receive() else {
+            std::thread::sleep(Duration::from_millis(1));
+            continue;
+        };
+        let header = *batch.user_header();
+        if header.kind != KIND_PERCEPTION {
+            continue;
+        }
+        let tick = header.tick;
+        let good = |tick: u64| {
+            let mut m = AgentMessage {
+                header: WireHeader::new(KIND_COMMAND, tag, tick, robot),
+                ..AgentMessage::default()
+            };
+            m.command.tick = tick;
+            m.command.robot_id = robot;
+            m.command.speed = 1.0;
+            m.command.heading = 1.0;
+            m.pose.robot_id = robot;
+            m.pose.tick = tick;
+            m
+        };
+        let mut other_protocol = good(tick);
+        other_protocol.header.protocol += 100;
+        let mut other_run = good(tick);
+        other_run.header.run_tag ^= 0xdead_beef;
+        let out_of_order = good(tick + 1000);
+        let impostor = good(tick);
+        for message in [other_protocol, other_run, out_of_order, impostor] {
+            let _ = out.send_copy(message);
+        }
+        sent_rounds += 1;
+    }
+}
