@@ -287,9 +287,13 @@ impl Brain {
         if !pattern.is_empty() {
             let b = &self.config.brain;
             let position = [p.odometry[0], p.odometry[1]];
-            let recognition =
-                self.places
-                    .recognise(&pattern, b.vigilance, b.max_place_cells, position);
+            let recognition = self.places.recognise(
+                &pattern,
+                b.vigilance,
+                b.max_place_cells,
+                position,
+                self.winner,
+            );
             let now = recognition.winner;
             if let Some(before) = self.winner.filter(|&w| w != now) {
                 self.graph

@@ -170,17 +170,90 @@ impl PlaceCellMap {
         best
     }
 
+    /// The same result as [`PlaceCellMap::best_match`], found faster: it starts from `hint` (the
+    /// previous winner, near which the robot usually still is) and abandons a cell as soon as its
+    /// missing similarity proves it cannot reach the best activity found so far.
+    pub fn best_match_near(
+        &self,
+        pattern: &LandmarkPattern,
+        hint: Option<u32>,
+    ) -> Option<(u32, f64)> {
+        let n = self.starts.len();
+        if n == 0 {
+            return None;
+        }
+        let range = |k: usize| {
+            let start = self.starts[k] as usize;
+            let end = self
+                .starts
+                .get(k + 1)
+                .map_or(self.flat_ids.len(), |&e| e as usize);
+            start..end
+        };
+        let first = hint.map_or(0, |h| h as usize).min(n - 1);
+        let r = range(first);
+        let mut best = (
+            first as u32,
+            Self::activity_of(&self.flat_ids[r.clone()], &self.flat_azimuths[r], pattern),
+        );
+        for k in (0..n).filter(|&k| k != first) {
+            let r = range(k);
+            let ids = &self.flat_ids[r.clone()];
+            if let Some(a) = Self::activity_at_least(ids, &self.flat_azimuths[r], pattern, best.1) {
+                if a > best.1 || (a == best.1 && (k as u32) < best.0) {
+                    best = (k as u32, a);
+                }
+            }
+        }
+        Some(best)
+    }
+
+    /// The activity of a cell, computed exactly as [`Self::activity_of`] does, or `None` as soon
+    /// as it is certain to fall below `floor`: with `d` the similarity missing so far, the activity
+    /// is at most `1 - d/|L|`.
+    #[inline]
+    fn activity_at_least(
+        ids: &[u8],
+        azimuths: &[f64],
+        pattern: &LandmarkPattern,
+        floor: f64,
+    ) -> Option<f64> {
+        if ids.is_empty() {
+            return (floor <= 0.0).then_some(0.0);
+        }
+        let len = ids.len() as f64;
+        // A margin far above rounding keeps a cell that might tie.
+        let most_missing = (1.0 - floor) * len + 1e-9;
+        let mut sum = 0.0;
+        let mut missing = 0.0;
+        for (&lm, &az) in ids.iter().zip(azimuths) {
+            let s = if pattern.visible & (1u64 << lm) != 0 {
+                similarity(pattern.azimuth[lm as usize], az)
+            } else {
+                0.0
+            };
+            sum += s;
+            missing += 1.0 - s;
+            if missing > most_missing {
+                return None;
+            }
+        }
+        Some(sum / len)
+    }
+
     /// Winner-take-all with vigilance: the best cell wins unless its activity is below
     /// `vigilance`, in which case a new cell is recruited for the pattern and wins (unless the map
-    /// already holds `max_cells`, when the best cell wins anyway).
+    /// already holds `max_cells`, when the best cell wins anyway). `hint`, the previous winner,
+    /// only speeds the search up.
     pub fn recognise(
         &mut self,
         pattern: &LandmarkPattern,
         vigilance: f64,
         max_cells: usize,
         position: [f64; 2],
+        hint: Option<u32>,
     ) -> Recognition {
-        match self.best_match(pattern) {
+        match self.best_match_near(pattern, hint) {
             Some((winner, best_activity)) if best_activity >= vigilance => Recognition {
                 winner,
                 best_activity,
@@ -289,7 +362,7 @@ mod tests {
             let p = pattern(&pairs);
             let best = (0..map.len() as u32).map(|k| map.activity(k, &p)).fold(f64::MIN, f64::max);
             let before = map.len();
-            let r = map.recognise(&p, vigilance, 10_000, [0.0, 0.0]);
+            let r = map.recognise(&p, vigilance, 10_000, [0.0, 0.0], None);
             prop_assert_eq!(r.recruited, best < vigilance);
             prop_assert_eq!(map.len(), before + usize::from(best < vigilance));
             if !r.recruited {
@@ -300,11 +373,37 @@ mod tests {
         }
     }
 
+    proptest! {
+        /// The pruned search finds exactly what the exhaustive one finds, whatever the hint,
+        /// including ties and missing landmarks.
+        #[test]
+        fn the_pruned_search_equals_the_exhaustive_one(
+            stored in proptest::collection::vec(proptest::collection::vec(proptest::option::of(-3i32..3), 6), 1..30),
+            probe in proptest::collection::vec(proptest::option::of(-3i32..3), 6),
+            hint in 0u32..40,
+        ) {
+            // Coarse azimuths make exact ties common.
+            let to_pattern = |v: &Vec<Option<i32>>| {
+                let pairs: Vec<(u32, f64)> = v.iter().enumerate()
+                    .filter_map(|(i, a)| a.map(|a| (i as u32, f64::from(a))))
+                    .collect();
+                pattern(&pairs)
+            };
+            let mut map = PlaceCellMap::new();
+            for cell in &stored {
+                map.recruit(&to_pattern(cell), [0.0, 0.0]);
+            }
+            let p = to_pattern(&probe);
+            prop_assert_eq!(map.best_match_near(&p, Some(hint)), map.best_match(&p));
+            prop_assert_eq!(map.best_match_near(&p, None), map.best_match(&p));
+        }
+    }
+
     #[test]
     fn the_cap_stops_recruitment_and_is_counted() {
         let mut map = PlaceCellMap::new();
-        map.recognise(&pattern(&[(0, 0.0)]), 0.99, 1, [0.0, 0.0]);
-        let r = map.recognise(&pattern(&[(0, 2.0)]), 0.99, 1, [0.0, 0.0]);
+        map.recognise(&pattern(&[(0, 0.0)]), 0.99, 1, [0.0, 0.0], None);
+        let r = map.recognise(&pattern(&[(0, 2.0)]), 0.99, 1, [0.0, 0.0], Some(0));
         assert!(!r.recruited && r.capped);
         assert_eq!(map.len(), 1);
         assert_eq!(map.capped_recruitments, 1);
