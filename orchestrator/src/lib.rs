@@ -3,10 +3,17 @@
 //! trial measures, and writing the run directory (`summary.json`, `robots.csv`, `modes.csv`,
 //! maps). The `cogswarm` binary is a thin command line over it.
 
+pub mod bench;
+pub mod faults;
+pub mod figures;
 pub mod inproc;
 pub mod outputs;
 pub mod process;
 pub mod recorder;
+pub mod replay;
+pub mod report;
+pub mod stats;
+pub mod sweep;
 pub mod trial;
 
 pub use outputs::{ModeCounts, RobotDetail, Summary};

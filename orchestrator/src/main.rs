@@ -9,6 +9,8 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+mod commands;
+
 #[derive(Parser)]
 #[command(
     name = "cogswarm",
@@ -24,6 +26,14 @@ struct Cli {
 enum Command {
     /// Run one trial and write its run directory.
     Run(RunArgs),
+    /// Measure ticks/s and memory of both engines on real trials.
+    Bench(BenchArgs),
+    /// Run a sweep of trials (default: the paper's experiment), then report on it.
+    Sweep(commands::SweepArgs),
+    /// Write a sweep's statistics, figures and replay from its directory.
+    Report(commands::ReportArgs),
+    /// Write replay.html for one run directory.
+    Replay(commands::ReplayArgs),
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -64,12 +74,18 @@ struct RunArgs {
     /// (a bridge, a viewer) find the run's services.
     #[arg(long)]
     run_id: Option<String>,
+    /// Robot ids whose agent cogswarm does not start (process engine): a bridge or a
+    /// `robot-agent --run-id ID --id K` started by hand drives them. Repeatable.
+    #[arg(long, value_name = "K")]
+    external: Vec<u32>,
     /// Output directory (default: runs/<scenario>-<seed>-<timestamp>/).
     #[arg(long)]
     out: Option<PathBuf>,
     /// Print nothing but errors.
     #[arg(long, short)]
     quiet: bool,
+    #[command(flatten)]
+    faults: orchestrator::faults::FaultArgs,
 }
 
 fn main() -> std::process::ExitCode {
@@ -77,6 +93,10 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run(args) => run(args),
+        Command::Bench(args) => bench(args),
+        Command::Sweep(args) => commands::sweep(args),
+        Command::Report(args) => commands::report(args),
+        Command::Replay(args) => commands::replay(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -85,6 +105,58 @@ fn main() -> std::process::ExitCode {
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+#[derive(clap::Args)]
+struct BenchArgs {
+    /// Scenario file (TOML); without it, the embedded `paper` scenario.
+    scenario: Option<PathBuf>,
+    /// Populations to measure.
+    #[arg(long, value_delimiter = ',', default_value = "20,60,100")]
+    robots: Vec<usize>,
+    /// Ticks per trial.
+    #[arg(long, default_value_t = 3000)]
+    steps: u64,
+    /// Engines to measure.
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "process,inproc"
+    )]
+    engines: Vec<EngineKind>,
+    /// Also write the rows as JSON to this file.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+fn bench(args: BenchArgs) -> Result<()> {
+    let scenario = match &args.scenario {
+        Some(path) => Scenario::from_file(path)?,
+        None => Scenario::paper(),
+    };
+    if args.steps < 2 {
+        bail!("--steps: a benchmark needs at least 2 ticks");
+    }
+    let mut rows = Vec::new();
+    for &robots in &args.robots {
+        if robots == 0 {
+            bail!("--robots: a population needs at least one robot");
+        }
+        for &engine in &args.engines {
+            tracing::info!(robots, engine = engine.name(), "measuring");
+            rows.push(orchestrator::bench::measure(
+                &scenario, engine, robots, args.steps,
+            )?);
+        }
+    }
+    print!("{}", orchestrator::bench::markdown(&rows));
+    if let Some(path) = &args.json {
+        let json = serde_json::to_vec_pretty(&rows)?;
+        orchestrator::outputs::write_atomic(path, &json)
+            .with_context(|| format!("{}: cannot write", path.display()))?;
+    }
+    Ok(())
 }
 
 fn init_logging() {
@@ -118,6 +190,7 @@ fn load_scenario(args: &RunArgs) -> Result<Scenario> {
     if let Some(flag) = args.imitation {
         scenario.imitation.enabled = matches!(flag, OnOff::On);
     }
+    args.faults.apply(&mut scenario.faults);
     scenario
         .validate(&format!("{source} (with command-line flags)"))
         .context("invalid run settings")?;
@@ -130,6 +203,19 @@ fn run(args: RunArgs) -> Result<()> {
         let stamp = chrono::Utc::now().format("%Y%m%dT%H%M%SZ");
         PathBuf::from("runs").join(format!("{}-{}-{stamp}", scenario.name, scenario.seed))
     });
+    if let Some(&k) = args
+        .external
+        .iter()
+        .find(|&&k| k as usize >= scenario.robot_count())
+    {
+        bail!(
+            "--external {k}: no robot {k} in a population of {}",
+            scenario.robot_count()
+        );
+    }
+    if !args.external.is_empty() && args.engine != EngineKind::Process {
+        bail!("--external needs the process engine (--engine process)");
+    }
     if out.join("summary.json").exists() {
         bail!(
             "{}: already holds a run (summary.json); choose another --out",
@@ -174,10 +260,23 @@ fn run(args: RunArgs) -> Result<()> {
         trajectory_every: args.trajectory_every,
         log_dir: (args.engine == EngineKind::Process).then(|| out.join("logs")),
         run_id: args.run_id.clone(),
+        external_agents: args.external.clone(),
         stop: stop.clone(),
         progress,
     };
-    let output = run_trial(&scenario, args.engine, &options)?;
+    let output = match run_trial(&scenario, args.engine, &options) {
+        Ok(output) => output,
+        Err(e) => {
+            // The trial failed: say why beside where its results would have been.
+            let failure = e.failure_json(&scenario, args.engine);
+            let file = out.join("failure.json");
+            let json = serde_json::to_vec_pretty(&failure).expect("a failure serialises");
+            if let Err(w) = orchestrator::outputs::write_atomic(&file, &json) {
+                tracing::warn!("{}: cannot write: {w}", file.display());
+            }
+            return Err(e).with_context(|| format!("the trial failed (see {})", file.display()));
+        }
+    };
     if let Some(bar) = bar {
         bar.finish_and_clear();
     }

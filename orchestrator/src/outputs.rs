@@ -23,6 +23,26 @@ pub struct RobotDetail {
     pub place_cells: u32,
     pub transition_cells: u32,
     pub imitation_ticks: u64,
+    /// How many times a new agent took this robot's body over after a fault.
+    #[serde(default)]
+    pub restarts: u32,
+}
+
+/// What the faults of a trial came to (all zero in a run without faults); each fault's story is
+/// in `faults.json`.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FaultCounts {
+    /// Agents killed by the plan (scheduled or random kills).
+    pub kills: u32,
+    /// Hangs injected by the plan.
+    pub hangs: u32,
+    /// Agents declared hung and killed (injected hangs past `hang_ticks_to_crash`, or agents that
+    /// stopped answering on their own).
+    pub hangs_detected: u32,
+    /// Agents found dead after a missed deadline, without a planned kill.
+    pub crashes_detected: u32,
+    /// New agents that took a body over.
+    pub restarts: u32,
 }
 
 /// Wall-clock figures of a run; the only part of the summary that may differ between runs.
@@ -55,6 +75,9 @@ pub struct Summary {
     pub mean_all_goals_at: Option<f64>,
     pub median_all_goals_at: Option<f64>,
     pub robots_detail: Vec<RobotDetail>,
+    /// What the fault plan did (see `faults.json`).
+    #[serde(default)]
+    pub faults: FaultCounts,
     pub timing: Timing,
 }
 

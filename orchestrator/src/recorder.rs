@@ -3,8 +3,10 @@
 //! write the same summary.
 
 use crate::outputs::{
-    mean_and_median, ModeCounts, RobotDetail, Summary, Timing, TrajectoryPoint, SUMMARY_SCHEMA,
+    mean_and_median, FaultCounts, ModeCounts, RobotDetail, Summary, Timing, TrajectoryPoint,
+    SUMMARY_SCHEMA,
 };
+use proto::faults::{FaultKind, FaultOutcome, FaultRecord};
 use proto::{Command, Mode, PeerPose, RobotKind, Scenario};
 use world_server::{Fate, TickEvents};
 
@@ -30,6 +32,10 @@ pub struct Recorder {
     /// Keep every live robot's pose every this many ticks (0: none).
     trajectory_every: u64,
     trajectories: Vec<TrajectoryPoint>,
+    faults: Vec<FaultRecord>,
+    restarts: Vec<u32>,
+    /// Restart records waiting for the robot's first pose back: (record index, robot, tick).
+    awaiting_pose: Vec<(usize, usize, u64)>,
 }
 
 impl Recorder {
@@ -57,7 +63,29 @@ impl Recorder {
             ticks_done: 0,
             trajectory_every,
             trajectories: Vec::new(),
+            faults: Vec::new(),
+            restarts: vec![0; n],
+            awaiting_pose: Vec::new(),
         }
+    }
+
+    /// Records a fault, before the tick it happened at is recorded.
+    pub fn record_fault(&mut self, record: FaultRecord) {
+        if record.kind == FaultKind::Restart && record.outcome == FaultOutcome::Restarted {
+            if let Some(robot) = record.robot.map(|r| r as usize) {
+                if robot < self.restarts.len() {
+                    self.restarts[robot] += 1;
+                    self.awaiting_pose
+                        .push((self.faults.len(), robot, record.tick));
+                }
+            }
+        }
+        self.faults.push(record);
+    }
+
+    /// Every fault recorded, in order.
+    pub fn faults(&self) -> &[FaultRecord] {
+        &self.faults
     }
 
     /// Records tick `tick`: the commands the live robots sent (indexed by id), the poses they
@@ -107,6 +135,18 @@ impl Recorder {
                 }
             }
         }
+        if !self.awaiting_pose.is_empty() {
+            let faults = &mut self.faults;
+            self.awaiting_pose.retain(|&(record, robot, at)| {
+                if at != tick {
+                    return at > tick;
+                }
+                if let Some(pose) = poses.get(robot).filter(|p| p.tick == tick && p.alive != 0) {
+                    faults[record].place_cells_after = Some(pose.place_cells);
+                }
+                false
+            });
+        }
         for d in &events.discoveries {
             let slot = &mut self.discovered_at[d.robot as usize][d.goal_type as usize - 1];
             slot.get_or_insert(d.tick);
@@ -130,6 +170,29 @@ impl Recorder {
                 Fate::Alive => {}
             }
         }
+    }
+
+    fn fault_counts(&self) -> FaultCounts {
+        let mut c = FaultCounts::default();
+        for f in &self.faults {
+            let hit = f.outcome != FaultOutcome::Skipped;
+            match f.kind {
+                FaultKind::Kill if hit => c.kills += 1,
+                FaultKind::Hang => {
+                    if hit {
+                        c.hangs += 1;
+                    }
+                    if f.detected_at.is_some() {
+                        c.hangs_detected += 1;
+                    }
+                }
+                FaultKind::Stall => c.hangs_detected += 1,
+                FaultKind::Crash => c.crashes_detected += 1,
+                FaultKind::Restart if f.outcome == FaultOutcome::Restarted => c.restarts += 1,
+                _ => {}
+            }
+        }
+        c
     }
 
     /// Ticks recorded so far.
@@ -173,6 +236,7 @@ impl Recorder {
                     place_cells: self.place_cells[id],
                     transition_cells: self.transition_cells[id],
                     imitation_ticks: self.imitation_ticks[id],
+                    restarts: self.restarts[id],
                 }
             })
             .collect();
@@ -209,6 +273,7 @@ impl Recorder {
             mean_all_goals_at,
             median_all_goals_at,
             robots_detail,
+            faults: self.fault_counts(),
             timing: Timing {
                 wall_seconds,
                 ticks_per_second: if wall_seconds > 0.0 {

@@ -39,6 +39,9 @@ pub struct TrialOptions {
     pub log_dir: Option<std::path::PathBuf>,
     /// The process engine's run id (default: a fresh one); it names the run's services.
     pub run_id: Option<String>,
+    /// Robots whose agent the process engine does not start: a bridge or a hand-started
+    /// `robot-agent` joins for them (the world waits for it).
+    pub external_agents: Vec<u32>,
     /// Set to stop the trial early (Ctrl-C); what was gathered is kept, marked incomplete.
     pub stop: Arc<AtomicBool>,
     pub progress: Option<Progress>,
@@ -51,6 +54,7 @@ impl Default for TrialOptions {
             trajectory_every: 0,
             log_dir: None,
             run_id: None,
+            external_agents: Vec::new(),
             stop: Arc::new(AtomicBool::new(false)),
             progress: None,
         }
@@ -66,6 +70,40 @@ pub struct TrialOutput {
     pub trajectories: Vec<TrajectoryPoint>,
     /// Messages the transport dropped (process engine only), written to `transport.json`.
     pub dropped: Option<proto::wire::DropCounts>,
+    /// Every fault and how it ended, written to `faults.json`.
+    pub faults: Vec<proto::faults::FaultRecord>,
+    /// Which attempt of the trial this is (1 after a retry).
+    pub attempt: u32,
+}
+
+/// How the agents of a run took the world's death.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct AgentExits {
+    /// Agents still running when the world died.
+    pub running: usize,
+    /// Of them, those that noticed and exited on their own within the grace period.
+    pub exited_on_their_own: usize,
+    /// Those that had to be killed.
+    pub killed: usize,
+    /// When the last of those that exited on their own did, after the world's death (ms).
+    pub slowest_exit_ms: Option<f64>,
+}
+
+impl std::fmt::Display for AgentExits {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} of {} agents exited on their own",
+            self.exited_on_their_own, self.running
+        )?;
+        if let Some(ms) = self.slowest_exit_ms {
+            write!(f, " within {:.0} ms", ms)?;
+        }
+        if self.killed > 0 {
+            write!(f, ", {} had to be killed", self.killed)?;
+        }
+        Ok(())
+    }
 }
 
 /// Why a trial could not run.
@@ -81,6 +119,91 @@ pub enum TrialError {
         #[source]
         source: std::io::Error,
     },
+    /// The fault plan killed the world (`faults.kill_world`): the trial failed.
+    #[error("the world was killed at tick {tick} by the fault plan (`faults.kill_world`){}", agents.as_ref().map(|a| format!("; {a}")).unwrap_or_default())]
+    WorldKilled {
+        tick: u64,
+        /// Process engine only.
+        agents: Option<Box<AgentExits>>,
+    },
+}
+
+impl TrialError {
+    /// Whether the world died under the trial (killed, crashed or failed): a sweep retries such a
+    /// trial once, from scratch.
+    pub fn is_world_failure(&self) -> bool {
+        matches!(
+            self,
+            TrialError::WorldKilled { .. }
+                | TrialError::Process(
+                    crate::process::ProcessError::WorldDied { .. }
+                        | crate::process::ProcessError::WorldFailed(_)
+                )
+        )
+    }
+
+    /// `failure.json`: why the trial failed, for whoever finds its directory.
+    pub fn failure_json(&self, scenario: &Scenario, engine: EngineKind) -> serde_json::Value {
+        let mut value = serde_json::json!({
+            "schema": "cogswarm.failure/1",
+            "scenario": scenario.name,
+            "seed": scenario.seed,
+            "trial": scenario.trial,
+            "engine": engine.name(),
+            "complete": false,
+            "world_failure": self.is_world_failure(),
+            "reason": format!("{self}"),
+        });
+        let agents = match self {
+            TrialError::WorldKilled { tick, agents } => {
+                value["world_killed_at"] = serde_json::json!(tick);
+                agents.as_deref().cloned()
+            }
+            TrialError::Process(crate::process::ProcessError::WorldDied { agents, .. }) => {
+                Some(agents.as_ref().clone())
+            }
+            _ => None,
+        };
+        if let Some(agents) = agents {
+            value["agents"] = serde_json::to_value(agents).expect("counts serialise");
+        }
+        value
+    }
+}
+
+/// Runs one trial and, if its world dies under it (see [`TrialError::is_world_failure`]), runs it
+/// once more from scratch, as attempt 1 (which leaves out `faults.kill_world`). For sweeps.
+pub fn run_trial_retrying(
+    scenario: &Scenario,
+    engine: EngineKind,
+    options: &TrialOptions,
+) -> Result<TrialOutput, TrialError> {
+    match run_attempt(scenario, engine, options, 0) {
+        Err(e)
+            if e.is_world_failure() && !options.stop.load(std::sync::atomic::Ordering::Relaxed) =>
+        {
+            tracing::warn!(
+                scenario = %scenario.name,
+                trial = scenario.trial,
+                "the trial failed ({e}); retrying it from scratch once"
+            );
+            run_attempt(scenario, engine, options, 1)
+        }
+        other => other,
+    }
+}
+
+/// Runs attempt `attempt` of one trial on the chosen engine.
+pub fn run_attempt(
+    scenario: &Scenario,
+    engine: EngineKind,
+    options: &TrialOptions,
+    attempt: u32,
+) -> Result<TrialOutput, TrialError> {
+    match engine {
+        EngineKind::Inproc => crate::inproc::run_attempt(scenario, options, attempt),
+        EngineKind::Process => crate::process::run_attempt(scenario, options, attempt),
+    }
 }
 
 /// Runs one trial on the chosen engine.
@@ -89,10 +212,7 @@ pub fn run_trial(
     engine: EngineKind,
     options: &TrialOptions,
 ) -> Result<TrialOutput, TrialError> {
-    match engine {
-        EngineKind::Inproc => crate::inproc::run(scenario, options),
-        EngineKind::Process => crate::process::run(scenario, options),
-    }
+    run_attempt(scenario, engine, options, 0)
 }
 
 impl TrialOutput {
@@ -109,6 +229,16 @@ impl TrialOutput {
         put("scenario.toml", scenario.to_toml_string().as_bytes())?;
         put("robots.csv", robots_csv(&self.summary).as_bytes())?;
         put("modes.csv", modes_csv(&self.modes).as_bytes())?;
+        if !self.faults.is_empty() || !scenario.faults.is_default() {
+            let json = serde_json::to_vec_pretty(&serde_json::json!({
+                "schema": "cogswarm.faults/1",
+                "attempt": self.attempt,
+                "plan": scenario.faults,
+                "faults": self.faults,
+            }))
+            .expect("faults serialise");
+            put("faults.json", &json)?;
+        }
         if let Some(dropped) = &self.dropped {
             let json = serde_json::to_vec_pretty(&serde_json::json!({ "dropped": dropped }))
                 .expect("counts serialise");

@@ -6,6 +6,7 @@
 //! It holds no behaviour: the brain lives in `robot-agent`, the world in `world-server`.
 
 pub mod events;
+pub mod faults;
 pub mod math;
 pub mod messages;
 pub mod scenario;

@@ -3,6 +3,7 @@
 //! Every section has defaults (those of `docs/model.md`), unknown keys are errors, and
 //! [`Scenario::validate`] checks every value's range, naming the key that is wrong.
 
+use crate::faults::FaultPlan;
 use crate::messages::{MAX_GOAL_TYPES, MAX_LANDMARKS, MAX_RAYS};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -57,6 +58,9 @@ pub struct Scenario {
     pub brain: BrainParams,
     #[serde(default)]
     pub imitation: ImitationParams,
+    /// Fault injection and recovery (left out of the TOML when it is the default: no fault).
+    #[serde(default, skip_serializing_if = "FaultPlan::is_default")]
+    pub faults: FaultPlan,
 }
 
 /// The arena: an outer box centred on the origin, inner walls and landmarks.
@@ -650,6 +654,164 @@ impl Scenario {
         if im.max_ticks == 0 {
             return Err(bad("imitation.max_ticks", "must be at least 1".into()));
         }
+        // Faults.
+        self.faults
+            .validate(self.robot_count(), self.steps)
+            .map_err(|e| bad(&format!("faults.{}", e.key), e.reason))?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn the_paper_scenario_has_no_faults_and_keeps_them_out_of_its_toml() {
+        let paper = Scenario::paper();
+        assert!(paper.faults.is_default());
+        assert!(!paper.to_toml_string().contains("faults"));
+    }
+
+    #[test]
+    fn a_fault_section_round_trips_and_bad_keys_are_named() {
+        let text = format!(
+            "{PAPER_SCENARIO_TOML}\n[faults]\nrestart = \"on-failure\"\nkill_rate = 0.1\n\
+             [[faults.kill]]\nrobot = 3\ntick = 500\n[[faults.hang]]\nrobot = 1\ntick = 9\nticks = 4\n"
+        );
+        let s = Scenario::from_toml_str(&text, "f.toml").unwrap();
+        assert_eq!(s.faults.kill.len(), 1);
+        let again = Scenario::from_toml_str(&s.to_toml_string(), "again").unwrap();
+        assert_eq!(again, s);
+        let unknown = format!("{PAPER_SCENARIO_TOML}\n[faults]\nkil_rate = 0.1\n");
+        let e = Scenario::from_toml_str(&unknown, "u.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("kil_rate"), "{e}");
+        let bad =
+            format!("{PAPER_SCENARIO_TOML}\n[faults]\n[[faults.kill]]\nrobot = 60\ntick = 5\n");
+        let e = Scenario::from_toml_str(&bad, "b.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`faults.kill[0].robot`"), "{e}");
+        let bad = format!("{PAPER_SCENARIO_TOML}\n[faults]\nrestart = \"always\"\n");
+        let e = Scenario::from_toml_str(&bad, "r.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("always"), "{e}");
+    }
+
+    /// Keys a scenario may hold (and a few it may not), for the TOML-ish generator.
+    const KEYS: &[&str] = &[
+        "name",
+        "seed",
+        "trial",
+        "steps",
+        "width",
+        "height",
+        "walls",
+        "landmarks",
+        "count",
+        "radius",
+        "type",
+        "x",
+        "y",
+        "kind",
+        "speed",
+        "alpha",
+        "fov_deg",
+        "vigilance",
+        "gamma",
+        "eta",
+        "enabled",
+        "kill",
+        "kill_rate",
+        "hang",
+        "kill_world",
+        "restart",
+        "robot",
+        "tick",
+        "ticks",
+        "max_restarts",
+        "backoff_ticks",
+        "checkpoint_every",
+        "hang_ticks_to_crash",
+        "deadline_ms",
+        "bogus",
+    ];
+    const SECTIONS: &[&str] = &[
+        "[arena]",
+        "[[goal]]",
+        "[[robots]]",
+        "[body]",
+        "[perception]",
+        "[brain]",
+        "[imitation]",
+        "[faults]",
+        "[[faults.kill]]",
+        "[[faults.hang]]",
+        "[arena.landmark_ring]",
+        "[nope]",
+    ];
+    const VALUES: &[&str] = &[
+        "1",
+        "0",
+        "-1",
+        "1e308",
+        "-0.0",
+        "nan",
+        "inf",
+        "0.5",
+        "18446744073709551615",
+        "99999999999999999999",
+        "\"x\"",
+        "\"\"",
+        "true",
+        "[1, 2]",
+        "[[1.0, 2.0, 3.0, 4.0]]",
+        "{ count = 4, radius = 3.0 }",
+        "\"on-failure\"",
+        "\"never\"",
+        "[",
+        "{",
+        "\"unterminated",
+        "[{ robot = 1, tick = 2 }]",
+    ];
+
+    fn toml_ish() -> impl Strategy<Value = String> {
+        let line = prop_oneof![
+            (0..KEYS.len(), 0..VALUES.len())
+                .prop_map(|(k, v)| format!("{} = {}", KEYS[k], VALUES[v])),
+            (0..SECTIONS.len()).prop_map(|s| SECTIONS[s].to_string()),
+            "[ -~]{0,20}",
+        ];
+        proptest::collection::vec(line, 0..40).prop_map(|lines| lines.join("\n"))
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(512))]
+
+        /// Random TOML-ish text never makes the scenario reader panic.
+        #[test]
+        fn toml_ish_input_never_panics(text in toml_ish()) {
+            let _ = Scenario::from_toml_str(&text, "fuzz.toml");
+        }
+
+        /// Nor does a valid scenario cut short or with bytes changed.
+        #[test]
+        fn mangled_scenarios_never_panic(
+            cut in 0usize..PAPER_SCENARIO_TOML.len(),
+            flips in proptest::collection::vec((0usize..PAPER_SCENARIO_TOML.len(), 32u8..127), 0..8),
+        ) {
+            let mut bytes = PAPER_SCENARIO_TOML.as_bytes()[..cut].to_vec();
+            for (at, b) in flips {
+                if at < bytes.len() {
+                    bytes[at] = b;
+                }
+            }
+            let text = String::from_utf8_lossy(&bytes);
+            let _ = Scenario::from_toml_str(&text, "fuzz.toml");
+        }
     }
 }

@@ -22,6 +22,8 @@ pub enum TransportError {
     RunId(String),
     #[error("iceoryx2: {what}: {message}")]
     Iceoryx { what: String, message: String },
+    #[error("{path}: {reason}")]
+    RunRoot { path: String, reason: String },
 }
 
 impl TransportError {
@@ -97,6 +99,8 @@ pub mod services {
     pub const CONTROL: &str = "control";
     /// Events (world -> recorder).
     pub const EVENTS: &str = "events";
+    /// The supervisor's answers to the world's fault requests (orchestrator -> world).
+    pub const SUPERVISOR: &str = "supervisor";
 }
 
 /// Creates a node of the run, named `name`, with iceoryx2's own signal handling off (the
@@ -124,6 +128,26 @@ pub fn node_alive(config: &Config, name: &str) -> Option<bool> {
             {
                 alive = true;
             }
+        }
+        CallbackProgression::Continue
+    })
+    .ok()?;
+    Some(alive)
+}
+
+/// The ids of the run's live nodes, after removing the stale resources of its dead ones (`None`
+/// when the listing failed).
+pub fn live_nodes(config: &Config) -> Option<Vec<u128>> {
+    let mut alive = Vec::new();
+    Node::<ipc::Service>::list(config, |state| {
+        match state {
+            NodeState::Alive(view) => alive.push(view.id().value()),
+            NodeState::Dead(view) => {
+                if let Err(e) = view.try_remove_stale_resources() {
+                    tracing::debug!(?e, "cleanup of a dead node reported a failure");
+                }
+            }
+            _ => {}
         }
         CallbackProgression::Continue
     })
@@ -163,6 +187,33 @@ pub fn remove_run_resources(run_id: &str) {
     let _ = std::fs::remove_dir_all(run_root(run_id));
 }
 
+/// Takes write access to the run's shared-memory files away from group and others (iceoryx2
+/// creates one small management file writable by all); returns how many files it changed.
+pub fn restrict_shm(run_id: &str) -> usize {
+    use std::os::unix::fs::PermissionsExt;
+    let prefix = shm_prefix(run_id);
+    let mut changed = 0;
+    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+        for entry in entries.flatten() {
+            if !entry.file_name().to_string_lossy().starts_with(&prefix) {
+                continue;
+            }
+            let Ok(meta) = entry.metadata() else { continue };
+            let mode = meta.permissions().mode();
+            if mode & 0o022 != 0
+                && std::fs::set_permissions(
+                    entry.path(),
+                    std::fs::Permissions::from_mode(mode & !0o022),
+                )
+                .is_ok()
+            {
+                changed += 1;
+            }
+        }
+    }
+    changed
+}
+
 /// The shared-memory files and the root directory a run still holds (empty once cleaned).
 pub fn run_leftovers(run_id: &str) -> Vec<PathBuf> {
     let prefix = shm_prefix(run_id);
@@ -191,21 +242,6 @@ pub fn set_iceoryx_log_level(verbose: bool) {
     });
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn run_ids_are_checked_and_tags_differ() {
-        assert!(check_run_id("r-1a2b").is_ok());
-        for bad in ["", "UPPER", "a/b", "a_b", &"x".repeat(41)] {
-            assert!(check_run_id(bad).is_err(), "{bad:?}");
-        }
-        assert_ne!(run_tag("run-a"), run_tag("run-b"));
-        assert_eq!(run_tag("run-a"), run_tag("run-a"));
-    }
-}
-
 /// Environment variable naming the pid of the orchestrator that started a process.
 pub const PARENT_ENV: &str = "COGSWARM_PARENT_PID";
 
@@ -224,5 +260,169 @@ pub fn exit_with_parent() {
         if libc::getppid() != parent {
             std::process::exit(3);
         }
+    }
+}
+
+/// The file in a run's root (and the orchestrator's scratch directory) that names the process
+/// owning the run: its pid and start time, so that a reused pid is not taken for the owner.
+pub const OWNER_FILE: &str = "cogswarm-owner";
+
+/// The start time of process `pid` (clock ticks since boot, field 22 of /proc/PID/stat).
+pub fn process_start_time(pid: u32) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // The command name may hold spaces and parentheses: count fields after the last ')'.
+    let rest = stat.rsplit_once(')')?.1;
+    rest.split_whitespace().nth(19)?.parse().ok()
+}
+
+/// Writes `dir/cogswarm-owner` naming this process.
+pub fn write_owner_file(dir: &std::path::Path) -> std::io::Result<()> {
+    use std::os::unix::fs::OpenOptionsExt;
+    let me = std::process::id();
+    let start = process_start_time(me).unwrap_or(0);
+    let mut file = std::fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .mode(0o600)
+        .open(dir.join(OWNER_FILE))?;
+    std::io::Write::write_all(&mut file, format!("{me} {start}\n").as_bytes())
+}
+
+/// Whether the process named by `dir/cogswarm-owner` lives (`None`: no readable owner file).
+pub fn owner_alive(dir: &std::path::Path) -> Option<bool> {
+    let text = std::fs::read_to_string(dir.join(OWNER_FILE)).ok()?;
+    let mut parts = text.split_whitespace();
+    let pid: u32 = parts.next()?.parse().ok()?;
+    let start: u64 = parts.next()?.parse().ok()?;
+    Some(process_start_time(pid).is_some_and(|s| start == 0 || s == start))
+}
+
+/// The pid encoded in a run id made by the orchestrator (`r<pid in hex>-...`).
+pub fn run_id_pid(run_id: &str) -> Option<u32> {
+    let hex = run_id.strip_prefix('r')?.split('-').next()?;
+    u32::from_str_radix(hex, 16).ok()
+}
+
+/// Whether the owner of run `run_id` lives: from the owner file in its root, else from the pid in
+/// its id; `None` when the run has no known owner (e.g. a world started by hand).
+pub fn run_owner_alive(run_id: &str) -> Option<bool> {
+    owner_alive(&run_root(run_id)).or_else(|| {
+        run_id_pid(run_id).map(|pid| std::path::Path::new(&format!("/proc/{pid}")).exists())
+    })
+}
+
+/// Creates the run's root directory, readable and writable by this user only (0700), with the
+/// owner file in it, before any iceoryx2 resource of the run exists. The parent directory, shared
+/// by every user's runs, is created sticky and world-writable like /tmp (01777) if missing.
+/// Refuses a root that already exists: run ids are never reused.
+pub fn claim_run_root(run_id: &str) -> Result<PathBuf, TransportError> {
+    use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
+    check_run_id(run_id)?;
+    let root = run_root(run_id);
+    let parent = root
+        .parent()
+        .expect("a run root has a parent")
+        .to_path_buf();
+    let fail = |path: &std::path::Path, reason: String| TransportError::RunRoot {
+        path: path.display().to_string(),
+        reason,
+    };
+    if !parent.exists() {
+        match std::fs::DirBuilder::new().mode(0o1777).create(&parent) {
+            Ok(()) => {
+                // The umask may have taken bits away.
+                let _ = std::fs::set_permissions(&parent, std::fs::Permissions::from_mode(0o1777));
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+            Err(e) => return Err(fail(&parent, format!("cannot create: {e}"))),
+        }
+    }
+    std::fs::DirBuilder::new()
+        .mode(0o700)
+        .create(&root)
+        .map_err(|e| {
+            if e.kind() == std::io::ErrorKind::AlreadyExists {
+                fail(
+                    &root,
+                    "already exists: another run uses this run id (or an older one left it; \
+                     remove it if no run of that id is going on)"
+                        .into(),
+                )
+            } else {
+                fail(&root, format!("cannot create: {e}"))
+            }
+        })?;
+    std::fs::set_permissions(&root, std::fs::Permissions::from_mode(0o700))
+        .map_err(|e| fail(&root, format!("cannot restrict to its owner: {e}")))?;
+    write_owner_file(&root)
+        .map_err(|e| fail(&root, format!("cannot write the owner file: {e}")))?;
+    Ok(root)
+}
+
+/// Removes what earlier runs left behind when their owner is gone: their iceoryx2 root under
+/// `/tmp/cogswarm-iceoryx2/` and their shared memory in /dev/shm. A run whose owner lives, whose
+/// owner is unknown, or which still has a live node is left alone. Returns the run ids cleaned.
+pub fn clean_stale_runs() -> Vec<String> {
+    let mut stale: Vec<String> = Vec::new();
+    let base = std::env::temp_dir().join("cogswarm-iceoryx2");
+    if let Ok(entries) = std::fs::read_dir(&base) {
+        for entry in entries.flatten() {
+            let id = entry.file_name().to_string_lossy().into_owned();
+            if check_run_id(&id).is_ok() && run_owner_alive(&id) == Some(false) {
+                stale.push(id);
+            }
+        }
+    }
+    // Shared memory of runs whose root is already gone.
+    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+        for entry in entries.flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let Some(id) = name
+                .strip_prefix("cogswarm-")
+                .and_then(|rest| rest.split_once('_'))
+                .map(|(id, _)| id.to_string())
+            else {
+                continue;
+            };
+            if !stale.contains(&id)
+                && check_run_id(&id).is_ok()
+                && !run_root(&id).exists()
+                && run_id_pid(&id)
+                    .is_some_and(|pid| !std::path::Path::new(&format!("/proc/{pid}")).exists())
+            {
+                stale.push(id);
+            }
+        }
+    }
+    stale.retain(|id| {
+        let live = run_config(id)
+            .ok()
+            .and_then(|config| live_nodes(&config))
+            .is_some_and(|alive| !alive.is_empty());
+        if live {
+            tracing::warn!(run_id = %id, "its owner is gone but a node of it lives: left alone");
+        }
+        !live
+    });
+    for id in &stale {
+        tracing::info!(run_id = %id, "removing what a crashed run left behind");
+        remove_run_resources(id);
+    }
+    stale
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn run_ids_are_checked_and_tags_differ() {
+        assert!(check_run_id("r-1a2b").is_ok());
+        for bad in ["", "UPPER", "a/b", "a_b", &"x".repeat(41)] {
+            assert!(check_run_id(bad).is_err(), "{bad:?}");
+        }
+        assert_ne!(run_tag("run-a"), run_tag("run-b"));
+        assert_eq!(run_tag("run-a"), run_tag("run-a"));
     }
 }

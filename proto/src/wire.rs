@@ -6,13 +6,13 @@
 //! publisher's.
 
 use crate::events::TickEvents;
+use crate::faults::{CheckpointRecord, FaultAction, FaultRecord};
 use crate::messages::{Command, PeerPose, Perception};
-use crate::scenario::Scenario;
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
 /// Version of the wire protocol; bumped on any change of a message's layout or meaning.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// The header of every fixed-size message (and the user header of the perception batch).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, ZeroCopySend)]
@@ -59,11 +59,15 @@ impl WireHeader {
 /// published for tick t-1, relayed verbatim by the world (default when it published none), so that
 /// every agent reads its peers' published poses from the one batch instead of N subscriptions.
 #[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
-#[type_name("cogswarm.TickSlot.v1")]
+#[type_name("cogswarm.TickSlot.v2")]
 #[repr(C)]
 pub struct TickSlot {
     pub perception: Perception,
     pub published_pose: PeerPose,
+    /// 1 when the world expects this robot's command for the tick; 0 while its agent is stopped
+    /// (a hang) or down: an agent that finds 0 in its slot skips the tick without stepping.
+    pub expected: u32,
+    pub _pad: u32,
 }
 
 /// An agent's message to the world: a join request or a command (with the pose it published).
@@ -103,12 +107,13 @@ pub fn join_id(parts: [u64; 2]) -> u128 {
 /// The world's control messages to agents.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Control {
-    /// Robot `robot` may drive its body, from the agent whose node is `node`; here is the
-    /// scenario its brain is built from.
+    /// Robot `robot` may drive its body, from the agent whose node is `node`, from tick `tick`
+    /// on; here is the scenario its brain is built from, as TOML.
     JoinAccepted {
         robot: u32,
         node: [u64; 2],
-        scenario: Box<Scenario>,
+        tick: u64,
+        scenario_toml: String,
     },
     /// The join of the agent whose node is `node` was refused.
     JoinRefused {
@@ -192,6 +197,36 @@ pub enum WorldEvent {
     },
     /// The world could not go on.
     Failed { reason: String },
+    /// A fault happened or was decided (written to `faults.json`).
+    Fault(FaultRecord),
+    /// The world asks its supervisor (the orchestrator) to act on an agent or on itself, at the
+    /// start of tick `tick`, and waits for the answer with the same `id`.
+    FaultRequest {
+        id: u64,
+        tick: u64,
+        action: FaultAction,
+    },
+}
+
+/// The supervisor's answer to a [`WorldEvent::FaultRequest`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FaultReply {
+    pub id: u64,
+    /// `None` when done; otherwise why it could not be done.
+    pub error: Option<String>,
+    /// For a restart: the checkpoint the new agent starts from (`None`: an empty map).
+    pub checkpoint: Option<CheckpointRecord>,
+    /// For a restart: why a checkpoint present was refused.
+    pub checkpoint_error: Option<String>,
+}
+
+/// A supervisor message with what ties it to a run and proves its origin (the run's secret).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SupervisorEnvelope {
+    pub protocol: u32,
+    pub run_tag: u64,
+    pub secret: u64,
+    pub reply: FaultReply,
 }
 
 /// A [`WorldEvent`] with the header that ties it to a run.
@@ -272,7 +307,7 @@ mod tests {
         assert!(drops.admit(&good, 9, KIND_COMMAND));
         assert!(!drops.admit(
             &WireHeader {
-                protocol: 2,
+                protocol: PROTOCOL_VERSION + 1,
                 ..good
             },
             9,
@@ -293,6 +328,57 @@ mod tests {
         fn decoding_garbage_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..512)) {
             let _ = codec::decode::<EventEnvelope>(&bytes);
             let _ = codec::decode::<ControlEnvelope>(&bytes);
+            let _ = codec::decode::<SupervisorEnvelope>(&bytes);
+        }
+
+        /// A valid message cut short or with a byte changed is refused or decodes to some value,
+        /// never a panic.
+        #[test]
+        fn mangled_messages_never_panic(cut in 0usize..400, at in 0usize..400, byte in any::<u8>()) {
+            let messages = [
+                codec::encode(&EventEnvelope {
+                    protocol: PROTOCOL_VERSION,
+                    run_tag: 1,
+                    event: WorldEvent::Fault(crate::faults::FaultRecord {
+                        kind: crate::faults::FaultKind::Restart,
+                        robot: Some(3),
+                        tick: 9,
+                        detected_at: None,
+                        outcome: crate::faults::FaultOutcome::Restarted,
+                        restart_at: None,
+                        restart: Some(1),
+                        checkpoint: Some(CheckpointRecord { tick: 5, place_cells: 4, transition_cells: 2 }),
+                        checkpoint_error: Some("bad".into()),
+                        place_cells_after: None,
+                        wall: None,
+                    }),
+                }),
+                codec::encode(&EventEnvelope {
+                    protocol: PROTOCOL_VERSION,
+                    run_tag: 1,
+                    event: WorldEvent::FaultRequest { id: 4, tick: 8, action: FaultAction::KillWorld },
+                }),
+                codec::encode(&SupervisorEnvelope {
+                    protocol: PROTOCOL_VERSION,
+                    run_tag: 1,
+                    secret: 7,
+                    reply: FaultReply { id: 4, error: Some("no".into()), checkpoint: None, checkpoint_error: None },
+                }),
+                codec::encode(&ControlEnvelope {
+                    protocol: PROTOCOL_VERSION,
+                    run_tag: 1,
+                    control: Control::JoinAccepted { robot: 1, node: [2, 3], tick: 0, scenario_toml: "name = 1".into() },
+                }),
+            ];
+            for bytes in messages {
+                let mut bytes = bytes[..cut.min(bytes.len())].to_vec();
+                if at < bytes.len() {
+                    bytes[at] = byte;
+                }
+                let _ = codec::decode::<EventEnvelope>(&bytes);
+                let _ = codec::decode::<SupervisorEnvelope>(&bytes);
+                let _ = codec::decode::<ControlEnvelope>(&bytes);
+            }
         }
     }
 }

@@ -9,6 +9,7 @@
 
 pub mod angles;
 pub mod brain;
+pub mod checkpoint;
 pub mod imitation;
 pub mod place_cells;
 pub mod propagation;

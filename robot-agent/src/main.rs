@@ -4,6 +4,11 @@
 //! It joins the run (naming its robot id, with the run's secret), receives the scenario from the
 //! world, then each tick: reads its slot of the perception batch, reads the poses its peers
 //! published for the previous tick, steps its brain, publishes its own pose and its command.
+//!
+//! With `--checkpoint-dir` it writes a checkpoint of its brain there every
+//! `faults.checkpoint_every` ticks, before it sends the command of that tick (so the world holds
+//! the command only once the checkpoint is whole); with `--resume` it starts from that checkpoint
+//! (a corrupt or foreign one is refused with the reason, and the brain starts with an empty map).
 
 use anyhow::{anyhow, bail, Context, Result};
 use clap::Parser;
@@ -14,7 +19,7 @@ use proto::wire::{
     WireHeader, FLAG_STOP, KIND_COMMAND, KIND_JOIN, KIND_PERCEPTION, KIND_POSE, PROTOCOL_VERSION,
 };
 use proto::{PeerPose, Scenario};
-use robot_agent::{Brain, BrainConfig};
+use robot_agent::{checkpoint, Brain, BrainConfig};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -40,6 +45,13 @@ struct Args {
     /// Check that the world lives after this long without a tick (ms).
     #[arg(long, default_value_t = 1000)]
     world_timeout_ms: u64,
+    /// Write a checkpoint of the brain to DIR/robot-<id>.ckpt every `faults.checkpoint_every`
+    /// ticks.
+    #[arg(long, value_name = "DIR")]
+    checkpoint_dir: Option<PathBuf>,
+    /// Start from the checkpoint in --checkpoint-dir (a restart after a fault).
+    #[arg(long, requires = "checkpoint_dir")]
+    resume: bool,
 }
 
 /// Exit code of an agent whose join was refused.
@@ -177,7 +189,7 @@ fn run(args: &Args) -> Result<()> {
         pose_publisher: split_id(pose_out.id().value()),
         ..AgentMessage::default()
     };
-    let mut scenario: Option<Scenario> = None;
+    let mut scenario: Option<(Scenario, u64)> = None;
     let mut last_join = None::<Instant>;
     let mut drops = DropCounts::default();
     while scenario.is_none() {
@@ -196,8 +208,13 @@ fn run(args: &Args) -> Result<()> {
                 Control::JoinAccepted {
                     robot,
                     node,
-                    scenario: s,
-                } if robot == id && node == node_id => scenario = Some(*s),
+                    tick,
+                    scenario_toml,
+                } if robot == id && node == node_id => {
+                    let s = Scenario::from_toml_str(&scenario_toml, "the world's scenario")
+                        .context("the world sent a scenario this agent cannot use")?;
+                    scenario = Some((s, tick));
+                }
                 Control::JoinRefused {
                     robot,
                     node,
@@ -208,20 +225,52 @@ fn run(args: &Args) -> Result<()> {
         }
         std::thread::sleep(Duration::from_millis(5));
     }
-    let scenario = scenario.expect("joined");
+    let (scenario, first_tick) = scenario.expect("joined");
     let n = scenario.robot_count();
-    tracing::info!(robot = id, run_id, "joined");
-    let mut brain = Brain::new(
-        id,
-        BrainConfig::for_robot(&scenario, id),
-        scenario.seed,
-        scenario.trial,
-    );
+    tracing::info!(robot = id, run_id, tick = first_tick, "joined");
+    let fresh = || {
+        Brain::new(
+            id,
+            BrainConfig::for_robot(&scenario, id),
+            scenario.seed,
+            scenario.trial,
+        )
+    };
+    let mut brain = match (&args.checkpoint_dir, args.resume) {
+        (Some(dir), true) => match checkpoint::read(dir, id) {
+            Ok(Some((header, brain))) => {
+                tracing::info!(
+                    robot = id,
+                    checkpoint_tick = header.tick,
+                    place_cells = header.place_cells,
+                    "resumed from the checkpoint"
+                );
+                brain
+            }
+            Ok(None) => {
+                tracing::info!(robot = id, "no checkpoint yet: starting with an empty map");
+                fresh()
+            }
+            Err(e) => {
+                tracing::error!(
+                    robot = id,
+                    "refused the checkpoint {}: {e}; starting with an empty map",
+                    checkpoint::path(dir, id).display()
+                );
+                fresh()
+            }
+        },
+        _ => fresh(),
+    };
+    let checkpoints = args
+        .checkpoint_dir
+        .as_ref()
+        .map(|dir| (dir.clone(), scenario.faults.checkpoint_every));
 
     // The lockstep loop: the batch of tick t holds this robot's perception and the poses its
     // peers published for tick t-1.
     let mut peers = vec![PeerPose::default(); n];
-    let mut next_tick = 0u64;
+    let mut next_tick = first_tick;
     let mut silent_since = Instant::now();
     loop {
         let _ = tick_listener.timed_wait(|_| {}, Duration::from_millis(100));
@@ -250,7 +299,8 @@ fn run(args: &Args) -> Result<()> {
             tracing::info!(robot = id, tick = header.tick, "the run is over");
             break;
         }
-        if header.tick != next_tick {
+        // A tick ahead is normal after a stop (SIGSTOP): the world went on without this robot.
+        if header.tick < next_tick {
             drops.wrong_tick += 1;
             continue;
         }
@@ -260,6 +310,12 @@ fn run(args: &Args) -> Result<()> {
             bail!("the perception batch of tick {tick} has no slot for robot {id}");
         };
         let perception = slot.perception;
+        if slot.expected == 0 {
+            // The world does not expect this robot this tick (it was stopped): skip it.
+            drop(batch);
+            next_tick = tick + 1;
+            continue;
+        }
         for (peer, (board, slot)) in peers.iter_mut().zip(slots).enumerate() {
             *board = if slot.published_pose.robot_id as usize == peer {
                 slot.published_pose
@@ -278,6 +334,13 @@ fn run(args: &Args) -> Result<()> {
             break;
         }
         let out = brain.step(&perception, &peers);
+        if let Some((dir, every)) = &checkpoints {
+            if let Some(label) = proto::faults::checkpoint_after(tick, *every) {
+                if let Err(e) = checkpoint::write(dir, &brain, label) {
+                    tracing::warn!(robot = id, tick, "cannot write a checkpoint: {e}");
+                }
+            }
+        }
         pose_out
             .send_copy(PoseMessage {
                 header: WireHeader::new(KIND_POSE, tag, tick, id),

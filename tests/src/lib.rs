@@ -80,7 +80,11 @@ pub fn children_of_orchestrator(parent: u32) -> Vec<(u32, String)> {
             .rsplit(')')
             .next()
             .is_some_and(|rest| rest.trim_start().starts_with('Z'));
-        if !zombie && environ.split(|&b| b == 0).any(|var| var == needle.as_bytes()) {
+        if !zombie
+            && environ
+                .split(|&b| b == 0)
+                .any(|var| var == needle.as_bytes())
+        {
             let comm = std::fs::read_to_string(entry.path().join("comm")).unwrap_or_default();
             out.push((pid, comm.trim().to_string()));
         }

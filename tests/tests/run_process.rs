@@ -30,9 +30,23 @@ fn run_ok(out: &Path, extra: &[&str]) -> serde_json::Value {
 
 fn assert_engines_agree(robots: &str, steps: &str, seed: &str) {
     let dir = temp_dir();
-    let args = ["--robots", robots, "--steps", steps, "--seed", seed, "--dump-maps"];
-    let process = run_ok(&dir.path().join("process"), &[&args[..], &["--engine", "process"]].concat());
-    let inproc = run_ok(&dir.path().join("inproc"), &[&args[..], &["--engine", "inproc"]].concat());
+    let args = [
+        "--robots",
+        robots,
+        "--steps",
+        steps,
+        "--seed",
+        seed,
+        "--dump-maps",
+    ];
+    let process = run_ok(
+        &dir.path().join("process"),
+        &[&args[..], &["--engine", "process"]].concat(),
+    );
+    let inproc = run_ok(
+        &dir.path().join("inproc"),
+        &[&args[..], &["--engine", "inproc"]].concat(),
+    );
     assert_eq!(process["engine"], "process");
     assert_eq!(process["complete"], true);
     assert_eq!(comparable(process), comparable(inproc));
@@ -63,9 +77,12 @@ fn both_engines_agree_at_60_robots_and_1000_ticks() {
 fn one_process_per_robot_and_nothing_left_behind() {
     let dir = temp_dir();
     let run_id = format!("t-count-{}", std::process::id());
-    let mut child = cogswarm_run(&dir.path().join("run"), &["--robots", "12", "--steps", "4000", "--run-id", &run_id])
-        .spawn()
-        .unwrap();
+    let mut child = cogswarm_run(
+        &dir.path().join("run"),
+        &["--robots", "12", "--steps", "4000", "--run-id", &run_id],
+    )
+    .spawn()
+    .unwrap();
     let pid = child.id();
     let mut most_agents = 0;
     let mut worlds = 0;
@@ -78,8 +95,14 @@ fn one_process_per_robot_and_nothing_left_behind() {
     assert!(child.wait().unwrap().success());
     assert_eq!(most_agents, 12, "one robot-agent process per robot");
     assert_eq!(worlds, 1, "one world-server process");
-    assert!(children_of_orchestrator(pid).is_empty(), "no child outlives the run");
-    assert!(proto::transport::run_leftovers(&run_id).is_empty(), "the run's shared memory is gone");
+    assert!(
+        children_of_orchestrator(pid).is_empty(),
+        "no child outlives the run"
+    );
+    assert!(
+        proto::transport::run_leftovers(&run_id).is_empty(),
+        "the run's shared memory is gone"
+    );
 }
 
 #[test]
@@ -92,11 +115,26 @@ fn two_runs_at_once_do_not_interfere() {
     let b = cogswarm_run(&b_dir, &args("22")).spawn().unwrap();
     for (name, child) in [("a", a), ("b", b)] {
         let output = child.wait_with_output().unwrap();
-        assert!(output.status.success(), "run {name}: {}", String::from_utf8_lossy(&output.stderr));
+        assert!(
+            output.status.success(),
+            "run {name}: {}",
+            String::from_utf8_lossy(&output.stderr)
+        );
     }
     for (seed, out) in [("21", &a_dir), ("22", &b_dir)] {
-        let alone = run_ok(&dir.path().join(format!("alone-{seed}")), &[&args(if seed == "21" { "21" } else { "22" })[..], &["--engine", "inproc"]].concat());
-        assert_eq!(comparable(read_json(&out.join("summary.json"))), comparable(alone), "seed {seed}");
+        let alone = run_ok(
+            &dir.path().join(format!("alone-{seed}")),
+            &[
+                &args(if seed == "21" { "21" } else { "22" })[..],
+                &["--engine", "inproc"],
+            ]
+            .concat(),
+        );
+        assert_eq!(
+            comparable(read_json(&out.join("summary.json"))),
+            comparable(alone),
+            "seed {seed}"
+        );
     }
 }
 
@@ -104,10 +142,14 @@ fn two_runs_at_once_do_not_interfere() {
 fn ctrl_c_stops_every_child_and_keeps_what_was_gathered() {
     let dir = temp_dir();
     let out = dir.path().join("run");
-    let mut child = cogswarm_run(&out, &["--robots", "20", "--steps", "200000"]).spawn().unwrap();
+    let mut child = cogswarm_run(&out, &["--robots", "20", "--steps", "200000"])
+        .spawn()
+        .unwrap();
     let pid = child.id();
     assert!(
-        eventually(Duration::from_secs(20), || children_of_orchestrator(pid).len() == 21),
+        eventually(Duration::from_secs(20), || children_of_orchestrator(pid)
+            .len()
+            == 21),
         "the swarm starts"
     );
     std::thread::sleep(Duration::from_millis(800));
@@ -115,7 +157,8 @@ fn ctrl_c_stops_every_child_and_keeps_what_was_gathered() {
     unsafe { libc::kill(pid as i32, libc::SIGINT) };
     let sent = Instant::now();
     assert!(
-        eventually(Duration::from_secs(2), || children_of_orchestrator(pid).is_empty()),
+        eventually(Duration::from_secs(2), || children_of_orchestrator(pid)
+            .is_empty()),
         "every child stops within 2 s of Ctrl-C"
     );
     let status = child.wait().unwrap();
@@ -123,8 +166,15 @@ fn ctrl_c_stops_every_child_and_keeps_what_was_gathered() {
     assert!(!status.success(), "an interrupted run exits non-zero");
     let summary = read_json(&out.join("summary.json"));
     assert_eq!(summary["complete"], false);
-    let ticks = std::fs::read_to_string(out.join("modes.csv")).unwrap().lines().count() - 1;
-    assert!(ticks > 0 && ticks < 200_000, "what was gathered is kept: {ticks} ticks");
+    let ticks = std::fs::read_to_string(out.join("modes.csv"))
+        .unwrap()
+        .lines()
+        .count()
+        - 1;
+    assert!(
+        ticks > 0 && ticks < 200_000,
+        "what was gathered is kept: {ticks} ticks"
+    );
 }
 
 #[test]
@@ -133,38 +183,79 @@ fn bad_wire_input_is_dropped_counted_and_never_applied() {
     let run_id = format!("t-rogue-{}", std::process::id());
     let out = dir.path().join("process");
     let args = ["--robots", "10", "--steps", "3000", "--seed", "4"];
-    let run = cogswarm_run(&out, &[&args[..], &["--run-id", &run_id]].concat()).spawn().unwrap();
-    let rogue = Command::new(binary("wire-rogue")).args([&run_id, "0"]).output().unwrap();
-    assert!(rogue.status.success(), "{}", String::from_utf8_lossy(&rogue.stderr));
+    let run = cogswarm_run(&out, &[&args[..], &["--run-id", &run_id]].concat())
+        .spawn()
+        .unwrap();
+    let rogue = Command::new(binary("wire-rogue"))
+        .args([&run_id, "0"])
+        .output()
+        .unwrap();
+    assert!(
+        rogue.status.success(),
+        "{}",
+        String::from_utf8_lossy(&rogue.stderr)
+    );
     let output = run.wait_with_output().unwrap();
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
     let dropped = read_json(&out.join("transport.json"))["dropped"].clone();
     for key in ["wrong_protocol", "wrong_run", "wrong_tick", "wrong_robot"] {
-        assert!(dropped[key].as_u64().unwrap() >= 1, "{key} counted: {dropped}");
+        assert!(
+            dropped[key].as_u64().unwrap() >= 1,
+            "{key} counted: {dropped}"
+        );
     }
-    let clean = run_ok(&dir.path().join("inproc"), &[&args[..], &["--engine", "inproc"]].concat());
-    assert_eq!(comparable(read_json(&out.join("summary.json"))), comparable(clean), "nothing bad was applied");
+    let clean = run_ok(
+        &dir.path().join("inproc"),
+        &[&args[..], &["--engine", "inproc"]].concat(),
+    );
+    assert_eq!(
+        comparable(read_json(&out.join("summary.json"))),
+        comparable(clean),
+        "nothing bad was applied"
+    );
 }
 
 #[test]
 fn a_second_claim_of_a_robot_and_a_wrong_secret_are_refused() {
     let dir = temp_dir();
     let run_id = format!("t-claim-{}", std::process::id());
-    let mut run = cogswarm_run(&dir.path().join("run"), &["--robots", "5", "--steps", "30000", "--run-id", &run_id])
-        .env("COGSWARM_RUN_SECRET", "777")
-        .spawn()
-        .unwrap();
+    let mut run = cogswarm_run(
+        &dir.path().join("run"),
+        &["--robots", "5", "--steps", "30000", "--run-id", &run_id],
+    )
+    .env("COGSWARM_RUN_SECRET", "777")
+    .spawn()
+    .unwrap();
     let pid = run.id();
-    assert!(eventually(Duration::from_secs(20), || children_of_orchestrator(pid).len() == 6));
+    assert!(eventually(
+        Duration::from_secs(20),
+        || children_of_orchestrator(pid).len() == 6
+    ));
     let claim = |secret: &str| {
         Command::new(binary("robot-agent"))
-            .args(["--run-id", &run_id, "--id", "3", "--connect-timeout-s", "10"])
+            .args([
+                "--run-id",
+                &run_id,
+                "--id",
+                "3",
+                "--connect-timeout-s",
+                "10",
+            ])
             .env("COGSWARM_RUN_SECRET", secret)
             .output()
             .unwrap()
     };
     let twin = claim("777");
-    assert_eq!(twin.status.code(), Some(2), "{}", String::from_utf8_lossy(&twin.stderr));
+    assert_eq!(
+        twin.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&twin.stderr)
+    );
     assert!(String::from_utf8_lossy(&twin.stderr).contains("already driven by another agent"));
     let outsider = claim("12345");
     assert_eq!(outsider.status.code(), Some(2));
@@ -172,5 +263,7 @@ fn a_second_claim_of_a_robot_and_a_wrong_secret_are_refused() {
     // SAFETY: signalling our own child.
     unsafe { libc::kill(pid as i32, libc::SIGINT) };
     let _ = run.wait();
-    assert!(eventually(Duration::from_secs(3), || children_of_orchestrator(pid).is_empty()));
+    assert!(eventually(Duration::from_secs(3), || {
+        children_of_orchestrator(pid).is_empty()
+    }));
 }

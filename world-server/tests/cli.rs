@@ -4,7 +4,10 @@ use std::process::Command;
 
 #[test]
 fn help_and_a_bad_scenario() {
-    let help = Command::new(env!("CARGO_BIN_EXE_world-server")).arg("--help").output().unwrap();
+    let help = Command::new(env!("CARGO_BIN_EXE_world-server"))
+        .arg("--help")
+        .output()
+        .unwrap();
     assert!(help.status.success());
     assert!(String::from_utf8_lossy(&help.stdout).contains("--run-id"));
 
@@ -19,7 +22,10 @@ fn help_and_a_bad_scenario() {
         .unwrap();
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(!output.status.success());
-    assert!(stderr.contains("bad.toml") && stderr.contains("arena.width"), "{stderr}");
+    assert!(
+        stderr.contains("bad.toml") && stderr.contains("arena.width"),
+        "{stderr}"
+    );
     assert!(!stderr.contains("panicked"));
     std::fs::remove_dir_all(&dir).unwrap();
 }

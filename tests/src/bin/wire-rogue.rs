@@ -35,7 +35,10 @@ fn main() {
         assert!(Instant::now() < until, "the run's services never appeared");
         std::thread::sleep(Duration::from_millis(20));
     };
-    let ticks = perception.subscriber_builder().create().expect("a subscriber");
+    let ticks = perception
+        .subscriber_builder()
+        .create()
+        .expect("a subscriber");
     let out = command.publisher_builder().create().expect("a publisher");
     let tag = transport::run_tag(&run_id);
     let mut sent_rounds = 0;

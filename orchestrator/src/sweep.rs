@@ -1,0 +1,1218 @@
+//! Sweeps: a sweep file names a base scenario and the parameters to vary (crossed or one at a
+//! time, by dotted scenario key); it expands to a plan of conditions, each run for `trials`
+//! trials, and the plan runs its trials in parallel into a sweep directory:
+//!
+//! ```text
+//! DIR/sweep.json                              the plan (schema `cogswarm.sweep/1`)
+//! DIR/trials/<condition-id>/trial-<k>/        one run directory per trial (see outputs.rs)
+//! ```
+//!
+//! A trial's directory is written under a temporary name and renamed once complete, so a trial
+//! directory that exists is complete: re-running the sweep skips it (resume), and `--shard i/n`
+//! runs only every n-th trial so that shards can run anywhere and be merged by `cogswarm report`.
+//!
+//! Overrides are applied to the base scenario's TOML value tree and the result is deserialised
+//! again (`deny_unknown_fields`) and validated, so every scenario key can be varied and a wrong
+//! key or value is an error naming the sweep file and the key.
+
+use crate::outputs::{write_atomic, Summary};
+use crate::trial::{run_trial_retrying, EngineKind, TrialError, TrialOptions};
+use proto::Scenario;
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+/// The embedded default sweep, also shipped as `sweeps/paper.toml`.
+pub const PAPER_SWEEP_TOML: &str = include_str!("../../sweeps/paper.toml");
+/// How the embedded sweep is named in messages.
+pub const PAPER_SWEEP_SOURCE: &str = "<embedded paper sweep>";
+/// Version tag of `sweep.json`.
+pub const PLAN_SCHEMA: &str = "cogswarm.sweep/1";
+/// The key that sets the population.
+pub const ROBOTS_KEY: &str = "robots";
+/// The default contrast, when it is a crossed factor.
+pub const IMITATION_KEY: &str = "imitation.enabled";
+
+/// A sweep that cannot be planned or run.
+#[derive(Debug, thiserror::Error)]
+pub enum SweepError {
+    #[error("{file}: cannot read: {source}")]
+    Read {
+        file: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{file}: invalid sweep file: {message}")]
+    Parse { file: String, message: String },
+    #[error("{file}: `{key}`: {reason}")]
+    Invalid {
+        file: String,
+        key: String,
+        reason: String,
+    },
+    #[error("{file}: base scenario: {source}")]
+    Base {
+        file: String,
+        #[source]
+        source: proto::ScenarioError,
+    },
+    #[error("{path}: {reason}")]
+    Dir { path: String, reason: String },
+    #[error("{path}: cannot write: {source}")]
+    Write {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("trial {condition}/trial-{trial}: {source}")]
+    Trial {
+        condition: String,
+        trial: u64,
+        #[source]
+        source: TrialError,
+    },
+}
+
+/// The sweep file as written.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SweepFile {
+    name: String,
+    #[serde(default = "default_base")]
+    base: String,
+    #[serde(default = "default_trials")]
+    trials: u64,
+    steps: Option<u64>,
+    contrast: Option<String>,
+    #[serde(default = "default_detail_trials")]
+    detail_trials: Vec<u64>,
+    #[serde(default = "default_trajectory_every")]
+    trajectory_every: u64,
+    #[serde(default)]
+    set: toml::Table,
+    #[serde(default)]
+    crossed: toml::Table,
+    #[serde(default)]
+    one_at_a_time: toml::Table,
+}
+
+fn default_base() -> String {
+    "paper".into()
+}
+fn default_trials() -> u64 {
+    10
+}
+fn default_detail_trials() -> Vec<u64> {
+    vec![0]
+}
+fn default_trajectory_every() -> u64 {
+    20
+}
+
+/// How a factor is varied.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Design {
+    Crossed,
+    OneAtATime,
+}
+
+/// One varied parameter.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Factor {
+    pub key: String,
+    pub values: Vec<toml::Value>,
+    pub design: Design,
+}
+
+/// A (key, value) override of the base scenario.
+pub type Override = (String, toml::Value);
+
+/// One condition: the base scenario with some overrides, run for every trial.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Condition {
+    /// Directory name under `trials/`: the overrides as `key=value` joined by `+`, or `base`.
+    pub id: String,
+    pub overrides: Vec<Override>,
+    pub robots: usize,
+    /// The condition's scenario (trial 0) as TOML.
+    pub scenario: String,
+}
+
+impl Condition {
+    /// The condition's scenario for trial `k`.
+    pub fn scenario_for(&self, k: u64) -> Scenario {
+        let mut s = Scenario::from_toml_str(&self.scenario, &self.id)
+            .expect("a planned condition's scenario is valid");
+        s.trial = k;
+        s
+    }
+}
+
+/// What the report compares: the arms of one cell differ only by the contrast's value.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Cell {
+    /// The cell's overrides other than the contrast, as `key=value+...`, or `base`.
+    pub id: String,
+    /// The crossed factors' values (contrast excluded).
+    pub crossed: Vec<Override>,
+    /// The one-at-a-time factor varied in this cell, `None` for the baseline.
+    pub variant: Option<Override>,
+    /// The condition of each contrast value, in the contrast's order (one arm without contrast).
+    pub arms: Vec<String>,
+}
+
+/// A sweep expanded: every condition, every cell, what to run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SweepPlan {
+    pub schema: String,
+    pub name: String,
+    /// The sweep file (or `<embedded paper sweep>`).
+    pub source: String,
+    /// The base scenario as named in the sweep file.
+    pub base: String,
+    pub trials: u64,
+    pub steps: u64,
+    /// The contrast factor, if any (its first value is the control).
+    pub contrast: Option<Factor>,
+    pub factors: Vec<Factor>,
+    pub set: Vec<Override>,
+    pub detail_trials: Vec<u64>,
+    pub trajectory_every: u64,
+    pub conditions: Vec<Condition>,
+    pub cells: Vec<Cell>,
+}
+
+/// Changes to a sweep file from the command line.
+#[derive(Clone, Debug, Default)]
+pub struct PlanOverrides {
+    pub trials: Option<u64>,
+    pub steps: Option<u64>,
+}
+
+impl SweepPlan {
+    /// The embedded paper sweep.
+    pub fn paper(cli: &PlanOverrides) -> Result<SweepPlan, SweepError> {
+        SweepPlan::from_toml_str(PAPER_SWEEP_TOML, PAPER_SWEEP_SOURCE, Path::new("."), cli)
+    }
+
+    /// Reads and expands a sweep file.
+    pub fn from_file(path: &Path, cli: &PlanOverrides) -> Result<SweepPlan, SweepError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| SweepError::Read {
+            file: file.clone(),
+            source,
+        })?;
+        let dir = path.parent().unwrap_or(Path::new("."));
+        SweepPlan::from_toml_str(&text, &file, dir, cli)
+    }
+
+    /// Parses and expands sweep text; `file` names it in errors, `dir` anchors a relative base.
+    pub fn from_toml_str(
+        text: &str,
+        file: &str,
+        dir: &Path,
+        cli: &PlanOverrides,
+    ) -> Result<SweepPlan, SweepError> {
+        let raw: SweepFile = toml::from_str(text).map_err(|e| SweepError::Parse {
+            file: file.to_string(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        let invalid = |key: &str, reason: String| SweepError::Invalid {
+            file: file.to_string(),
+            key: key.to_string(),
+            reason,
+        };
+        if raw.name.trim().is_empty()
+            || !raw
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return Err(invalid(
+                "name",
+                format!(
+                    "must be non-empty and use only letters, digits, '-' and '_', got {:?}",
+                    raw.name
+                ),
+            ));
+        }
+        let trials = cli.trials.unwrap_or(raw.trials);
+        if trials == 0 {
+            return Err(invalid("trials", "must be at least 1".into()));
+        }
+        let base = if raw.base == "paper" {
+            Scenario::paper()
+        } else {
+            let path = dir.join(&raw.base);
+            Scenario::from_file(&path).map_err(|source| SweepError::Base {
+                file: file.to_string(),
+                source,
+            })?
+        };
+        let mut set = Vec::new();
+        flatten_values(&raw.set, "", &mut set);
+        let mut factors = Vec::new();
+        for (table, design, section) in [
+            (&raw.crossed, Design::Crossed, "crossed"),
+            (&raw.one_at_a_time, Design::OneAtATime, "one_at_a_time"),
+        ] {
+            let mut leaves = Vec::new();
+            flatten_values(table, "", &mut leaves);
+            for (key, value) in leaves {
+                let toml::Value::Array(values) = value else {
+                    return Err(invalid(
+                        &format!("{section}.{key}"),
+                        "must be a list of values".into(),
+                    ));
+                };
+                if values.is_empty() {
+                    return Err(invalid(
+                        &format!("{section}.{key}"),
+                        "must list at least one value".into(),
+                    ));
+                }
+                if factors.iter().any(|f: &Factor| f.key == key) {
+                    return Err(invalid(&key, "is varied twice".into()));
+                }
+                factors.push(Factor {
+                    key,
+                    values,
+                    design,
+                });
+            }
+        }
+        for key in set
+            .iter()
+            .map(|(k, _)| k)
+            .chain(factors.iter().map(|f| &f.key))
+        {
+            if key == "trial" {
+                return Err(invalid(
+                    key,
+                    "is set by the sweep (trial k of every condition runs with trial = k)".into(),
+                ));
+            }
+        }
+        // Every value alone must make a valid scenario: errors then name the key.
+        let mut fixed = toml::Value::try_from(&base).expect("a scenario serialises");
+        for (key, value) in &set {
+            set_key(&mut fixed, key, value.clone()).map_err(|r| invalid(key, r))?;
+        }
+        if let Some(steps) = cli.steps.or(raw.steps) {
+            set_key(&mut fixed, "steps", toml::Value::Integer(steps as i64))
+                .map_err(|r| invalid("steps", r))?;
+        }
+        let fixed_scenario = match scenario_from_value(&fixed, file, "set") {
+            Ok(s) => s,
+            Err(e) => {
+                // Name the [set] key that is wrong by itself, if one is.
+                let alone = toml::Value::try_from(&base).expect("a scenario serialises");
+                for (key, value) in &set {
+                    let mut tree = alone.clone();
+                    if set_key(&mut tree, key, value.clone()).is_ok() {
+                        let what = format!("set.{key} = {}", show_value(value));
+                        scenario_from_value(&tree, file, &what)?;
+                    }
+                }
+                return Err(e);
+            }
+        };
+        let steps = fixed_scenario.steps;
+        for f in &factors {
+            for v in &f.values {
+                let mut tree = fixed.clone();
+                set_key(&mut tree, &f.key, v.clone()).map_err(|r| invalid(&f.key, r))?;
+                scenario_from_value(&tree, file, &format!("{} = {}", f.key, show_value(v)))?;
+            }
+        }
+        let contrast_key = match &raw.contrast {
+            Some(key) => {
+                if !factors
+                    .iter()
+                    .any(|f| &f.key == key && f.design == Design::Crossed)
+                {
+                    return Err(invalid(
+                        "contrast",
+                        format!("`{key}` is not one of the [crossed] factors"),
+                    ));
+                }
+                Some(key.clone())
+            }
+            None => factors
+                .iter()
+                .find(|f| f.key == IMITATION_KEY && f.design == Design::Crossed)
+                .map(|f| f.key.clone()),
+        };
+        for &k in &raw.detail_trials {
+            if k >= trials {
+                tracing::debug!(trial = k, trials, "detail trial beyond the trial count");
+            }
+        }
+
+        // Expand: the crossed product, times the baseline and each one-at-a-time value.
+        let crossed: Vec<&Factor> = factors
+            .iter()
+            .filter(|f| f.design == Design::Crossed)
+            .collect();
+        let mut variants: Vec<Option<Override>> = vec![None];
+        for f in factors.iter().filter(|f| f.design == Design::OneAtATime) {
+            variants.extend(f.values.iter().map(|v| Some((f.key.clone(), v.clone()))));
+        }
+        let mut combos: Vec<Vec<Override>> = vec![Vec::new()];
+        for f in &crossed {
+            combos = combos
+                .into_iter()
+                .flat_map(|c| {
+                    f.values.iter().map(move |v| {
+                        let mut c = c.clone();
+                        c.push((f.key.clone(), v.clone()));
+                        c
+                    })
+                })
+                .collect();
+        }
+        let mut conditions: Vec<Condition> = Vec::new();
+        let mut cells: Vec<Cell> = Vec::new();
+        for variant in &variants {
+            for combo in &combos {
+                let mut overrides = combo.clone();
+                if let Some(v) = variant {
+                    overrides.push(v.clone());
+                }
+                let condition = make_condition(&fixed, &overrides, file)?;
+                // A value equal to the base's (or any two overrides giving the same scenario)
+                // is one condition, run once, under the first id that named it.
+                let id = match conditions
+                    .iter()
+                    .find(|c| c.id == condition.id || c.scenario == condition.scenario)
+                {
+                    Some(existing) => existing.id.clone(),
+                    None => {
+                        let id = condition.id.clone();
+                        conditions.push(condition);
+                        id
+                    }
+                };
+                let rest: Vec<Override> = combo
+                    .iter()
+                    .filter(|(k, _)| Some(k) != contrast_key.as_ref())
+                    .cloned()
+                    .collect();
+                let mut cell_overrides = rest.clone();
+                if let Some(v) = variant {
+                    cell_overrides.push(v.clone());
+                }
+                let cell_id = override_id(&cell_overrides);
+                match cells.iter_mut().find(|c| c.id == cell_id) {
+                    Some(cell) => cell.arms.push(id),
+                    None => cells.push(Cell {
+                        id: cell_id,
+                        crossed: rest,
+                        variant: variant.clone(),
+                        arms: vec![id],
+                    }),
+                }
+            }
+        }
+        // Arms in the contrast's order.
+        if let Some(key) = &contrast_key {
+            let contrast = factors.iter().find(|f| &f.key == key).expect("checked");
+            for cell in &mut cells {
+                let position = |id: &String| {
+                    let c = conditions.iter().find(|c| &c.id == id).expect("planned");
+                    let v = c
+                        .overrides
+                        .iter()
+                        .find(|(k, _)| k == key)
+                        .map(|(_, v)| v.clone());
+                    contrast
+                        .values
+                        .iter()
+                        .position(|x| Some(x) == v.as_ref())
+                        .unwrap_or(usize::MAX)
+                };
+                cell.arms.sort_by_key(position);
+                cell.arms.dedup();
+            }
+        }
+        let contrast = contrast_key.and_then(|k| factors.iter().find(|f| f.key == k).cloned());
+        Ok(SweepPlan {
+            schema: PLAN_SCHEMA.to_string(),
+            name: raw.name,
+            source: file.to_string(),
+            base: raw.base,
+            trials,
+            steps,
+            contrast,
+            factors,
+            set,
+            detail_trials: raw.detail_trials,
+            trajectory_every: raw.trajectory_every,
+            conditions,
+            cells,
+        })
+    }
+
+    /// Every trial of the plan in a fixed order (condition by condition, trial by trial); the
+    /// index in this list decides the shard.
+    pub fn trials(&self) -> Vec<(usize, u64)> {
+        (0..self.conditions.len())
+            .flat_map(|c| (0..self.trials).map(move |k| (c, k)))
+            .collect()
+    }
+
+    pub fn condition(&self, id: &str) -> Option<&Condition> {
+        self.conditions.iter().find(|c| c.id == id)
+    }
+
+    /// Whether two plans run the same conditions for the same number of ticks (the trial count
+    /// may differ: a sweep can be extended).
+    pub fn same_design(&self, other: &SweepPlan) -> bool {
+        self.steps == other.steps && self.conditions == other.conditions
+    }
+
+    /// Reads `DIR/sweep.json`.
+    pub fn read(dir: &Path) -> Result<SweepPlan, SweepError> {
+        let path = dir.join("sweep.json");
+        let text = std::fs::read_to_string(&path).map_err(|source| SweepError::Read {
+            file: path.display().to_string(),
+            source,
+        })?;
+        let plan: SweepPlan = serde_json::from_str(&text).map_err(|e| SweepError::Parse {
+            file: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        if plan.schema != PLAN_SCHEMA {
+            return Err(SweepError::Parse {
+                file: path.display().to_string(),
+                message: format!("schema {:?}, expected {PLAN_SCHEMA:?}", plan.schema),
+            });
+        }
+        Ok(plan)
+    }
+
+    /// Writes `DIR/sweep.json` atomically.
+    pub fn write(&self, dir: &Path) -> Result<(), SweepError> {
+        let path = dir.join("sweep.json");
+        let json = serde_json::to_vec_pretty(self).expect("plans serialise");
+        write_atomic(&path, &json).map_err(|source| SweepError::Write {
+            path: path.display().to_string(),
+            source,
+        })
+    }
+}
+
+/// Flattens nested tables into dotted keys; every non-table value is a leaf.
+fn flatten_values(table: &toml::Table, prefix: &str, out: &mut Vec<Override>) {
+    for (k, v) in table {
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match v {
+            toml::Value::Table(t) => flatten_values(t, &key, out),
+            other => out.push((key, other.clone())),
+        }
+    }
+}
+
+/// A value as written in a condition id or a message.
+pub fn show_value(v: &toml::Value) -> String {
+    match v {
+        toml::Value::String(s) => s.clone(),
+        toml::Value::Integer(i) => i.to_string(),
+        toml::Value::Float(f) => f.to_string(),
+        toml::Value::Boolean(b) => b.to_string(),
+        other => other.to_string(),
+    }
+}
+
+/// `key=value` pairs joined by `+` (characters other than letters, digits, `.`, `_` and `-` in
+/// values become `_`), or `base` for none.
+pub fn override_id(overrides: &[Override]) -> String {
+    if overrides.is_empty() {
+        return "base".into();
+    }
+    let clean = |s: &str| -> String {
+        s.chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect()
+    };
+    overrides
+        .iter()
+        .map(|(k, v)| format!("{}={}", clean(k), clean(&show_value(v))))
+        .collect::<Vec<_>>()
+        .join("+")
+}
+
+/// A readable label of overrides: `key = value, ...`, or `base`.
+pub fn override_label(overrides: &[Override]) -> String {
+    if overrides.is_empty() {
+        return "base".into();
+    }
+    overrides
+        .iter()
+        .map(|(k, v)| format!("{k} = {}", show_value(v)))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The condition for `overrides` on the fixed tree. With imitation off, the other `imitation.*`
+/// keys change nothing (the brain never reads them), so they are dropped: conditions that differ
+/// only by them are one condition, run once.
+fn make_condition(
+    fixed: &toml::Value,
+    overrides: &[Override],
+    file: &str,
+) -> Result<Condition, SweepError> {
+    let apply = |overrides: &[Override]| -> Result<(toml::Value, Scenario), SweepError> {
+        let mut tree = fixed.clone();
+        for (k, v) in overrides {
+            set_key(&mut tree, k, v.clone()).map_err(|reason| SweepError::Invalid {
+                file: file.to_string(),
+                key: k.clone(),
+                reason,
+            })?;
+        }
+        let scenario = scenario_from_value(&tree, file, &override_label(overrides))?;
+        Ok((tree, scenario))
+    };
+    let (_, scenario) = apply(overrides)?;
+    let (effective, scenario) = if scenario.imitation.enabled {
+        (overrides.to_vec(), scenario)
+    } else {
+        let kept: Vec<Override> = overrides
+            .iter()
+            .filter(|(k, _)| !(k.starts_with("imitation.") && k != IMITATION_KEY))
+            .cloned()
+            .collect();
+        let (_, s) = apply(&kept)?;
+        (kept, s)
+    };
+    Ok(Condition {
+        id: override_id(&effective),
+        overrides: effective,
+        robots: scenario.robot_count(),
+        scenario: scenario.to_toml_string(),
+    })
+}
+
+/// Deserialises and validates a scenario tree; `what` names the overrides in errors.
+fn scenario_from_value(tree: &toml::Value, file: &str, what: &str) -> Result<Scenario, SweepError> {
+    let scenario: Scenario =
+        tree.clone()
+            .try_into()
+            .map_err(|e: toml::de::Error| SweepError::Invalid {
+                file: file.to_string(),
+                key: what.to_string(),
+                reason: e.message().trim_end().to_string(),
+            })?;
+    scenario.validate(file).map_err(|e| SweepError::Invalid {
+        file: file.to_string(),
+        key: what.to_string(),
+        reason: match e {
+            proto::ScenarioError::Invalid { key, reason, .. } => {
+                format!("makes scenario key `{key}` invalid: {reason}")
+            }
+            other => other.to_string(),
+        },
+    })?;
+    Ok(scenario)
+}
+
+/// Sets a dotted key (`a.b`, `goal[1].x`) in a TOML tree. `robots = N` replaces the population
+/// by N robots of the first group's kind. Missing tables are created (deserialisation then
+/// rejects unknown keys).
+fn set_key(tree: &mut toml::Value, key: &str, value: toml::Value) -> Result<(), String> {
+    if key == ROBOTS_KEY {
+        if let toml::Value::Integer(n) = value {
+            if n < 1 {
+                return Err(format!("the population must be at least 1, got {n}"));
+            }
+            let kind = tree
+                .get("robots")
+                .and_then(|r| r.get(0))
+                .and_then(|g| g.get("kind"))
+                .cloned()
+                .unwrap_or_else(|| toml::Value::String("cognitive".into()));
+            let mut group = toml::Table::new();
+            group.insert("count".into(), toml::Value::Integer(n));
+            group.insert("kind".into(), kind);
+            tree.as_table_mut()
+                .expect("a scenario is a table")
+                .insert("robots".into(), toml::Value::Array(vec![group.into()]));
+            return Ok(());
+        }
+        if !value.is_array() {
+            return Err(format!(
+                "must be a number of robots or a list of robot groups, got {}",
+                show_value(&value)
+            ));
+        }
+    }
+    let parts: Vec<&str> = key.split('.').collect();
+    let mut node = tree;
+    for (i, part) in parts.iter().enumerate() {
+        let last = i + 1 == parts.len();
+        let (name, index) = match part.find('[') {
+            Some(open) if part.ends_with(']') => {
+                let index: usize = part[open + 1..part.len() - 1]
+                    .parse()
+                    .map_err(|_| format!("`{part}`: the index must be a number"))?;
+                (&part[..open], Some(index))
+            }
+            _ => (*part, None),
+        };
+        if name.is_empty() {
+            return Err("empty key segment".into());
+        }
+        let table = node
+            .as_table_mut()
+            .ok_or_else(|| format!("`{}` is not a table", parts[..i].join(".")))?;
+        match index {
+            None if last => {
+                table.insert(name.to_string(), value);
+                return Ok(());
+            }
+            None => {
+                node = table
+                    .entry(name.to_string())
+                    .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            }
+            Some(index) => {
+                let array = table
+                    .get_mut(name)
+                    .and_then(toml::Value::as_array_mut)
+                    .ok_or_else(|| format!("`{name}` is not a list in this scenario"))?;
+                let len = array.len();
+                let slot = array
+                    .get_mut(index)
+                    .ok_or_else(|| format!("`{name}` has {len} entries, no [{index}]"))?;
+                if last {
+                    *slot = value;
+                    return Ok(());
+                }
+                node = slot;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Which trials a process runs: shard `index` (1-based) of `count`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shard {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl Shard {
+    pub const ALL: Shard = Shard { index: 1, count: 1 };
+
+    /// Parses `i/n` with 1 <= i <= n.
+    pub fn parse(text: &str) -> Result<Shard, String> {
+        let (i, n) = text
+            .split_once('/')
+            .ok_or_else(|| format!("expected i/n (e.g. 1/4), got {text:?}"))?;
+        let index: usize = i
+            .trim()
+            .parse()
+            .map_err(|_| format!("bad shard index {i:?}"))?;
+        let count: usize = n
+            .trim()
+            .parse()
+            .map_err(|_| format!("bad shard count {n:?}"))?;
+        if count == 0 || index == 0 || index > count {
+            return Err(format!("the shard must satisfy 1 <= i <= n, got {text:?}"));
+        }
+        Ok(Shard { index, count })
+    }
+
+    /// Whether the trial at `position` in the plan's order belongs to this shard.
+    pub fn owns(self, position: usize) -> bool {
+        position % self.count == self.index - 1
+    }
+}
+
+/// What a sweep reports while it runs.
+#[derive(Clone, Debug)]
+pub enum SweepEvent {
+    /// Before the first trial: how many trials this run will do, and the work (robot-ticks).
+    Planned {
+        to_run: usize,
+        already_complete: usize,
+        other_shards: usize,
+        work: u64,
+    },
+    /// More robot-ticks done.
+    Work(u64),
+    /// A trial finished and its directory is in place.
+    TrialDone {
+        condition: String,
+        trial: u64,
+        survival_rate: f64,
+        wall_seconds: f64,
+        done: usize,
+        of: usize,
+    },
+}
+
+/// A callback for sweep events (called from worker threads).
+pub type SweepProgress = Arc<dyn Fn(&SweepEvent) + Send + Sync>;
+
+/// How to run a sweep.
+pub struct SweepOptions {
+    pub engine: EngineKind,
+    /// Trials run at once.
+    pub jobs: usize,
+    pub shard: Shard,
+    /// Set to stop (Ctrl-C): running trials are abandoned, complete ones are kept.
+    pub stop: Arc<AtomicBool>,
+    pub progress: Option<SweepProgress>,
+}
+
+/// What a sweep run did.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SweepOutcome {
+    /// Trials run now.
+    pub ran: usize,
+    /// Trials of this shard found complete and skipped.
+    pub already_complete: usize,
+    /// Trials left to other shards.
+    pub other_shards: usize,
+    /// Whether the run stopped before its last trial.
+    pub interrupted: bool,
+    pub wall_seconds: f64,
+    /// Sum of the trials' own wall times.
+    pub trial_seconds: f64,
+}
+
+/// The directory of trial `k` of condition `id`.
+pub fn trial_dir(dir: &Path, id: &str, k: u64) -> PathBuf {
+    dir.join("trials").join(id).join(format!("trial-{k}"))
+}
+
+/// Reads a trial's summary if the trial is complete; `Ok(None)` if it is absent.
+pub fn read_complete_trial(path: &Path) -> Result<Option<Summary>, SweepError> {
+    let file = path.join("summary.json");
+    if !file.exists() {
+        return Ok(None);
+    }
+    let bad = |reason: String| SweepError::Dir {
+        path: file.display().to_string(),
+        reason,
+    };
+    let text = std::fs::read_to_string(&file).map_err(|e| bad(format!("cannot read: {e}")))?;
+    let summary: Summary =
+        serde_json::from_str(&text).map_err(|e| bad(format!("not a trial summary: {e}")))?;
+    Ok(summary.complete.then_some(summary))
+}
+
+struct Job {
+    condition: usize,
+    trial: u64,
+    work: u64,
+}
+
+/// Runs the plan's trials (those of `options.shard` not yet complete) into `dir`.
+pub fn run_sweep(
+    plan: &SweepPlan,
+    dir: &Path,
+    options: &SweepOptions,
+) -> Result<SweepOutcome, SweepError> {
+    let started = Instant::now();
+    let dir_err = |reason: String| SweepError::Dir {
+        path: dir.display().to_string(),
+        reason,
+    };
+    if dir.join("sweep.json").exists() {
+        let old = SweepPlan::read(dir)?;
+        if !old.same_design(plan) {
+            return Err(dir_err(format!(
+                "already holds sweep {:?} ({} conditions, {} ticks) with another design; \
+                 choose another --out",
+                old.name,
+                old.conditions.len(),
+                old.steps
+            )));
+        }
+    }
+    std::fs::create_dir_all(dir).map_err(|e| dir_err(format!("cannot create: {e}")))?;
+    plan.write(dir)?;
+
+    let mut jobs = Vec::new();
+    let (mut already_complete, mut other_shards) = (0, 0);
+    for (position, (c, k)) in plan.trials().into_iter().enumerate() {
+        if !options.shard.owns(position) {
+            other_shards += 1;
+            continue;
+        }
+        let condition = &plan.conditions[c];
+        let path = trial_dir(dir, &condition.id, k);
+        if let Some(summary) = read_complete_trial(&path)? {
+            let expected = condition.scenario_for(k).to_toml_string();
+            let found = std::fs::read_to_string(path.join("scenario.toml")).unwrap_or_default();
+            if found != expected || summary.trial != k {
+                return Err(SweepError::Dir {
+                    path: path.display().to_string(),
+                    reason: "holds a trial of another scenario than this sweep's".into(),
+                });
+            }
+            already_complete += 1;
+            continue;
+        }
+        jobs.push(Job {
+            condition: c,
+            trial: k,
+            work: condition.robots as u64 * plan.steps,
+        });
+    }
+    // Longest first, for a short tail; the results do not depend on the order.
+    jobs.sort_by_key(|j| std::cmp::Reverse(j.work));
+    let total = jobs.len();
+    let work: u64 = jobs.iter().map(|j| j.work).sum();
+    let emit = |event: SweepEvent| {
+        if let Some(p) = &options.progress {
+            p(&event);
+        }
+    };
+    emit(SweepEvent::Planned {
+        to_run: total,
+        already_complete,
+        other_shards,
+        work,
+    });
+
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let workers = options.jobs.max(1).min(total.max(1));
+    let threads_per_trial = (cores / workers).max(1);
+    let queue = Mutex::new(jobs.into_iter().collect::<VecDeque<Job>>());
+    let first_error: Mutex<Option<SweepError>> = Mutex::new(None);
+    let done = AtomicU64::new(0);
+    let trial_seconds = Mutex::new(0.0f64);
+    let abort = Arc::new(AtomicBool::new(false));
+    // Stop the trials when the user asks or when another trial failed.
+    let stop_watch = {
+        let (user, abort) = (options.stop.clone(), abort.clone());
+        move || user.load(Ordering::Relaxed) || abort.load(Ordering::Relaxed)
+    };
+
+    std::thread::scope(|scope| {
+        for _ in 0..workers {
+            scope.spawn(|| {
+                let pool = match rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads_per_trial)
+                    .build()
+                {
+                    Ok(pool) => pool,
+                    Err(e) => {
+                        abort.store(true, Ordering::SeqCst);
+                        first_error
+                            .lock()
+                            .expect("lock")
+                            .get_or_insert(dir_err(format!("cannot start a thread pool: {e}")));
+                        return;
+                    }
+                };
+                loop {
+                    if stop_watch() {
+                        return;
+                    }
+                    let Some(job) = queue.lock().expect("lock").pop_front() else {
+                        return;
+                    };
+                    let result = pool.install(|| run_one(plan, dir, &job, options, &abort));
+                    match result {
+                        Ok(Some(summary)) => {
+                            let n = done.fetch_add(1, Ordering::SeqCst) as usize + 1;
+                            *trial_seconds.lock().expect("lock") += summary.timing.wall_seconds;
+                            emit(SweepEvent::TrialDone {
+                                condition: plan.conditions[job.condition].id.clone(),
+                                trial: job.trial,
+                                survival_rate: summary.survival_rate,
+                                wall_seconds: summary.timing.wall_seconds,
+                                done: n,
+                                of: total,
+                            });
+                        }
+                        Ok(None) => return,
+                        Err(e) => {
+                            abort.store(true, Ordering::SeqCst);
+                            first_error.lock().expect("lock").get_or_insert(e);
+                            return;
+                        }
+                    }
+                }
+            });
+        }
+    });
+    if let Some(e) = first_error.into_inner().expect("lock") {
+        return Err(e);
+    }
+    let ran = done.load(Ordering::SeqCst) as usize;
+    Ok(SweepOutcome {
+        ran,
+        already_complete,
+        other_shards,
+        interrupted: ran < total,
+        wall_seconds: started.elapsed().as_secs_f64(),
+        trial_seconds: trial_seconds.into_inner().expect("lock"),
+    })
+}
+
+/// Runs one trial and puts its directory in place; `Ok(None)` if it was stopped.
+fn run_one(
+    plan: &SweepPlan,
+    dir: &Path,
+    job: &Job,
+    options: &SweepOptions,
+    abort: &Arc<AtomicBool>,
+) -> Result<Option<Summary>, SweepError> {
+    let condition = &plan.conditions[job.condition];
+    let scenario = condition.scenario_for(job.trial);
+    let detail = plan.detail_trials.contains(&job.trial);
+    let robots = condition.robots as u64;
+    let stop = Arc::new(AtomicBool::new(false));
+    // The trial polls its own flag; this callback raises it when the user or a failed trial
+    // stops the sweep, and reports the work done.
+    let progress: crate::trial::Progress = {
+        let report = options.progress.clone();
+        let user = options.stop.clone();
+        let abort = abort.clone();
+        let stop = stop.clone();
+        let last = AtomicU64::new(0);
+        Box::new(move |ticks: u64| {
+            if user.load(Ordering::Relaxed) || abort.load(Ordering::Relaxed) {
+                stop.store(true, Ordering::Relaxed);
+            }
+            if ticks.is_multiple_of(200) {
+                if let Some(p) = &report {
+                    let before = last.swap(ticks, Ordering::Relaxed);
+                    p(&SweepEvent::Work((ticks - before) * robots));
+                }
+            }
+        })
+    };
+    let trial_options = TrialOptions {
+        dump_maps: detail,
+        trajectory_every: if detail { plan.trajectory_every } else { 0 },
+        stop,
+        progress: Some(progress),
+        // The process engine's per-process logs, beside (not inside) the trial's directory.
+        log_dir: (options.engine != EngineKind::Inproc).then(|| {
+            dir.join("logs")
+                .join(&condition.id)
+                .join(format!("trial-{}", job.trial))
+        }),
+        ..TrialOptions::default()
+    };
+    // A trial whose world died under it is retried once, from scratch (issue 5).
+    let output =
+        run_trial_retrying(&scenario, options.engine, &trial_options).map_err(|source| {
+            SweepError::Trial {
+                condition: condition.id.clone(),
+                trial: job.trial,
+                source,
+            }
+        })?;
+    if !output.summary.complete {
+        return Ok(None);
+    }
+    if let Some(p) = &options.progress {
+        let rest = plan.steps - plan.steps / 200 * 200;
+        if rest > 0 {
+            p(&SweepEvent::Work(rest * robots));
+        }
+    }
+    let last = trial_dir(dir, &condition.id, job.trial);
+    let parent = last.parent().expect("a trial dir has a parent");
+    let name = format!("trial-{}", job.trial);
+    std::fs::create_dir_all(parent).map_err(|source| SweepError::Write {
+        path: parent.display().to_string(),
+        source,
+    })?;
+    // Leftovers of this trial from a killed run.
+    if let Ok(entries) = std::fs::read_dir(parent) {
+        for entry in entries.flatten() {
+            let file = entry.file_name().to_string_lossy().into_owned();
+            if file.starts_with(&format!(".{name}.tmp-")) {
+                let _ = std::fs::remove_dir_all(entry.path());
+            }
+        }
+    }
+    let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
+    output
+        .write(&scenario, &tmp)
+        .map_err(|source| SweepError::Trial {
+            condition: condition.id.clone(),
+            trial: job.trial,
+            source,
+        })?;
+    if last.exists() {
+        // An incomplete directory of an older version: replace it.
+        let _ = std::fs::remove_dir_all(&last);
+    }
+    std::fs::rename(&tmp, &last).map_err(|source| SweepError::Write {
+        path: last.display().to_string(),
+        source,
+    })?;
+    Ok(Some(output.summary))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plan(text: &str) -> Result<SweepPlan, SweepError> {
+        SweepPlan::from_toml_str(text, "test.toml", Path::new("."), &PlanOverrides::default())
+    }
+
+    #[test]
+    fn the_paper_sweep_is_the_papers_design() {
+        let p = SweepPlan::paper(&PlanOverrides::default()).unwrap();
+        assert_eq!((p.trials, p.steps), (10, 20_000));
+        assert_eq!(p.conditions.len(), 8);
+        assert_eq!(p.trials().len(), 80);
+        assert_eq!(p.cells.len(), 4);
+        assert_eq!(p.contrast.as_ref().unwrap().key, IMITATION_KEY);
+        assert_eq!(p.conditions[0].id, "imitation.enabled=false+robots=20");
+        assert_eq!(p.conditions[7].id, "imitation.enabled=true+robots=60");
+        assert_eq!(p.cells[3].id, "robots=60");
+        assert_eq!(
+            p.cells[3].arms,
+            vec![
+                "imitation.enabled=false+robots=60".to_string(),
+                "imitation.enabled=true+robots=60".to_string()
+            ]
+        );
+        let s = p.conditions[7].scenario_for(3);
+        assert_eq!(
+            (s.robot_count(), s.trial, s.imitation.enabled),
+            (60, 3, true)
+        );
+        let cli = PlanOverrides {
+            trials: Some(2),
+            steps: Some(500),
+        };
+        let small = SweepPlan::paper(&cli).unwrap();
+        assert_eq!((small.trials, small.steps), (2, 500));
+        assert_eq!(small.conditions[0].scenario_for(0).steps, 500);
+    }
+
+    #[test]
+    fn any_scenario_key_can_vary_one_at_a_time() {
+        let p = plan(
+            r#"
+name = "s"
+[set]
+robots = 30
+[crossed]
+imitation.enabled = [false, true]
+[one_at_a_time]
+"imitation.eta" = [0.001, 0.1]
+"imitation.who" = ["needy"]
+body.alpha = [0.0006]
+"goal[0].x" = [-3.0]
+"brain.gamma" = [0.9]
+"#,
+        )
+        .unwrap();
+        // Baseline off/on, then eta x2, who, alpha, goal: imitation-off variants of imitation
+        // keys are the baseline off condition.
+        let ids: Vec<&str> = p.conditions.iter().map(|c| c.id.as_str()).collect();
+        assert_eq!(
+            ids,
+            vec![
+                "imitation.enabled=false",
+                "imitation.enabled=true",
+                "imitation.enabled=true+imitation.eta=0.001",
+                "imitation.enabled=true+imitation.eta=0.1",
+                "imitation.enabled=true+imitation.who=needy",
+                "imitation.enabled=false+body.alpha=0.0006",
+                "imitation.enabled=true+body.alpha=0.0006",
+                "imitation.enabled=false+goal_0_.x=-3",
+                "imitation.enabled=true+goal_0_.x=-3",
+            ]
+        );
+        // gamma = 0.9 is the base's value: its cell compares the base conditions.
+        assert_eq!(p.cells.len(), 7);
+        assert_eq!(p.cells[6].id, "brain.gamma=0.9");
+        assert_eq!(
+            p.cells[6].arms,
+            vec!["imitation.enabled=false", "imitation.enabled=true"]
+        );
+        assert_eq!(p.cells[1].id, "imitation.eta=0.001");
+        assert_eq!(
+            p.cells[1].arms,
+            vec![
+                "imitation.enabled=false",
+                "imitation.enabled=true+imitation.eta=0.001"
+            ]
+        );
+        let s = p
+            .condition("imitation.enabled=true+imitation.eta=0.1")
+            .unwrap();
+        let s = s.scenario_for(0);
+        assert_eq!((s.imitation.eta, s.robot_count()), (0.1, 30));
+        let g = p.condition("imitation.enabled=true+goal_0_.x=-3").unwrap();
+        assert_eq!(g.scenario_for(0).goals[0].x, -3.0);
+    }
+
+    fn error(text: &str) -> String {
+        plan(text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn bad_keys_and_values_name_the_file_and_the_key() {
+        let e = error("name = \"s\"\n[crossed]\n\"imitation.etaa\" = [0.1]\n");
+        assert!(
+            e.contains("test.toml") && e.contains("imitation.etaa"),
+            "{e}"
+        );
+        assert!(e.contains("unknown field"), "{e}");
+        let e = error("name = \"s\"\n[crossed]\n\"imitation.eta\" = [2.0]\n");
+        assert!(
+            e.contains("test.toml") && e.contains("imitation.eta"),
+            "{e}"
+        );
+        let e = error("name = \"s\"\n[crossed]\n\"imitation.who\" = [\"everyone\"]\n");
+        assert!(e.contains("imitation.who"), "{e}");
+        let e = error("name = \"s\"\n[crossed]\nrobots = 20\n");
+        assert!(e.contains("crossed.robots") && e.contains("list"), "{e}");
+        let e = error("name = \"s\"\n[crossed]\nrobots = [0]\n");
+        assert!(e.contains("robots"), "{e}");
+        let e = error("name = \"s\"\n[crossed]\n\"steps.x\" = [1]\n");
+        assert!(e.contains("steps.x") && e.contains("not a table"), "{e}");
+        let e = error("name = \"s\"\n[crossed]\n\"goal[7].x\" = [1.0]\n");
+        assert!(e.contains("goal[7].x"), "{e}");
+        let e = error("name = \"s\"\nbogus = 1\n");
+        assert!(e.contains("test.toml") && e.contains("bogus"), "{e}");
+        let e = error("name = \"s\"\ncontrast = \"body.alpha\"\n");
+        assert!(e.contains("contrast"), "{e}");
+        let e = error("name = \"s\"\n[crossed]\ntrial = [1, 2]\n");
+        assert!(e.contains("trial"), "{e}");
+    }
+
+    #[test]
+    fn shards_partition_the_trials() {
+        let s = Shard::parse("2/3").unwrap();
+        assert_eq!(s, Shard { index: 2, count: 3 });
+        let owned: Vec<usize> = (0..7).filter(|&p| s.owns(p)).collect();
+        assert_eq!(owned, vec![1, 4]);
+        assert!(Shard::parse("0/2").is_err());
+        assert!(Shard::parse("3/2").is_err());
+        assert!(Shard::parse("12").is_err());
+        assert!((0..10).all(|p| Shard::ALL.owns(p)));
+    }
+}

@@ -1,0 +1,315 @@
+//! Checkpoints of a brain: the whole [`Brain`] (cognitive map, behaviour state, random stream)
+//! serialised with proto's bincode codec behind a small header, written atomically, so that a
+//! restarted agent goes on exactly as the brain was at the checkpoint.
+//!
+//! Layout (little-endian), 56 bytes of header then the payload:
+//! `magic "CSWMCKPT"`, `format u32`, `protocol u32`, `robot u32`, `reserved u32`, `tick u64`,
+//! `place_cells u32`, `transition_cells u32`, `payload_len u64`, `checksum u64` (FNV-1a 64 of the
+//! header's first 48 bytes and the payload). A file that is short, of another format or robot,
+//! of another length or checksum, or whose payload does not decode, is refused with the reason.
+
+use crate::Brain;
+use proto::wire::{codec, PROTOCOL_VERSION};
+use std::path::{Path, PathBuf};
+
+/// The first bytes of every checkpoint file.
+pub const MAGIC: &[u8; 8] = b"CSWMCKPT";
+/// Version of the checkpoint layout.
+pub const FORMAT: u32 = 1;
+/// Bytes before the payload.
+pub const HEADER_LEN: usize = 56;
+
+/// What a checkpoint's header says.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CheckpointHeader {
+    pub robot: u32,
+    /// The tick the checkpointed brain was about to step.
+    pub tick: u64,
+    pub place_cells: u32,
+    pub transition_cells: u32,
+}
+
+/// A checkpoint that cannot be written or used.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("truncated: {len} bytes, shorter than the {HEADER_LEN}-byte header")]
+    TooShort { len: usize },
+    #[error("not a cogswarm checkpoint (bad magic bytes)")]
+    BadMagic,
+    #[error("checkpoint format {format}, protocol {protocol}: this agent reads format {FORMAT}, protocol {PROTOCOL_VERSION}")]
+    Version { format: u32, protocol: u32 },
+    #[error("the checkpoint is robot {found}'s, not robot {expected}'s")]
+    WrongRobot { found: u32, expected: u32 },
+    #[error("truncated or padded: the header announces {declared} payload bytes, the file holds {actual}")]
+    Length { declared: u64, actual: u64 },
+    #[error("corrupt: the checksum does not match")]
+    Checksum,
+    #[error("corrupt: the brain does not decode: {0}")]
+    Decode(String),
+}
+
+/// FNV-1a, 64 bits: any change of one byte changes it.
+fn fnv1a(parts: &[&[u8]]) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for part in parts {
+        for &b in *part {
+            h = (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    h
+}
+
+/// The checkpoint of `brain`, about to step `tick`.
+pub fn encode(brain: &Brain, tick: u64) -> Vec<u8> {
+    let payload = codec::encode(brain);
+    let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&FORMAT.to_le_bytes());
+    out.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
+    out.extend_from_slice(&brain.id().to_le_bytes());
+    out.extend_from_slice(&0u32.to_le_bytes());
+    out.extend_from_slice(&tick.to_le_bytes());
+    out.extend_from_slice(&(brain.place_cells().len() as u32).to_le_bytes());
+    out.extend_from_slice(&(brain.transitions().len() as u32).to_le_bytes());
+    out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+    let checksum = fnv1a(&[&out, &payload]);
+    out.extend_from_slice(&checksum.to_le_bytes());
+    out.extend_from_slice(&payload);
+    out
+}
+
+fn u32_at(bytes: &[u8], at: usize) -> u32 {
+    u32::from_le_bytes(bytes[at..at + 4].try_into().expect("4 bytes"))
+}
+
+fn u64_at(bytes: &[u8], at: usize) -> u64 {
+    u64::from_le_bytes(bytes[at..at + 8].try_into().expect("8 bytes"))
+}
+
+/// Checks a checkpoint's header, length and checksum, without decoding the brain.
+pub fn verify(bytes: &[u8], robot: u32) -> Result<CheckpointHeader, CheckpointError> {
+    if bytes.len() < HEADER_LEN {
+        return Err(CheckpointError::TooShort { len: bytes.len() });
+    }
+    if &bytes[..8] != MAGIC {
+        return Err(CheckpointError::BadMagic);
+    }
+    let (format, protocol) = (u32_at(bytes, 8), u32_at(bytes, 12));
+    if format != FORMAT || protocol != PROTOCOL_VERSION {
+        return Err(CheckpointError::Version { format, protocol });
+    }
+    let found = u32_at(bytes, 16);
+    if found != robot {
+        return Err(CheckpointError::WrongRobot {
+            found,
+            expected: robot,
+        });
+    }
+    let declared = u64_at(bytes, 40);
+    let actual = (bytes.len() - HEADER_LEN) as u64;
+    if declared != actual {
+        return Err(CheckpointError::Length { declared, actual });
+    }
+    if fnv1a(&[&bytes[..48], &bytes[HEADER_LEN..]]) != u64_at(bytes, 48) {
+        return Err(CheckpointError::Checksum);
+    }
+    Ok(CheckpointHeader {
+        robot: found,
+        tick: u64_at(bytes, 24),
+        place_cells: u32_at(bytes, 32),
+        transition_cells: u32_at(bytes, 36),
+    })
+}
+
+/// Decodes the checkpoint of robot `robot`.
+pub fn decode(bytes: &[u8], robot: u32) -> Result<(CheckpointHeader, Brain), CheckpointError> {
+    let header = verify(bytes, robot)?;
+    let brain: Brain =
+        codec::decode(&bytes[HEADER_LEN..]).map_err(|e| CheckpointError::Decode(e.0))?;
+    if brain.id() != robot {
+        return Err(CheckpointError::WrongRobot {
+            found: brain.id(),
+            expected: robot,
+        });
+    }
+    Ok((header, brain))
+}
+
+/// The checkpoint file of robot `robot` in `dir`.
+pub fn path(dir: &Path, robot: u32) -> PathBuf {
+    dir.join(format!("robot-{robot}.ckpt"))
+}
+
+/// Writes the checkpoint of `brain` (about to step `tick`) to `dir` atomically: a temporary file
+/// beside it, then a rename, so that a reader (or a kill) only ever sees a whole checkpoint.
+pub fn write(dir: &Path, brain: &Brain, tick: u64) -> Result<(), CheckpointError> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let target = path(dir, brain.id());
+    let tmp = dir.join(format!(".robot-{}.ckpt.tmp", brain.id()));
+    let io = |p: &Path| {
+        let path = p.display().to_string();
+        move |source| CheckpointError::Io { path, source }
+    };
+    let mut file = std::fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .mode(0o600)
+        .open(&tmp)
+        .map_err(io(&tmp))?;
+    file.write_all(&encode(brain, tick)).map_err(io(&tmp))?;
+    drop(file);
+    std::fs::rename(&tmp, &target).map_err(io(&target))
+}
+
+/// Reads the header of robot `robot`'s checkpoint in `dir`, checked whole (length, checksum);
+/// `Ok(None)` when there is none.
+pub fn read_header(dir: &Path, robot: u32) -> Result<Option<CheckpointHeader>, CheckpointError> {
+    let file = path(dir, robot);
+    match std::fs::read(&file) {
+        Ok(bytes) => verify(&bytes, robot).map(Some),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(source) => Err(CheckpointError::Io {
+            path: file.display().to_string(),
+            source,
+        }),
+    }
+}
+
+/// Reads robot `robot`'s checkpoint in `dir`; `Ok(None)` when there is none.
+pub fn read(dir: &Path, robot: u32) -> Result<Option<(CheckpointHeader, Brain)>, CheckpointError> {
+    let file = path(dir, robot);
+    match std::fs::read(&file) {
+        Ok(bytes) => decode(&bytes, robot).map(Some),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(source) => Err(CheckpointError::Io {
+            path: file.display().to_string(),
+            source,
+        }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::BrainConfig;
+    use proptest::prelude::*;
+    use proto::{PeerPose, Perception, Scenario};
+
+    /// A brain that has walked a little and learned some places.
+    fn trained(id: u32, ticks: u64) -> (Brain, Scenario) {
+        let scenario = Scenario::paper();
+        let mut brain = Brain::new(id, BrainConfig::for_robot(&scenario, id), 3, 0);
+        let mut world = world_server_free_perception(&scenario);
+        for t in 0..ticks {
+            world.tick = t;
+            world.compass = (t as f64 * 0.05).sin();
+            for (i, l) in world.landmarks.iter_mut().enumerate().take(8) {
+                l.id = i as u32;
+                l.azimuth = (i as f64 * 0.8 + t as f64 * 0.01).sin() * 3.0;
+            }
+            world.landmark_count = 8;
+            brain.step(&world, &[PeerPose::default(); 4]);
+        }
+        (brain, scenario)
+    }
+
+    fn world_server_free_perception(scenario: &Scenario) -> Perception {
+        let mut p = Perception::empty(0, scenario.goal_types());
+        p.essential[..3].copy_from_slice(&[1.0, 1.0, 1.0]);
+        p
+    }
+
+    #[test]
+    fn a_checkpoint_round_trips_and_goes_on_identically() {
+        let (mut brain, scenario) = trained(2, 300);
+        assert!(brain.place_cells().len() > 1, "the brain learned places");
+        let bytes = encode(&brain, 300);
+        let (header, mut copy) = decode(&bytes, 2).unwrap();
+        assert_eq!(header.tick, 300);
+        assert_eq!(header.place_cells as usize, brain.place_cells().len());
+        let mut p = world_server_free_perception(&scenario);
+        for t in 300..400 {
+            p.tick = t;
+            p.compass = (t as f64 * 0.07).cos();
+            p.landmark_count = 8;
+            assert_eq!(brain.step(&p, &[]), copy.step(&p, &[]));
+        }
+    }
+
+    #[test]
+    fn corrupt_truncated_and_foreign_checkpoints_are_refused_with_the_reason() {
+        let (brain, _) = trained(1, 100);
+        let bytes = encode(&brain, 100);
+        let msg = |r: Result<(CheckpointHeader, Brain), CheckpointError>| {
+            r.map(|_| ()).unwrap_err().to_string()
+        };
+        assert!(msg(decode(&bytes[..10], 1)).contains("truncated"));
+        assert!(msg(decode(&bytes[..bytes.len() - 1], 1)).contains("truncated"));
+        let mut padded = bytes.clone();
+        padded.push(0);
+        assert!(msg(decode(&padded, 1)).contains("padded"));
+        assert!(msg(decode(&bytes, 2)).contains("robot 1's"));
+        let mut flipped = bytes.clone();
+        let at = HEADER_LEN + (bytes.len() - HEADER_LEN) / 2;
+        flipped[at] ^= 0x40;
+        assert!(msg(decode(&flipped, 1)).contains("checksum"));
+        let mut magic = bytes.clone();
+        magic[0] = b'X';
+        assert!(msg(decode(&magic, 1)).contains("magic"));
+        let mut version = bytes.clone();
+        version[8] = 9;
+        assert!(msg(decode(&version, 1)).contains("format 9"));
+    }
+
+    #[test]
+    fn writing_is_atomic_and_reading_an_absent_checkpoint_is_none() {
+        let dir = std::env::temp_dir().join(format!("cogswarm-ckpt-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        assert!(read(&dir, 0).unwrap().is_none());
+        let (brain, _) = trained(0, 50);
+        write(&dir, &brain, 50).unwrap();
+        write(&dir, &brain, 50).unwrap();
+        let (header, _) = read(&dir, 0).unwrap().unwrap();
+        assert_eq!(header.tick, 50);
+        assert_eq!(read_header(&dir, 0).unwrap(), Some(header));
+        let names: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        assert_eq!(names, vec!["robot-0.ckpt".to_string()]);
+        std::fs::write(path(&dir, 0), b"garbage").unwrap();
+        assert!(read(&dir, 0).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(256))]
+
+        /// No byte string makes the checkpoint reader panic.
+        #[test]
+        fn decoding_garbage_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..600)) {
+            let _ = decode(&bytes, 0);
+        }
+
+        /// A checkpoint cut anywhere or with any one byte changed is refused.
+        #[test]
+        fn any_cut_or_changed_byte_is_refused(cut in 0usize..100_000, at in 0usize..100_000, delta in 1u8..=255) {
+            let (brain, _) = trained(0, 60);
+            let bytes = encode(&brain, 60);
+            let cut = cut % bytes.len();
+            prop_assert!(decode(&bytes[..cut], 0).is_err());
+            let mut changed = bytes.clone();
+            let at = at % bytes.len();
+            changed[at] = changed[at].wrapping_add(delta);
+            prop_assert!(decode(&changed, 0).is_err());
+        }
+    }
+}

@@ -1,0 +1,822 @@
+//! `cogswarm sweep`, `cogswarm report` and `cogswarm replay` end to end, on a small world: a
+//! sweep killed half-way resumes without redoing complete trials and gives the same report as an
+//! uninterrupted one; shards run apart and merged give the same report; the figures are valid
+//! SVG and PNG; report.md's numbers are those recomputed from trials.csv; bad sweep files are
+//! refused with the file and the key; replay.html loads and draws in headless Chromium.
+
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use tests::{binary, cogswarm, temp_dir};
+
+/// A small world where robots find goals and some starve within a few hundred ticks.
+const SCENARIO: &str = r#"
+name = "tiny"
+seed = 7
+steps = 900
+
+[arena]
+width = 5.0
+height = 5.0
+walls = [[-2.5, 0.5, -0.8, 0.5]]
+landmark_ring = { count = 12, radius = 4.0 }
+
+[[goal]]
+type = 1
+x = -1.6
+y = -1.6
+
+[[goal]]
+type = 2
+x = 1.6
+y = -1.2
+
+[[goal]]
+type = 3
+x = 0.5
+y = 1.6
+
+[[robots]]
+count = 10
+
+[body]
+alpha = 0.005
+"#;
+
+/// 2 arms x 2 populations x 3 trials.
+const SWEEP: &str = r#"
+name = "small"
+base = "tiny.toml"
+trials = 3
+steps = 900
+trajectory_every = 10
+
+[crossed]
+imitation.enabled = [false, true]
+robots = [10, 20]
+"#;
+
+/// Writes the scenario and a sweep file into `dir`; returns the sweep file's path.
+fn write_sweep(dir: &Path, text: &str) -> PathBuf {
+    std::fs::write(dir.join("tiny.toml"), SCENARIO).unwrap();
+    let path = dir.join("small.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn run_ok(args: &[&str]) -> String {
+    let out = cogswarm(args);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "cogswarm {args:?} failed: {stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// The files a report consists of, name -> bytes (figures included).
+fn report_files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    for name in ["report.md", "report.json", "trials.csv", "robots.csv"] {
+        out.insert(name.to_string(), std::fs::read(dir.join(name)).unwrap());
+    }
+    for entry in std::fs::read_dir(dir.join("figures")).unwrap() {
+        let path = entry.unwrap().path();
+        let name = format!("figures/{}", path.file_name().unwrap().to_string_lossy());
+        out.insert(name, std::fs::read(&path).unwrap());
+    }
+    out
+}
+
+fn assert_same_report(a: &Path, b: &Path) {
+    let (fa, fb) = (report_files(a), report_files(b));
+    assert_eq!(
+        fa.keys().collect::<Vec<_>>(),
+        fb.keys().collect::<Vec<_>>(),
+        "the same files"
+    );
+    for (name, bytes) in &fa {
+        assert!(
+            bytes == &fb[name],
+            "{name} differs between {} and {}",
+            a.display(),
+            b.display()
+        );
+    }
+}
+
+/// Every trial-<k> directory under DIR/trials, with the mtime of its summary.json.
+fn complete_trials(dir: &Path) -> BTreeMap<String, std::time::SystemTime> {
+    let mut out = BTreeMap::new();
+    let Ok(conditions) = std::fs::read_dir(dir.join("trials")) else {
+        return out;
+    };
+    for c in conditions {
+        let c = c.unwrap().path();
+        for t in std::fs::read_dir(&c).unwrap() {
+            let t = t.unwrap().path();
+            let name = t.file_name().unwrap().to_string_lossy().into_owned();
+            if name.starts_with("trial-") {
+                let mtime = std::fs::metadata(t.join("summary.json"))
+                    .unwrap()
+                    .modified()
+                    .unwrap();
+                let key = format!("{}/{name}", c.file_name().unwrap().to_string_lossy());
+                out.insert(key, mtime);
+            }
+        }
+    }
+    out
+}
+
+/// Parses "sweep NAME: R trials run, C already complete, S left to other shards; ...".
+fn counts(stdout: &str) -> (usize, usize, usize) {
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with("sweep "))
+        .unwrap_or_else(|| panic!("no sweep line in {stdout}"));
+    let number = |after: &str| -> usize {
+        let head = line.split(after).next().unwrap();
+        head.rsplit([' ', ',', ':', ';'])
+            .find(|w| !w.is_empty())
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    (
+        number(" trials run"),
+        number(" already complete"),
+        number(" left to other shards"),
+    )
+}
+
+#[test]
+fn a_killed_sweep_resumes_and_gives_the_same_report_as_an_uninterrupted_one() {
+    let tmp = temp_dir();
+    // Slower trials than the other tests (longer lives), so that the kill lands mid-way.
+    let slow = SWEEP.replace("steps = 900", "steps = 2500") + "\n[set]\n\"body.alpha\" = 0.002\n";
+    let sweep = write_sweep(tmp.path(), &slow);
+    let sweep_s = sweep.to_str().unwrap();
+    let full = tmp.path().join("full");
+    let out = run_ok(&[
+        "sweep",
+        sweep_s,
+        "--jobs",
+        "2",
+        "--out",
+        full.to_str().unwrap(),
+    ]);
+    assert_eq!(counts(&out), (12, 0, 0), "{out}");
+
+    // The same sweep, one trial at a time, killed (SIGKILL) once two trials are done.
+    let resumed = tmp.path().join("resumed");
+    let mut child = Command::new(binary("cogswarm"))
+        .args([
+            "sweep",
+            sweep_s,
+            "--jobs",
+            "1",
+            "--out",
+            resumed.to_str().unwrap(),
+        ])
+        .env("COGSWARM_LOG", "info")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = BufReader::new(child.stderr.take().unwrap());
+    for line in stderr.lines() {
+        if line.unwrap().contains("trial 2/12 done") {
+            break;
+        }
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let before = complete_trials(&resumed);
+    assert!(
+        (2..12).contains(&before.len()),
+        "the kill should land mid-way: {} trials complete",
+        before.len()
+    );
+    assert!(!resumed.join("report.md").exists());
+
+    let out = run_ok(&[
+        "sweep",
+        sweep_s,
+        "--jobs",
+        "1",
+        "--out",
+        resumed.to_str().unwrap(),
+    ]);
+    assert_eq!(counts(&out), (12 - before.len(), before.len(), 0), "{out}");
+    let after = complete_trials(&resumed);
+    assert_eq!(after.len(), 12);
+    for (trial, mtime) in &before {
+        assert_eq!(&after[trial], mtime, "{trial} was run again");
+    }
+    // No temporary directory is left behind.
+    for c in std::fs::read_dir(resumed.join("trials")).unwrap() {
+        for t in std::fs::read_dir(c.unwrap().path()).unwrap() {
+            let name = t.unwrap().file_name().to_string_lossy().into_owned();
+            assert!(name.starts_with("trial-"), "left over: {name}");
+        }
+    }
+    assert_same_report(&full, &resumed);
+
+    // A third run does nothing and reports the same.
+    let out = run_ok(&["sweep", sweep_s, "--out", resumed.to_str().unwrap()]);
+    assert_eq!(counts(&out), (0, 12, 0), "{out}");
+    assert_same_report(&full, &resumed);
+}
+
+#[test]
+fn shards_run_apart_and_merged_give_the_same_report_as_one_run() {
+    let tmp = temp_dir();
+    let sweep = write_sweep(tmp.path(), SWEEP);
+    let sweep_s = sweep.to_str().unwrap();
+    let one = tmp.path().join("one");
+    run_ok(&["sweep", sweep_s, "--out", one.to_str().unwrap()]);
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let out = run_ok(&[
+        "sweep",
+        sweep_s,
+        "--shard",
+        "1/2",
+        "--out",
+        a.to_str().unwrap(),
+    ]);
+    assert_eq!(counts(&out), (6, 0, 6), "{out}");
+    assert!(out.contains("cogswarm report"), "{out}");
+    assert!(!a.join("report.md").exists(), "a shard writes no report");
+    let out = run_ok(&[
+        "sweep",
+        sweep_s,
+        "--shard",
+        "2/2",
+        "--out",
+        b.to_str().unwrap(),
+    ]);
+    assert_eq!(counts(&out), (6, 0, 6), "{out}");
+    // A report on one shard alone says what is missing.
+    run_ok(&["report", a.to_str().unwrap()]);
+    let md = std::fs::read_to_string(a.join("report.md")).unwrap();
+    assert!(md.contains("Incomplete sweep") && md.contains("6 planned trials are missing"));
+    // Bring shard 2's trials to shard 1's directory, as from another machine.
+    let (sa, sb) = (complete_trials(&a), complete_trials(&b));
+    assert!(
+        sa.keys().all(|k| !sb.contains_key(k)),
+        "shards are disjoint"
+    );
+    for key in sb.keys() {
+        let (from, to) = (b.join("trials").join(key), a.join("trials").join(key));
+        std::fs::create_dir_all(&to).unwrap();
+        copy_dir(&from, &to);
+    }
+    run_ok(&["report", a.to_str().unwrap()]);
+    assert_same_report(&one, &a);
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    for entry in std::fs::read_dir(from).unwrap() {
+        let path = entry.unwrap().path();
+        let target = to.join(path.file_name().unwrap());
+        if path.is_dir() {
+            std::fs::create_dir_all(&target).unwrap();
+            copy_dir(&path, &target);
+        } else {
+            std::fs::copy(&path, &target).unwrap();
+        }
+    }
+}
+
+/// A finished small sweep in a temporary directory.
+fn small_sweep() -> (tempfile::TempDir, PathBuf) {
+    let tmp = temp_dir();
+    let sweep = write_sweep(tmp.path(), SWEEP);
+    let out = tmp.path().join("out");
+    run_ok(&[
+        "sweep",
+        sweep.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    (tmp, out)
+}
+
+#[test]
+fn figures_exist_and_are_valid_svg_and_png() {
+    let (_tmp, out) = small_sweep();
+    for name in [
+        "survival",
+        "km-lifetime",
+        "km-all-goals",
+        "imitation-over-time",
+        "cognitive-maps",
+        "gradient",
+        "trajectories",
+    ] {
+        let svg_path = out.join("figures").join(format!("{name}.svg"));
+        let svg = std::fs::read_to_string(&svg_path)
+            .unwrap_or_else(|e| panic!("{}: {e}", svg_path.display()));
+        let doc = roxmltree::Document::parse(&svg)
+            .unwrap_or_else(|e| panic!("{}: not XML: {e}", svg_path.display()));
+        assert_eq!(doc.root_element().tag_name().name(), "svg", "{name}");
+        assert!(
+            doc.descendants().filter(|n| n.is_element()).count() > 20,
+            "{name}.svg draws something"
+        );
+        assert!(
+            doc.descendants().any(|n| n.tag_name().name() == "text"),
+            "{name}.svg has text"
+        );
+
+        let png_path = out.join("figures").join(format!("{name}.png"));
+        let bytes = std::fs::read(&png_path).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{name}.png magic");
+        let decoder = png::Decoder::new(std::io::Cursor::new(bytes));
+        let mut reader = decoder.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        assert!(info.width >= 400 && info.height >= 300, "{name}.png size");
+        let pixels = &buf[..info.buffer_size()];
+        let dark = pixels
+            .chunks(3)
+            .filter(|p| p.iter().all(|&c| c < 100))
+            .count();
+        let coloured = pixels
+            .chunks(3)
+            .filter(|p| p.iter().max().unwrap() - p.iter().min().unwrap() > 60)
+            .count();
+        assert!(dark > 500, "{name}.png has dark ink (axes, text): {dark}");
+        assert!(coloured > 200, "{name}.png has coloured ink: {coloured}");
+    }
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("![Survival by population and condition](figures/survival.svg)"));
+}
+
+/// Student's t 0.975 quantiles by degrees of freedom (textbook table).
+fn t975(df: usize) -> f64 {
+    [
+        f64::NAN,
+        12.706205,
+        4.302653,
+        3.182446,
+        2.776445,
+        2.570582,
+        2.446912,
+        2.364624,
+        2.306004,
+        2.262157,
+    ][df]
+}
+
+struct Row {
+    condition: String,
+    survival: f64,
+    survivors: u64,
+    robots: u64,
+}
+
+fn read_trials_csv(path: &Path) -> Vec<Row> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (c, s, v, r) = (
+        col("condition"),
+        col("survival_rate"),
+        col("survivors"),
+        col("robots"),
+    );
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            Row {
+                condition: f[c].to_string(),
+                survival: f[s].parse().unwrap(),
+                survivors: f[v].parse().unwrap(),
+                robots: f[r].parse().unwrap(),
+            }
+        })
+        .collect()
+}
+
+/// The cells of the markdown table row whose first cell is `first`, in the section `section`.
+fn table_row(md: &str, section: &str, first: &str) -> Vec<String> {
+    let body = md
+        .split(section)
+        .nth(1)
+        .unwrap_or_else(|| panic!("no {section}"));
+    let line = body
+        .lines()
+        .find(|l| l.starts_with(&format!("| {first} |")))
+        .unwrap_or_else(|| panic!("no row {first} in {section}"));
+    line.trim_matches('|')
+        .split(" | ")
+        .map(|s| s.trim().to_string())
+        .collect()
+}
+
+/// Exact two-sided Mann-Whitney p by enumerating every split (small samples only).
+fn brute_mw(x: &[f64], y: &[f64]) -> (f64, f64) {
+    let all: Vec<f64> = x.iter().chain(y).copied().collect();
+    let n = all.len();
+    let rank = |v: f64| {
+        let below = all.iter().filter(|&&w| w < v).count() as f64;
+        let equal = all.iter().filter(|&&w| w == v).count() as f64;
+        below + (equal + 1.0) / 2.0
+    };
+    let ranks: Vec<f64> = all.iter().map(|&v| rank(v)).collect();
+    let k = y.len();
+    let observed: f64 = ranks[x.len()..].iter().sum();
+    let u = observed - (k * (k + 1)) as f64 / 2.0;
+    let mean = k as f64 * (n as f64 + 1.0) / 2.0;
+    let (mut tail, mut all_splits) = (0u32, 0u32);
+    for mask in 0u32..(1 << n) {
+        if mask.count_ones() as usize != k {
+            continue;
+        }
+        let s: f64 = (0..n)
+            .filter(|i| mask & (1 << i) != 0)
+            .map(|i| ranks[i])
+            .sum();
+        all_splits += 1;
+        if (s - mean).abs() >= (observed - mean).abs() - 1e-9 {
+            tail += 1;
+        }
+    }
+    (u, f64::from(tail) / f64::from(all_splits))
+}
+
+/// Two-sided Fisher exact p of [[a, b], [c, d]] (sum of the tables no more likely).
+fn brute_fisher(a: u64, b: u64, c: u64, d: u64) -> f64 {
+    let lnf = |n: u64| (1..=n).map(|i| (i as f64).ln()).sum::<f64>();
+    let (r1, r2, c1) = (a + b, c + d, a + c);
+    let n = r1 + r2;
+    let lp = |x: u64| {
+        lnf(r1) + lnf(r2) + lnf(c1) + lnf(n - c1)
+            - lnf(n)
+            - lnf(x)
+            - lnf(r1 - x)
+            - lnf(c1 - x)
+            - lnf(r2 + x - c1)
+    };
+    let observed = lp(a);
+    (c1.saturating_sub(r2)..=r1.min(c1))
+        .map(lp)
+        .filter(|&l| l <= observed + 1e-7)
+        .map(f64::exp)
+        .sum::<f64>()
+        .min(1.0)
+}
+
+fn fmt_p(p: f64) -> String {
+    if p >= 1e-4 {
+        format!("{p:.4}")
+    } else {
+        format!("{p:.2e}")
+    }
+}
+
+#[test]
+fn report_numbers_are_those_recomputed_from_trials_csv() {
+    let (_tmp, out) = small_sweep();
+    let rows = read_trials_csv(&out.join("trials.csv"));
+    assert_eq!(rows.len(), 12);
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    let mut by: BTreeMap<String, Vec<&Row>> = BTreeMap::new();
+    for r in &rows {
+        by.entry(r.condition.clone()).or_default().push(r);
+    }
+    assert_eq!(by.len(), 4);
+    for (condition, trials) in &by {
+        let x: Vec<f64> = trials.iter().map(|r| r.survival).collect();
+        let n = x.len();
+        let mean = x.iter().sum::<f64>() / n as f64;
+        let sd = (x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
+        let half = t975(n - 1) * sd / (n as f64).sqrt();
+        let row = table_row(&md, "## Conditions", condition);
+        assert_eq!(row[1], n.to_string(), "{condition}: trials");
+        assert_eq!(
+            row[2],
+            format!("{:.2} %", 100.0 * mean),
+            "{condition}: mean"
+        );
+        assert_eq!(
+            row[3],
+            format!(
+                "[{:.2}, {:.2}]",
+                100.0 * (mean - half),
+                100.0 * (mean + half)
+            ),
+            "{condition}: CI"
+        );
+        let survivors: u64 = trials.iter().map(|r| r.survivors).sum();
+        let robots: u64 = trials.iter().map(|r| r.robots).sum();
+        assert_eq!(
+            row[4],
+            format!("{survivors} / {robots}"),
+            "{condition}: pooled counts"
+        );
+    }
+    // Per population: Mann-Whitney U and exact p on per-trial survival, Fisher on pooled counts.
+    for robots in [10, 20] {
+        let off = &by[&format!("imitation.enabled=false+robots={robots}")];
+        let on = &by[&format!("imitation.enabled=true+robots={robots}")];
+        let x: Vec<f64> = off.iter().map(|r| r.survival).collect();
+        let y: Vec<f64> = on.iter().map(|r| r.survival).collect();
+        let (u, p) = brute_mw(&x, &y);
+        let row = table_row(&md, "## Comparisons by cell", &format!("robots = {robots}"));
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        assert_eq!(row[2], format!("{:+.2}", 100.0 * (mean(&y) - mean(&x))));
+        assert_eq!(row[4], format!("{u}"), "U");
+        assert_eq!(row[5], format!("{} (exact)", fmt_p(p)), "Mann-Whitney p");
+        let delta = 2.0 * u / (x.len() * y.len()) as f64 - 1.0;
+        assert_eq!(row[6], format!("{delta:+.3}"), "Cliff's delta");
+        let count = |rs: &[&Row]| {
+            let s: u64 = rs.iter().map(|r| r.survivors).sum();
+            let n: u64 = rs.iter().map(|r| r.robots).sum();
+            (s, n - s)
+        };
+        let ((s1, d1), (s0, d0)) = (count(on), count(off));
+        assert_eq!(row[7], fmt_p(brute_fisher(s1, d1, s0, d0)), "Fisher p");
+    }
+    // The headline pools the populations, trial by trial.
+    let pooled = |arm: bool| -> Vec<f64> {
+        rows.iter()
+            .filter(|r| {
+                r.condition
+                    .starts_with(&format!("imitation.enabled={arm}+"))
+            })
+            .map(|r| r.survival)
+            .collect()
+    };
+    let (x, y) = (pooled(false), pooled(true));
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let ci = |v: &[f64]| {
+        let m = mean(v);
+        let sd = (v.iter().map(|a| (a - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt();
+        let half = t975(v.len() - 1) * sd / (v.len() as f64).sqrt();
+        format!(
+            "{:.2} % [{:.2}, {:.2}]",
+            100.0 * m,
+            100.0 * (m - half),
+            100.0 * (m + half)
+        )
+    };
+    let row = table_row(
+        &md,
+        "## The paper and this reproduction",
+        "survival (mean of trials, 95 % CI)",
+    );
+    assert_eq!(row[1], "45.66 %");
+    assert_eq!(row[2], "60.64 %");
+    assert_eq!(row[3], ci(&x));
+    assert_eq!(row[4], ci(&y));
+    let (u, p) = brute_mw(&x, &y);
+    let row = table_row(
+        &md,
+        "## The paper and this reproduction",
+        "survival, percentage points",
+    );
+    assert_eq!(row[2], format!("{u}"));
+    assert_eq!(row[3], format!("{} (exact)", fmt_p(p)));
+}
+
+/// Runs `cogswarm sweep FILE` on `text` and returns its stderr, checking that it failed.
+fn refused(dir: &Path, name: &str, text: &str) -> String {
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    let out = cogswarm(&[
+        "sweep",
+        path.to_str().unwrap(),
+        "--out",
+        dir.join(format!("{name}.out")).to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(!out.status.success(), "{name}: accepted a bad sweep file");
+    assert!(!stderr.contains("panicked"), "{name}: {stderr}");
+    assert!(
+        stderr.contains(name),
+        "{name}: the message names the file: {stderr}"
+    );
+    assert!(
+        !dir.join(format!("{name}.out")).join("trials").exists(),
+        "{name}: nothing ran"
+    );
+    stderr
+}
+
+#[test]
+fn bad_sweep_files_exit_non_zero_naming_the_file_and_the_key() {
+    let tmp = temp_dir();
+    std::fs::write(tmp.path().join("tiny.toml"), SCENARIO).unwrap();
+    let head = "name = \"bad\"\nbase = \"tiny.toml\"\nsteps = 50\ntrials = 1\n";
+    let cases: [(&str, &str, &[&str]); 8] = [
+        (
+            "unknown-key.toml",
+            "[crossed]\n\"imitation.etaa\" = [0.1]\n",
+            &["imitation.etaa", "unknown field"],
+        ),
+        (
+            "out-of-range.toml",
+            "[one_at_a_time]\n\"imitation.eta\" = [0.01, 3.0]\n",
+            &["imitation.eta = 3", "imitation.eta"],
+        ),
+        (
+            "bad-enum.toml",
+            "[crossed]\n\"imitation.who\" = [\"everyone\"]\n",
+            &["imitation.who", "everyone"],
+        ),
+        (
+            "not-a-list.toml",
+            "[crossed]\nrobots = 20\n",
+            &["crossed.robots", "list"],
+        ),
+        (
+            "wrong-type.toml",
+            "[crossed]\n\"body.alpha\" = [\"fast\"]\n",
+            &["body.alpha"],
+        ),
+        ("unknown-field.toml", "repeats = 3\n", &["repeats"]),
+        (
+            "bad-index.toml",
+            "[crossed]\n\"goal[9].x\" = [1.0]\n",
+            &["goal[9].x"],
+        ),
+        (
+            "set-key.toml",
+            "[set]\n\"brain.vigilanc\" = 0.9\n",
+            &["brain.vigilanc"],
+        ),
+    ];
+    for (name, body, expect) in cases {
+        let stderr = refused(tmp.path(), name, &format!("{head}{body}"));
+        for e in expect {
+            assert!(stderr.contains(e), "{name}: should mention {e:?}: {stderr}");
+        }
+    }
+    let stderr = refused(
+        tmp.path(),
+        "missing-base.toml",
+        "name = \"bad\"\nbase = \"nowhere.toml\"\n",
+    );
+    assert!(stderr.contains("nowhere.toml"), "{stderr}");
+    let out = cogswarm(&["sweep", "--shard", "3/2", "--out", "unused"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("shard"));
+}
+
+/// Loads `page` in headless Chromium and returns the DOM after its scripts ran.
+fn chromium_dom(page: &Path, fragment: &str) -> String {
+    let chromium = Path::new("/usr/bin/chromium");
+    assert!(
+        chromium.exists(),
+        "/usr/bin/chromium is missing: run the tests with scripts/test, which installs it"
+    );
+    let profile = temp_dir();
+    let url = format!(
+        "file://{}{fragment}",
+        page.canonicalize().unwrap().display()
+    );
+    let out = Command::new(chromium)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-background-networking",
+            "--no-first-run",
+            &format!("--user-data-dir={}", profile.path().display()),
+            "--virtual-time-budget=3000",
+            "--dump-dom",
+            &url,
+        ])
+        .output()
+        .expect("chromium starts");
+    assert!(
+        out.status.success(),
+        "chromium failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// The page's status line.
+fn status(dom: &str) -> String {
+    let start = dom.find("<div id=\"status\"").expect("a status element");
+    let end = dom[start..].find("</div>").unwrap();
+    dom[start..start + end].to_string()
+}
+
+#[test]
+fn replay_html_is_self_contained_and_draws_in_headless_chromium() {
+    let (_tmp, out) = small_sweep();
+    let page = out.join("replay.html");
+    let html = std::fs::read_to_string(&page).unwrap();
+    for banned in ["http://", "https://", "<script src", "<link"] {
+        assert!(
+            !html.contains(banned),
+            "replay.html loads nothing: {banned}"
+        );
+    }
+    let s = status(&chromium_dom(&page, ""));
+    assert!(s.contains("data-state=\"ready\""), "{s}");
+    assert!(
+        s.contains("20 robots"),
+        "the showcase is the largest population: {s}"
+    );
+    let s = status(&chromium_dom(&page, "#select=3&frame=40"));
+    assert!(s.contains("data-state=\"ready\""), "{s}");
+    assert!(s.contains("frame 41 of 90"), "{s}");
+    assert!(s.contains("picked robot 3, map of"), "{s}");
+    let inked: usize = s
+        .split("; ")
+        .find_map(|p| p.strip_suffix(" pixels drawn"))
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{s}"));
+    assert!(inked > 20_000, "the canvas is drawn: {s}");
+
+    // `cogswarm replay` on a plain run directory.
+    let run = out.parent().unwrap().join("run");
+    run_ok(&[
+        "run",
+        "--engine",
+        "inproc",
+        "--quiet",
+        "--robots",
+        "6",
+        "--steps",
+        "300",
+        "--trajectory-every",
+        "5",
+        "--dump-maps",
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    let printed = run_ok(&["replay", run.to_str().unwrap()]);
+    assert!(printed.trim_end().ends_with("replay.html"), "{printed}");
+    let s = status(&chromium_dom(&run.join("replay.html"), "#select=0"));
+    assert!(
+        s.contains("data-state=\"ready\"") && s.contains("6 robots"),
+        "{s}"
+    );
+    assert!(s.contains("picked robot 0, map of"), "{s}");
+    // Without trajectories, a clear error.
+    let bare = out.parent().unwrap().join("bare");
+    run_ok(&[
+        "run",
+        "--engine",
+        "inproc",
+        "--quiet",
+        "--robots",
+        "3",
+        "--steps",
+        "50",
+        "--out",
+        bare.to_str().unwrap(),
+    ]);
+    let failed = cogswarm(&["replay", bare.to_str().unwrap()]);
+    assert!(!failed.status.success());
+    assert!(String::from_utf8_lossy(&failed.stderr).contains("--trajectory-every"));
+}
+
+#[test]
+fn a_sweep_on_the_process_engine_gives_the_in_process_results() {
+    let tmp = temp_dir();
+    let small = SWEEP
+        .replace("trials = 3", "trials = 2")
+        .replace("steps = 900", "steps = 300")
+        .replace("robots = [10, 20]", "robots = [4]");
+    let sweep = write_sweep(tmp.path(), &small);
+    let (inproc, process) = (tmp.path().join("inproc"), tmp.path().join("process"));
+    for (engine, dir) in [("inproc", &inproc), ("process", &process)] {
+        let out = run_ok(&[
+            "sweep",
+            sweep.to_str().unwrap(),
+            "--engine",
+            engine,
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        assert_eq!(counts(&out), (4, 0, 0), "{out}");
+    }
+    let without_engine = |dir: &Path| -> Vec<String> {
+        let text = std::fs::read_to_string(dir.join("trials.csv")).unwrap();
+        let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+        let engine = header.iter().position(|h| *h == "engine").unwrap();
+        text.lines()
+            .map(|l| {
+                let mut f: Vec<&str> = l.split(',').collect();
+                f.remove(engine);
+                f.join(",")
+            })
+            .collect()
+    };
+    assert_eq!(without_engine(&inproc), without_engine(&process));
+    assert_eq!(
+        std::fs::read(inproc.join("robots.csv")).unwrap(),
+        std::fs::read(process.join("robots.csv")).unwrap()
+    );
+    assert!(std::fs::read_to_string(process.join("trials.csv"))
+        .unwrap()
+        .contains(",process,"));
+}
