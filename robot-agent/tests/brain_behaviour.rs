@@ -222,3 +222,20 @@ fn a_checkpointed_brain_goes_on_exactly_as_the_original() {
         assert_eq!(brain.step(&p, &[]), copy.step(&p, &[]));
     }
 }
+
+#[test]
+fn a_reactive_robot_keeps_no_map_and_never_plans() {
+    let mut scenario = Scenario::paper();
+    scenario.robot_groups[0].kind = proto::RobotKind::Reactive;
+    let mut brain = Brain::new(0, BrainConfig::for_robot(&scenario, 0), 9, 0);
+    for t in 0..400 {
+        let x = -3.0 + 0.015 * t as f64;
+        let needy = [0.2, 0.2, 0.2];
+        let touched = if t == 200 { 0b1 } else { 0 };
+        let out = brain.step(&perceive(t, x, 0.0, 0.0, needy, touched), &[]);
+        assert_ne!(Mode::from_byte(out.command.mode), Some(Mode::Planning));
+    }
+    assert_eq!(brain.place_cells().len(), 0);
+    assert_eq!(brain.transitions().len(), 0);
+    assert_eq!(brain.discovered_count(), 1, "it still knows what it found");
+}
