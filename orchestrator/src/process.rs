@@ -205,8 +205,20 @@ fn spawn(
     secret: u64,
     what: String,
 ) -> Result<Child, ProcessError> {
+    spawn_with(program, args, log, secret, &[], what)
+}
+
+fn spawn_with(
+    program: &Path,
+    args: &[String],
+    log: std::fs::File,
+    secret: u64,
+    env: &[(&str, String)],
+    what: String,
+) -> Result<Child, ProcessError> {
     Command::new(program)
         .args(args)
+        .envs(env.iter().map(|(k, v)| (*k, v.as_str())))
         .env(transport::SECRET_ENV, secret.to_string())
         .env(transport::PARENT_ENV, std::process::id().to_string())
         .stdin(Stdio::null())
@@ -232,7 +244,7 @@ fn log_file(path: &Path, append: bool) -> Result<std::fs::File, ProcessError> {
 }
 
 /// Creates `dir` readable and writable by this user only, and names this process its owner.
-fn private_dir(dir: &Path) -> Result<(), ProcessError> {
+fn private_dir(dir: &Path, run_id: &str) -> Result<(), ProcessError> {
     let io = |source| ProcessError::Io {
         path: dir.display().to_string(),
         source,
@@ -255,7 +267,7 @@ fn private_dir(dir: &Path) -> Result<(), ProcessError> {
         .create(dir)
         .map_err(io)?;
     std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o700)).map_err(io)?;
-    transport::write_owner_file(dir).map_err(io)
+    transport::write_owner_file(dir, run_id).map_err(io)
 }
 
 /// Removes what crashed runs left: their iceoryx2 resources and scratch directories.
@@ -302,17 +314,25 @@ pub fn run_attempt(
         }
         None => new_run_id(),
     };
-    let secret = match std::env::var(transport::SECRET_ENV) {
-        Ok(v) => v.parse().unwrap_or_else(|_| rand::random::<u64>() | 1),
-        Err(_) => rand::random::<u64>() | 1,
-    };
+    // The agents cogswarm starts get a fresh secret of their own; the user's secret (if any)
+    // admits agents started by hand, for the robots left to them only.
+    let secret = rand::random::<u64>() | 1;
+    let user_secret: Option<u64> = std::env::var(transport::SECRET_ENV)
+        .ok()
+        .and_then(|v| v.parse().ok());
     transport::claim_run_root(&run_id).map_err(ProcessError::from)?;
     let scratch = scratch_base().join(&run_id);
-    let result = private_dir(&scratch)
+    let result = private_dir(&scratch, &run_id)
         .map_err(TrialError::from)
         .and_then(|()| {
             run_in(
-                scenario, options, &run_id, secret, &scratch, started, attempt,
+                scenario,
+                options,
+                &run_id,
+                (secret, user_secret),
+                &scratch,
+                started,
+                attempt,
             )
         });
     transport::remove_run_resources(&run_id);
@@ -478,7 +498,7 @@ fn run_in(
     scenario: &Scenario,
     options: &TrialOptions,
     run_id: &str,
-    secret: u64,
+    (secret, user_secret): (u64, Option<u64>),
     scratch: &Path,
     started: Instant,
     attempt: u32,
@@ -518,18 +538,28 @@ fn run_in(
     transport::restrict_shm(run_id);
 
     let world_log = logs.join("world.log");
-    let world = spawn(
+    let mut world_args = vec![
+        "--scenario".into(),
+        scenario_path.display().to_string(),
+        "--run-id".into(),
+        run_id.into(),
+        "--attempt".into(),
+        attempt.to_string(),
+    ];
+    for k in &options.external_agents {
+        world_args.push("--external".into());
+        world_args.push(k.to_string());
+    }
+    let external_secret: Vec<(&str, String)> = user_secret
+        .map(|s| (transport::EXTERNAL_SECRET_ENV, s.to_string()))
+        .into_iter()
+        .collect();
+    let world = spawn_with(
         &binary("world-server")?,
-        &[
-            "--scenario".into(),
-            scenario_path.display().to_string(),
-            "--run-id".into(),
-            run_id.into(),
-            "--attempt".into(),
-            attempt.to_string(),
-        ],
+        &world_args,
         log_file(&world_log, false)?,
         secret,
+        &external_secret,
         "the world".into(),
     )?;
     let mut swarm = Swarm {
@@ -544,16 +574,6 @@ fn run_in(
         maps_dir: options.dump_maps.then(|| maps_dir.clone()),
         checkpoint_dir: checkpoint_dir.clone(),
     };
-    for id in 0..n {
-        if options.external_agents.contains(&(id as u32)) {
-            tracing::info!(robot = id, run_id, "waiting for an external agent to join");
-            swarm.agents.push(None);
-            continue;
-        }
-        let child = supervision.spawn_agent(id, false)?;
-        swarm.agents.push(Some(child));
-    }
-
     let events = open_bytes_service(&node, run_id, services::EVENTS, &mut swarm, &world_log)?;
     let subscriber = events
         .subscriber_builder()
@@ -577,6 +597,18 @@ fn run_in(
         })?;
     // Every service exists now: no other user may write into the run's shared memory.
     transport::restrict_shm(run_id);
+    // The agents start once the world's services exist: they join at once, in robot-id order of
+    // their start, rather than racing each other (and any process started by hand) in retries.
+    for id in 0..n {
+        if options.external_agents.contains(&(id as u32)) {
+            tracing::info!(robot = id, run_id, "waiting for an external agent to join");
+            swarm.agents.push(None);
+            continue;
+        }
+        let child = supervision.spawn_agent(id, false)?;
+        swarm.agents.push(Some(child));
+    }
+
     let tag = transport::run_tag(run_id);
     let mut recorder = Recorder::new(scenario, options.trajectory_every);
     let mut dropped = DropCounts::default();
@@ -710,11 +742,12 @@ fn run_in(
             std::thread::sleep(Duration::from_millis(2));
         }
     }
+    // Let go of the events first: the world waits for that to exit.
+    drop(subscriber);
+    drop(events);
     swarm.wind_down(EXIT_GRACE);
     drop(supervisor);
     drop(supervisor_service);
-    drop(subscriber);
-    drop(events);
     drop(node);
 
     let maps = if options.dump_maps {

@@ -999,7 +999,7 @@ fn run_one(
             if ticks.is_multiple_of(200) {
                 if let Some(p) = &report {
                     let before = last.swap(ticks, Ordering::Relaxed);
-                    p(&SweepEvent::Work((ticks - before) * robots));
+                    p(&SweepEvent::Work(ticks.saturating_sub(before) * robots));
                 }
             }
         })

@@ -15,6 +15,11 @@ pub const MAX_RUN_ID_LEN: usize = 40;
 /// Environment variable that hands the run's secret to the processes the orchestrator starts.
 pub const SECRET_ENV: &str = "COGSWARM_RUN_SECRET";
 
+/// Environment variable that hands the world the secret of agents started by hand for the
+/// robots `cogswarm` leaves to them (`--external`): the secret the user gave `cogswarm` in
+/// [`SECRET_ENV`]. The agents `cogswarm` starts get a secret of their own.
+pub const EXTERNAL_SECRET_ENV: &str = "COGSWARM_EXTERNAL_SECRET";
+
 /// A transport failure, with what was being done.
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
@@ -57,14 +62,25 @@ pub fn run_tag(run_id: &str) -> u64 {
     })
 }
 
-/// The directory holding a run's iceoryx2 node and service files.
-pub fn run_root(run_id: &str) -> PathBuf {
-    std::env::temp_dir().join("cogswarm-iceoryx2").join(run_id)
+/// The short key of a run in file names: 48 bits of its tag in hex. iceoryx2 puts its event
+/// sockets in the run's root, named prefix + a listener id of up to 39 digits, and a unix socket
+/// path holds at most 107 bytes: with the run id itself in both the root and the prefix, a run id
+/// longer than about 14 characters could make a listener fail to be created.
+pub fn run_key(run_id: &str) -> String {
+    format!("{:012x}", run_tag(run_id) >> 16)
 }
 
-/// The prefix of a run's shared-memory files in /dev/shm.
+/// The directory holding a run's iceoryx2 node and service files (`$TMPDIR/cogswarm-iceoryx2/
+/// <run key>/`; its owner file names the run id).
+pub fn run_root(run_id: &str) -> PathBuf {
+    std::env::temp_dir()
+        .join("cogswarm-iceoryx2")
+        .join(run_key(run_id))
+}
+
+/// The prefix of a run's shared-memory files in /dev/shm (`csw<run key>_`).
 pub fn shm_prefix(run_id: &str) -> String {
-    format!("cogswarm-{run_id}_")
+    format!("csw{}_", run_key(run_id))
 }
 
 /// The iceoryx2 configuration of a run: its own prefix and root, no config file looked up.
@@ -275,8 +291,8 @@ pub fn process_start_time(pid: u32) -> Option<u64> {
     rest.split_whitespace().nth(19)?.parse().ok()
 }
 
-/// Writes `dir/cogswarm-owner` naming this process.
-pub fn write_owner_file(dir: &std::path::Path) -> std::io::Result<()> {
+/// Writes `dir/cogswarm-owner` naming this process (pid and start time) and the run.
+pub fn write_owner_file(dir: &std::path::Path, run_id: &str) -> std::io::Result<()> {
     use std::os::unix::fs::OpenOptionsExt;
     let me = std::process::id();
     let start = process_start_time(me).unwrap_or(0);
@@ -286,30 +302,29 @@ pub fn write_owner_file(dir: &std::path::Path) -> std::io::Result<()> {
         .truncate(true)
         .mode(0o600)
         .open(dir.join(OWNER_FILE))?;
-    std::io::Write::write_all(&mut file, format!("{me} {start}\n").as_bytes())
+    std::io::Write::write_all(&mut file, format!("{me} {start} {run_id}\n").as_bytes())
 }
 
-/// Whether the process named by `dir/cogswarm-owner` lives (`None`: no readable owner file).
-pub fn owner_alive(dir: &std::path::Path) -> Option<bool> {
+/// What `dir/cogswarm-owner` says: whether the owning process lives, and the run id.
+fn read_owner(dir: &std::path::Path) -> Option<(bool, String)> {
     let text = std::fs::read_to_string(dir.join(OWNER_FILE)).ok()?;
     let mut parts = text.split_whitespace();
     let pid: u32 = parts.next()?.parse().ok()?;
     let start: u64 = parts.next()?.parse().ok()?;
-    Some(process_start_time(pid).is_some_and(|s| start == 0 || s == start))
+    let run_id = parts.next()?.to_string();
+    let alive = process_start_time(pid).is_some_and(|s| start == 0 || s == start);
+    Some((alive, run_id))
+}
+
+/// Whether the process named by `dir/cogswarm-owner` lives (`None`: no readable owner file).
+pub fn owner_alive(dir: &std::path::Path) -> Option<bool> {
+    read_owner(dir).map(|(alive, _)| alive)
 }
 
 /// The pid encoded in a run id made by the orchestrator (`r<pid in hex>-...`).
 pub fn run_id_pid(run_id: &str) -> Option<u32> {
     let hex = run_id.strip_prefix('r')?.split('-').next()?;
     u32::from_str_radix(hex, 16).ok()
-}
-
-/// Whether the owner of run `run_id` lives: from the owner file in its root, else from the pid in
-/// its id; `None` when the run has no known owner (e.g. a world started by hand).
-pub fn run_owner_alive(run_id: &str) -> Option<bool> {
-    owner_alive(&run_root(run_id)).or_else(|| {
-        run_id_pid(run_id).map(|pid| std::path::Path::new(&format!("/proc/{pid}")).exists())
-    })
 }
 
 /// Creates the run's root directory, readable and writable by this user only (0700), with the
@@ -338,60 +353,55 @@ pub fn claim_run_root(run_id: &str) -> Result<PathBuf, TransportError> {
             Err(e) => return Err(fail(&parent, format!("cannot create: {e}"))),
         }
     }
-    std::fs::DirBuilder::new()
-        .mode(0o700)
-        .create(&root)
-        .map_err(|e| {
-            if e.kind() == std::io::ErrorKind::AlreadyExists {
-                fail(
+    match std::fs::DirBuilder::new().mode(0o700).create(&root) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+            // A process of the run may have come first (an agent or a bridge started by hand
+            // creates the root when it makes its node): take the root over if it is this user's
+            // directory and no live run owns it.
+            use std::os::unix::fs::MetadataExt;
+            let meta = std::fs::symlink_metadata(&root)
+                .map_err(|e| fail(&root, format!("cannot inspect: {e}")))?;
+            // SAFETY: geteuid has no preconditions.
+            let me = unsafe { libc::geteuid() };
+            if !meta.is_dir() || meta.uid() != me {
+                return Err(fail(
                     &root,
-                    "already exists: another run uses this run id (or an older one left it; \
-                     remove it if no run of that id is going on)"
+                    "already exists and is not this user's directory: another user's run uses \
+                     this run id"
                         .into(),
-                )
-            } else {
-                fail(&root, format!("cannot create: {e}"))
+                ));
             }
-        })?;
+            if owner_alive(&root) == Some(true) {
+                return Err(fail(
+                    &root,
+                    "already exists: a live run uses this run id; choose another".into(),
+                ));
+            }
+        }
+        Err(e) => return Err(fail(&root, format!("cannot create: {e}"))),
+    }
     std::fs::set_permissions(&root, std::fs::Permissions::from_mode(0o700))
         .map_err(|e| fail(&root, format!("cannot restrict to its owner: {e}")))?;
-    write_owner_file(&root)
+    write_owner_file(&root, run_id)
         .map_err(|e| fail(&root, format!("cannot write the owner file: {e}")))?;
     Ok(root)
 }
 
 /// Removes what earlier runs left behind when their owner is gone: their iceoryx2 root under
-/// `/tmp/cogswarm-iceoryx2/` and their shared memory in /dev/shm. A run whose owner lives, whose
-/// owner is unknown, or which still has a live node is left alone. Returns the run ids cleaned.
+/// `$TMPDIR/cogswarm-iceoryx2/` and their shared memory in /dev/shm. A run is known by the owner
+/// file `cogswarm` writes in its root (pid, start time, run id); a run whose owner lives, whose
+/// owner is unknown (a world started by hand) or which still has a live node is left alone.
+/// Returns the run ids cleaned.
 pub fn clean_stale_runs() -> Vec<String> {
     let mut stale: Vec<String> = Vec::new();
     let base = std::env::temp_dir().join("cogswarm-iceoryx2");
     if let Ok(entries) = std::fs::read_dir(&base) {
         for entry in entries.flatten() {
-            let id = entry.file_name().to_string_lossy().into_owned();
-            if check_run_id(&id).is_ok() && run_owner_alive(&id) == Some(false) {
-                stale.push(id);
-            }
-        }
-    }
-    // Shared memory of runs whose root is already gone.
-    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
-        for entry in entries.flatten() {
-            let name = entry.file_name().to_string_lossy().into_owned();
-            let Some(id) = name
-                .strip_prefix("cogswarm-")
-                .and_then(|rest| rest.split_once('_'))
-                .map(|(id, _)| id.to_string())
-            else {
-                continue;
-            };
-            if !stale.contains(&id)
-                && check_run_id(&id).is_ok()
-                && !run_root(&id).exists()
-                && run_id_pid(&id)
-                    .is_some_and(|pid| !std::path::Path::new(&format!("/proc/{pid}")).exists())
-            {
-                stale.push(id);
+            if let Some((false, id)) = read_owner(&entry.path()) {
+                if check_run_id(&id).is_ok() && run_root(&id) == entry.path() {
+                    stale.push(id);
+                }
             }
         }
     }
@@ -424,5 +434,31 @@ mod tests {
         }
         assert_ne!(run_tag("run-a"), run_tag("run-b"));
         assert_eq!(run_tag("run-a"), run_tag("run-a"));
+    }
+
+    #[test]
+    fn event_socket_paths_fit_whatever_the_run_id() {
+        // Root + prefix + the longest listener id (39 digits) + ".event", within 107 bytes.
+        let id = "x".repeat(MAX_RUN_ID_LEN);
+        let path = format!(
+            "{}/{}{}.event",
+            run_root(&id).display(),
+            shm_prefix(&id),
+            u128::MAX
+        );
+        assert!(path.len() <= 107, "{} bytes: {path}", path.len());
+        assert_ne!(run_key("run-a"), run_key("run-b"));
+    }
+
+    #[test]
+    fn owner_files_name_the_process_and_the_run() {
+        let dir = std::env::temp_dir().join(format!("cogswarm-owner-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        assert_eq!(owner_alive(&dir), None);
+        write_owner_file(&dir, "r1-x").unwrap();
+        assert_eq!(read_owner(&dir), Some((true, "r1-x".to_string())));
+        std::fs::write(dir.join(OWNER_FILE), "999999999 5 r1-x\n").unwrap();
+        assert_eq!(owner_alive(&dir), Some(false));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -196,7 +196,9 @@ fn run(args: &Args) -> Result<()> {
         if Instant::now() > deadline {
             bail!("no answer from the world of run {run_id} to the join of robot {id}");
         }
-        if last_join.is_none_or(|t| t.elapsed() > Duration::from_millis(500)) {
+        // Only once the world subscribes (a message sent before is lost), then every 200 ms.
+        let world_listens = command.dynamic_config().number_of_subscribers() > 0;
+        if world_listens && last_join.is_none_or(|t| t.elapsed() > Duration::from_millis(200)) {
             command_out
                 .send_copy(join)
                 .map_err(iox("send the join request"))?;

@@ -265,7 +265,7 @@ fn random_kills_with_restarts_recover_from_checkpoints_and_leave_nothing() {
         || children_of_orchestrator(pid).len() == 21
     ));
     use std::os::unix::fs::PermissionsExt;
-    let root = std::env::temp_dir().join("cogswarm-iceoryx2").join(&run_id);
+    let root = proto::transport::run_root(&run_id);
     let mode = std::fs::metadata(&root).unwrap().permissions().mode();
     assert_eq!(mode & 0o777, 0o700, "{}", root.display());
     let writable_by_others = || {
@@ -531,10 +531,21 @@ fn a_killed_cogswarm_leaves_nothing_running_and_the_next_run_cleans_its_leftover
     .unwrap();
     let mut child = Guard(child);
     let pid = child.id();
-    assert!(eventually(
-        Duration::from_secs(20),
-        || children_of_orchestrator(pid).len() == 13
-    ));
+    let started = eventually(Duration::from_secs(20), || {
+        children_of_orchestrator(pid).len() == 13
+    });
+    if !started {
+        let status = child.try_wait().unwrap();
+        let mut stderr = String::new();
+        if status.is_some() {
+            std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut stderr).unwrap();
+        }
+        let world = std::fs::read_to_string(dir.path().join("killed/logs/world.log"));
+        panic!(
+            "the swarm did not start: {:?}, cogswarm {status:?}: {stderr}\nworld: {world:?}",
+            children_of_orchestrator(pid)
+        );
+    }
     std::thread::sleep(Duration::from_millis(500));
     // SAFETY: killing our own child.
     unsafe { libc::kill(pid as i32, libc::SIGKILL) };
@@ -711,4 +722,87 @@ fn a_sweep_retries_a_trial_whose_world_was_killed_and_goes_on() {
             "trial {k} is the retry"
         );
     }
+}
+
+#[test]
+fn forged_supervisor_answers_are_dropped_and_counted() {
+    use iceoryx2::prelude::*;
+    use proto::transport::{self, services};
+    use proto::wire::{codec, FaultReply, SupervisorEnvelope, PROTOCOL_VERSION};
+    let dir = temp_dir();
+    let out = dir.path().join("run");
+    let run_id = format!("t-fault-forge-{}", std::process::id());
+    let child = cogswarm_run(
+        &out,
+        &[
+            "--robots", "4", "--steps", "40000", "--kill", "1@30000", "--run-id", &run_id,
+        ],
+    )
+    .spawn()
+    .unwrap();
+    let mut child = Guard(child);
+    // An outsider who knows the run id, not the secret, answers the world's fault requests.
+    transport::set_iceoryx_log_level(false);
+    let config = transport::run_config(&run_id).unwrap();
+    let name = transport::service_name(&run_id, services::SUPERVISOR).unwrap();
+    let until = Instant::now() + Duration::from_secs(20);
+    let node = loop {
+        if let Ok(node) = transport::create_node(&config, "forger") {
+            break node;
+        }
+        assert!(Instant::now() < until);
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let service = loop {
+        if let Ok(s) = node
+            .service_builder(&name)
+            .publish_subscribe::<[u8]>()
+            .open()
+        {
+            // Once the world listens: what is sent before is lost.
+            if s.dynamic_config().number_of_subscribers() > 0 {
+                break s;
+            }
+        }
+        assert!(
+            Instant::now() < until,
+            "the supervisor service never appeared"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let publisher = service
+        .publisher_builder()
+        .initial_max_slice_len(1024)
+        .create()
+        .unwrap();
+    // Forged answers to the world's next requests, until the run ends.
+    let until = Instant::now() + Duration::from_secs(60);
+    let mut id = 0;
+    while child.try_wait().unwrap().is_none() && Instant::now() < until {
+        id = id % 8 + 1;
+        let bytes = codec::encode(&SupervisorEnvelope {
+            protocol: PROTOCOL_VERSION,
+            run_tag: transport::run_tag(&run_id),
+            secret: 12345,
+            reply: FaultReply {
+                id,
+                error: None,
+                checkpoint: None,
+                checkpoint_error: None,
+            },
+        });
+        if let Ok(sample) = publisher.loan_slice_uninit(bytes.len()) {
+            let _ = sample.write_from_slice(&bytes).send();
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let status = wait_bounded(&mut child, Duration::from_secs(60));
+    drop(publisher);
+    drop(service);
+    drop(node);
+    assert!(status.success());
+    let dropped = read_json(&out.join("transport.json"))["dropped"].clone();
+    assert!(dropped["wrong_robot"].as_u64().unwrap() >= 1, "{dropped}");
+    let summary = read_json(&out.join("summary.json"));
+    assert_eq!(summary["robots_detail"][1]["died_at"], 30000);
 }

@@ -64,6 +64,10 @@ struct Args {
     /// Which attempt of the trial this is (a retry leaves out `faults.kill_world`).
     #[arg(long, default_value_t = 0)]
     attempt: u32,
+    /// A robot whose agent is started by hand (repeatable): it joins with the secret in
+    /// `COGSWARM_EXTERNAL_SECRET`, which admits no other robot.
+    #[arg(long, value_name = "K")]
+    external: Vec<u32>,
 }
 
 fn main() -> std::process::ExitCode {
@@ -112,6 +116,9 @@ struct Server {
     run_id: String,
     tag: u64,
     secret: u64,
+    /// The secret of agents started by hand, for the `external` robots only.
+    external_secret: Option<u64>,
+    external: Vec<u32>,
     config: Config,
     n: usize,
     scenario_toml: String,
@@ -172,10 +179,17 @@ impl Server {
         let n = self.n;
         let robot = message.header.robot_id;
         let node_id = join_id(message.node_id);
+        let ours = self.secret == 0 || message.secret == self.secret;
+        let by_hand = self.external_secret == Some(message.secret);
         let refusal = if robot as usize >= n {
             Some(format!("no robot {robot} in this run (robots are 0..{n})"))
-        } else if self.secret != 0 && message.secret != self.secret {
+        } else if !ours && !by_hand {
             Some("the run's secret does not match".to_string())
+        } else if !ours && !self.external.contains(&robot) {
+            Some(format!(
+                "robot {robot} is already driven by another agent (cogswarm started one for it; \
+                 only the robots given to `--external` take agents started by hand)"
+            ))
         } else {
             match self.agents[robot as usize] {
                 Some(a) if a.node != node_id => {
@@ -448,6 +462,13 @@ fn serve(args: Args) -> Result<()> {
             .with_context(|| format!("{} is not a number", transport::SECRET_ENV))?,
         Err(_) => 0,
     };
+    let external_secret: Option<u64> = match std::env::var(transport::EXTERNAL_SECRET_ENV) {
+        Ok(v) => Some(
+            v.parse()
+                .with_context(|| format!("{} is not a number", transport::EXTERNAL_SECRET_ENV))?,
+        ),
+        Err(_) => None,
+    };
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
@@ -516,6 +537,11 @@ fn serve(args: Args) -> Result<()> {
         .history_size(0)
         .create()
         .map_err(iox("create the command service"))?;
+    // At once: an agent's join sent before the world subscribes would be lost.
+    let command_in = command
+        .subscriber_builder()
+        .create()
+        .map_err(iox("command subscriber"))?;
     let command_event = node
         .service_builder(&name(services::COMMAND)?)
         .event()
@@ -580,6 +606,8 @@ fn serve(args: Args) -> Result<()> {
         run_id: run_id.to_string(),
         tag,
         secret,
+        external_secret,
+        external: args.external.clone(),
         config,
         n,
         scenario_toml: scenario.to_toml_string(),
@@ -592,10 +620,7 @@ fn serve(args: Args) -> Result<()> {
         join_tick: 0,
         stopped_at: vec![None; n],
         request_id: 0,
-        command_in: command
-            .subscriber_builder()
-            .create()
-            .map_err(iox("command subscriber"))?,
+        command_in,
         command_listener: command_event
             .listener_builder()
             .create()
@@ -876,5 +901,15 @@ fn serve(args: Args) -> Result<()> {
         dropped,
     })?;
     tracing::info!(ticks = ticks_done, complete, "run finished");
+    // The recorder maps the events' memory lazily: stay until it has read everything (it lets go
+    // of its subscription then), or it could find the memory gone with the world.
+    let until = Instant::now() + Duration::from_secs(3);
+    while supervised
+        && !server.stopped()
+        && events.dynamic_config().number_of_subscribers() > 0
+        && Instant::now() < until
+    {
+        std::thread::sleep(Duration::from_millis(1));
+    }
     Ok(())
 }
