@@ -422,6 +422,26 @@ pub fn clean_stale_runs() -> Vec<String> {
     stale
 }
 
+/// Wraps an iceoryx2 error with what was being done: `.map_err(iox("open the pose service"))`.
+pub fn iox<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> TransportError + '_ {
+    move |e| TransportError::iceoryx(what, e)
+}
+
+/// The start of every run process (world, agent): die with the orchestrator that started it,
+/// log through `tracing` to stderr with the `COGSWARM_LOG` filter (default `default_filter`,
+/// colours only on a terminal), and keep iceoryx2's own logging to errors.
+pub fn start_process(default_filter: &str) {
+    exit_with_parent();
+    let filter = tracing_subscriber::EnvFilter::try_from_env("COGSWARM_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
+    set_iceoryx_log_level(false);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -13,7 +13,7 @@
 use anyhow::{anyhow, bail, Context, Result};
 use clap::Parser;
 use iceoryx2::prelude::*;
-use proto::transport::{self, services, TransportError};
+use proto::transport::{self, iox, services, TransportError};
 use proto::wire::{
     codec, split_id, AgentMessage, Control, ControlEnvelope, DropCounts, PoseMessage, TickSlot,
     WireHeader, FLAG_STOP, KIND_COMMAND, KIND_JOIN, KIND_PERCEPTION, KIND_POSE, PROTOCOL_VERSION,
@@ -58,15 +58,7 @@ struct Args {
 const EXIT_REFUSED: u8 = 2;
 
 fn main() -> std::process::ExitCode {
-    transport::exit_with_parent();
-    let filter = tracing_subscriber::EnvFilter::try_from_env("COGSWARM_LOG")
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
-    transport::set_iceoryx_log_level(false);
+    transport::start_process("warn");
     let args = Args::parse();
     match run(&args) {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -84,10 +76,6 @@ fn main() -> std::process::ExitCode {
 struct Refused {
     robot: u32,
     reason: String,
-}
-
-fn iox<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> TransportError + '_ {
-    move |e| TransportError::iceoryx(what, e)
 }
 
 /// Retries `open` until the world has created the service or `deadline` passes.

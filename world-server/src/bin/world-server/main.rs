@@ -20,7 +20,7 @@ use proto::events::Death;
 use proto::faults::{
     FaultAction, FaultKind, FaultState, FaultWallClock, RestartPolicy, TickFaults,
 };
-use proto::transport::{self, services, TransportError};
+use proto::transport::{self, iox, services};
 use proto::wire::{
     codec, join_id, AgentMessage, Control, ControlEnvelope, DropCounts, EventEnvelope, FaultReply,
     SupervisorEnvelope, TickRecord, TickSlot, WireHeader, WorldEvent, FLAG_STOP, KIND_COMMAND,
@@ -71,15 +71,7 @@ struct Args {
 }
 
 fn main() -> std::process::ExitCode {
-    transport::exit_with_parent();
-    let filter = tracing_subscriber::EnvFilter::try_from_env("COGSWARM_LOG")
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
-    transport::set_iceoryx_log_level(false);
+    transport::start_process("info");
     match serve(Args::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
@@ -100,10 +92,6 @@ const SUPERVISOR_TIMEOUT: Duration = Duration::from_secs(30);
 struct Agent {
     node: u128,
     command_publisher: u128,
-}
-
-fn iox<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> TransportError + '_ {
-    move |e| TransportError::iceoryx(what, e)
 }
 
 /// The run was stopped (SIGTERM) while the world waited on something.
