@@ -105,3 +105,27 @@ pub fn eventually(timeout: std::time::Duration, mut check: impl FnMut() -> bool)
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
 }
+
+/// `cogswarm run --quiet --out OUT EXTRA...`, ready to spawn, stderr piped.
+pub fn cogswarm_run(out: &Path, extra: &[&str]) -> Command {
+    let mut command = Command::new(binary("cogswarm"));
+    command
+        .args(["run", "--quiet", "--out"])
+        .arg(out)
+        .args(extra)
+        .env("COGSWARM_LOG", "warn")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped());
+    command
+}
+
+/// Runs `cogswarm run` to success and returns its summary.json.
+pub fn run_ok(out: &Path, extra: &[&str]) -> serde_json::Value {
+    let output = cogswarm_run(out, extra).output().expect("cogswarm starts");
+    assert!(
+        output.status.success(),
+        "cogswarm run {extra:?} failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    read_json(&out.join("summary.json"))
+}

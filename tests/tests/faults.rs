@@ -8,29 +8,10 @@ use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-use tests::{binary, children_of_orchestrator, comparable, eventually, read_json, temp_dir};
-
-fn cogswarm_run(out: &Path, extra: &[&str]) -> Command {
-    let mut command = Command::new(binary("cogswarm"));
-    command
-        .args(["run", "--quiet", "--out"])
-        .arg(out)
-        .args(extra)
-        .env("COGSWARM_LOG", "warn")
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped());
-    command
-}
-
-fn run_ok(out: &Path, extra: &[&str]) -> Value {
-    let output = cogswarm_run(out, extra).output().unwrap();
-    assert!(
-        output.status.success(),
-        "cogswarm run {extra:?} failed: {}",
-        String::from_utf8_lossy(&output.stderr)
-    );
-    read_json(&out.join("summary.json"))
-}
+use tests::{
+    binary, children_of_orchestrator, cogswarm_run, comparable, eventually, read_json, run_ok,
+    temp_dir,
+};
 
 /// The fault records of a run directory, without their wall-clock part.
 fn fault_records(dir: &Path) -> Vec<Value> {

@@ -2,19 +2,11 @@
 //! that robots really learn, imitate (or not) and die.
 
 use std::path::Path;
-use tests::{cogswarm, comparable, read_json, temp_dir};
+use tests::{comparable, read_json, run_ok, temp_dir};
 
+/// `cogswarm run --engine inproc` to success; its summary.
 fn run(out: &Path, extra: &[&str]) -> serde_json::Value {
-    let out_s = out.to_str().unwrap();
-    let mut args = vec!["run", "--engine", "inproc", "--quiet", "--out", out_s];
-    args.extend_from_slice(extra);
-    let output = cogswarm(&args);
-    assert!(
-        output.status.success(),
-        "cogswarm {args:?} failed: {}",
-        String::from_utf8_lossy(&output.stderr)
-    );
-    read_json(&out.join("summary.json"))
+    run_ok(out, &[&["--engine", "inproc"], extra].concat())
 }
 
 #[test]

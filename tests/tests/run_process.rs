@@ -1,32 +1,12 @@
 //! The process engine end to end: one process per robot over iceoryx2, the same results as the
 //! in-process engine, nothing left behind, runs isolated from one another, Ctrl-C, bad wire input.
 
-use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
-use tests::{binary, children_of_orchestrator, comparable, eventually, read_json, temp_dir};
-
-fn cogswarm_run(out: &Path, extra: &[&str]) -> Command {
-    let mut command = Command::new(binary("cogswarm"));
-    command
-        .args(["run", "--quiet", "--out"])
-        .arg(out)
-        .args(extra)
-        .env("COGSWARM_LOG", "warn")
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped());
-    command
-}
-
-fn run_ok(out: &Path, extra: &[&str]) -> serde_json::Value {
-    let output = cogswarm_run(out, extra).output().unwrap();
-    assert!(
-        output.status.success(),
-        "cogswarm run {extra:?} failed: {}",
-        String::from_utf8_lossy(&output.stderr)
-    );
-    read_json(&out.join("summary.json"))
-}
+use tests::{
+    binary, children_of_orchestrator, cogswarm_run, comparable, eventually, read_json, run_ok,
+    temp_dir,
+};
 
 fn assert_engines_agree(robots: &str, steps: &str, seed: &str) {
     let dir = temp_dir();
