@@ -3,15 +3,16 @@
 //! world tick alone).
 //!
 //! Steady ticks/s are taken between the first and the last tick, so the start-up of the swarm
-//! (spawning and joining N agents) is reported apart. Memory is sampled from /proc while a process
-//! trial runs: the peak RSS of one agent and of the world, and the swarm's peak PSS (shared pages
-//! counted once, split between the processes that map them) and RSS (shared pages counted in
-//! every process).
+//! (spawning and joining N agents) is reported apart. Memory is read from /proc twice while a
+//! process trial runs (half-way and near the end, so that reading it does not slow the run down):
+//! the peak RSS of one agent and of the world (`VmHWM`), and the swarm's PSS (shared pages counted
+//! once, split between the processes that map them) and RSS (shared pages counted in every
+//! process).
 
 use crate::trial::{run_trial, EngineKind, TrialError, TrialOptions};
 use proto::Scenario;
 use serde::Serialize;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -35,6 +36,9 @@ pub struct BenchRow {
     /// Peak sum of resident sets of the whole swarm (KiB), process engine only.
     pub swarm_rss_kib: Option<u64>,
 }
+
+/// When memory is sampled, as fractions of the trial's ticks.
+const MEMORY_SAMPLES_AT: [f64; 2] = [0.5, 0.9];
 
 /// Peak memory of the processes started by this process, sampled from /proc.
 #[derive(Default)]
@@ -75,8 +79,8 @@ fn sample_memory(peaks: &Mutex<MemoryPeaks>) {
             continue;
         }
         let comm = std::fs::read_to_string(entry.path().join("comm")).unwrap_or_default();
-        let process_rss = status_kib(&pid, "status", "VmRSS:").unwrap_or(0);
-        rss += process_rss;
+        rss += status_kib(&pid, "status", "VmRSS:").unwrap_or(0);
+        let process_rss = status_kib(&pid, "status", "VmHWM:").unwrap_or(0);
         pss += status_kib(&pid, "smaps_rollup", "Pss:").unwrap_or(0);
         match comm.trim() {
             "robot-agent" => peaks.agent_rss = peaks.agent_rss.max(process_rss),
@@ -99,15 +103,18 @@ pub fn measure(
     scenario.set_robot_count(robots);
     scenario.steps = steps;
     let ticks: Arc<Mutex<(Option<Instant>, Option<Instant>)>> = Arc::new(Mutex::new((None, None)));
+    let done = Arc::new(AtomicU64::new(0));
     let progress = {
         let ticks = ticks.clone();
-        Box::new(move |done: u64| {
+        let done = done.clone();
+        Box::new(move |ticks_done: u64| {
             let mut t = ticks.lock().expect("not poisoned");
             let now = Instant::now();
-            if done == 1 {
+            if ticks_done == 1 {
                 t.0 = Some(now);
             }
             t.1 = Some(now);
+            done.store(ticks_done, Ordering::Relaxed);
         })
     };
     let options = TrialOptions {
@@ -120,9 +127,20 @@ pub fn measure(
         let peaks = peaks.clone();
         let sampling = sampling.clone();
         std::thread::spawn(move || {
-            while sampling.load(Ordering::Relaxed) {
-                sample_memory(&peaks);
-                std::thread::sleep(Duration::from_millis(250));
+            // Reading smaps_rollup walks the page tables of every process of the swarm: done
+            // all along, it would slow down the run it measures. Memory is flat once the swarm
+            // runs, so it is sampled twice, half-way and near the end of the ticks.
+            let mut at = MEMORY_SAMPLES_AT.iter().map(|f| (f * steps as f64) as u64);
+            let mut next = at.next();
+            while let Some(tick) = next {
+                if !sampling.load(Ordering::Relaxed) {
+                    break;
+                }
+                if done.load(Ordering::Relaxed) >= tick {
+                    sample_memory(&peaks);
+                    next = at.next();
+                }
+                std::thread::sleep(Duration::from_millis(20));
             }
         })
     };

@@ -5,6 +5,7 @@
 //!
 //! It holds no behaviour: the brain lives in `robot-agent`, the world in `world-server`.
 
+pub mod doorbell;
 pub mod events;
 pub mod faults;
 pub mod math;

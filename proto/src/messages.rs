@@ -211,3 +211,18 @@ pub struct PeerPose {
     pub transition_cells: u32,
     pub imitation_target: i32,
 }
+
+/// Where a brain reads the poses its peers published for the previous tick: a slice indexed by
+/// robot id in the in-process engine, the perception batch itself in the process engine (read in
+/// shared memory, without copying the N poses out).
+pub trait PeerBoard {
+    /// What robot `robot` published, if the board holds anything for it (the reader checks the
+    /// robot id, the tick and `alive` of what it gets).
+    fn published(&self, robot: u32) -> Option<PeerPose>;
+}
+
+impl PeerBoard for [PeerPose] {
+    fn published(&self, robot: u32) -> Option<PeerPose> {
+        self.get(robot as usize).copied()
+    }
+}

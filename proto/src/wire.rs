@@ -70,6 +70,12 @@ pub struct TickSlot {
     pub _pad: u32,
 }
 
+impl crate::PeerBoard for [TickSlot] {
+    fn published(&self, robot: u32) -> Option<PeerPose> {
+        self.get(robot as usize).map(|slot| slot.published_pose)
+    }
+}
+
 /// An agent's message to the world: a join request or a command (with the pose it published).
 #[derive(Clone, Copy, Debug, PartialEq, Default, ZeroCopySend)]
 #[type_name("cogswarm.AgentMessage.v1")]

@@ -13,7 +13,7 @@ use crate::propagation::{dijkstra, flood, DijkstraScratch};
 use crate::transitions::{TransitionGraph, TransitionRates, TransitionRecord};
 use proto::seeds::{stream_seed, Stream};
 use proto::{
-    BrainParams, Command, ImitationParams, ImitatorRule, Mode, PeerPose, Perception,
+    BrainParams, Command, ImitationParams, ImitatorRule, Mode, PeerBoard, PeerPose, Perception,
     PropagationMethod, RobotKind, Scenario,
 };
 use rand::{Rng, SeedableRng};
@@ -206,8 +206,18 @@ impl Brain {
         &self.activity
     }
 
-    /// One tick: learn from the perception, choose a behaviour, steer.
+    /// One tick: learn from the perception, choose a behaviour, steer. `peers[k]` is what robot
+    /// k published for the previous tick.
     pub fn step(&mut self, perception: &Perception, peers: &[PeerPose]) -> StepOutput {
+        self.step_reading(perception, peers)
+    }
+
+    /// [`Brain::step`], reading the peers' published poses from any [`PeerBoard`].
+    pub fn step_reading<B: PeerBoard + ?Sized>(
+        &mut self,
+        perception: &Perception,
+        peers: &B,
+    ) -> StepOutput {
         let tick = perception.tick;
         self.last_tick = tick;
         if perception.alive == 0 {
@@ -376,18 +386,20 @@ impl Brain {
     }
 
     /// Imitation: go on following the target, or start with probability eta*exp(-rho*N_D).
-    fn imitate(&mut self, p: &Perception, peers: &[PeerPose], active: u32) -> Option<f64> {
+    fn imitate<B: PeerBoard + ?Sized>(
+        &mut self,
+        p: &Perception,
+        peers: &B,
+        active: u32,
+    ) -> Option<f64> {
         let params = &self.config.imitation;
         if !params.enabled {
             return None;
         }
         let published = |target: u32| {
-            peers
-                .get(target as usize)
-                .filter(|pose| {
-                    pose.robot_id == target && pose.tick + 1 == p.tick && pose.alive != 0
-                })
-                .copied()
+            peers.published(target).filter(|pose| {
+                pose.robot_id == target && pose.tick + 1 == p.tick && pose.alive != 0
+            })
         };
         if let Some(episode) = self.imitation.as_mut() {
             let sighting = p.robots().iter().find(|r| r.id == episode.target);

@@ -13,12 +13,13 @@
 use anyhow::{anyhow, bail, Context, Result};
 use clap::Parser;
 use iceoryx2::prelude::*;
+use proto::doorbell::Doorbell;
 use proto::transport::{self, iox, services, TransportError};
 use proto::wire::{
     codec, split_id, AgentMessage, Control, ControlEnvelope, DropCounts, PoseMessage, TickSlot,
     WireHeader, FLAG_STOP, KIND_COMMAND, KIND_JOIN, KIND_PERCEPTION, KIND_POSE, PROTOCOL_VERSION,
 };
-use proto::{PeerPose, Scenario};
+use proto::Scenario;
 use robot_agent::{checkpoint, Brain, BrainConfig};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -117,11 +118,6 @@ fn run(args: &Args) -> Result<()> {
             .user_header::<WireHeader>()
             .open()
     })?;
-    let perception_event = open_retrying("open the perception event", deadline, || {
-        node.service_builder(&name(services::PERCEPTION).expect("valid name"))
-            .event()
-            .open()
-    })?;
     let command = open_retrying("open the command service", deadline, || {
         node.service_builder(&name(services::COMMAND).expect("valid name"))
             .publish_subscribe::<AgentMessage>()
@@ -147,10 +143,8 @@ fn run(args: &Args) -> Result<()> {
         .subscriber_builder()
         .create()
         .map_err(iox("perception subscriber"))?;
-    let tick_listener = perception_event
-        .listener_builder()
-        .create()
-        .map_err(iox("perception listener"))?;
+    // The world made its doorbell before its services.
+    let doorbell = Doorbell::open(run_id)?;
     let command_out = command
         .publisher_builder()
         .create()
@@ -216,7 +210,6 @@ fn run(args: &Args) -> Result<()> {
         std::thread::sleep(Duration::from_millis(5));
     }
     let (scenario, first_tick) = scenario.expect("joined");
-    let n = scenario.robot_count();
     tracing::info!(robot = id, run_id, tick = first_tick, "joined");
     let fresh = || {
         Brain::new(
@@ -259,11 +252,13 @@ fn run(args: &Args) -> Result<()> {
 
     // The lockstep loop: the batch of tick t holds this robot's perception and the poses its
     // peers published for tick t-1.
-    let mut peers = vec![PeerPose::default(); n];
     let mut next_tick = first_tick;
-    let mut silent_since = Instant::now();
+    // Since when no batch came (None while they come).
+    let mut silent_since: Option<Instant> = None;
+    let mut rings = doorbell.rings();
     loop {
-        let _ = tick_listener.timed_wait(|_| {}, Duration::from_millis(100));
+        doorbell.wait_past(rings, Duration::from_millis(100));
+        rings = doorbell.rings();
         let mut batch = None;
         while let Some(sample) = perception_in
             .receive()
@@ -275,15 +270,16 @@ fn run(args: &Args) -> Result<()> {
             batch = Some(sample);
         }
         let Some(batch) = batch else {
-            if silent_since.elapsed() > Duration::from_millis(args.world_timeout_ms) {
+            let since = *silent_since.get_or_insert_with(Instant::now);
+            if since.elapsed() > Duration::from_millis(args.world_timeout_ms) {
                 if transport::node_alive(&config, "world") == Some(false) {
                     bail!("the world of run {run_id} is gone");
                 }
-                silent_since = Instant::now();
+                silent_since = None;
             }
             continue;
         };
-        silent_since = Instant::now();
+        silent_since = None;
         let header = *batch.user_header();
         if header.flags & FLAG_STOP != 0 {
             tracing::info!(robot = id, tick = header.tick, "the run is over");
@@ -295,35 +291,26 @@ fn run(args: &Args) -> Result<()> {
             continue;
         }
         let tick = header.tick;
+        next_tick = tick + 1;
         let slots = batch.payload();
         let Some(slot) = slots.get(id as usize) else {
             bail!("the perception batch of tick {tick} has no slot for robot {id}");
         };
-        let perception = slot.perception;
         if slot.expected == 0 {
             // The world does not expect this robot this tick (it was stopped): skip it.
-            drop(batch);
-            next_tick = tick + 1;
             continue;
         }
-        for (peer, (board, slot)) in peers.iter_mut().zip(slots).enumerate() {
-            *board = if slot.published_pose.robot_id as usize == peer {
-                slot.published_pose
-            } else {
-                PeerPose::default()
-            };
-        }
-        drop(batch);
-        next_tick = tick + 1;
-        if perception.robot_id != id {
+        if slot.perception.robot_id != id {
             drops.wrong_robot += 1;
             continue;
         }
-        if perception.alive == 0 {
+        if slot.perception.alive == 0 {
             tracing::info!(robot = id, tick, "the body died");
             break;
         }
-        let out = brain.step(&perception, &peers);
+        // The brain reads its perception and its peers' poses in the batch, in shared memory.
+        let out = brain.step_reading(&slot.perception, slots);
+        drop(batch);
         if let Some((dir, every)) = &checkpoints {
             if let Some(label) = proto::faults::checkpoint_after(tick, *every) {
                 if let Err(e) = checkpoint::write(dir, &brain, label) {
@@ -345,9 +332,7 @@ fn run(args: &Args) -> Result<()> {
                 ..AgentMessage::default()
             })
             .map_err(iox("send the command"))?;
-        command_notifier
-            .notify()
-            .map_err(iox("notify the command"))?;
+        doorbell.answer(tick);
     }
     if drops.total() > 0 {
         tracing::warn!(robot = id, ?drops, "messages dropped");

@@ -1,7 +1,9 @@
 //! `wire-rogue`: a process the orchestrator did not start, sending bad messages into a running
 //! world, for the end-to-end tests: a message of another protocol version, of another run, for a
-//! tick out of order, and a command for a robot that is not its publisher's. The world must drop
-//! and count every one of them and apply none.
+//! tick out of order, and a command for a robot that is not its publisher's; it also answers each
+//! tick on the run's doorbell as if it were every agent, waking the world before the commands are
+//! there. The world must drop and count every bad message, apply none, and wait for the real
+//! commands.
 
 use proto::transport::{self, services};
 use proto::wire::{AgentMessage, TickSlot, WireHeader, KIND_COMMAND, KIND_PERCEPTION};
@@ -40,6 +42,7 @@ fn main() {
         .create()
         .expect("a subscriber");
     let out = command.publisher_builder().create().expect("a publisher");
+    let doorbell = proto::doorbell::Doorbell::open(&run_id).expect("the run's doorbell");
     let tag = transport::run_tag(&run_id);
     let mut sent_rounds = 0;
     while sent_rounds < 20 {
@@ -72,6 +75,8 @@ fn main() {
         other_run.header.run_tag ^= 0xdead_beef;
         let out_of_order = good(tick + 1000);
         let impostor = good(tick);
+        // False answers first: every answer of the tick taken before its agents send theirs.
+        while doorbell.answer(tick) {}
         for message in [other_protocol, other_run, out_of_order, impostor] {
             let _ = out.send_copy(message);
         }

@@ -12,10 +12,10 @@
 use anyhow::{bail, Context, Result};
 use clap::Parser;
 use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use proto::doorbell::Doorbell;
 use proto::events::Death;
 use proto::faults::{
     FaultAction, FaultKind, FaultState, FaultWallClock, RestartPolicy, TickFaults,
@@ -493,6 +493,8 @@ fn serve(args: Args) -> Result<()> {
 
     let config = transport::run_config(run_id)?;
     let node = transport::create_node(&config, "world")?;
+    // Before the services: an agent that found them finds the doorbell too.
+    let doorbell = Doorbell::create(run_id)?;
     let nodes = n + 8;
     let name = |s: &str| transport::service_name(run_id, s);
 
@@ -507,14 +509,6 @@ fn serve(args: Args) -> Result<()> {
         .history_size(0)
         .create()
         .map_err(iox("create the perception service"))?;
-    let perception_event = node
-        .service_builder(&name(services::PERCEPTION)?)
-        .event()
-        .max_listeners(n + 4)
-        .max_notifiers(2)
-        .max_nodes(nodes)
-        .create()
-        .map_err(iox("create the perception event"))?;
     let command = node
         .service_builder(&name(services::COMMAND)?)
         .publish_subscribe::<AgentMessage>()
@@ -586,10 +580,6 @@ fn serve(args: Args) -> Result<()> {
         .initial_max_slice_len(n)
         .create()
         .map_err(iox("perception publisher"))?;
-    let perception_notifier: Notifier<ipc::Service> = perception_event
-        .notifier_builder()
-        .create()
-        .map_err(iox("perception notifier"))?;
     let mut server = Server {
         run_id: run_id.to_string(),
         tag,
@@ -642,8 +632,7 @@ fn serve(args: Args) -> Result<()> {
         }
         server.receive_joins()?;
         let joined = server.agents.iter().filter(|a| a.is_some()).count();
-        let connected = perception.dynamic_config().number_of_subscribers() >= n
-            && perception_event.dynamic_config().number_of_listeners() >= n;
+        let connected = perception.dynamic_config().number_of_subscribers() >= n;
         let recorder = !supervised || events.dynamic_config().number_of_subscribers() >= 1;
         let supervisor_ready = !supervised
             || !faults.needs_supervisor()
@@ -721,9 +710,7 @@ fn serve(args: Args) -> Result<()> {
             }
         });
         batch.send().map_err(iox("send the perceptions"))?;
-        perception_notifier
-            .notify()
-            .map_err(iox("notify the perceptions"))?;
+        doorbell.ring(tick, missing);
 
         commands.iter_mut().for_each(|c| *c = None);
         poses.iter_mut().for_each(|p| *p = PeerPose::default());
@@ -813,6 +800,8 @@ fn serve(args: Args) -> Result<()> {
                     server.agents[robot] = None;
                     expected[robot] = false;
                     missing -= 1;
+                    // Its answer will not come: the others' last one wakes the world.
+                    doorbell.answer(tick);
                     let mut lost = faults.lost(robot as u32, tick, stalled);
                     let ms = tick_started.elapsed().as_secs_f64() * 1e3;
                     for record in &mut lost.records {
@@ -833,9 +822,13 @@ fn serve(args: Args) -> Result<()> {
                 next_check = tick_started.elapsed() + deadline;
                 continue;
             }
-            let _ = server
-                .command_listener
-                .timed_wait(|_| {}, (next_check - waited).min(deadline));
+            if doorbell.awaited(tick) == 0 {
+                // Every awaited agent said it answered, yet a command is missing (it was dropped
+                // as invalid): poll until the deadline's check.
+                std::thread::sleep(Duration::from_micros(100));
+            } else {
+                doorbell.wait_answers(tick, (next_check - waited).min(deadline));
+            }
         }
         let mut events_of_tick = world.step(&commands);
         crash_deaths.append(&mut events_of_tick.deaths);
@@ -864,9 +857,7 @@ fn serve(args: Args) -> Result<()> {
         _pad: 0,
     });
     batch.send().map_err(iox("send the stop message"))?;
-    perception_notifier
-        .notify()
-        .map_err(iox("notify the stop message"))?;
+    doorbell.ring(ticks_done, 0);
     let complete = ticks_done >= scenario.steps;
     if complete {
         // Agents still stopped at the end cannot see it: they are killed.
