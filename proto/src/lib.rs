@@ -1,7 +1,9 @@
 //! `proto` owns the contract every other crate speaks: the scenario (world, population, model
 //! parameters, seed) read from TOML, the fixed-size messages exchanged each tick between the world
-//! and the robots ([`Perception`], [`Command`], [`PeerPose`]), and the derivation of every random
-//! stream's seed from (scenario seed, trial, robot id).
+//! and the robots ([`Perception`], [`Command`], [`PeerPose`]), the wire around them (`wire`: headers,
+//! batches, the bincode codec; `transport`: the run's iceoryx2 configuration and services;
+//! `doorbell`: the lockstep's futex wake-ups), the fault plan (`faults`), and the derivation of
+//! every random stream's seed from (scenario seed, trial, robot id).
 //!
 //! It holds no behaviour: the brain lives in `robot-agent`, the world in `world-server`.
 
