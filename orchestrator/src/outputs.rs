@@ -142,7 +142,7 @@ pub fn robots_csv(summary: &Summary) -> String {
     for k in 1..=summary.goal_types {
         let _ = write!(out, ",discovered_at_{k}");
     }
-    out.push_str(",all_goals_at,place_cells,transition_cells,imitation_ticks\n");
+    out.push_str(",all_goals_at,place_cells,transition_cells,imitation_ticks,restarts\n");
     let opt = |v: Option<u64>| v.map(|t| t.to_string()).unwrap_or_default();
     for r in &summary.robots_detail {
         let _ = write!(out, "{},{},{},{}", r.id, r.kind, r.fate, opt(r.died_at));
@@ -151,11 +151,12 @@ pub fn robots_csv(summary: &Summary) -> String {
         }
         let _ = writeln!(
             out,
-            ",{},{},{},{}",
+            ",{},{},{},{},{}",
             opt(r.all_goals_at),
             r.place_cells,
             r.transition_cells,
-            r.imitation_ticks
+            r.imitation_ticks,
+            r.restarts
         );
     }
     out

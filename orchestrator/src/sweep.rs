@@ -226,20 +226,7 @@ impl SweepPlan {
             key: key.to_string(),
             reason,
         };
-        if raw.name.trim().is_empty()
-            || !raw
-                .name
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
-        {
-            return Err(invalid(
-                "name",
-                format!(
-                    "must be non-empty and use only letters, digits, '-' and '_', got {:?}",
-                    raw.name
-                ),
-            ));
-        }
+        proto::check_name(&raw.name).map_err(|reason| invalid("name", reason))?;
         let trials = cli.trials.unwrap_or(raw.trials);
         if trials == 0 {
             return Err(invalid("trials", "must be at least 1".into()));

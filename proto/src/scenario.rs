@@ -352,6 +352,21 @@ impl Default for ImitationParams {
     }
 }
 
+/// Checks a name that becomes part of file names (a scenario's, a sweep's): non-empty, letters,
+/// digits, '-' and '_' only. The error says what is wrong with it.
+pub fn check_name(name: &str) -> Result<(), String> {
+    if name.trim().is_empty()
+        || !name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+    {
+        return Err(format!(
+            "must be non-empty and use only letters, digits, '-' and '_', got {name:?}"
+        ));
+    }
+    Ok(())
+}
+
 impl Scenario {
     /// The embedded `paper` scenario.
     pub fn paper() -> Scenario {
@@ -464,20 +479,7 @@ impl Scenario {
             }
         };
 
-        if self.name.trim().is_empty()
-            || !self
-                .name
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
-        {
-            return Err(bad(
-                "name",
-                format!(
-                    "must be non-empty and use only letters, digits, '-' and '_', got {:?}",
-                    self.name
-                ),
-            ));
-        }
+        check_name(&self.name).map_err(|reason| bad("name", reason))?;
         if self.steps == 0 {
             return Err(bad("steps", "must be at least 1".into()));
         }

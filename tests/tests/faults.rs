@@ -354,6 +354,15 @@ fn an_injected_hang_is_detected_killed_and_recovered_and_a_short_one_goes_on() {
     assert_eq!(restart["outcome"], "restarted");
     let summary = read_json(&d.join("process/summary.json"));
     assert_eq!(summary["robots_detail"][2]["restarts"], 1);
+    // robots.csv says the same in its last column.
+    let csv = std::fs::read_to_string(d.join("process/robots.csv")).unwrap();
+    let restarts: Vec<&str> = csv.lines().map(|l| l.rsplit(',').next().unwrap()).collect();
+    assert_eq!(restarts[0], "restarts");
+    assert_eq!(restarts[3], "1", "{csv}");
+    assert_eq!(
+        restarts.iter().filter(|&&r| r == "0").count(),
+        csv.lines().count() - 2
+    );
     assert_eq!(summary["faults"]["hangs"], 2);
     assert_eq!(summary["faults"]["hangs_detected"], 1);
     assert_eq!(

@@ -81,7 +81,7 @@ fn a_run_writes_the_whole_output_contract() {
     let robots = std::fs::read_to_string(out.join("robots.csv")).unwrap();
     assert_eq!(robots.lines().count(), 21);
     assert!(robots.starts_with(
-        "id,kind,fate,died_at,discovered_at_1,discovered_at_2,discovered_at_3,all_goals_at,place_cells,transition_cells,imitation_ticks\n"
+        "id,kind,fate,died_at,discovered_at_1,discovered_at_2,discovered_at_3,all_goals_at,place_cells,transition_cells,imitation_ticks,restarts\n"
     ));
     for (id, robot) in detail.iter().enumerate() {
         let map = read_json(&out.join(format!("maps/robot-{id}.json")));
