@@ -130,7 +130,10 @@ pub fn measure(
             // Reading smaps_rollup walks the page tables of every process of the swarm: done
             // all along, it would slow down the run it measures. Memory is flat once the swarm
             // runs, so it is sampled twice, half-way and near the end of the ticks.
-            let mut at = MEMORY_SAMPLES_AT.iter().map(|f| (f * steps as f64) as u64);
+            // At least one tick done: the swarm is up.
+            let mut at = MEMORY_SAMPLES_AT
+                .iter()
+                .map(|f| ((f * steps as f64) as u64).max(1));
             let mut next = at.next();
             while let Some(tick) = next {
                 if !sampling.load(Ordering::Relaxed) {

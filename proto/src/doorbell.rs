@@ -10,16 +10,17 @@
 //! - `rings`, bumped by the world after it publishes a batch; one `FUTEX_WAKE` wakes every agent
 //!   sleeping in `FUTEX_WAIT` until the word moves past the value it last saw;
 //! - `answers`, the tick (16 low bits) and the number of answers the world still awaits for it
-//!   (16 bits); each agent takes one off after sending its command, for that tick only, and the
-//!   one that takes the last wakes the world.
+//!   (16 bits), armed by the world before it publishes the batch; each agent takes one off after
+//!   sending its command, for that tick only, and the one that takes the last wakes the world.
 //!
 //! The words only say "something was published": what was published, for which tick and by whom,
 //! is checked on the iceoryx2 samples themselves, and the world still drains its command queue
-//! and checks its deadlines, so a lost or a spurious wake-up costs time, never a message.
+//! and checks its deadlines, so a lost or a spurious wake-up costs time (at worst until the
+//! world's next deadline check), never a message.
 
 use std::fs::OpenOptions;
 use std::os::fd::AsRawFd;
-use std::os::unix::fs::OpenOptionsExt;
+use std::os::unix::fs::{MetadataExt, OpenOptionsExt};
 use std::path::PathBuf;
 use std::ptr::NonNull;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
@@ -99,9 +100,10 @@ pub enum DoorbellError {
 pub struct Doorbell {
     page: NonNull<Page>,
     path: PathBuf,
-    /// The creator (the world) removes the file when it drops the doorbell; processes that
-    /// still map it keep their mapping.
-    owner: bool,
+    /// The creator (the world) removes the file when it drops the doorbell, if the path still
+    /// names the file it created (device and inode); processes that still map it keep their
+    /// mapping.
+    created: Option<(u64, u64)>,
 }
 
 // SAFETY: the mapping holds atomics only; every access goes through them.
@@ -124,7 +126,9 @@ impl Doorbell {
         PathBuf::from("/dev/shm").join(format!("{}doorbell", crate::transport::shm_prefix(run_id)))
     }
 
-    /// Creates the doorbell of a run (the world does), replacing one a crashed world left.
+    /// Creates the doorbell of a run (the world does, once it holds the run's services, so that
+    /// a second world of the same run id fails before it gets here), replacing one a crashed
+    /// world left.
     pub fn create(run_id: &str) -> Result<Doorbell, DoorbellError> {
         let path = Self::path(run_id);
         let fail = |reason: String| DoorbellError::File {
@@ -145,8 +149,11 @@ impl Doorbell {
             .map_err(|e| fail(format!("cannot create: {e}")))?;
         file.set_len(PAGE_BYTES as u64)
             .map_err(|e| fail(format!("cannot size: {e}")))?;
+        let meta = file
+            .metadata()
+            .map_err(|e| fail(format!("cannot inspect: {e}")))?;
         let mut doorbell = Self::map(&file, path.clone()).map_err(|e| fail(e.to_string()))?;
-        doorbell.owner = true;
+        doorbell.created = Some((meta.dev(), meta.ino()));
         doorbell.page().magic.store(MAGIC, Ordering::Release);
         Ok(doorbell)
     }
@@ -201,7 +208,7 @@ impl Doorbell {
         Ok(Doorbell {
             page,
             path,
-            owner: false,
+            created: None,
         })
     }
 
@@ -216,19 +223,26 @@ impl Doorbell {
         self.page().rings.load(Ordering::Acquire)
     }
 
-    /// The world published the batch of `tick` and awaits `answers` commands for it: every agent
-    /// waiting on the doorbell wakes. More than [`MAX_ANSWERS`] is counted as that many.
-    pub fn ring(&self, tick: u64, answers: usize) {
-        let page = self.page();
+    /// The world will publish the batch of `tick` and await `answers` commands for it (more than
+    /// [`MAX_ANSWERS`] counts as that many). Called before the batch is sent, so that an agent
+    /// that takes the batch without waiting for the ring answers a tick already armed.
+    pub fn arm(&self, tick: u64, answers: usize) {
         let answers = answers.min(MAX_ANSWERS as usize) as u32;
-        page.answers
+        self.page()
+            .answers
             .store(answers_word(tick, answers), Ordering::SeqCst);
-        page.rings.fetch_add(1, Ordering::SeqCst);
-        futex_wake(&page.rings, i32::MAX);
+    }
+
+    /// The world published a batch: every agent waiting on the doorbell wakes.
+    pub fn ring(&self) {
+        let rings = &self.page().rings;
+        rings.fetch_add(1, Ordering::SeqCst);
+        futex_wake(rings, i32::MAX);
     }
 
     /// Waits until the doorbell has rung since it said `seen` (returns true), or `timeout`
-    /// passed (false). Returns at once when it already rang.
+    /// passed (false). Returns at once when it already rang. A reader takes `seen` from
+    /// [`Doorbell::rings`] before it joins, then before each receive, so that no ring is missed.
     pub fn wait_past(&self, seen: u32, timeout: Duration) -> bool {
         let word = &self.page().rings;
         if word.load(Ordering::Acquire) != seen {
@@ -301,8 +315,12 @@ impl Drop for Doorbell {
         unsafe {
             libc::munmap(self.page.as_ptr().cast(), PAGE_BYTES);
         }
-        if self.owner {
-            let _ = std::fs::remove_file(&self.path);
+        if let Some((dev, ino)) = self.created {
+            let ours =
+                std::fs::metadata(&self.path).is_ok_and(|m| m.dev() == dev && m.ino() == ino);
+            if ours {
+                let _ = std::fs::remove_file(&self.path);
+            }
         }
     }
 }
@@ -330,7 +348,8 @@ mod tests {
             })
             .collect();
         std::thread::sleep(Duration::from_millis(50));
-        world.ring(0, 4);
+        world.arm(0, 4);
+        world.ring();
         for w in waiters {
             assert!(w.join().unwrap(), "a waiter timed out instead of waking");
         }
@@ -349,7 +368,7 @@ mod tests {
         let started = std::time::Instant::now();
         assert!(!agent.wait_past(seen, Duration::from_millis(30)));
         assert!(started.elapsed() >= Duration::from_millis(30));
-        world.ring(0, 1);
+        world.ring();
         assert!(agent.wait_past(seen, Duration::from_secs(10)));
     }
 
@@ -357,7 +376,8 @@ mod tests {
     fn the_last_answer_of_a_tick_wakes_the_world_and_stale_answers_do_not_count() {
         let id = run_id("answers");
         let world = Doorbell::create(&id).unwrap();
-        world.ring(7, 3);
+        world.arm(7, 3);
+        world.ring();
         assert_eq!(world.awaited(7), 3);
         assert!(!world.wait_answers(7, Duration::from_millis(10)));
         let agents: Vec<_> = (0..3)
@@ -381,15 +401,31 @@ mod tests {
         assert!(!world.answer(7));
         assert_eq!(world.awaited(7), 0);
         // Ticks are told apart modulo 2^16, far beyond any lag a live agent has.
-        world.ring(7 + 0x1_0000 + 1, 1);
+        world.arm(7 + 0x1_0000 + 1, 1);
         assert!(!world.answer(7));
         assert!(world.answer(7 + 0x1_0000 + 1));
+    }
+
+    #[test]
+    fn a_world_removes_only_the_doorbell_it_created() {
+        let id = run_id("replaced");
+        let first = Doorbell::create(&id).unwrap();
+        let second = Doorbell::create(&id).unwrap();
+        // The first world's file was replaced: dropping it leaves the second one's alone.
+        drop(first);
+        assert!(Doorbell::path(&id).exists());
+        drop(second);
+        assert!(!Doorbell::path(&id).exists());
     }
 
     #[test]
     fn a_file_that_is_not_a_doorbell_is_refused() {
         let id = run_id("foreign");
         std::fs::write(Doorbell::path(&id), b"not a doorbell").unwrap();
+        let e = Doorbell::open(&id).unwrap_err();
+        assert!(e.to_string().contains("not a cogswarm doorbell"), "{e}");
+        // The right size is not enough: the magic must be there.
+        std::fs::write(Doorbell::path(&id), vec![0u8; PAGE_BYTES]).unwrap();
         let e = Doorbell::open(&id).unwrap_err();
         assert!(e.to_string().contains("not a cogswarm doorbell"), "{e}");
         std::fs::remove_file(Doorbell::path(&id)).unwrap();

@@ -143,8 +143,12 @@ fn run(args: &Args) -> Result<()> {
         .subscriber_builder()
         .create()
         .map_err(iox("perception subscriber"))?;
-    // The world made its doorbell before its services.
-    let doorbell = Doorbell::open(run_id)?;
+    // The world makes its doorbell just after its first service. Its ring count is read before
+    // the join: the first batch may be rung before the join's answer is read.
+    let doorbell = open_retrying("open the run's doorbell", deadline, || {
+        Doorbell::open(run_id)
+    })?;
+    let mut rings = doorbell.rings();
     let command_out = command
         .publisher_builder()
         .create()
@@ -255,7 +259,6 @@ fn run(args: &Args) -> Result<()> {
     let mut next_tick = first_tick;
     // Since when no batch came (None while they come).
     let mut silent_since: Option<Instant> = None;
-    let mut rings = doorbell.rings();
     loop {
         doorbell.wait_past(rings, Duration::from_millis(100));
         rings = doorbell.rings();

@@ -200,7 +200,7 @@ fn bad_wire_input_is_dropped_counted_and_never_applied() {
 }
 
 #[test]
-fn a_second_claim_of_a_robot_and_a_wrong_secret_are_refused() {
+fn a_second_claim_of_a_robot_a_wrong_secret_and_a_second_world_are_refused() {
     let dir = temp_dir();
     let run_id = format!("t-claim-{}", std::process::id());
     let mut run = cogswarm_run(
@@ -240,6 +240,35 @@ fn a_second_claim_of_a_robot_and_a_wrong_secret_are_refused() {
     let outsider = claim("12345");
     assert_eq!(outsider.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&outsider.stderr).contains("secret does not match"));
+    // A second world of the same run id fails, and leaves the running world's doorbell alone:
+    // an agent still reaches the world and is refused by it (it would fail to open the doorbell
+    // otherwise).
+    let scenario = dir.path().join("second.toml");
+    std::fs::write(&scenario, proto::Scenario::paper().to_toml_string()).unwrap();
+    let second = Command::new(binary("world-server"))
+        .args([
+            "--scenario",
+            scenario.to_str().unwrap(),
+            "--run-id",
+            &run_id,
+        ])
+        .args(["--no-recorder", "--connect-timeout-s", "5"])
+        .output()
+        .unwrap();
+    assert!(!second.status.success());
+    assert!(
+        String::from_utf8_lossy(&second.stderr).contains("create the perception service"),
+        "{}",
+        String::from_utf8_lossy(&second.stderr)
+    );
+    assert!(proto::doorbell::Doorbell::path(&run_id).exists());
+    let twin_again = claim("777");
+    assert_eq!(
+        twin_again.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&twin_again.stderr)
+    );
     // SAFETY: signalling our own child.
     unsafe { libc::kill(pid as i32, libc::SIGINT) };
     let _ = run.wait();

@@ -493,8 +493,6 @@ fn serve(args: Args) -> Result<()> {
 
     let config = transport::run_config(run_id)?;
     let node = transport::create_node(&config, "world")?;
-    // Before the services: an agent that found them finds the doorbell too.
-    let doorbell = Doorbell::create(run_id)?;
     let nodes = n + 8;
     let name = |s: &str| transport::service_name(run_id, s);
 
@@ -509,6 +507,9 @@ fn serve(args: Args) -> Result<()> {
         .history_size(0)
         .create()
         .map_err(iox("create the perception service"))?;
+    // Once the run's first service is ours: a second world of this run id failed above and
+    // cannot take the doorbell of this one.
+    let doorbell = Doorbell::create(run_id)?;
     let command = node
         .service_builder(&name(services::COMMAND)?)
         .publish_subscribe::<AgentMessage>()
@@ -699,6 +700,8 @@ fn serve(args: Args) -> Result<()> {
             .loan_slice_uninit(n)
             .map_err(iox("loan a perception batch"))?;
         *batch.user_header_mut() = WireHeader::new(KIND_PERCEPTION, tag, tick, u32::MAX);
+        // Armed before the batch goes out: an agent may take it before the ring.
+        doorbell.arm(tick, missing);
         let batch = batch.write_from_fn(|i| {
             let mut perception = Perception::empty(i as u32, goal_types);
             world.perceive(i as u32, &mut perception);
@@ -710,12 +713,13 @@ fn serve(args: Args) -> Result<()> {
             }
         });
         batch.send().map_err(iox("send the perceptions"))?;
-        doorbell.ring(tick, missing);
+        doorbell.ring();
 
         commands.iter_mut().for_each(|c| *c = None);
         poses.iter_mut().for_each(|p| *p = PeerPose::default());
         let tick_started = Instant::now();
         let mut next_check = deadline;
+        let mut poll = Duration::from_micros(50);
         while missing > 0 {
             while let Some(sample) = server
                 .command_in
@@ -824,8 +828,10 @@ fn serve(args: Args) -> Result<()> {
             }
             if doorbell.awaited(tick) == 0 {
                 // Every awaited agent said it answered, yet a command is missing (it was dropped
-                // as invalid): poll until the deadline's check.
-                std::thread::sleep(Duration::from_micros(100));
+                // as invalid, or someone else answered): poll, backing off, until the deadline's
+                // check.
+                std::thread::sleep(poll);
+                poll = (poll * 2).min(Duration::from_millis(2));
             } else {
                 doorbell.wait_answers(tick, (next_check - waited).min(deadline));
             }
@@ -857,7 +863,7 @@ fn serve(args: Args) -> Result<()> {
         _pad: 0,
     });
     batch.send().map_err(iox("send the stop message"))?;
-    doorbell.ring(ticks_done, 0);
+    doorbell.ring();
     let complete = ticks_done >= scenario.steps;
     if complete {
         // Agents still stopped at the end cannot see it: they are killed.
