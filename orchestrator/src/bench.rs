@@ -183,11 +183,16 @@ pub fn markdown(rows: &[BenchRow]) -> String {
     );
     for r in rows {
         out.push_str(&format!(
-            "| {} | {} | {} | {:.2} | {:.0} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {:.0} | {} | {} | {} | {} |\n",
             r.engine,
             r.robots,
             r.steps,
-            r.startup_seconds,
+            // In-process, there is nothing to start.
+            if r.engine == EngineKind::Inproc.name() {
+                "-".to_string()
+            } else {
+                format!("{:.2}", r.startup_seconds)
+            },
             r.ticks_per_second,
             mib(r.agent_rss_kib),
             mib(r.world_rss_kib),
