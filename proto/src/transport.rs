@@ -105,11 +105,13 @@ pub fn service_name(run_id: &str, service: &str) -> Result<ServiceName, Transpor
 
 /// The services of a run.
 pub mod services {
-    /// Perception batch of each tick (world -> agents), with its event.
+    /// Perception batch of each tick (world -> agents); the agents are woken by the run's
+    /// doorbell (`crate::doorbell`).
     pub const PERCEPTION: &str = "perception";
-    /// Joins and commands (agents -> world), with its event.
+    /// Joins and commands (agents -> world), with an event that wakes the world for joins.
     pub const COMMAND: &str = "command";
-    /// Poses (agents -> peers).
+    /// Poses (agents -> observers: a recorder, a bridge, a viewer; peers read them relayed in the
+    /// perception batch).
     pub const POSE: &str = "pose";
     /// Control (world -> agents): join answers, roster.
     pub const CONTROL: &str = "control";
