@@ -22,7 +22,7 @@ pub struct SweepArgs {
     #[arg(long)]
     steps: Option<u64>,
     /// Engine.
-    #[arg(long, value_enum, default_value = "inproc")]
+    #[arg(long, value_parser = crate::engine_parser(), default_value = "inproc")]
     engine: EngineKind,
     /// Trials run at once (default: the number of cores).
     #[arg(long)]

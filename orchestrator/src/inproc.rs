@@ -1,25 +1,160 @@
-//! The in-process engine: the world and every brain in one process, brains stepped in parallel
+//! The in-process engine: the world and every brain in one process, run by the one lockstep
+//! (`world_server::lockstep`) with the brains as its agents. Brains are stepped in parallel
 //! (rayon) with results gathered in robot-id order, so nothing depends on the thread count.
 //!
-//! Faults follow the very state machine the world-server drives (`proto::faults::FaultState`): a
-//! killed or stopped robot's brain is not stepped, a crashed body crashes at the same tick, and a
-//! restart replaces the brain by the robot's last checkpoint, encoded and decoded exactly as the
-//! agents write and read theirs; so both engines give the same result on a faulty run too.
+//! Faults follow the lockstep's decisions like the world process's: a killed or stopped robot's
+//! brain is simply not stepped, and a restart replaces the brain by the robot's last checkpoint,
+//! encoded and decoded exactly as the agents write and read theirs; so both engines give the same
+//! result on a faulty run too.
 
 use crate::recorder::Recorder;
-use crate::trial::{TrialError, TrialOptions, TrialOutput};
-use proto::events::Death;
-use proto::faults::{checkpoint_after, AgentStatus, CheckpointRecord, FaultAction, FaultState};
+use crate::trial::{Progress, TrialError, TrialOptions, TrialOutput};
+use proto::events::TickEvents;
+use proto::faults::{checkpoint_after, AgentStatus, CheckpointRecord, FaultRecord, FaultState};
 use proto::{Command, PeerPose, Perception, Scenario};
 use rayon::prelude::*;
 use robot_agent::{checkpoint, Brain, BrainConfig};
-use std::sync::atomic::Ordering;
 use std::time::Instant;
+use world_server::lockstep::{self, Agents, Interrupt, LockstepError, Lost, TickSink};
 use world_server::World;
 
-/// Runs one trial of `scenario` in this process.
-pub fn run(scenario: &Scenario, options: &TrialOptions) -> Result<TrialOutput, TrialError> {
-    run_attempt(scenario, options, 0)
+/// The brains of a trial, in this process.
+struct Brains<'a> {
+    scenario: &'a Scenario,
+    brains: Vec<Brain>,
+    perceptions: Vec<Perception>,
+    /// Every robot's last checkpoint, as its agent would have written it.
+    saved: Vec<Option<Vec<u8>>>,
+    checkpoint_every: Option<u64>,
+}
+
+impl Brains<'_> {
+    fn fresh(&self, robot: u32) -> Brain {
+        Brain::new(
+            robot,
+            BrainConfig::for_robot(self.scenario, robot),
+            self.scenario.seed,
+            self.scenario.trial,
+        )
+    }
+}
+
+impl Agents for Brains<'_> {
+    // A killed or stopped brain is simply not stepped (the lockstep expects no command from it).
+    fn kill(&mut self, _tick: u64, _robot: u32) -> Result<Option<f64>, Interrupt> {
+        Ok(None)
+    }
+
+    fn stop(&mut self, _tick: u64, _robot: u32) -> Result<(), Interrupt> {
+        Ok(())
+    }
+
+    fn resume(&mut self, _tick: u64, _robot: u32) -> Result<(), Interrupt> {
+        Ok(())
+    }
+
+    fn restart(
+        &mut self,
+        _tick: u64,
+        robot: u32,
+        _restart: u32,
+        record: &mut FaultRecord,
+    ) -> Result<bool, Interrupt> {
+        let r = robot as usize;
+        self.brains[r] = match self.saved[r]
+            .as_deref()
+            .map(|b| checkpoint::decode(b, robot))
+        {
+            Some(Ok((header, brain))) => {
+                record.checkpoint = Some(CheckpointRecord {
+                    tick: header.tick,
+                    place_cells: header.place_cells,
+                    transition_cells: header.transition_cells,
+                });
+                brain
+            }
+            Some(Err(e)) => {
+                // Cannot happen in memory; handled as the agent would.
+                record.checkpoint_error = Some(e.to_string());
+                self.fresh(robot)
+            }
+            None => self.fresh(robot),
+        };
+        Ok(true)
+    }
+
+    fn kill_world(&mut self, _tick: u64) -> Result<(), Interrupt> {
+        Ok(())
+    }
+
+    fn exchange(
+        &mut self,
+        tick: u64,
+        world: &World,
+        expected: &mut [bool],
+        published: &[PeerPose],
+        commands: &mut [Option<Command>],
+        poses: &mut [PeerPose],
+        _lost: &mut Vec<Lost>,
+    ) -> Result<(), Interrupt> {
+        let checkpoint_label = self
+            .checkpoint_every
+            .and_then(|every| checkpoint_after(tick, every));
+        let expected = &*expected;
+        self.perceptions
+            .par_iter_mut()
+            .zip(self.brains.par_iter_mut())
+            .zip(poses.par_iter_mut().zip(commands.par_iter_mut()))
+            .zip(self.saved.par_iter_mut())
+            .with_min_len(8)
+            .enumerate()
+            .for_each(|(id, (((perception, brain), (pose, command)), saved))| {
+                if !expected[id] {
+                    *command = None;
+                    *pose = PeerPose::default();
+                    return;
+                }
+                world.perceive(id as u32, perception);
+                let out = brain.step(perception, published);
+                *command = Some(out.command);
+                *pose = out.pose;
+                if let Some(label) = checkpoint_label {
+                    *saved = Some(checkpoint::encode(brain, label));
+                }
+            });
+        Ok(())
+    }
+
+    fn end(&mut self, _ticks: u64, _world: &World) -> Result<(), Interrupt> {
+        Ok(())
+    }
+}
+
+/// The recorder of a trial in this process, with its progress callback.
+struct Recording<'a> {
+    recorder: Recorder,
+    progress: Option<&'a Progress>,
+}
+
+impl TickSink for Recording<'_> {
+    fn record_tick(
+        &mut self,
+        tick: u64,
+        commands: &[Option<Command>],
+        poses: &[PeerPose],
+        events: &TickEvents,
+    ) -> Result<(), Interrupt> {
+        self.recorder.record_tick(tick, commands, poses, events);
+        if let Some(progress) = self.progress {
+            progress(tick + 1);
+        }
+        Ok(())
+    }
+
+    fn record_fault(&mut self, record: FaultRecord) -> Result<(), Interrupt> {
+        self.recorder.record_fault(record);
+        Ok(())
+    }
 }
 
 /// Runs attempt `attempt` of one trial of `scenario` in this process.
@@ -32,22 +167,6 @@ pub fn run_attempt(
     let mut world = World::new(scenario)?;
     let n = world.robot_count();
     let goal_types = world.goal_types();
-    let new_brain = |id: u32| {
-        Brain::new(
-            id,
-            BrainConfig::for_robot(scenario, id),
-            scenario.seed,
-            scenario.trial,
-        )
-    };
-    let mut brains: Vec<Brain> = (0..n as u32).map(new_brain).collect();
-    let mut perceptions: Vec<Perception> = (0..n as u32)
-        .map(|id| Perception::empty(id, goal_types))
-        .collect();
-    let mut published: Vec<PeerPose> = vec![PeerPose::default(); n];
-    let mut next_poses: Vec<PeerPose> = vec![PeerPose::default(); n];
-    let mut commands: Vec<Option<Command>> = vec![None; n];
-    let mut recorder = Recorder::new(scenario, options.trajectory_every);
     let mut faults = FaultState::new(
         &scenario.faults,
         scenario.seed,
@@ -56,112 +175,42 @@ pub fn run_attempt(
         scenario.steps,
         attempt,
     );
-    // Every robot's last checkpoint, as the agents would have written it.
-    let checkpoint_every = scenario
-        .faults
-        .checkpoints()
-        .then_some(scenario.faults.checkpoint_every);
-    let mut saved: Vec<Option<Vec<u8>>> = vec![None; n];
-    let mut crash_deaths: Vec<Death> = Vec::new();
-
-    let mut complete = true;
-    for tick in 0..scenario.steps {
-        if options.stop.load(Ordering::Relaxed) {
-            complete = false;
-            break;
+    let mut brains = Brains {
+        scenario,
+        brains: Vec::with_capacity(n),
+        perceptions: (0..n as u32)
+            .map(|id| Perception::empty(id, goal_types))
+            .collect(),
+        saved: vec![None; n],
+        checkpoint_every: scenario
+            .faults
+            .checkpoints()
+            .then_some(scenario.faults.checkpoint_every),
+    };
+    brains.brains = (0..n as u32).map(|id| brains.fresh(id)).collect();
+    let mut recording = Recording {
+        recorder: Recorder::new(scenario, options.trajectory_every),
+        progress: options.progress.as_ref(),
+    };
+    match lockstep::run(
+        &mut world,
+        &mut faults,
+        scenario.steps,
+        &options.stop,
+        &mut brains,
+        &mut recording,
+    ) {
+        Ok(_) => {}
+        Err(LockstepError::WorldKilled { tick }) => {
+            return Err(TrialError::WorldKilled { tick, agents: None })
         }
-        crash_deaths.clear();
-        if faults.due(tick) {
-            let mut due = faults.begin_tick(tick, |r| world.bodies()[r as usize].is_alive());
-            for action in due.actions.clone() {
-                match action {
-                    // A killed or stopped brain is simply not stepped.
-                    FaultAction::KillAgent { .. }
-                    | FaultAction::StopAgent { .. }
-                    | FaultAction::ResumeAgent { .. } => {}
-                    FaultAction::CrashBody { robot } => {
-                        if let Some(death) = world.crash(robot) {
-                            crash_deaths.push(death);
-                        }
-                    }
-                    FaultAction::RestartAgent { robot, record, .. } => {
-                        let r = robot as usize;
-                        brains[r] = match saved[r].as_deref().map(|b| checkpoint::decode(b, robot))
-                        {
-                            Some(Ok((header, brain))) => {
-                                due.records[record].checkpoint = Some(CheckpointRecord {
-                                    tick: header.tick,
-                                    place_cells: header.place_cells,
-                                    transition_cells: header.transition_cells,
-                                });
-                                brain
-                            }
-                            Some(Err(e)) => {
-                                // Cannot happen in memory; handled as the agent would.
-                                due.records[record].checkpoint_error = Some(e.to_string());
-                                new_brain(robot)
-                            }
-                            None => new_brain(robot),
-                        };
-                    }
-                    FaultAction::KillWorld => {
-                        for record in due.records {
-                            recorder.record_fault(record);
-                        }
-                        return Err(TrialError::WorldKilled { tick, agents: None });
-                    }
-                }
-            }
-            for record in due.records {
-                recorder.record_fault(record);
-            }
-        }
-        let world_ref = &world;
-        let peers = &published;
-        let faults_ref = &faults;
-        perceptions
-            .par_iter_mut()
-            .zip(brains.par_iter_mut())
-            .zip(next_poses.par_iter_mut().zip(commands.par_iter_mut()))
-            .zip(saved.par_iter_mut())
-            .with_min_len(8)
-            .enumerate()
-            .for_each(|(id, (((perception, brain), (pose, command)), saved))| {
-                let alive_before = world_ref.bodies()[id].is_alive();
-                if !alive_before || !faults_ref.expects(id) {
-                    *command = None;
-                    *pose = PeerPose::default();
-                    return;
-                }
-                world_ref.perceive(id as u32, perception);
-                let out = brain.step(perception, peers);
-                *command = Some(out.command);
-                *pose = out.pose;
-                if let Some(label) =
-                    checkpoint_every.and_then(|every| checkpoint_after(tick, every))
-                {
-                    *saved = Some(checkpoint::encode(brain, label));
-                }
-            });
-        let mut events = world.step(&commands);
-        if !crash_deaths.is_empty() {
-            crash_deaths.append(&mut events.deaths);
-            std::mem::swap(&mut events.deaths, &mut crash_deaths);
-        }
-        recorder.record_tick(tick, &commands, &next_poses, &events);
-        std::mem::swap(&mut published, &mut next_poses);
-        if let Some(progress) = &options.progress {
-            progress(tick + 1);
-        }
+        Err(LockstepError::Failed(e)) => return Err(TrialError::Engine(e.to_string())),
     }
-    if complete {
-        for record in faults.finish() {
-            recorder.record_fault(record);
-        }
-    }
+    let recorder = recording.recorder;
     // Only agents still running at the end write their map (a killed one cannot).
     let maps = options.dump_maps.then(|| {
         brains
+            .brains
             .iter()
             .enumerate()
             .filter(|&(id, _)| faults.status(id) == AgentStatus::Running)

@@ -34,6 +34,18 @@ enum Command {
     Report(commands::ReportArgs),
     /// Write replay.html for one run directory.
     Replay(commands::ReplayArgs),
+    /// Serve one world of a run over iceoryx2 (what the process engine starts; also by hand).
+    World(world_server::hub::WorldArgs),
+    /// Drive one robot of a run with its brain (what the process engine starts; also by hand).
+    Agent(robot_agent::agent::AgentArgs),
+}
+
+/// The `--engine` values: `process` (a world process and one agent process per robot, over
+/// iceoryx2) and `inproc` (world and brains in one process).
+fn engine_parser() -> impl clap::builder::TypedValueParser<Value = EngineKind> {
+    use clap::builder::TypedValueParser;
+    clap::builder::PossibleValuesParser::new(EngineKind::ALL.map(EngineKind::name))
+        .map(|name: String| EngineKind::from_name(&name).expect("one of the possible values"))
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -62,7 +74,7 @@ struct RunArgs {
     #[arg(long)]
     trial: Option<u64>,
     /// Engine.
-    #[arg(long, value_enum, default_value = "process")]
+    #[arg(long, value_parser = engine_parser(), default_value = "process")]
     engine: EngineKind,
     /// Write every robot's cognitive map to DIR/maps/robot-<id>.json.
     #[arg(long)]
@@ -89,14 +101,20 @@ struct RunArgs {
 }
 
 fn main() -> std::process::ExitCode {
-    init_logging();
     let cli = Cli::parse();
+    // The run's own processes log as such (and die with the cogswarm that started them).
+    match &cli.command {
+        Command::World(args) => return world_server::hub::main_with(args),
+        Command::Agent(args) => return robot_agent::agent::main_with(args),
+        _ => init_logging(),
+    }
     let result = match cli.command {
         Command::Run(args) => run(args),
         Command::Bench(args) => bench(args),
         Command::Sweep(args) => commands::sweep(args),
         Command::Report(args) => commands::report(args),
         Command::Replay(args) => commands::replay(args),
+        Command::World(_) | Command::Agent(_) => unreachable!("handled above"),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -120,7 +138,7 @@ struct BenchArgs {
     /// Engines to measure.
     #[arg(
         long,
-        value_enum,
+        value_parser = engine_parser(),
         value_delimiter = ',',
         default_value = "process,inproc"
     )]

@@ -1,5 +1,6 @@
-//! The process engine: one `world-server` process and one `robot-agent` process per robot,
-//! lockstep over iceoryx2; this side spawns them, records what the world reports, supervises them
+//! The process engine: one world process and one agent process per robot, lockstep over
+//! iceoryx2, both started from this very executable (`cogswarm world`, `cogswarm agent`), so a
+//! `cogswarm` built, installed or copied alone runs it; this side spawns them, records what the world reports, supervises them
 //! for the world's fault plan (kills, stops, resumes and restarts agents when the world asks, at
 //! the tick it asks), stops and reaps them, and removes what the run left in shared memory.
 //!
@@ -9,13 +10,12 @@
 
 use crate::recorder::Recorder;
 use crate::trial::{AgentExits, TrialError, TrialOptions, TrialOutput};
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::prelude::*;
+use link::process::PARENT_ENV;
+use link::run as transport;
+use link::secret::{fresh_secret, secret_from_env, EXTERNAL_SECRET_ENV, SECRET_ENV};
+use link::SupervisorLink;
 use proto::faults::{CheckpointRecord, FaultAction};
-use proto::transport::{self, services};
-use proto::wire::{
-    codec, DropCounts, EventEnvelope, FaultReply, SupervisorEnvelope, WorldEvent, PROTOCOL_VERSION,
-};
+use proto::wire::{DropCounts, FaultReply, WorldEvent};
 use proto::Scenario;
 use robot_agent::{checkpoint, CognitiveMapDump};
 use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
@@ -27,14 +27,16 @@ use std::time::{Duration, Instant};
 
 /// How long children get to exit after the run ends or is stopped, before they are killed.
 const EXIT_GRACE: Duration = Duration::from_secs(2);
+/// How long the recorder waits for the world to make its services.
+const CONNECT_TIMEOUT: Duration = Duration::from_secs(30);
 /// How often exited agents are reaped during a run (an unreaped agent still looks alive).
 const REAP_EVERY: Duration = Duration::from_millis(50);
 
 /// What went wrong in a process run.
 #[derive(Debug, thiserror::Error)]
 pub enum ProcessError {
-    #[error("cannot find the {0} binary next to cogswarm (looked in {1}); build the workspace with `cargo build --release`")]
-    MissingBinary(&'static str, String),
+    #[error("cannot find the cogswarm executable that runs the world and the agents (looked for {0}); set COGSWARM_EXE to its path")]
+    MissingExecutable(String),
     #[error("cannot start {what}: {source}")]
     Spawn {
         what: String,
@@ -42,7 +44,7 @@ pub enum ProcessError {
         source: std::io::Error,
     },
     #[error(transparent)]
-    Transport(#[from] transport::TransportError),
+    Transport(#[from] link::TransportError),
     #[error("the world failed: {0}")]
     WorldFailed(String),
     #[error(
@@ -79,28 +81,32 @@ pub fn new_run_id() -> String {
     )
 }
 
-/// The directory holding the workspace's binaries: `COGSWARM_BIN_DIR`, else beside this one.
-pub fn bin_dir() -> PathBuf {
-    if let Some(dir) = std::env::var_os("COGSWARM_BIN_DIR") {
-        return PathBuf::from(dir);
+/// Environment variable naming the executable that runs the world and the agents (default: this
+/// one when it is `cogswarm`, else the `cogswarm` beside it, as for test and bench binaries).
+pub const EXE_ENV: &str = "COGSWARM_EXE";
+
+/// The executable whose `world` and `agent` subcommands the process engine starts.
+pub fn executable() -> Result<PathBuf, ProcessError> {
+    if let Some(path) = std::env::var_os(EXE_ENV) {
+        return Ok(PathBuf::from(path));
     }
-    let exe = std::env::current_exe().unwrap_or_default();
+    let exe = std::env::current_exe()
+        .map_err(|e| ProcessError::MissingExecutable(format!("this executable ({e})")))?;
+    if exe.file_stem().is_some_and(|stem| stem == "cogswarm") {
+        return Ok(exe);
+    }
+    // A test or bench binary in target/<profile>/deps: cogswarm is one level up.
     let dir = exe.parent().map(Path::to_path_buf).unwrap_or_default();
-    // Test binaries live in target/<profile>/deps; the real ones one level up.
-    if dir.ends_with("deps") {
+    let dir = if dir.ends_with("deps") {
         dir.parent().map(Path::to_path_buf).unwrap_or(dir)
     } else {
         dir
-    }
-}
-
-fn binary(name: &'static str) -> Result<PathBuf, ProcessError> {
-    let dir = bin_dir();
-    let path = dir.join(name);
+    };
+    let path = dir.join("cogswarm");
     if path.exists() {
         Ok(path)
     } else {
-        Err(ProcessError::MissingBinary(name, dir.display().to_string()))
+        Err(ProcessError::MissingExecutable(path.display().to_string()))
     }
 }
 
@@ -198,18 +204,11 @@ impl Drop for Swarm {
     }
 }
 
-fn spawn(
+/// Starts one role of the run (`world` or `agent`) from the executable, in its own process group,
+/// its stderr to `log`, with the run's secret (and `env`) in its environment.
+fn spawn_role(
     program: &Path,
-    args: &[String],
-    log: std::fs::File,
-    secret: u64,
-    what: String,
-) -> Result<Child, ProcessError> {
-    spawn_with(program, args, log, secret, &[], what)
-}
-
-fn spawn_with(
-    program: &Path,
+    role: &str,
     args: &[String],
     log: std::fs::File,
     secret: u64,
@@ -217,10 +216,11 @@ fn spawn_with(
     what: String,
 ) -> Result<Child, ProcessError> {
     Command::new(program)
+        .arg(role)
         .args(args)
         .envs(env.iter().map(|(k, v)| (*k, v.as_str())))
-        .env(transport::SECRET_ENV, secret.to_string())
-        .env(transport::PARENT_ENV, std::process::id().to_string())
+        .env(SECRET_ENV, secret.to_string())
+        .env(PARENT_ENV, std::process::id().to_string())
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(log)
@@ -289,11 +289,6 @@ fn clean_stale() {
     }
 }
 
-/// Runs one trial with a world process and one agent process per robot.
-pub fn run(scenario: &Scenario, options: &TrialOptions) -> Result<TrialOutput, TrialError> {
-    run_attempt(scenario, options, 0)
-}
-
 /// Runs attempt `attempt` of one trial with a world process and one agent process per robot.
 pub fn run_attempt(
     scenario: &Scenario,
@@ -316,10 +311,8 @@ pub fn run_attempt(
     };
     // The agents cogswarm starts get a fresh secret of their own; the user's secret (if any)
     // admits agents started by hand, for the robots left to them only.
-    let secret = rand::random::<u64>() | 1;
-    let user_secret: Option<u64> = std::env::var(transport::SECRET_ENV)
-        .ok()
-        .and_then(|v| v.parse().ok());
+    let secret = fresh_secret();
+    let user_secret = secret_from_env(SECRET_ENV).map_err(ProcessError::from)?;
     transport::claim_run_root(&run_id).map_err(ProcessError::from)?;
     let scratch = scratch_base().join(&run_id);
     let result = private_dir(&scratch, &run_id)
@@ -340,12 +333,9 @@ pub fn run_attempt(
     result
 }
 
-type EventsService =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], ()>;
-
 /// What the supervisor needs to act for the world.
 struct Supervision<'a> {
-    agent_bin: PathBuf,
+    exe: PathBuf,
     logs: &'a Path,
     run_id: &'a str,
     secret: u64,
@@ -377,11 +367,13 @@ impl Supervision<'_> {
 
     fn spawn_agent(&self, robot: usize, resume: bool) -> Result<Child, ProcessError> {
         let log = log_file(&self.logs.join(format!("robot-{robot}.log")), resume)?;
-        spawn(
-            &self.agent_bin,
+        spawn_role(
+            &self.exe,
+            "agent",
             &self.agent_args(robot, resume),
             log,
             self.secret,
+            &[],
             format!("the agent of robot {robot}"),
         )
     }
@@ -531,12 +523,7 @@ fn run_in(
         })?;
     }
 
-    // The recorder's node and subscriber exist before the world starts its clock: the world
-    // waits for them.
-    let config = transport::run_config(run_id).map_err(ProcessError::from)?;
-    let node = transport::create_node(&config, "recorder").map_err(ProcessError::from)?;
-    transport::restrict_shm(run_id);
-
+    let exe = executable()?;
     let world_log = logs.join("world.log");
     let mut world_args = vec![
         "--scenario".into(),
@@ -551,11 +538,12 @@ fn run_in(
         world_args.push(k.to_string());
     }
     let external_secret: Vec<(&str, String)> = user_secret
-        .map(|s| (transport::EXTERNAL_SECRET_ENV, s.to_string()))
+        .map(|s| (EXTERNAL_SECRET_ENV, s.to_string()))
         .into_iter()
         .collect();
-    let world = spawn_with(
-        &binary("world-server")?,
+    let world = spawn_role(
+        &exe,
+        "world",
         &world_args,
         log_file(&world_log, false)?,
         secret,
@@ -567,36 +555,49 @@ fn run_in(
         agents: Vec::with_capacity(n),
     };
     let supervision = Supervision {
-        agent_bin: binary("robot-agent")?,
+        exe,
         logs: &logs,
         run_id,
         secret,
         maps_dir: options.dump_maps.then(|| maps_dir.clone()),
         checkpoint_dir: checkpoint_dir.clone(),
     };
-    let events = open_bytes_service(&node, run_id, services::EVENTS, &mut swarm, &world_log)?;
-    let subscriber = events
-        .subscriber_builder()
-        .buffer_size(256)
-        .create()
-        .map_err(|e| {
-            ProcessError::from(transport::TransportError::iceoryx("events subscriber", e))
-        })?;
-    let supervisor_service =
-        open_bytes_service(&node, run_id, services::SUPERVISOR, &mut swarm, &world_log)?;
-    let supervisor: Publisher<ipc::Service, [u8], ()> = supervisor_service
-        .publisher_builder()
-        .initial_max_slice_len(1024)
-        .allocation_strategy(AllocationStrategy::PowerOfTwo)
-        .create()
-        .map_err(|e| {
-            ProcessError::from(transport::TransportError::iceoryx(
-                "supervisor publisher",
-                e,
-            ))
-        })?;
-    // Every service exists now: no other user may write into the run's shared memory.
-    transport::restrict_shm(run_id);
+    // The recorder connects before the world starts its clock: the world waits for it.
+    let mut world_death: Option<ProcessError> = None;
+    let connected = SupervisorLink::connect(
+        run_id,
+        secret,
+        Instant::now() + CONNECT_TIMEOUT,
+        || match swarm.world.try_wait() {
+            Ok(Some(status)) => {
+                world_death = Some(ProcessError::WorldDied {
+                    status: status.to_string(),
+                    log: world_log.display().to_string(),
+                    tick: 0,
+                    agents: Box::default(),
+                });
+                Some(transport::TransportError::Protocol("the world died".into()))
+            }
+            _ => None,
+        },
+    );
+    let mut link = match connected {
+        Ok(link) => link,
+        Err(e) => {
+            return Err(match world_death {
+                Some(ProcessError::WorldDied {
+                    status, log, tick, ..
+                }) => ProcessError::WorldDied {
+                    status,
+                    log,
+                    tick,
+                    agents: Box::new(swarm.watch_agents_exit(EXIT_GRACE)),
+                },
+                _ => ProcessError::from(e),
+            }
+            .into())
+        }
+    };
     // The agents start once the world's services exist: they join at once, in robot-id order of
     // their start, rather than racing each other (and any process started by hand) in retries.
     for id in 0..n {
@@ -609,7 +610,6 @@ fn run_in(
         swarm.agents.push(Some(child));
     }
 
-    let tag = transport::run_tag(run_id);
     let mut recorder = Recorder::new(scenario, options.trajectory_every);
     let mut dropped = DropCounts::default();
     let mut stop_sent = false;
@@ -626,19 +626,9 @@ fn run_in(
             stop_deadline = Some(Instant::now() + EXIT_GRACE);
         }
         let mut got_any = false;
-        while let Some(sample) = subscriber.receive().map_err(|e| {
-            ProcessError::from(transport::TransportError::iceoryx("receive events", e))
-        })? {
+        while let Some(event) = link.receive(&mut dropped).map_err(ProcessError::from)? {
             got_any = true;
-            let envelope = match codec::decode::<EventEnvelope>(sample.payload()) {
-                Ok(e) if e.protocol == PROTOCOL_VERSION && e.run_tag == tag => e,
-                Ok(_) | Err(_) => {
-                    dropped.malformed += 1;
-                    continue;
-                }
-            };
-            drop(sample);
-            match envelope.event {
+            match event {
                 WorldEvent::Started { robots } => {
                     tracing::info!(robots, run_id, "every agent joined, tick 0");
                 }
@@ -681,24 +671,7 @@ fn run_in(
                     if let Some(e) = &reply.error {
                         tracing::warn!(?action, tick, %e, "a fault request failed");
                     }
-                    let bytes = codec::encode(&SupervisorEnvelope {
-                        protocol: PROTOCOL_VERSION,
-                        run_tag: tag,
-                        secret,
-                        reply,
-                    });
-                    let sent = supervisor
-                        .loan_slice_uninit(bytes.len())
-                        .map(|s| s.write_from_slice(&bytes))
-                        .map_err(|e| format!("{e:?}"))
-                        .and_then(|s| s.send().map_err(|e| format!("{e:?}")));
-                    if let Err(e) = sent {
-                        return Err(ProcessError::from(transport::TransportError::iceoryx(
-                            "answer the world",
-                            e,
-                        ))
-                        .into());
-                    }
+                    link.answer(reply).map_err(ProcessError::from)?;
                 }
                 WorldEvent::Finished { dropped: d, .. } => {
                     dropped.add(&d);
@@ -720,7 +693,7 @@ fn run_in(
         if !got_any {
             if let Ok(Some(status)) = swarm.world.try_wait() {
                 // Drain what it published before exiting, then give up.
-                if subscriber.has_samples().unwrap_or(false) {
+                if link.has_events() {
                     continue;
                 }
                 if stop_sent {
@@ -743,12 +716,9 @@ fn run_in(
         }
     }
     // Let go of the events first: the world waits for that to exit.
-    drop(subscriber);
-    drop(events);
+    link.close_events();
     swarm.wind_down(EXIT_GRACE);
-    drop(supervisor);
-    drop(supervisor_service);
-    drop(node);
+    drop(link);
 
     let maps = if options.dump_maps {
         Some(read_maps(&maps_dir, n)?)
@@ -767,52 +737,12 @@ fn run_in(
     })
 }
 
-/// Opens one of the world's byte services, waiting for the world to create it.
-fn open_bytes_service(
-    node: &Node<ipc::Service>,
-    run_id: &str,
-    service: &str,
-    swarm: &mut Swarm,
-    world_log: &Path,
-) -> Result<EventsService, ProcessError> {
-    let name = transport::service_name(run_id, service)?;
-    let until = Instant::now() + Duration::from_secs(30);
-    loop {
-        match node
-            .service_builder(&name)
-            .publish_subscribe::<[u8]>()
-            .open()
-        {
-            Ok(service) => return Ok(service),
-            Err(e) => {
-                if let Ok(Some(status)) = swarm.world.try_wait() {
-                    let agents = swarm.watch_agents_exit(EXIT_GRACE);
-                    return Err(ProcessError::WorldDied {
-                        status: status.to_string(),
-                        log: world_log.display().to_string(),
-                        tick: 0,
-                        agents: Box::new(agents),
-                    });
-                }
-                if Instant::now() > until {
-                    return Err(transport::TransportError::iceoryx(
-                        format!("open the {service} service"),
-                        e,
-                    )
-                    .into());
-                }
-                std::thread::sleep(Duration::from_millis(10));
-            }
-        }
-    }
-}
-
 /// Reads the maps the agents wrote when they stopped. An agent killed by a fault (and not
 /// restarted) wrote none: its robot has no map.
 fn read_maps(dir: &Path, n: usize) -> Result<Vec<CognitiveMapDump>, ProcessError> {
     let mut maps = Vec::with_capacity(n);
     for id in 0..n {
-        let path = dir.join(format!("robot-{id}.json"));
+        let path = robot_agent::agent::map_path(dir, id as u32);
         let io = |source| ProcessError::Io {
             path: path.display().to_string(),
             source,

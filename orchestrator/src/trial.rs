@@ -10,7 +10,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 /// Which engine runs a trial.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum EngineKind {
     /// A world-server process and one robot-agent process per robot, over iceoryx2.
     Process,
@@ -19,6 +19,13 @@ pub enum EngineKind {
 }
 
 impl EngineKind {
+    pub const ALL: [EngineKind; 2] = [EngineKind::Process, EngineKind::Inproc];
+
+    /// The engine of a name (`process`, `inproc`).
+    pub fn from_name(name: &str) -> Option<EngineKind> {
+        EngineKind::ALL.into_iter().find(|e| e.name() == name)
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             EngineKind::Inproc => "inproc",
@@ -119,6 +126,9 @@ pub enum TrialError {
         #[source]
         source: std::io::Error,
     },
+    /// The engine failed under the trial.
+    #[error("the engine failed: {0}")]
+    Engine(String),
     /// The fault plan killed the world (`faults.kill_world`): the trial failed.
     #[error("the world was killed at tick {tick} by the fault plan (`faults.kill_world`){}", agents.as_ref().map(|a| format!("; {a}")).unwrap_or_default())]
     WorldKilled {

@@ -1,13 +1,16 @@
-//! `proto` owns the contract every other crate speaks: the scenario (world, population, model
-//! parameters, seed) read from TOML, the fixed-size messages exchanged each tick between the world
-//! and the robots ([`Perception`], [`Command`], [`PeerPose`]), the wire around them (`wire`: headers,
-//! batches, the bincode codec; `transport`: the run's iceoryx2 configuration and services;
-//! `doorbell`: the lockstep's futex wake-ups), the fault plan (`faults`), and the derivation of
-//! every random stream's seed from (scenario seed, trial, robot id).
+//! `proto` owns the contract every other crate speaks, and nothing else: the scenario (world,
+//! population, model parameters, seed) read from TOML, the fixed-size messages exchanged each
+//! tick between the world and the robots ([`Perception`], [`Command`], [`PeerPose`]), the wire
+//! around them (`wire`: headers, batches, envelopes, the one bincode codec), the fault plan and the
+//! state machine both engines drive (`faults`), the events of a tick (`events`), the derivation of
+//! every random stream's seed from (scenario seed, trial, robot id) (`seeds`), and the
+//! deterministic maths (`math`).
 //!
-//! It holds no behaviour: the brain lives in `robot-agent`, the world in `world-server`.
+//! It is pure: no transport, no processes, no logging set-up. The messages are `#[repr(C)]`; their
+//! iceoryx2 `ZeroCopySend` derives come only with the `zero-copy` feature, which the transport
+//! edge (`link`, in `proto/link/`) turns on. The brain lives in `robot-agent`, the world and the
+//! lockstep in `world-server`.
 
-pub mod doorbell;
 pub mod events;
 pub mod faults;
 pub mod math;
@@ -17,5 +20,4 @@ pub mod seeds;
 
 pub use messages::*;
 pub use scenario::*;
-pub mod transport;
 pub mod wire;

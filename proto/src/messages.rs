@@ -4,6 +4,7 @@
 //! place them in shared memory as they are, and the in-process engine passes the very same values.
 //! Variable-length parts (landmarks, rays, robots, goals in view) are fixed arrays with a count.
 
+#[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
@@ -58,8 +59,12 @@ impl Mode {
 }
 
 /// One landmark in the visual field: its id and its absolute azimuth (radians, in [-pi, pi)).
-#[derive(Clone, Copy, Debug, PartialEq, Default, ZeroCopySend)]
-#[type_name("cogswarm.LandmarkSighting.v1")]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("cogswarm.LandmarkSighting.v1")
+)]
 #[repr(C)]
 pub struct LandmarkSighting {
     pub id: u32,
@@ -68,8 +73,12 @@ pub struct LandmarkSighting {
 }
 
 /// Another live robot in sight: its id, absolute azimuth (radians) and distance (m).
-#[derive(Clone, Copy, Debug, PartialEq, Default, ZeroCopySend)]
-#[type_name("cogswarm.RobotSighting.v1")]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("cogswarm.RobotSighting.v1")
+)]
 #[repr(C)]
 pub struct RobotSighting {
     pub id: u32,
@@ -80,8 +89,12 @@ pub struct RobotSighting {
 
 /// A goal disc within the sensing radius: its type (1-based), absolute azimuth and distance to its
 /// centre.
-#[derive(Clone, Copy, Debug, PartialEq, Default, ZeroCopySend)]
-#[type_name("cogswarm.GoalSighting.v1")]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("cogswarm.GoalSighting.v1")
+)]
 #[repr(C)]
 pub struct GoalSighting {
     pub goal_type: u32,
@@ -91,8 +104,12 @@ pub struct GoalSighting {
 }
 
 /// Everything the world tells one robot at the start of a tick.
-#[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
-#[type_name("cogswarm.Perception.v1")]
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("cogswarm.Perception.v1")
+)]
 #[repr(C)]
 pub struct Perception {
     /// The tick this perception belongs to.
@@ -172,8 +189,12 @@ impl Perception {
 }
 
 /// What a robot asks of its body for one tick.
-#[derive(Clone, Copy, Debug, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("cogswarm.Command.v1")]
+#[derive(Clone, Copy, Debug, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("cogswarm.Command.v1")
+)]
 #[repr(C)]
 pub struct Command {
     pub tick: u64,
@@ -188,8 +209,12 @@ pub struct Command {
 }
 
 /// What a robot publishes of itself each tick, for its peers (imitation) and the recorder.
-#[derive(Clone, Copy, Debug, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("cogswarm.PeerPose.v1")]
+#[derive(Clone, Copy, Debug, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("cogswarm.PeerPose.v1")
+)]
 #[repr(C)]
 pub struct PeerPose {
     pub tick: u64,

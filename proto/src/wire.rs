@@ -8,6 +8,7 @@
 use crate::events::TickEvents;
 use crate::faults::{CheckpointRecord, FaultAction, FaultRecord};
 use crate::messages::{Command, PeerPose, Perception};
+#[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
@@ -15,8 +16,12 @@ use serde::{Deserialize, Serialize};
 pub const PROTOCOL_VERSION: u32 = 2;
 
 /// The header of every fixed-size message (and the user header of the perception batch).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("cogswarm.WireHeader.v1")]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("cogswarm.WireHeader.v1")
+)]
 #[repr(C)]
 pub struct WireHeader {
     pub protocol: u32,
@@ -58,8 +63,12 @@ impl WireHeader {
 /// One robot's slot of the perception batch of tick t: its perception, and the pose that robot
 /// published for tick t-1, relayed verbatim by the world (default when it published none), so that
 /// every agent reads its peers' published poses from the one batch instead of N subscriptions.
-#[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
-#[type_name("cogswarm.TickSlot.v2")]
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("cogswarm.TickSlot.v2")
+)]
 #[repr(C)]
 pub struct TickSlot {
     pub perception: Perception,
@@ -77,8 +86,12 @@ impl crate::PeerBoard for [TickSlot] {
 }
 
 /// An agent's message to the world: a join request or a command (with the pose it published).
-#[derive(Clone, Copy, Debug, PartialEq, Default, ZeroCopySend)]
-#[type_name("cogswarm.AgentMessage.v1")]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("cogswarm.AgentMessage.v1")
+)]
 #[repr(C)]
 pub struct AgentMessage {
     pub header: WireHeader,
@@ -92,8 +105,12 @@ pub struct AgentMessage {
 }
 
 /// A robot's pose as published to its peers.
-#[derive(Clone, Copy, Debug, PartialEq, Default, ZeroCopySend)]
-#[type_name("cogswarm.PoseMessage.v1")]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("cogswarm.PoseMessage.v1")
+)]
 #[repr(C)]
 pub struct PoseMessage {
     pub header: WireHeader,

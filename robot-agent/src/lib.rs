@@ -4,9 +4,13 @@
 //! paper's flooding and an exact max-product shortest path), behaviour selection (avoidance,
 //! planning, imitation, exploration) and imitation with P = eta*exp(-rho*N_D).
 //!
-//! The library is pure and deterministic: no transport, no clock, no threads. Both engines call
-//! [`Brain::step`]; the `robot-agent` binary wraps one brain in an iceoryx2 loop.
+//! The brain is pure and deterministic: no transport, no clock, no threads. Both engines call
+//! [`Brain::step`]. With the `agent` feature (on by default), [`agent`] runs one brain as a
+//! process of a run over `link::AgentLink`; without it the crate builds and tests with no
+//! transport.
 
+#[cfg(feature = "agent")]
+pub mod agent;
 pub mod angles;
 pub mod brain;
 pub mod checkpoint;

@@ -246,11 +246,11 @@ fn random_kills_with_restarts_recover_from_checkpoints_and_leave_nothing() {
         || children_of_orchestrator(pid).len() == 21
     ));
     use std::os::unix::fs::PermissionsExt;
-    let root = proto::transport::run_root(&run_id);
+    let root = link::run::run_root(&run_id);
     let mode = std::fs::metadata(&root).unwrap().permissions().mode();
     assert_eq!(mode & 0o777, 0o700, "{}", root.display());
     let writable_by_others = || {
-        proto::transport::run_leftovers(&run_id)
+        link::run::run_leftovers(&run_id)
             .into_iter()
             .filter(|file| {
                 std::fs::metadata(file).is_ok_and(|m| m.permissions().mode() & 0o022 != 0)
@@ -277,7 +277,7 @@ fn random_kills_with_restarts_recover_from_checkpoints_and_leave_nothing() {
         "no process is left"
     );
     assert!(
-        proto::transport::run_leftovers(&run_id).is_empty(),
+        link::run::run_leftovers(&run_id).is_empty(),
         "no shared memory is left"
     );
 
@@ -479,7 +479,7 @@ fn a_killed_world_fails_the_trial_with_the_reason_and_every_agent_exits_within_2
     let status = wait_bounded(&mut child, Duration::from_secs(60));
     assert!(!status.success(), "a trial whose world was killed fails");
     assert!(children_of_orchestrator(pid).is_empty(), "nothing lingers");
-    assert!(proto::transport::run_leftovers(&run_id).is_empty());
+    assert!(link::run::run_leftovers(&run_id).is_empty());
     assert!(!d.join("process/summary.json").exists());
     let failure = read_json(&d.join("process/failure.json"));
     assert_eq!(failure["world_killed_at"], 300, "{failure}");
@@ -554,7 +554,7 @@ fn a_killed_cogswarm_leaves_nothing_running_and_the_next_run_cleans_its_leftover
     // What it left (unless another cogswarm run on this machine already cleaned it up).
     eprintln!(
         "killed cogswarm: {} files left behind",
-        proto::transport::run_leftovers(&run_id).len()
+        link::run::run_leftovers(&run_id).len()
     );
     // The next run removes them, and is not blocked by them.
     run_ok(
@@ -562,9 +562,9 @@ fn a_killed_cogswarm_leaves_nothing_running_and_the_next_run_cleans_its_leftover
         &["--robots", "3", "--steps", "50"],
     );
     assert!(
-        proto::transport::run_leftovers(&run_id).is_empty(),
+        link::run::run_leftovers(&run_id).is_empty(),
         "{:?}",
-        proto::transport::run_leftovers(&run_id)
+        link::run::run_leftovers(&run_id)
     );
     assert!(!std::env::temp_dir()
         .join("cogswarm-runs")
@@ -622,7 +622,7 @@ fn a_corrupt_checkpoint_is_refused_and_the_agent_starts_with_an_empty_map() {
         .unwrap();
     let agent = agent.wait_with_output().unwrap();
     let world_status = wait_bounded(&mut world, Duration::from_secs(30));
-    proto::transport::remove_run_resources(&run_id);
+    link::run::remove_run_resources(&run_id);
     let stderr = String::from_utf8_lossy(&agent.stderr);
     assert!(agent.status.success(), "the agent goes on: {stderr}");
     assert!(world_status.success());
@@ -717,7 +717,8 @@ fn a_sweep_retries_a_trial_whose_world_was_killed_and_goes_on() {
 #[test]
 fn forged_supervisor_answers_are_dropped_and_counted() {
     use iceoryx2::prelude::*;
-    use proto::transport::{self, services};
+    use link::ports::services;
+    use link::run as transport;
     use proto::wire::{codec, FaultReply, SupervisorEnvelope, PROTOCOL_VERSION};
     let dir = temp_dir();
     let out = dir.path().join("run");
@@ -732,7 +733,7 @@ fn forged_supervisor_answers_are_dropped_and_counted() {
     .unwrap();
     let mut child = Guard(child);
     // An outsider who knows the run id, not the secret, answers the world's fault requests.
-    transport::set_iceoryx_log_level(false);
+    link::process::set_iceoryx_log_level(false);
     let config = transport::run_config(&run_id).unwrap();
     let name = transport::service_name(&run_id, services::SUPERVISOR).unwrap();
     let until = Instant::now() + Duration::from_secs(20);

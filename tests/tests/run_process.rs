@@ -80,7 +80,7 @@ fn one_process_per_robot_and_nothing_left_behind() {
         "no child outlives the run"
     );
     assert!(
-        proto::transport::run_leftovers(&run_id).is_empty(),
+        link::run::run_leftovers(&run_id).is_empty(),
         "the run's shared memory is gone"
     );
 }
@@ -261,7 +261,7 @@ fn a_second_claim_of_a_robot_a_wrong_secret_and_a_second_world_are_refused() {
         "{}",
         String::from_utf8_lossy(&second.stderr)
     );
-    assert!(proto::doorbell::Doorbell::path(&run_id).exists());
+    assert!(link::doorbell::Doorbell::path(&run_id).exists());
     let twin_again = claim("777");
     assert_eq!(
         twin_again.status.code(),

@@ -6,8 +6,13 @@
 //! The library is pure and deterministic: no threads, no clock, no IPC, no platform libm (see
 //! [`geometry`]). Its only randomness, the placement at birth, comes from the stream
 //! `stream_seed(seed, trial, Stream::World)`. Given the same scenario and the same commands it
-//! reaches the same state, bit for bit, on every machine. The transport (the iceoryx2 server and
-//! the in-process engine) lives outside and calls [`World::perceive`] and [`World::step`].
+//! reaches the same state, bit for bit, on every machine.
+//!
+//! It also owns the [`lockstep`]: the one tick algorithm (fault actions, perceive, gather commands,
+//! apply deaths, step, record), generic over where the brains are ([`lockstep::Agents`]) and where
+//! the records go ([`lockstep::TickSink`]); the in-process engine and the world process are its
+//! two implementations. With the `hub` feature (on by default), [`hub`] serves the world as a
+//! process of a run over iceoryx2; without it the crate builds and tests with no transport.
 //!
 //! One tick `t`: [`World::perceive`] describes the state at the start of `t`;
 //! [`World::step`] applies the commands of `t` in robot-id order (turn, then move unless blocked),
@@ -16,6 +21,9 @@
 pub mod arena;
 pub mod body;
 pub mod geometry;
+#[cfg(feature = "hub")]
+pub mod hub;
+pub mod lockstep;
 mod perception;
 pub mod world;
 

@@ -3,10 +3,13 @@
 //! tick out of order, and a command for a robot that is not its publisher's; it also answers each
 //! tick on the run's doorbell as if it were every agent, waking the world before the commands are
 //! there. The world must drop and count every bad message, apply none, and wait for the real
-//! commands.
+//! commands. It opens the run's services as an agent does (`link::ports::AgentPorts`), without
+//! joining.
 
-use proto::transport::{self, services};
-use proto::wire::{AgentMessage, TickSlot, WireHeader, KIND_COMMAND, KIND_PERCEPTION};
+use link::doorbell::Doorbell;
+use link::ports::AgentPorts;
+use link::run;
+use proto::wire::{AgentMessage, WireHeader, KIND_COMMAND, KIND_PERCEPTION};
 use std::time::{Duration, Instant};
 
 fn main() {
@@ -16,38 +19,23 @@ fn main() {
         std::process::exit(2);
     };
     let robot: u32 = robot.parse().expect("a robot id");
-    transport::set_iceoryx_log_level(false);
-    let config = transport::run_config(&run_id).expect("a valid run id");
-    let node = transport::create_node(&config, "rogue").expect("a node");
+    link::process::set_iceoryx_log_level(false);
+    let config = run::run_config(&run_id).expect("a valid run id");
+    let node = run::create_node(&config, "rogue").expect("a node");
     let until = Instant::now() + Duration::from_secs(30);
-    let open = |service: &str| transport::service_name(&run_id, service).expect("a name");
-    let (perception, command) = loop {
-        let p = node
-            .service_builder(&open(services::PERCEPTION))
-            .publish_subscribe::<[TickSlot]>()
-            .user_header::<WireHeader>()
-            .open();
-        let c = node
-            .service_builder(&open(services::COMMAND))
-            .publish_subscribe::<AgentMessage>()
-            .open();
-        if let (Ok(p), Ok(c)) = (p, c) {
-            break (p, c);
+    let ports = AgentPorts::open(&node, &run_id, until).expect("the run's services");
+    let doorbell = loop {
+        if let Ok(doorbell) = Doorbell::open(&run_id) {
+            break doorbell;
         }
-        assert!(Instant::now() < until, "the run's services never appeared");
+        assert!(Instant::now() < until, "the run's doorbell never appeared");
         std::thread::sleep(Duration::from_millis(20));
     };
-    let ticks = perception
-        .subscriber_builder()
-        .create()
-        .expect("a subscriber");
-    let out = command.publisher_builder().create().expect("a publisher");
-    let doorbell = proto::doorbell::Doorbell::open(&run_id).expect("the run's doorbell");
-    let tag = transport::run_tag(&run_id);
+    let tag = run::run_tag(&run_id);
     let mut sent_rounds = 0;
     while sent_rounds < 20 {
         assert!(Instant::now() < until, "the run never ticked");
-        let Ok(Some(batch)) = ticks.receive() else {
+        let Ok(Some(batch)) = ports.perception_in.receive() else {
             std::thread::sleep(Duration::from_millis(1));
             continue;
         };
@@ -78,7 +66,7 @@ fn main() {
         // False answers first: every answer of the tick taken before its agents send theirs.
         while doorbell.answer(tick) {}
         for message in [other_protocol, other_run, out_of_order, impostor] {
-            let _ = out.send_copy(message);
+            let _ = ports.command_out.send_copy(message);
         }
         sent_rounds += 1;
     }

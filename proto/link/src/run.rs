@@ -1,5 +1,6 @@
-//! The iceoryx2 side of the contract: the run's isolated iceoryx2 configuration, the service names
-//! under the run's prefix, node creation, and clean-up of what a run leaves in shared memory.
+//! A run on this host: its isolated iceoryx2 configuration (prefix and root derived from the run
+//! id), node creation and liveness, the run's root and owner file, and clean-up of what a run
+//! leaves in shared memory.
 //!
 //! A run is named by its run id. From it every process (the world, the agents, the recorder)
 //! derives the same configuration: its own file prefix and root directory, so that two runs on one
@@ -12,14 +13,6 @@ use std::path::PathBuf;
 /// The longest run id (it becomes part of file and service names).
 pub const MAX_RUN_ID_LEN: usize = 40;
 
-/// Environment variable that hands the run's secret to the processes the orchestrator starts.
-pub const SECRET_ENV: &str = "COGSWARM_RUN_SECRET";
-
-/// Environment variable that hands the world the secret of agents started by hand for the
-/// robots `cogswarm` leaves to them (`--external`): the secret the user gave `cogswarm` in
-/// [`SECRET_ENV`]. The agents `cogswarm` starts get a secret of their own.
-pub const EXTERNAL_SECRET_ENV: &str = "COGSWARM_EXTERNAL_SECRET";
-
 /// A transport failure, with what was being done.
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
@@ -29,6 +22,12 @@ pub enum TransportError {
     Iceoryx { what: String, message: String },
     #[error("{path}: {reason}")]
     RunRoot { path: String, reason: String },
+    #[error("{var} is not a secret: {reason} (expected a decimal number from 1 to 2^64-1)")]
+    Secret { var: &'static str, reason: String },
+    #[error("{0}")]
+    Protocol(String),
+    #[error(transparent)]
+    Doorbell(#[from] crate::doorbell::DoorbellError),
 }
 
 impl TransportError {
@@ -101,24 +100,6 @@ pub fn run_config(run_id: &str) -> Result<Config, TransportError> {
 pub fn service_name(run_id: &str, service: &str) -> Result<ServiceName, TransportError> {
     ServiceName::new(&format!("cogswarm/{run_id}/{service}"))
         .map_err(|e| TransportError::iceoryx(format!("service name {service}"), e))
-}
-
-/// The services of a run.
-pub mod services {
-    /// Perception batch of each tick (world -> agents); the agents are woken by the run's
-    /// doorbell (`crate::doorbell`).
-    pub const PERCEPTION: &str = "perception";
-    /// Joins and commands (agents -> world), with an event that wakes the world for joins.
-    pub const COMMAND: &str = "command";
-    /// Poses (agents -> observers: a recorder, a bridge, a viewer; peers read them relayed in the
-    /// perception batch).
-    pub const POSE: &str = "pose";
-    /// Control (world -> agents): join answers, roster.
-    pub const CONTROL: &str = "control";
-    /// Events (world -> recorder).
-    pub const EVENTS: &str = "events";
-    /// The supervisor's answers to the world's fault requests (orchestrator -> world).
-    pub const SUPERVISOR: &str = "supervisor";
 }
 
 /// Creates a node of the run, named `name`, with iceoryx2's own signal handling off (the
@@ -249,36 +230,6 @@ pub fn run_leftovers(run_id: &str) -> Vec<PathBuf> {
         out.push(root);
     }
     out
-}
-
-/// Silences iceoryx2's own logging below `level` (it logs to stderr on its own otherwise).
-pub fn set_iceoryx_log_level(verbose: bool) {
-    iceoryx2::prelude::set_log_level(if verbose {
-        LogLevel::Info
-    } else {
-        LogLevel::Error
-    });
-}
-
-/// Environment variable naming the pid of the orchestrator that started a process.
-pub const PARENT_ENV: &str = "COGSWARM_PARENT_PID";
-
-/// When started by an orchestrator (its pid in [`PARENT_ENV`]), asks the kernel to kill this
-/// process when that parent dies, and exits at once if it is already gone.
-pub fn exit_with_parent() {
-    let Some(parent) = std::env::var(PARENT_ENV)
-        .ok()
-        .and_then(|v| v.parse::<i32>().ok())
-    else {
-        return;
-    };
-    // SAFETY: prctl(PR_SET_PDEATHSIG) and getppid have no memory effects.
-    unsafe {
-        libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-        if libc::getppid() != parent {
-            std::process::exit(3);
-        }
-    }
 }
 
 /// The file in a run's root (and the orchestrator's scratch directory) that names the process
@@ -427,21 +378,6 @@ pub fn clean_stale_runs() -> Vec<String> {
 /// Wraps an iceoryx2 error with what was being done: `.map_err(iox("open the pose service"))`.
 pub fn iox<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> TransportError + '_ {
     move |e| TransportError::iceoryx(what, e)
-}
-
-/// The start of every run process (world, agent): die with the orchestrator that started it,
-/// log through `tracing` to stderr with the `COGSWARM_LOG` filter (default `default_filter`,
-/// colours only on a terminal), and keep iceoryx2's own logging to errors.
-pub fn start_process(default_filter: &str) {
-    exit_with_parent();
-    let filter = tracing_subscriber::EnvFilter::try_from_env("COGSWARM_LOG")
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter));
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
-    set_iceoryx_log_level(false);
 }
 
 #[cfg(test)]

@@ -123,7 +123,7 @@ impl std::fmt::Debug for Doorbell {
 impl Doorbell {
     /// Where the doorbell of a run lives.
     pub fn path(run_id: &str) -> PathBuf {
-        PathBuf::from("/dev/shm").join(format!("{}doorbell", crate::transport::shm_prefix(run_id)))
+        PathBuf::from("/dev/shm").join(format!("{}doorbell", crate::run::shm_prefix(run_id)))
     }
 
     /// Creates the doorbell of a run (the world does, once it holds the run's services, so that

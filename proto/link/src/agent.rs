@@ -1,0 +1,372 @@
+//! The agent's side of the link: what a process that drives one robot (the `robot-agent`, a
+//! bridge, a test process) calls to join a run and take part in its lockstep.
+//!
+//! ```no_run
+//! # fn main() -> Result<(), link::TransportError> {
+//! use link::{AgentLink, JoinOptions, Next};
+//! let (mut link, joined) = AgentLink::join(JoinOptions::new("my-run", 3))?;
+//! loop {
+//!     let (tick, command, pose) = match link.next_tick()? {
+//!         Next::Tick(view) => {
+//!             // view.perception(), view.peers(): read in place, in shared memory.
+//!             (view.tick(), proto::Command::default(), proto::PeerPose::default())
+//!         }
+//!         Next::Skip => continue,
+//!         Next::End | Next::BodyDead { .. } => break,
+//!     };
+//!     link.send(tick, command, pose)?;
+//! }
+//! # let _ = joined; Ok(()) }
+//! ```
+
+use crate::doorbell::Doorbell;
+use crate::ports::AgentPorts;
+use crate::run::{self, iox};
+use crate::secret::{secret_from_env, SECRET_ENV};
+use crate::TransportError;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use proto::wire::{
+    codec, split_id, AgentMessage, Control, ControlEnvelope, DropCounts, PoseMessage, TickSlot,
+    WireHeader, FLAG_STOP, KIND_COMMAND, KIND_JOIN, KIND_PERCEPTION, KIND_POSE, PROTOCOL_VERSION,
+};
+use proto::{Command, PeerPose, Perception, Scenario};
+use std::time::{Duration, Instant};
+
+/// How to join a run.
+#[derive(Clone, Debug)]
+pub struct JoinOptions {
+    pub run_id: String,
+    pub robot: u32,
+    /// The run's secret (default: from `COGSWARM_RUN_SECRET`, none when unset).
+    pub secret: Option<u64>,
+    /// Give up joining after this long.
+    pub connect_timeout: Duration,
+    /// Check that the world lives after this long without a batch.
+    pub world_timeout: Duration,
+}
+
+impl JoinOptions {
+    pub fn new(run_id: &str, robot: u32) -> JoinOptions {
+        JoinOptions {
+            run_id: run_id.to_string(),
+            robot,
+            secret: None,
+            connect_timeout: Duration::from_secs(60),
+            world_timeout: Duration::from_secs(1),
+        }
+    }
+}
+
+/// What the world said when it accepted the join.
+#[derive(Clone, Debug)]
+pub struct Joined {
+    /// The run's scenario, that the brain is built from.
+    pub scenario: Scenario,
+    /// The first tick this agent takes part in.
+    pub first_tick: u64,
+}
+
+/// Why joining failed.
+#[derive(Debug, thiserror::Error)]
+pub enum JoinError {
+    /// The world refused this agent (wrong secret, robot driven already, no such robot).
+    #[error("the world refused robot {robot}: {reason}")]
+    Refused { robot: u32, reason: String },
+    #[error("the world sent a scenario this agent cannot use: {0}")]
+    Scenario(#[from] proto::ScenarioError),
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+}
+
+/// What the next batch says.
+pub enum Next<'a> {
+    /// A tick to step: this robot's perception and the peers' published poses.
+    Tick(TickView<'a>),
+    /// Nothing for this robot now (the world does not expect it, or a message was dropped).
+    Skip,
+    /// The run is over.
+    End,
+    /// This robot's body died at `tick`.
+    BodyDead { tick: u64 },
+}
+
+/// One tick's batch, read in place: valid until the next call on the link.
+pub struct TickView<'a> {
+    sample: Sample<ipc::Service, [TickSlot], WireHeader>,
+    robot: usize,
+    _link: std::marker::PhantomData<&'a mut AgentLink>,
+}
+
+impl TickView<'_> {
+    pub fn tick(&self) -> u64 {
+        self.sample.user_header().tick
+    }
+
+    /// This robot's perception.
+    pub fn perception(&self) -> &Perception {
+        &self.sample.payload()[self.robot].perception
+    }
+
+    /// Every robot's slot: the poses they published for the previous tick
+    /// (`proto::PeerBoard`).
+    pub fn peers(&self) -> &[TickSlot] {
+        self.sample.payload()
+    }
+}
+
+/// One robot's agent in a run: joined, then stepping in lockstep. The connection is private:
+/// the world is reached through these few calls only.
+pub struct AgentLink {
+    run_id: String,
+    robot: u32,
+    tag: u64,
+    world_timeout: Duration,
+    ports: AgentPorts,
+    doorbell: Doorbell,
+    rings: u32,
+    next_tick: u64,
+    silent_since: Option<Instant>,
+    drops: DropCounts,
+    node: Node<ipc::Service>,
+}
+
+impl AgentLink {
+    /// Joins the run: opens its services (retrying until the world made them), asks for the
+    /// robot's body with the secret until the world answers, and returns the scenario.
+    pub fn join(options: JoinOptions) -> Result<(AgentLink, Joined), JoinError> {
+        let JoinOptions {
+            run_id,
+            robot,
+            secret,
+            connect_timeout,
+            world_timeout,
+        } = options;
+        let secret = match secret {
+            Some(s) => s,
+            None => secret_from_env(SECRET_ENV)?.unwrap_or(0),
+        };
+        let tag = run::run_tag(&run_id);
+        let config = run::run_config(&run_id)?;
+        let node = run::create_node(&config, &format!("robot-{robot}"))?;
+        let deadline = Instant::now() + connect_timeout;
+        let ports = AgentPorts::open(&node, &run_id, deadline)?;
+        // The world makes its doorbell just after its first service. Its ring count is read
+        // before the join: the first batch may be rung before the join's answer is read.
+        let doorbell = crate::ports::open_retrying(
+            "open the run's doorbell",
+            deadline,
+            || None,
+            || Doorbell::open(&run_id),
+        )?;
+        let rings = doorbell.rings();
+        let node_id = split_id(node.id().value());
+        let join = AgentMessage {
+            header: WireHeader::new(KIND_JOIN, tag, 0, robot),
+            secret,
+            node_id,
+            pose_publisher: split_id(ports.pose_out.id().value()),
+            ..AgentMessage::default()
+        };
+        let mut link = AgentLink {
+            run_id,
+            robot,
+            tag,
+            world_timeout,
+            ports,
+            doorbell,
+            rings,
+            next_tick: 0,
+            silent_since: None,
+            drops: DropCounts::default(),
+            node,
+        };
+        let mut last_join = None::<Instant>;
+        loop {
+            if Instant::now() > deadline {
+                return Err(TransportError::Protocol(format!(
+                    "no answer from the world of run {} to the join of robot {robot}",
+                    link.run_id
+                ))
+                .into());
+            }
+            // Only once the world subscribes (a message sent before is lost), then every 200 ms.
+            let world_listens = link.ports.command.dynamic_config().number_of_subscribers() > 0;
+            if world_listens && last_join.is_none_or(|t| t.elapsed() > Duration::from_millis(200)) {
+                link.ports
+                    .command_out
+                    .send_copy(join)
+                    .map_err(iox("send the join request"))?;
+                link.ports
+                    .command_notifier
+                    .notify()
+                    .map_err(iox("notify the join"))?;
+                last_join = Some(Instant::now());
+            }
+            while let Some(control) = link.receive_control()? {
+                match control {
+                    Control::JoinAccepted {
+                        robot: r,
+                        node,
+                        tick,
+                        scenario_toml,
+                    } if r == robot && node == node_id => {
+                        let scenario =
+                            Scenario::from_toml_str(&scenario_toml, "the world's scenario")?;
+                        link.next_tick = tick;
+                        tracing::info!(robot, run_id = %link.run_id, tick, "joined");
+                        return Ok((
+                            link,
+                            Joined {
+                                scenario,
+                                first_tick: tick,
+                            },
+                        ));
+                    }
+                    Control::JoinRefused {
+                        robot: r,
+                        node,
+                        reason,
+                    } if r == robot && node == node_id => {
+                        return Err(JoinError::Refused { robot, reason })
+                    }
+                    _ => {}
+                }
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// The next control message of this run, if any (others are dropped and counted).
+    fn receive_control(&mut self) -> Result<Option<Control>, TransportError> {
+        while let Some(sample) = self
+            .ports
+            .control_in
+            .receive()
+            .map_err(iox("receive control messages"))?
+        {
+            match codec::decode::<ControlEnvelope>(sample.payload()) {
+                Ok(envelope) if envelope.protocol != PROTOCOL_VERSION => {
+                    self.drops.wrong_protocol += 1
+                }
+                Ok(envelope) if envelope.run_tag != self.tag => self.drops.wrong_run += 1,
+                Ok(envelope) => return Ok(Some(envelope.control)),
+                Err(e) => {
+                    tracing::warn!(%e, "undecodable control message dropped");
+                    self.drops.malformed += 1;
+                }
+            }
+        }
+        Ok(None)
+    }
+
+    pub fn robot(&self) -> u32 {
+        self.robot
+    }
+
+    /// What this agent dropped so far.
+    pub fn drops(&self) -> &DropCounts {
+        &self.drops
+    }
+
+    /// Waits for the next batch of the run (checking, when none comes for the world timeout,
+    /// that the world still lives; an error once it is gone).
+    pub fn next_tick(&mut self) -> Result<Next<'_>, TransportError> {
+        loop {
+            self.doorbell
+                .wait_past(self.rings, Duration::from_millis(100));
+            self.rings = self.doorbell.rings();
+            let mut batch = None;
+            while let Some(sample) = self
+                .ports
+                .perception_in
+                .receive()
+                .map_err(iox("receive perceptions"))?
+            {
+                if !self
+                    .drops
+                    .admit(sample.user_header(), self.tag, KIND_PERCEPTION)
+                {
+                    continue;
+                }
+                batch = Some(sample);
+            }
+            let Some(batch) = batch else {
+                let since = *self.silent_since.get_or_insert_with(Instant::now);
+                if since.elapsed() > self.world_timeout {
+                    if run::node_alive(self.node.config(), "world") == Some(false) {
+                        return Err(TransportError::Protocol(format!(
+                            "the world of run {} is gone",
+                            self.run_id
+                        )));
+                    }
+                    self.silent_since = None;
+                }
+                continue;
+            };
+            self.silent_since = None;
+            let header = *batch.user_header();
+            if header.flags & FLAG_STOP != 0 {
+                tracing::info!(robot = self.robot, tick = header.tick, "the run is over");
+                return Ok(Next::End);
+            }
+            // A tick ahead is normal after a stop (SIGSTOP): the world went on without it.
+            if header.tick < self.next_tick {
+                self.drops.wrong_tick += 1;
+                return Ok(Next::Skip);
+            }
+            let tick = header.tick;
+            self.next_tick = tick + 1;
+            let robot = self.robot as usize;
+            let Some(slot) = batch.payload().get(robot) else {
+                return Err(TransportError::Protocol(format!(
+                    "the perception batch of tick {tick} has no slot for robot {robot}"
+                )));
+            };
+            if slot.expected == 0 {
+                // The world does not expect this robot this tick (it was stopped): skip it.
+                return Ok(Next::Skip);
+            }
+            if slot.perception.robot_id != self.robot {
+                self.drops.wrong_robot += 1;
+                return Ok(Next::Skip);
+            }
+            if slot.perception.alive == 0 {
+                tracing::info!(robot, tick, "the body died");
+                return Ok(Next::BodyDead { tick });
+            }
+            return Ok(Next::Tick(TickView {
+                sample: batch,
+                robot,
+                _link: std::marker::PhantomData,
+            }));
+        }
+    }
+
+    /// Sends this robot's command and published pose for `tick`, and answers the doorbell.
+    pub fn send(
+        &mut self,
+        tick: u64,
+        command: Command,
+        pose: PeerPose,
+    ) -> Result<(), TransportError> {
+        self.ports
+            .pose_out
+            .send_copy(PoseMessage {
+                header: WireHeader::new(KIND_POSE, self.tag, tick, self.robot),
+                pose,
+            })
+            .map_err(iox("publish the pose"))?;
+        self.ports
+            .command_out
+            .send_copy(AgentMessage {
+                header: WireHeader::new(KIND_COMMAND, self.tag, tick, self.robot),
+                command,
+                pose,
+                ..AgentMessage::default()
+            })
+            .map_err(iox("send the command"))?;
+        self.doorbell.answer(tick);
+        Ok(())
+    }
+}

@@ -1,0 +1,792 @@
+//! The world's side of the agent link: it creates the run's services (sized by
+//! [`ServiceLimits`]), admits one agent per robot ([`Admission`]), exchanges each tick's
+//! perceptions for commands with deadlines, asks its supervisor (the orchestrator) to act on
+//! agents, and streams what happens to the recorder on `events`.
+//!
+//! It knows nothing of the world's physics: the caller fills each robot's perception through a
+//! closure, and decides what a lost agent means (the lockstep in `world-server` does).
+
+use crate::doorbell::Doorbell;
+use crate::ports::{
+    self, BytesPublisher, BytesSubscriber, CommandListener, CommandSubscriber, PerceptionPublisher,
+    ServiceLimits, WorldServices,
+};
+use crate::run::{self, iox};
+use crate::TransportError;
+use iceoryx2::prelude::*;
+use proto::faults::FaultAction;
+use proto::wire::{
+    codec, join_id, AgentMessage, Control, ControlEnvelope, DropCounts, EventEnvelope, FaultReply,
+    SupervisorEnvelope, TickSlot, WireHeader, WorldEvent, FLAG_STOP, KIND_COMMAND, KIND_JOIN,
+    KIND_PERCEPTION, PROTOCOL_VERSION,
+};
+use proto::{Command, PeerPose, Perception};
+use std::rc::Rc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// How long the supervisor may take to answer a fault request.
+pub const SUPERVISOR_TIMEOUT: Duration = Duration::from_secs(30);
+/// How long a world asked to be killed waits for it before it gives up.
+const KILL_WORLD_TIMEOUT: Duration = Duration::from_secs(10);
+/// How long the world stays, after the end, for the recorder to read everything.
+const RECORDER_LINGER: Duration = Duration::from_secs(3);
+
+/// Why the hub stopped what it was doing.
+#[derive(Debug, thiserror::Error)]
+pub enum HubError {
+    /// The run was stopped (SIGTERM, Ctrl-C) while the hub waited.
+    #[error("stopped")]
+    Stopped,
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+}
+
+/// What the world knows of the agent driving one robot.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct AgentId {
+    /// Its iceoryx2 node (dead-node detection).
+    pub node: u128,
+    /// Its command publisher: a command from any other publisher is not this robot's.
+    pub command_publisher: u128,
+}
+
+/// Who may drive which robot: the secret check, one agent per robot, the robots left to agents
+/// started by hand. Pure: no transport, unit-tested on its own.
+#[derive(Clone, Debug)]
+pub struct Admission {
+    /// The secret of the agents the orchestrator starts (`None`: a world started by hand
+    /// without one admits any agent).
+    secret: Option<u64>,
+    /// The secret of agents started by hand, for the `external` robots only.
+    external_secret: Option<u64>,
+    external: Vec<u32>,
+    agents: Vec<Option<AgentId>>,
+    /// Which robots may join now (every one during admission, a restarting one later).
+    accepting: Vec<bool>,
+}
+
+impl Admission {
+    pub fn new(
+        robots: usize,
+        secret: Option<u64>,
+        external_secret: Option<u64>,
+        external: Vec<u32>,
+    ) -> Admission {
+        Admission {
+            secret,
+            external_secret,
+            external,
+            agents: vec![None; robots],
+            accepting: vec![true; robots],
+        }
+    }
+
+    /// Decides on a join of `robot` showing `secret` from the agent whose node is `node`, sent
+    /// from its command publisher `origin`. Accepted, the agent now drives the robot; refused,
+    /// the reason says why.
+    pub fn decide(
+        &mut self,
+        robot: u32,
+        secret: u64,
+        node: u128,
+        origin: u128,
+    ) -> Result<(), String> {
+        let n = self.agents.len();
+        let ours = self.secret.is_none_or(|s| s == secret);
+        let by_hand = self.external_secret == Some(secret);
+        if robot as usize >= n {
+            return Err(format!("no robot {robot} in this run (robots are 0..{n})"));
+        }
+        if !ours && !by_hand {
+            return Err("the run's secret does not match".to_string());
+        }
+        if !ours && !self.external.contains(&robot) {
+            return Err(format!(
+                "robot {robot} is already driven by another agent (cogswarm started one for it; \
+                 only the robots given to `--external` take agents started by hand)"
+            ));
+        }
+        match self.agents[robot as usize] {
+            Some(a) if a.node != node => {
+                Err(format!("robot {robot} is already driven by another agent"))
+            }
+            Some(_) => Ok(()),
+            None if !self.accepting[robot as usize] => Err(format!(
+                "robot {robot} has no body to drive now (its agent is down or gone)"
+            )),
+            None => {
+                self.agents[robot as usize] = Some(AgentId {
+                    node,
+                    command_publisher: origin,
+                });
+                Ok(())
+            }
+        }
+    }
+
+    /// The agent driving `robot`, if any.
+    pub fn owner(&self, robot: usize) -> Option<AgentId> {
+        self.agents.get(robot).copied().flatten()
+    }
+
+    /// Forgets the agent of `robot` (it died or was killed).
+    pub fn forget(&mut self, robot: usize) {
+        self.agents[robot] = None;
+    }
+
+    /// How many robots have an agent.
+    pub fn joined(&self) -> usize {
+        self.agents.iter().filter(|a| a.is_some()).count()
+    }
+
+    /// Lets `robot` (alone) join from now on, or no robot at all with `None`.
+    pub fn accept_only(&mut self, robot: Option<usize>) {
+        for (i, accepting) in self.accepting.iter_mut().enumerate() {
+            *accepting = Some(i) == robot;
+        }
+    }
+}
+
+/// The events the world streams to its recorder (`events`), shareable between the hub and the
+/// lockstep's tick sink.
+pub struct EventsOut {
+    publisher: BytesPublisher,
+    tag: u64,
+}
+
+impl EventsOut {
+    pub fn publish(&self, event: WorldEvent) -> Result<(), TransportError> {
+        let envelope = EventEnvelope {
+            protocol: PROTOCOL_VERSION,
+            run_tag: self.tag,
+            event,
+        };
+        ports::send_bytes(&self.publisher, &codec::encode(&envelope))
+    }
+}
+
+/// A robot whose agent the hub gave up on during a tick's exchange.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LostAgent {
+    pub robot: u32,
+    /// Alive but silent past the hang bound (and killed through the supervisor when there is
+    /// one); otherwise its node died.
+    pub stalled: bool,
+    /// When, after the tick's batch went out, it was given up (ms).
+    pub detection_ms: f64,
+}
+
+/// How a world hub is set up.
+pub struct HubOptions {
+    pub run_id: String,
+    pub robots: usize,
+    /// The scenario each accepted agent builds its brain from.
+    pub scenario_toml: String,
+    pub secret: Option<u64>,
+    pub external_secret: Option<u64>,
+    pub external: Vec<u32>,
+    /// How long to wait for a robot's command before checking that its agent lives.
+    pub deadline: Duration,
+    /// A live agent silent for this long is declared hung.
+    pub hang: Duration,
+    /// How long to wait for every agent and the recorder to connect, and for a restarted agent.
+    pub connect_timeout: Duration,
+    /// Whether a recorder (and supervisor) takes part: without one the world starts at once.
+    pub supervised: bool,
+    /// Whether the run needs the supervisor connected before tick 0 (it injects faults).
+    pub needs_supervisor: bool,
+    /// Set by a signal handler: every wait ends with [`HubError::Stopped`].
+    pub stop: Arc<AtomicBool>,
+}
+
+/// The world's side of a run's services.
+pub struct WorldHub {
+    options: HubOptions,
+    tag: u64,
+    services: WorldServices,
+    doorbell: Doorbell,
+    admission: Admission,
+    drops: DropCounts,
+    join_tick: u64,
+    request_id: u64,
+    perception_out: PerceptionPublisher,
+    command_in: CommandSubscriber,
+    command_listener: CommandListener,
+    control_out: BytesPublisher,
+    events: Rc<EventsOut>,
+    supervisor_in: BytesSubscriber,
+    // Last: the node outlives every port and service of it.
+    node: Node<ipc::Service>,
+}
+
+impl WorldHub {
+    /// Creates the run's node, services and doorbell. A second world with a run id already in
+    /// use fails at its first service, before it touches anything of the running one.
+    pub fn create(options: HubOptions) -> Result<WorldHub, TransportError> {
+        let run_id = options.run_id.clone();
+        let config = run::run_config(&run_id)?;
+        let node = run::create_node(&config, "world")?;
+        let limits = ServiceLimits::for_robots(options.robots);
+        let perception = ports::create_perception(&node, &run_id, &limits)?;
+        // Once the run's first service is ours: a second world of this run id failed above and
+        // cannot take the doorbell of this one.
+        let doorbell = Doorbell::create(&run_id)?;
+        let services = ports::create_rest(&node, &run_id, limits, perception)?;
+        // At once: an agent's join sent before the world subscribes would be lost.
+        let command_in = services
+            .command
+            .subscriber_builder()
+            .create()
+            .map_err(iox("command subscriber"))?;
+        let command_listener = services
+            .command_event
+            .listener_builder()
+            .create()
+            .map_err(iox("command listener"))?;
+        let perception_out = services
+            .perception
+            .publisher_builder()
+            .initial_max_slice_len(options.robots)
+            .create()
+            .map_err(iox("perception publisher"))?;
+        let control_out = ports::bytes_publisher(
+            &services.control,
+            limits.control_message_bytes,
+            "control publisher",
+        )?;
+        let events = Rc::new(EventsOut {
+            publisher: ports::bytes_publisher(
+                &services.events,
+                limits.event_message_bytes,
+                "events publisher",
+            )?,
+            tag: run::run_tag(&run_id),
+        });
+        let supervisor_in = services
+            .supervisor
+            .subscriber_builder()
+            .create()
+            .map_err(iox("supervisor subscriber"))?;
+        let admission = Admission::new(
+            options.robots,
+            options.secret,
+            options.external_secret,
+            options.external.clone(),
+        );
+        Ok(WorldHub {
+            tag: run::run_tag(&run_id),
+            options,
+            services,
+            doorbell,
+            admission,
+            drops: DropCounts::default(),
+            join_tick: 0,
+            request_id: 0,
+            perception_out,
+            command_in,
+            command_listener,
+            control_out,
+            events,
+            supervisor_in,
+            node,
+        })
+    }
+
+    /// The events stream, for the lockstep's tick sink.
+    pub fn events(&self) -> Rc<EventsOut> {
+        self.events.clone()
+    }
+
+    /// What the hub dropped so far.
+    pub fn drops(&self) -> &DropCounts {
+        &self.drops
+    }
+
+    pub fn options(&self) -> &HubOptions {
+        &self.options
+    }
+
+    fn stopped(&self) -> bool {
+        self.options.stop.load(Ordering::SeqCst)
+    }
+
+    fn publish_control(&self, control: Control) -> Result<(), TransportError> {
+        let envelope = ControlEnvelope {
+            protocol: PROTOCOL_VERSION,
+            run_tag: self.tag,
+            control,
+        };
+        ports::send_bytes(&self.control_out, &codec::encode(&envelope))
+    }
+
+    /// Answers a join: accepted when the robot may join now, with the right secret, and is not
+    /// driven by another agent.
+    fn answer_join(&mut self, message: &AgentMessage, origin: u128) -> Result<(), TransportError> {
+        let robot = message.header.robot_id;
+        let node = join_id(message.node_id);
+        match self.admission.decide(robot, message.secret, node, origin) {
+            Err(reason) => {
+                tracing::warn!(robot, %reason, "join refused");
+                self.publish_control(Control::JoinRefused {
+                    robot,
+                    node: message.node_id,
+                    reason: reason.clone(),
+                })?;
+                self.events.publish(WorldEvent::Refused { robot, reason })
+            }
+            Ok(()) => self.publish_control(Control::JoinAccepted {
+                robot,
+                node: message.node_id,
+                tick: self.join_tick,
+                scenario_toml: self.options.scenario_toml.clone(),
+            }),
+        }
+    }
+
+    /// Receives pending joins (anything else is dropped and counted).
+    fn receive_joins(&mut self) -> Result<(), TransportError> {
+        while let Some(sample) = self.command_in.receive().map_err(iox("receive a join"))? {
+            let message = *sample.payload();
+            let origin = sample.origin().value();
+            drop(sample);
+            if message.header.kind == KIND_COMMAND && message.header.protocol == PROTOCOL_VERSION {
+                self.drops.wrong_tick += 1;
+                continue;
+            }
+            if self.drops.admit(&message.header, self.tag, KIND_JOIN) {
+                self.answer_join(&message, origin)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Admission: one agent per robot, every port connected, the recorder listening (and, for a
+    /// run that injects faults, the supervisor). Joins are answered during the run too: a second
+    /// claim of a robot is refused.
+    pub fn admit(&mut self) -> Result<(), HubError> {
+        let n = self.options.robots;
+        let started = Instant::now();
+        tracing::info!(run_id = %self.options.run_id, robots = n, "waiting for agents");
+        loop {
+            if self.stopped() {
+                return Err(HubError::Stopped);
+            }
+            self.receive_joins()?;
+            let joined = self.admission.joined();
+            let connected = self
+                .services
+                .perception
+                .dynamic_config()
+                .number_of_subscribers()
+                >= n;
+            let supervised = self.options.supervised;
+            let recorder = !supervised
+                || self
+                    .services
+                    .events
+                    .dynamic_config()
+                    .number_of_subscribers()
+                    >= 1;
+            let supervisor_ready = !supervised
+                || !self.options.needs_supervisor
+                || self
+                    .services
+                    .supervisor
+                    .dynamic_config()
+                    .number_of_publishers()
+                    >= 1;
+            if joined == n && connected && recorder && supervisor_ready {
+                break;
+            }
+            if started.elapsed() > self.options.connect_timeout {
+                let reason = format!(
+                    "after {} s only {joined} of {n} agents joined (recorder connected: \
+                     {recorder}, supervisor connected: {supervisor_ready})",
+                    self.options.connect_timeout.as_secs()
+                );
+                let _ = self.events.publish(WorldEvent::Failed {
+                    reason: reason.clone(),
+                });
+                return Err(TransportError::Protocol(reason).into());
+            }
+            let _ = self
+                .command_listener
+                .timed_wait(|_| {}, Duration::from_millis(5));
+        }
+        self.admission.accept_only(None);
+        self.events
+            .publish(WorldEvent::Started { robots: n as u32 })?;
+        tracing::info!(
+            seconds = started.elapsed().as_secs_f64(),
+            run_id = %self.options.run_id,
+            "every agent joined"
+        );
+        Ok(())
+    }
+
+    /// Asks the supervisor to act and waits for its answer.
+    pub fn ask(&mut self, tick: u64, action: FaultAction) -> Result<FaultReply, HubError> {
+        self.request_id += 1;
+        let id = self.request_id;
+        self.events
+            .publish(WorldEvent::FaultRequest { id, tick, action })?;
+        let until = Instant::now() + SUPERVISOR_TIMEOUT;
+        loop {
+            while let Some(sample) = self
+                .supervisor_in
+                .receive()
+                .map_err(iox("receive from the supervisor"))?
+            {
+                match codec::decode::<SupervisorEnvelope>(sample.payload()) {
+                    Ok(e) if e.protocol != PROTOCOL_VERSION => self.drops.wrong_protocol += 1,
+                    Ok(e) if e.run_tag != self.tag => self.drops.wrong_run += 1,
+                    Ok(e) if Some(e.secret) != self.options.secret => {
+                        tracing::warn!("a supervisor message without the run's secret dropped");
+                        self.drops.wrong_robot += 1;
+                    }
+                    Ok(e) if e.reply.id == id => return Ok(e.reply),
+                    Ok(_) => self.drops.wrong_tick += 1,
+                    Err(_) => self.drops.malformed += 1,
+                }
+            }
+            if self.stopped() {
+                return Err(HubError::Stopped);
+            }
+            if Instant::now() > until {
+                return Err(TransportError::Protocol(format!(
+                    "the supervisor did not answer the request {action:?} of tick {tick} within \
+                     {} s",
+                    SUPERVISOR_TIMEOUT.as_secs()
+                ))
+                .into());
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+
+    /// Waits until the node of the agent of `robot` is no longer alive (its resources cleaned);
+    /// returns whether it is gone. The robot's agent is forgotten either way.
+    pub fn confirm_gone(&mut self, robot: usize, within: Duration) -> bool {
+        let Some(agent) = self.admission.owner(robot) else {
+            return true;
+        };
+        let until = Instant::now() + within;
+        let gone = loop {
+            if let Some(alive) = run::live_nodes(self.node.config()) {
+                if !alive.contains(&agent.node) {
+                    break true;
+                }
+            }
+            if Instant::now() > until {
+                break false;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        };
+        self.admission.forget(robot);
+        gone
+    }
+
+    /// Waits, the clock paused, until a new agent of `robot` joined (at most the connect
+    /// timeout); returns whether one did.
+    pub fn wait_join(&mut self, robot: usize, tick: u64) -> Result<bool, HubError> {
+        self.admission.accept_only(Some(robot));
+        self.join_tick = tick;
+        let until = Instant::now() + self.options.connect_timeout;
+        let joined = loop {
+            if let Err(e) = self.receive_joins() {
+                self.admission.accept_only(None);
+                return Err(e.into());
+            }
+            if self.admission.owner(robot).is_some() {
+                break true;
+            }
+            if self.stopped() {
+                self.admission.accept_only(None);
+                return Err(HubError::Stopped);
+            }
+            if Instant::now() > until {
+                break false;
+            }
+            let _ = self
+                .command_listener
+                .timed_wait(|_| {}, Duration::from_millis(5));
+        };
+        self.admission.accept_only(None);
+        Ok(joined)
+    }
+
+    /// Asks the supervisor to kill this world (the fault plan's `kill_world`) and waits for it;
+    /// returns only if nobody did.
+    pub fn await_own_death(&mut self, tick: u64) -> TransportError {
+        tracing::warn!(tick, "the fault plan kills the world now");
+        self.request_id += 1;
+        if let Err(e) = self.events.publish(WorldEvent::FaultRequest {
+            id: self.request_id,
+            tick,
+            action: FaultAction::KillWorld,
+        }) {
+            return e;
+        }
+        let until = Instant::now() + KILL_WORLD_TIMEOUT;
+        while Instant::now() < until && !self.stopped() {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        TransportError::Protocol(format!(
+            "the supervisor did not kill the world at tick {tick}"
+        ))
+    }
+
+    /// One tick's exchange: sends every robot's perception (filled by `perceive`) with the poses
+    /// the robots published for the previous tick, then gathers the command and published pose of
+    /// every `expected` robot into `commands` and `poses`. An agent that misses the deadline is
+    /// checked: dead, or alive but silent past the hang bound (then killed through the
+    /// supervisor), it is given up and listed in `lost`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn exchange(
+        &mut self,
+        tick: u64,
+        expected: &mut [bool],
+        mut perceive: impl FnMut(usize, &mut Perception),
+        goal_types: u32,
+        published: &[PeerPose],
+        commands: &mut [Option<Command>],
+        poses: &mut [PeerPose],
+        lost: &mut Vec<LostAgent>,
+    ) -> Result<(), HubError> {
+        let n = self.options.robots;
+        let mut missing = expected.iter().filter(|&&e| e).count();
+        let mut batch = self
+            .perception_out
+            .loan_slice_uninit(n)
+            .map_err(iox("loan a perception batch"))?;
+        *batch.user_header_mut() = WireHeader::new(KIND_PERCEPTION, self.tag, tick, u32::MAX);
+        // Armed before the batch goes out: an agent may take it before the ring.
+        self.doorbell.arm(tick, missing);
+        let batch = batch.write_from_fn(|i| {
+            let mut perception = Perception::empty(i as u32, goal_types);
+            perceive(i, &mut perception);
+            TickSlot {
+                perception,
+                published_pose: published[i],
+                expected: u32::from(expected[i]),
+                _pad: 0,
+            }
+        });
+        batch.send().map_err(iox("send the perceptions"))?;
+        self.doorbell.ring();
+
+        commands.iter_mut().for_each(|c| *c = None);
+        poses.iter_mut().for_each(|p| *p = PeerPose::default());
+        let deadline = self.options.deadline;
+        let hang = self.options.hang;
+        let tick_started = Instant::now();
+        let mut next_check = deadline;
+        let mut poll = Duration::from_micros(50);
+        while missing > 0 {
+            while let Some(sample) = self
+                .command_in
+                .receive()
+                .map_err(iox("receive a command"))?
+            {
+                let message = *sample.payload();
+                let origin = sample.origin().value();
+                drop(sample);
+                if message.header.kind == KIND_JOIN && message.header.protocol == PROTOCOL_VERSION {
+                    if self.drops.admit(&message.header, self.tag, KIND_JOIN) {
+                        self.answer_join(&message, origin)?;
+                    }
+                    continue;
+                }
+                if !self.drops.admit(&message.header, self.tag, KIND_COMMAND) {
+                    continue;
+                }
+                if message.header.tick != tick || message.command.tick != tick {
+                    self.drops.wrong_tick += 1;
+                    continue;
+                }
+                let robot = message.header.robot_id as usize;
+                if self
+                    .admission
+                    .owner(robot)
+                    .is_none_or(|a| a.command_publisher != origin)
+                    || message.command.robot_id as usize != robot
+                    || message.pose.robot_id as usize != robot
+                {
+                    self.drops.wrong_robot += 1;
+                    continue;
+                }
+                if commands[robot].is_none() && expected[robot] {
+                    commands[robot] = Some(message.command);
+                    poses[robot] = message.pose;
+                    missing -= 1;
+                }
+            }
+            if missing == 0 {
+                break;
+            }
+            let waited = tick_started.elapsed();
+            if waited >= next_check {
+                // A missed deadline: is the agent dead (a crash) or silent (a stall)?
+                let alive = run::live_nodes(self.node.config());
+                for robot in 0..n {
+                    if !expected[robot] || commands[robot].is_some() {
+                        continue;
+                    }
+                    let dead = match (self.admission.owner(robot), &alive) {
+                        (None, _) => true,
+                        (Some(agent), Some(alive)) => !alive.contains(&agent.node),
+                        (Some(_), None) => false,
+                    };
+                    let stalled = !dead && waited >= hang;
+                    if !dead && !stalled {
+                        continue;
+                    }
+                    tracing::warn!(
+                        robot,
+                        tick,
+                        dead,
+                        waited_ms = waited.as_secs_f64() * 1e3,
+                        "agent lost"
+                    );
+                    if stalled && self.options.supervised {
+                        let reply = self.ask(
+                            tick,
+                            FaultAction::KillAgent {
+                                robot: robot as u32,
+                            },
+                        )?;
+                        if let Some(e) = reply.error {
+                            tracing::warn!(robot, %e, "the supervisor could not kill the hung agent");
+                        }
+                        self.confirm_gone(robot, deadline);
+                    }
+                    self.admission.forget(robot);
+                    expected[robot] = false;
+                    missing -= 1;
+                    // Its answer will not come: the others' last one wakes the world.
+                    self.doorbell.answer(tick);
+                    lost.push(LostAgent {
+                        robot: robot as u32,
+                        stalled,
+                        detection_ms: tick_started.elapsed().as_secs_f64() * 1e3,
+                    });
+                }
+                next_check = tick_started.elapsed() + deadline;
+                continue;
+            }
+            if self.doorbell.awaited(tick) == 0 {
+                // Every awaited agent said it answered, yet a command is missing (it was dropped
+                // as invalid, or someone else answered): poll, backing off, until the deadline's
+                // check.
+                std::thread::sleep(poll);
+                poll = (poll * 2).min(Duration::from_millis(2));
+            } else {
+                self.doorbell
+                    .wait_answers(tick, (next_check - waited).min(deadline));
+            }
+        }
+        Ok(())
+    }
+
+    /// Tells every agent the run is over (a batch flagged STOP, after `ticks_done` ticks).
+    pub fn stop_agents(&mut self, ticks_done: u64, goal_types: u32) -> Result<(), TransportError> {
+        let mut batch = self
+            .perception_out
+            .loan_slice_uninit(0)
+            .map_err(iox("loan the stop message"))?;
+        let mut header = WireHeader::new(KIND_PERCEPTION, self.tag, ticks_done, u32::MAX);
+        header.flags = FLAG_STOP;
+        *batch.user_header_mut() = header;
+        let batch = batch.write_from_fn(|i| TickSlot {
+            perception: Perception::empty(i as u32, goal_types),
+            published_pose: PeerPose::default(),
+            expected: 0,
+            _pad: 0,
+        });
+        batch.send().map_err(iox("send the stop message"))?;
+        self.doorbell.ring();
+        Ok(())
+    }
+
+    /// Tells the recorder how the run ended, then stays until it has read everything (it lets
+    /// go of its subscription then), or it could find the memory gone with the world.
+    pub fn finish(&mut self, ticks: u64, complete: bool) -> Result<(), TransportError> {
+        if self.drops.total() > 0 {
+            tracing::warn!(drops = ?self.drops, "messages dropped");
+        }
+        self.events.publish(WorldEvent::Finished {
+            ticks,
+            complete,
+            dropped: self.drops.clone(),
+        })?;
+        tracing::info!(ticks, complete, "run finished");
+        let until = Instant::now() + RECORDER_LINGER;
+        while self.options.supervised
+            && !self.stopped()
+            && self
+                .services
+                .events
+                .dynamic_config()
+                .number_of_subscribers()
+                > 0
+            && Instant::now() < until
+        {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn admission_takes_one_agent_per_robot_with_the_secret() {
+        let mut a = Admission::new(3, Some(7), None, vec![]);
+        assert!(a.decide(0, 7, 100, 1).is_ok());
+        // The same agent asking again is still accepted (a retried join).
+        assert!(a.decide(0, 7, 100, 1).is_ok());
+        let second = a.decide(0, 7, 200, 2).unwrap_err();
+        assert!(second.contains("already driven"), "{second}");
+        let secret = a.decide(1, 8, 300, 3).unwrap_err();
+        assert!(secret.contains("secret does not match"), "{secret}");
+        let range = a.decide(3, 7, 400, 4).unwrap_err();
+        assert!(range.contains("no robot 3"), "{range}");
+        assert_eq!(a.joined(), 1);
+        assert_eq!(
+            a.owner(0),
+            Some(AgentId {
+                node: 100,
+                command_publisher: 1
+            })
+        );
+    }
+
+    #[test]
+    fn agents_started_by_hand_take_only_the_external_robots() {
+        let mut a = Admission::new(3, Some(7), Some(9), vec![2]);
+        let taken = a.decide(1, 9, 100, 1).unwrap_err();
+        assert!(taken.contains("--external"), "{taken}");
+        assert!(a.decide(2, 9, 100, 1).is_ok());
+        // A world without a secret admits anyone.
+        let mut open = Admission::new(1, None, None, vec![]);
+        assert!(open.decide(0, 12345, 1, 1).is_ok());
+    }
+
+    #[test]
+    fn after_admission_only_a_restarting_robot_may_join() {
+        let mut a = Admission::new(2, Some(7), None, vec![]);
+        assert!(a.decide(0, 7, 100, 1).is_ok());
+        assert!(a.decide(1, 7, 101, 2).is_ok());
+        a.accept_only(None);
+        a.forget(1);
+        let down = a.decide(1, 7, 102, 3).unwrap_err();
+        assert!(down.contains("no body to drive now"), "{down}");
+        a.accept_only(Some(1));
+        assert!(a.decide(1, 7, 102, 3).is_ok());
+        assert_eq!(a.owner(1).map(|o| o.node), Some(102));
+    }
+}

@@ -1,0 +1,28 @@
+//! `link` owns cogswarm's transport edge on one host: everything that makes the brain and the
+//! world, pure libraries, into processes of a run.
+//!
+//! - [`run`]: a run's isolated iceoryx2 configuration (prefix and root from the run id), nodes and
+//!   their liveness, the run's root with its owner file, clean-up of what runs leave behind;
+//! - [`ports`]: the run's services, each payload and size defined once for both sides;
+//! - [`doorbell`]: the lockstep's futex wake-ups;
+//! - [`agent`]: [`AgentLink`], what an agent process (or a bridge) calls to join and step;
+//! - [`hub`]: [`WorldHub`], its world-side twin: admission, the tick's exchange with deadlines,
+//!   fault requests to the supervisor, the event stream;
+//! - [`supervisor`]: [`SupervisorLink`], the recorder's and supervisor's side;
+//! - [`secret`]: the run's secret; [`process`]: start-up and logging of every run process.
+//!
+//! Messages themselves (their layout, the codec) are the contract and live in `proto`.
+
+pub mod agent;
+pub mod doorbell;
+pub mod hub;
+pub mod ports;
+pub mod process;
+pub mod run;
+pub mod secret;
+pub mod supervisor;
+
+pub use agent::{AgentLink, JoinError, JoinOptions, Joined, Next, TickView};
+pub use hub::{Admission, HubError, HubOptions, LostAgent, WorldHub};
+pub use run::TransportError;
+pub use supervisor::SupervisorLink;

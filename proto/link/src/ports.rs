@@ -1,0 +1,352 @@
+//! The run's services, defined once for both sides: their names, their payloads, their limits
+//! (every size derived from the population in [`ServiceLimits`]), how the world creates them and
+//! how the other processes open them (one helper, retrying until the world made them).
+//!
+//! | service | pattern | who | payload |
+//! | --- | --- | --- | --- |
+//! | `perception` | pub/sub `[TickSlot]`, `WireHeader` user header | world -> N agents | per robot: its perception and the pose it published for t-1 |
+//! | `command` | pub/sub `AgentMessage` + event (joins only) | N agents -> world | joins, then per tick the command and the published pose |
+//! | `pose` | pub/sub `PoseMessage` | N agents -> observers | each robot's published pose |
+//! | `control` | pub/sub bytes (bincode) | world -> agents | join accepted (with the scenario) or refused |
+//! | `events` | pub/sub bytes, no overflow | world -> recorder | started, refused, tick records, fault requests, finished, failed |
+//! | `supervisor` | pub/sub bytes | `cogswarm` -> world | answers to the world's fault requests, with the run's secret |
+
+use crate::run::{iox, service_name};
+use crate::TransportError;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+use proto::wire::{AgentMessage, PoseMessage, TickSlot, WireHeader};
+use std::time::{Duration, Instant};
+
+/// The names of a run's services (under `cogswarm/<run id>/`).
+pub mod services {
+    /// Perception batch of each tick (world -> agents); the agents are woken by the run's
+    /// doorbell (`crate::doorbell`).
+    pub const PERCEPTION: &str = "perception";
+    /// Joins and commands (agents -> world), with an event that wakes the world for joins.
+    pub const COMMAND: &str = "command";
+    /// Poses (agents -> observers: a recorder, a bridge, a viewer; peers read them relayed in the
+    /// perception batch).
+    pub const POSE: &str = "pose";
+    /// Control (world -> agents): join answers.
+    pub const CONTROL: &str = "control";
+    /// Events (world -> recorder).
+    pub const EVENTS: &str = "events";
+    /// The supervisor's answers to the world's fault requests (orchestrator -> world).
+    pub const SUPERVISOR: &str = "supervisor";
+}
+
+/// Every size of a run's services, derived from the number of robots in one place.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ServiceLimits {
+    pub robots: usize,
+    /// Nodes of the run: the world, N agents, the recorder, and room for observers, a bridge and
+    /// processes that come and go (a restarted agent's node exists beside its dead one's until
+    /// the dead one is cleaned).
+    pub nodes: usize,
+    /// Subscribers of the perception batch: N agents and a few observers.
+    pub perception_subscribers: usize,
+    /// Publishers of `command`: N agents and spares for restarts and hand-started agents.
+    pub command_publishers: usize,
+    /// Processes besides the world that may watch the pose service.
+    pub pose_observers: usize,
+    /// Samples an agent's command may queue at the world.
+    pub command_buffer: usize,
+    /// Event records the recorder may lag behind before the world waits for it.
+    pub events_buffer: usize,
+    /// Bytes a control message starts with (join answers carry the scenario, about 2 KiB).
+    pub control_message_bytes: usize,
+    /// Bytes an event starts with (a tick record of N robots; it grows by powers of two).
+    pub event_message_bytes: usize,
+    /// Bytes a supervisor answer starts with.
+    pub supervisor_message_bytes: usize,
+}
+
+impl ServiceLimits {
+    /// Spare nodes and publishers beyond the population.
+    const SPARE: usize = 8;
+
+    pub fn for_robots(robots: usize) -> ServiceLimits {
+        ServiceLimits {
+            robots,
+            nodes: robots + Self::SPARE,
+            perception_subscribers: robots + 4,
+            command_publishers: robots + Self::SPARE,
+            pose_observers: 4,
+            command_buffer: 8,
+            events_buffer: 256,
+            control_message_bytes: 4096,
+            event_message_bytes: 16 * 1024,
+            supervisor_message_bytes: 1024,
+        }
+    }
+}
+
+pub type PerceptionService = publish_subscribe::PortFactory<ipc::Service, [TickSlot], WireHeader>;
+pub type CommandService = publish_subscribe::PortFactory<ipc::Service, AgentMessage, ()>;
+pub type PoseService = publish_subscribe::PortFactory<ipc::Service, PoseMessage, ()>;
+pub type BytesService = publish_subscribe::PortFactory<ipc::Service, [u8], ()>;
+pub type EventService = event::PortFactory<ipc::Service>;
+pub type BytesPublisher = Publisher<ipc::Service, [u8], ()>;
+pub type BytesSubscriber = Subscriber<ipc::Service, [u8], ()>;
+pub type PerceptionPublisher = Publisher<ipc::Service, [TickSlot], WireHeader>;
+pub type PerceptionSubscriber = Subscriber<ipc::Service, [TickSlot], WireHeader>;
+pub type CommandPublisher = Publisher<ipc::Service, AgentMessage, ()>;
+pub type CommandSubscriber = Subscriber<ipc::Service, AgentMessage, ()>;
+pub type PosePublisher = Publisher<ipc::Service, PoseMessage, ()>;
+pub type CommandListener = Listener<ipc::Service>;
+pub type CommandNotifier = Notifier<ipc::Service>;
+
+/// Every service of a run, as the world creates them.
+pub struct WorldServices {
+    pub limits: ServiceLimits,
+    pub perception: PerceptionService,
+    pub command: CommandService,
+    pub command_event: EventService,
+    pub pose: PoseService,
+    pub control: BytesService,
+    pub events: BytesService,
+    pub supervisor: BytesService,
+}
+
+/// Creates a run's `perception` service: the first, so that a second world started with the
+/// same run id fails here, before it touches anything of the running one.
+pub fn create_perception(
+    node: &Node<ipc::Service>,
+    run_id: &str,
+    limits: &ServiceLimits,
+) -> Result<PerceptionService, TransportError> {
+    node.service_builder(&service_name(run_id, services::PERCEPTION)?)
+        .publish_subscribe::<[TickSlot]>()
+        .user_header::<WireHeader>()
+        .max_publishers(2)
+        .max_subscribers(limits.perception_subscribers)
+        .max_nodes(limits.nodes)
+        .subscriber_max_buffer_size(2)
+        .history_size(0)
+        .create()
+        .map_err(iox("create the perception service"))
+}
+
+/// Creates the run's other services (after [`create_perception`]).
+pub fn create_rest(
+    node: &Node<ipc::Service>,
+    run_id: &str,
+    limits: ServiceLimits,
+    perception: PerceptionService,
+) -> Result<WorldServices, TransportError> {
+    let name = |s: &str| service_name(run_id, s);
+    let nodes = limits.nodes;
+    let command = node
+        .service_builder(&name(services::COMMAND)?)
+        .publish_subscribe::<AgentMessage>()
+        .max_publishers(limits.command_publishers)
+        .max_subscribers(2)
+        .max_nodes(nodes)
+        .subscriber_max_buffer_size(limits.command_buffer)
+        .history_size(0)
+        .create()
+        .map_err(iox("create the command service"))?;
+    let command_event = node
+        .service_builder(&name(services::COMMAND)?)
+        .event()
+        .max_listeners(2)
+        .max_notifiers(limits.command_publishers)
+        .max_nodes(nodes)
+        .create()
+        .map_err(iox("create the command event"))?;
+    let pose = node
+        .service_builder(&name(services::POSE)?)
+        .publish_subscribe::<PoseMessage>()
+        .max_publishers(limits.command_publishers)
+        // Observers only (a recorder, a bridge, a viewer): peers read the relayed poses.
+        .max_subscribers(limits.pose_observers)
+        .max_nodes(nodes)
+        .subscriber_max_buffer_size(4)
+        .history_size(0)
+        .create()
+        .map_err(iox("create the pose service"))?;
+    let bytes = |service: &'static str, subscribers: usize, buffer: usize, safe_overflow: bool| {
+        node.service_builder(&name(service)?)
+            .publish_subscribe::<[u8]>()
+            .max_publishers(2)
+            .max_subscribers(subscribers)
+            .max_nodes(nodes)
+            .subscriber_max_buffer_size(buffer)
+            .enable_safe_overflow(safe_overflow)
+            .history_size(0)
+            .create()
+            .map_err(iox(match service {
+                services::CONTROL => "create the control service",
+                services::EVENTS => "create the events service",
+                _ => "create the supervisor service",
+            }))
+    };
+    let control = bytes(
+        services::CONTROL,
+        limits.robots + ServiceLimits::SPARE,
+        16,
+        true,
+    )?;
+    // No overflow: the world waits for a slow recorder rather than lose a record.
+    let events = bytes(services::EVENTS, 2, limits.events_buffer, false)?;
+    let supervisor = bytes(services::SUPERVISOR, 2, 16, true)?;
+    Ok(WorldServices {
+        limits,
+        perception,
+        command,
+        command_event,
+        pose,
+        control,
+        events,
+        supervisor,
+    })
+}
+
+/// A publisher of variable-size messages that grow by powers of two from `initial_bytes`.
+pub fn bytes_publisher(
+    service: &BytesService,
+    initial_bytes: usize,
+    what: &str,
+) -> Result<BytesPublisher, TransportError> {
+    service
+        .publisher_builder()
+        .initial_max_slice_len(initial_bytes)
+        .allocation_strategy(AllocationStrategy::PowerOfTwo)
+        .create()
+        .map_err(iox(what))
+}
+
+/// Sends one variable-size message.
+pub fn send_bytes(publisher: &BytesPublisher, bytes: &[u8]) -> Result<(), TransportError> {
+    let sample = publisher
+        .loan_slice_uninit(bytes.len())
+        .map_err(iox("loan a message"))?;
+    sample
+        .write_from_slice(bytes)
+        .send()
+        .map_err(iox("send a message"))?;
+    Ok(())
+}
+
+/// Opens a service the world creates, retrying until it exists, `deadline` passes, or
+/// `give_up` says the world is gone (then the error is `give_up`'s).
+pub fn open_retrying<T, E: std::fmt::Debug>(
+    what: &str,
+    deadline: Instant,
+    mut give_up: impl FnMut() -> Option<TransportError>,
+    mut open: impl FnMut() -> Result<T, E>,
+) -> Result<T, TransportError> {
+    loop {
+        match open() {
+            Ok(v) => return Ok(v),
+            Err(e) => {
+                if let Some(reason) = give_up() {
+                    return Err(reason);
+                }
+                if Instant::now() >= deadline {
+                    return Err(TransportError::iceoryx(what, e));
+                }
+                tracing::debug!(what, ?e, "not there yet");
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
+    }
+}
+
+/// Opens one of the run's byte services (control, events, supervisor), retrying.
+pub fn open_bytes(
+    node: &Node<ipc::Service>,
+    run_id: &str,
+    service: &'static str,
+    deadline: Instant,
+    give_up: impl FnMut() -> Option<TransportError>,
+) -> Result<BytesService, TransportError> {
+    let name = service_name(run_id, service)?;
+    open_retrying(
+        &format!("open the {service} service"),
+        deadline,
+        give_up,
+        || {
+            node.service_builder(&name)
+                .publish_subscribe::<[u8]>()
+                .open()
+        },
+    )
+}
+
+/// The ports an agent's process holds: what it opens of the run's services. Used by
+/// [`crate::AgentLink`], and by test processes that speak the wire without joining.
+pub struct AgentPorts {
+    pub perception: PerceptionService,
+    pub command: CommandService,
+    pub perception_in: PerceptionSubscriber,
+    pub command_out: CommandPublisher,
+    pub command_notifier: CommandNotifier,
+    pub pose_out: PosePublisher,
+    pub control_in: BytesSubscriber,
+}
+
+impl AgentPorts {
+    /// Opens the agent's side of every service of the run, retrying until `deadline` (the world
+    /// may still be creating them).
+    pub fn open(
+        node: &Node<ipc::Service>,
+        run_id: &str,
+        deadline: Instant,
+    ) -> Result<AgentPorts, TransportError> {
+        let name = |s: &str| service_name(run_id, s);
+        let never = || None;
+        let perception_name = name(services::PERCEPTION)?;
+        let perception = open_retrying("open the perception service", deadline, never, || {
+            node.service_builder(&perception_name)
+                .publish_subscribe::<[TickSlot]>()
+                .user_header::<WireHeader>()
+                .open()
+        })?;
+        let command_name = name(services::COMMAND)?;
+        let command = open_retrying("open the command service", deadline, never, || {
+            node.service_builder(&command_name)
+                .publish_subscribe::<AgentMessage>()
+                .open()
+        })?;
+        let command_event = open_retrying("open the command event", deadline, never, || {
+            node.service_builder(&command_name).event().open()
+        })?;
+        let pose_name = name(services::POSE)?;
+        let pose = open_retrying("open the pose service", deadline, never, || {
+            node.service_builder(&pose_name)
+                .publish_subscribe::<PoseMessage>()
+                .open()
+        })?;
+        let control = open_bytes(node, run_id, services::CONTROL, deadline, never)?;
+        Ok(AgentPorts {
+            perception_in: perception
+                .subscriber_builder()
+                .create()
+                .map_err(iox("perception subscriber"))?,
+            command_out: command
+                .publisher_builder()
+                .create()
+                .map_err(iox("command publisher"))?,
+            command_notifier: command_event
+                .notifier_builder()
+                .create()
+                .map_err(iox("command notifier"))?,
+            pose_out: pose
+                .publisher_builder()
+                .create()
+                .map_err(iox("pose publisher"))?,
+            control_in: control
+                .subscriber_builder()
+                .create()
+                .map_err(iox("control subscriber"))?,
+            perception,
+            command,
+        })
+    }
+}

@@ -1,0 +1,388 @@
+//! The world as a process of a run (feature `hub`): [`serve`] builds the world from the scenario,
+//! opens the run's services through `link::WorldHub`, admits the agents, and runs the
+//! [`lockstep`](crate::lockstep) with the agents behind iceoryx2 ([`HubAgents`]) and the records
+//! streamed to the recorder ([`EventSink`]). The `world-server` binary and `cogswarm world` are
+//! thin commands over [`serve`].
+
+use crate::lockstep::{self, Agents, Interrupt, LockstepError, Lost, TickSink};
+use crate::World;
+use link::hub::{EventsOut, HubError, HubOptions, LostAgent, WorldHub};
+use link::secret::{secret_from_env, EXTERNAL_SECRET_ENV, SECRET_ENV};
+use link::TransportError;
+use proto::events::TickEvents;
+use proto::faults::{FaultAction, FaultRecord, FaultState, FaultWallClock, RestartPolicy};
+use proto::wire::{TickRecord, WorldEvent};
+use proto::{Command, PeerPose, Scenario};
+use std::path::PathBuf;
+use std::rc::Rc;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// The command line of a world process (`world-server`, `cogswarm world`): one definition for
+/// both binaries.
+#[derive(Clone, Debug, clap::Args)]
+pub struct WorldArgs {
+    /// Scenario file (TOML).
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// Run id: names the run's services and shared memory (a-z, 0-9, '-').
+    #[arg(long)]
+    pub run_id: String,
+    /// How long to wait for a robot's command before checking that its agent lives (ms;
+    /// default: the scenario's `faults.deadline_ms`).
+    #[arg(long)]
+    pub deadline_ms: Option<u64>,
+    /// A live agent that sends no command for this long is declared hung (ms; default:
+    /// `faults.hang_ticks_to_crash` deadlines).
+    #[arg(long)]
+    pub hang_ms: Option<u64>,
+    /// How long to wait for every agent and the recorder to connect (s).
+    #[arg(long, default_value_t = 60)]
+    pub connect_timeout_s: u64,
+    /// Start without waiting for a recorder (nobody gathers the results, nobody supervises: a
+    /// scenario that injects faults is refused, and lost agents are never restarted).
+    #[arg(long)]
+    pub no_recorder: bool,
+    /// Which attempt of the trial this is (a retry leaves out `faults.kill_world`).
+    #[arg(long, default_value_t = 0)]
+    pub attempt: u32,
+    /// A robot whose agent is started by hand (repeatable): it joins with the secret in
+    /// `COGSWARM_EXTERNAL_SECRET`, which admits no other robot.
+    #[arg(long, value_name = "K")]
+    pub external: Vec<u32>,
+}
+
+impl WorldArgs {
+    pub fn options(&self) -> ServeOptions {
+        ServeOptions {
+            scenario: self.scenario.clone(),
+            run_id: self.run_id.clone(),
+            deadline_ms: self.deadline_ms,
+            hang_ms: self.hang_ms,
+            connect_timeout: Duration::from_secs(self.connect_timeout_s),
+            no_recorder: self.no_recorder,
+            attempt: self.attempt,
+            external: self.external.clone(),
+        }
+    }
+}
+
+/// Runs a world process: logging, signals (SIGINT, SIGTERM and SIGHUP stop the run in order),
+/// [`serve`]. The exit code: 0 when the run ended, 1 on an error (printed).
+pub fn main_with(args: &WorldArgs) -> std::process::ExitCode {
+    link::process::start_process("info");
+    let stop = Arc::new(AtomicBool::new(false));
+    let handler = {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, std::sync::atomic::Ordering::SeqCst))
+    };
+    if let Err(e) = handler {
+        eprintln!("world: error: cannot install the signal handler: {e}");
+        return std::process::ExitCode::FAILURE;
+    }
+    match serve(&args.options(), stop) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e}");
+            eprintln!("world-server: error: {e}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+/// How to serve one world.
+#[derive(Clone, Debug)]
+pub struct ServeOptions {
+    /// Scenario file (TOML).
+    pub scenario: PathBuf,
+    /// Run id: names the run's services and shared memory.
+    pub run_id: String,
+    /// How long to wait for a robot's command before checking that its agent lives (default:
+    /// the scenario's `faults.deadline_ms`).
+    pub deadline_ms: Option<u64>,
+    /// A live agent that sends no command for this long is declared hung (default:
+    /// `faults.hang_ticks_to_crash` deadlines).
+    pub hang_ms: Option<u64>,
+    /// How long to wait for every agent and the recorder to connect.
+    pub connect_timeout: Duration,
+    /// Start without waiting for a recorder (nobody gathers the results, nobody supervises).
+    pub no_recorder: bool,
+    /// Which attempt of the trial this is (a retry leaves out `faults.kill_world`).
+    pub attempt: u32,
+    /// Robots whose agent is started by hand: they join with the secret in
+    /// `COGSWARM_EXTERNAL_SECRET`, which admits no other robot.
+    pub external: Vec<u32>,
+}
+
+/// Why a world could not be served.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error(transparent)]
+    Scenario(#[from] proto::ScenarioError),
+    #[error("cannot build the world: {0}")]
+    World(#[from] crate::WorldError),
+    #[error("{0}")]
+    Refused(String),
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    #[error(transparent)]
+    Lockstep(#[from] LockstepError),
+}
+
+fn hub_interrupt(e: HubError) -> Interrupt {
+    match e {
+        HubError::Stopped => Interrupt::Stopped,
+        HubError::Transport(e) => e.into(),
+    }
+}
+
+/// The agents of a run, behind iceoryx2: the world's side of the lockstep's seam.
+pub struct HubAgents {
+    hub: WorldHub,
+    goal_types: u32,
+    /// When each stopped (hung) agent was stopped: a later kill's fault began then.
+    stopped_at: Vec<Option<Instant>>,
+    lost: Vec<LostAgent>,
+}
+
+impl HubAgents {
+    fn ask(
+        &mut self,
+        tick: u64,
+        action: FaultAction,
+    ) -> Result<proto::wire::FaultReply, Interrupt> {
+        self.hub.ask(tick, action).map_err(hub_interrupt)
+    }
+}
+
+impl Agents for HubAgents {
+    fn kill(&mut self, tick: u64, robot: u32) -> Result<Option<f64>, Interrupt> {
+        let started = self.stopped_at[robot as usize]
+            .take()
+            .unwrap_or_else(Instant::now);
+        if let Some(e) = self.ask(tick, FaultAction::KillAgent { robot })?.error {
+            tracing::warn!(robot, %e, "the supervisor could not kill the agent");
+        }
+        let deadline = self.hub.options().deadline;
+        if !self.hub.confirm_gone(robot as usize, deadline) {
+            tracing::warn!(robot, "the killed agent's node still looks alive");
+        }
+        let ms = started.elapsed().as_secs_f64() * 1e3;
+        tracing::info!(robot, tick, detection_ms = ms, "agent killed and seen gone");
+        Ok(Some(ms))
+    }
+
+    fn stop(&mut self, tick: u64, robot: u32) -> Result<(), Interrupt> {
+        self.stopped_at[robot as usize] = Some(Instant::now());
+        if let Some(e) = self.ask(tick, FaultAction::StopAgent { robot })?.error {
+            tracing::warn!(robot, %e, "the supervisor could not stop the agent");
+        }
+        Ok(())
+    }
+
+    fn resume(&mut self, tick: u64, robot: u32) -> Result<(), Interrupt> {
+        self.stopped_at[robot as usize] = None;
+        if let Some(e) = self.ask(tick, FaultAction::ResumeAgent { robot })?.error {
+            tracing::warn!(robot, %e, "the supervisor could not resume the agent");
+        }
+        Ok(())
+    }
+
+    fn restart(
+        &mut self,
+        tick: u64,
+        robot: u32,
+        restart: u32,
+        record: &mut FaultRecord,
+    ) -> Result<bool, Interrupt> {
+        let started = Instant::now();
+        let reply = self.ask(
+            tick,
+            FaultAction::RestartAgent {
+                robot,
+                restart,
+                record: 0,
+            },
+        )?;
+        record.checkpoint = reply.checkpoint.clone();
+        record.checkpoint_error = reply.checkpoint_error.clone();
+        let joined = match reply.error {
+            Some(e) => {
+                tracing::warn!(robot, %e, "the supervisor could not restart the agent");
+                false
+            }
+            None => self
+                .hub
+                .wait_join(robot as usize, tick)
+                .map_err(hub_interrupt)?,
+        };
+        if joined {
+            let ms = started.elapsed().as_secs_f64() * 1e3;
+            tracing::info!(robot, tick, rejoin_ms = ms, "restarted agent joined");
+            record.wall = Some(FaultWallClock {
+                detection_ms: None,
+                rejoin_ms: Some(ms),
+            });
+        } else {
+            tracing::warn!(
+                robot,
+                tick,
+                "the restarted agent never joined: its body crashes"
+            );
+        }
+        Ok(joined)
+    }
+
+    fn kill_world(&mut self, tick: u64) -> Result<(), Interrupt> {
+        Err(self.hub.await_own_death(tick).into())
+    }
+
+    fn exchange(
+        &mut self,
+        tick: u64,
+        world: &World,
+        expected: &mut [bool],
+        published: &[PeerPose],
+        commands: &mut [Option<Command>],
+        poses: &mut [PeerPose],
+        lost: &mut Vec<Lost>,
+    ) -> Result<(), Interrupt> {
+        self.lost.clear();
+        self.hub
+            .exchange(
+                tick,
+                expected,
+                |i, perception| world.perceive(i as u32, perception),
+                self.goal_types,
+                published,
+                commands,
+                poses,
+                &mut self.lost,
+            )
+            .map_err(hub_interrupt)?;
+        lost.extend(self.lost.iter().map(|l| Lost {
+            robot: l.robot,
+            stalled: l.stalled,
+            detection_ms: l.detection_ms,
+        }));
+        Ok(())
+    }
+
+    fn end(&mut self, ticks: u64, _world: &World) -> Result<(), Interrupt> {
+        self.hub.stop_agents(ticks, self.goal_types)?;
+        Ok(())
+    }
+}
+
+/// The records of a run, streamed to its recorder on `events`.
+pub struct EventSink(Rc<EventsOut>);
+
+impl TickSink for EventSink {
+    fn record_tick(
+        &mut self,
+        tick: u64,
+        commands: &[Option<Command>],
+        poses: &[PeerPose],
+        events: &TickEvents,
+    ) -> Result<(), Interrupt> {
+        self.0.publish(WorldEvent::Tick(TickRecord {
+            tick,
+            commands: commands.to_vec(),
+            poses: poses.to_vec(),
+            events: events.clone(),
+        }))?;
+        Ok(())
+    }
+
+    fn record_fault(&mut self, record: FaultRecord) -> Result<(), Interrupt> {
+        self.0.publish(WorldEvent::Fault(record))?;
+        Ok(())
+    }
+}
+
+/// Serves one world for one run: admission, the lockstep, the end. Returns once the run is over
+/// (or `stop` was set: a signal).
+pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeError> {
+    let scenario = Scenario::from_file(&options.scenario)?;
+    let mut world = World::new(&scenario)?;
+    let n = world.robot_count();
+    let secret = secret_from_env(SECRET_ENV)?;
+    let external_secret = secret_from_env(EXTERNAL_SECRET_ENV)?;
+    let supervised = !options.no_recorder;
+    let mut plan = scenario.faults.clone();
+    if !supervised {
+        if plan.injects_faults() {
+            return Err(ServeError::Refused(format!(
+                "{}: the scenario injects faults (`[faults]`): that needs cogswarm, which kills \
+                 and restarts the agents; run it with `cogswarm run`",
+                options.scenario.display()
+            )));
+        }
+        if plan.restart == RestartPolicy::OnFailure {
+            tracing::warn!("without a supervisor, lost agents cannot be restarted");
+            plan.restart = RestartPolicy::Never;
+        }
+    }
+    let mut faults = FaultState::new(
+        &plan,
+        scenario.seed,
+        scenario.trial,
+        n,
+        scenario.steps,
+        options.attempt,
+    );
+    let deadline = Duration::from_millis(options.deadline_ms.unwrap_or(plan.deadline_ms));
+    let hang = options
+        .hang_ms
+        .map_or(deadline * plan.hang_ticks_to_crash, Duration::from_millis);
+    let mut hub = WorldHub::create(HubOptions {
+        run_id: options.run_id.clone(),
+        robots: n,
+        scenario_toml: scenario.to_toml_string(),
+        secret,
+        external_secret,
+        external: options.external.clone(),
+        deadline,
+        hang,
+        connect_timeout: options.connect_timeout,
+        supervised,
+        needs_supervisor: faults.needs_supervisor(),
+        stop: stop.clone(),
+    })?;
+    match hub.admit() {
+        Ok(()) => {}
+        Err(HubError::Stopped) => {
+            return Err(ServeError::Refused(
+                "stopped before every agent joined".into(),
+            ))
+        }
+        Err(HubError::Transport(e)) => return Err(e.into()),
+    }
+    let events = hub.events();
+    let mut sink = EventSink(events.clone());
+    let mut agents = HubAgents {
+        goal_types: world.goal_types(),
+        stopped_at: vec![None; n],
+        lost: Vec::new(),
+        hub,
+    };
+    let ended = match lockstep::run(
+        &mut world,
+        &mut faults,
+        scenario.steps,
+        &stop,
+        &mut agents,
+        &mut sink,
+    ) {
+        Ok(ended) => ended,
+        Err(e) => {
+            let _ = events.publish(WorldEvent::Failed {
+                reason: e.to_string(),
+            });
+            return Err(e.into());
+        }
+    };
+    agents.hub.finish(ended.ticks, ended.complete)?;
+    Ok(())
+}
