@@ -61,7 +61,7 @@ pub enum AgentError {
 
 /// Runs an agent process: logging, [`run`], the exit code (2 when the world refused the join).
 pub fn main_with(args: &AgentArgs) -> std::process::ExitCode {
-    link::process::start_process("warn");
+    link::process::start_process("robot-agent", "warn");
     match run(args) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

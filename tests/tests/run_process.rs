@@ -276,3 +276,40 @@ fn a_second_claim_of_a_robot_a_wrong_secret_and_a_second_world_are_refused() {
         children_of_orchestrator(pid).is_empty()
     }));
 }
+
+/// One binary carries every role: a `cogswarm` copied alone into an empty folder (no
+/// `world-server`, no `robot-agent` beside it) runs the process engine, its world and agents
+/// being itself, named as their roles.
+#[test]
+fn a_cogswarm_copied_alone_runs_the_process_engine() {
+    let dir = temp_dir();
+    let alone = dir.path().join("bin");
+    std::fs::create_dir(&alone).unwrap();
+    let exe = alone.join("cogswarm");
+    std::fs::copy(binary("cogswarm"), &exe).unwrap();
+    let out = dir.path().join("run");
+    let output = Command::new(&exe)
+        .args(["run", "--robots", "4", "--steps", "200", "--quiet", "--out"])
+        .arg(&out)
+        .current_dir(dir.path())
+        .env("COGSWARM_LOG", "warn")
+        .env_remove("COGSWARM_EXE")
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let summary = read_json(&out.join("summary.json"));
+    assert_eq!(summary["engine"], "process");
+    assert_eq!(summary["complete"], true);
+    assert_eq!(summary["robots"], 4);
+    assert_eq!(std::fs::read_dir(&alone).unwrap().count(), 1);
+    let logs: Vec<String> = std::fs::read_dir(out.join("logs"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(logs.contains(&"world.log".to_string()), "{logs:?}");
+    assert!(logs.contains(&"robot-3.log".to_string()), "{logs:?}");
+}

@@ -71,7 +71,7 @@ impl WorldArgs {
 /// Runs a world process: logging, signals (SIGINT, SIGTERM and SIGHUP stop the run in order),
 /// [`serve`]. The exit code: 0 when the run ended, 1 on an error (printed).
 pub fn main_with(args: &WorldArgs) -> std::process::ExitCode {
-    link::process::start_process("info");
+    link::process::start_process("world-server", "info");
     let stop = Arc::new(AtomicBool::new(false));
     let handler = {
         let stop = stop.clone();

@@ -339,3 +339,253 @@ fn apply_actions(
     }
     Ok(false)
 }
+
+#[cfg(test)]
+mod tests {
+    //! The lockstep alone, with scripted agents: no brain, no process, no transport.
+    use super::*;
+    use proto::events::Fate;
+    use proto::faults::{FaultOutcome, FaultPlan, KillAt, RestartPolicy};
+    use proto::Scenario;
+
+    /// Agents that always drive straight on, log what the lockstep asks of them, lose the robots
+    /// they are told to lose, and refuse restarts when told to.
+    #[derive(Default)]
+    struct Scripted {
+        calls: Vec<String>,
+        lose_at: Vec<(u64, u32)>,
+        restarts_join: bool,
+        stop_at: Option<(u64, std::sync::Arc<AtomicBool>)>,
+    }
+
+    impl Agents for Scripted {
+        fn kill(&mut self, tick: u64, robot: u32) -> Result<Option<f64>, Interrupt> {
+            self.calls.push(format!("kill {robot}@{tick}"));
+            Ok(Some(1.5))
+        }
+        fn stop(&mut self, tick: u64, robot: u32) -> Result<(), Interrupt> {
+            self.calls.push(format!("stop {robot}@{tick}"));
+            Ok(())
+        }
+        fn resume(&mut self, tick: u64, robot: u32) -> Result<(), Interrupt> {
+            self.calls.push(format!("resume {robot}@{tick}"));
+            Ok(())
+        }
+        fn restart(
+            &mut self,
+            tick: u64,
+            robot: u32,
+            restart: u32,
+            _record: &mut FaultRecord,
+        ) -> Result<bool, Interrupt> {
+            self.calls.push(format!("restart {robot}#{restart}@{tick}"));
+            Ok(self.restarts_join)
+        }
+        fn kill_world(&mut self, tick: u64) -> Result<(), Interrupt> {
+            self.calls.push(format!("kill world@{tick}"));
+            Ok(())
+        }
+        fn exchange(
+            &mut self,
+            tick: u64,
+            world: &World,
+            expected: &mut [bool],
+            _published: &[PeerPose],
+            commands: &mut [Option<Command>],
+            poses: &mut [PeerPose],
+            lost: &mut Vec<Lost>,
+        ) -> Result<(), Interrupt> {
+            if let Some((at, stop)) = &self.stop_at {
+                if *at == tick {
+                    stop.store(true, Ordering::SeqCst);
+                    return Err(Interrupt::Stopped);
+                }
+            }
+            for (i, e) in expected.iter_mut().enumerate() {
+                commands[i] = None;
+                poses[i] = PeerPose::default();
+                if !*e {
+                    continue;
+                }
+                if self.lose_at.contains(&(tick, i as u32)) {
+                    *e = false;
+                    lost.push(Lost {
+                        robot: i as u32,
+                        stalled: false,
+                        detection_ms: 2.0,
+                    });
+                    continue;
+                }
+                let body = &world.bodies()[i];
+                commands[i] = Some(Command {
+                    tick,
+                    robot_id: i as u32,
+                    heading: body.heading,
+                    speed: 0.0,
+                    ..Command::default()
+                });
+                poses[i].robot_id = i as u32;
+                poses[i].tick = tick;
+            }
+            Ok(())
+        }
+        fn end(&mut self, ticks: u64, _world: &World) -> Result<(), Interrupt> {
+            self.calls.push(format!("end after {ticks}"));
+            Ok(())
+        }
+    }
+
+    /// Keeps every record.
+    #[derive(Default)]
+    struct Records {
+        ticks: Vec<(u64, usize, TickEvents)>,
+        faults: Vec<FaultRecord>,
+    }
+
+    impl TickSink for Records {
+        fn record_tick(
+            &mut self,
+            tick: u64,
+            commands: &[Option<Command>],
+            _poses: &[PeerPose],
+            events: &TickEvents,
+        ) -> Result<(), Interrupt> {
+            let given = commands.iter().filter(|c| c.is_some()).count();
+            self.ticks.push((tick, given, events.clone()));
+            Ok(())
+        }
+        fn record_fault(&mut self, record: FaultRecord) -> Result<(), Interrupt> {
+            self.faults.push(record);
+            Ok(())
+        }
+    }
+
+    fn scenario(robots: usize, steps: u64, plan: FaultPlan) -> Scenario {
+        let mut s = Scenario::paper();
+        s.set_robot_count(robots);
+        s.steps = steps;
+        s.faults = plan;
+        s
+    }
+
+    fn run_scripted(
+        s: &Scenario,
+        agents: &mut Scripted,
+        stop: &AtomicBool,
+    ) -> (Result<Ended, LockstepError>, Records, World) {
+        let mut world = World::new(s).unwrap();
+        let mut faults = FaultState::new(&s.faults, s.seed, s.trial, s.robot_count(), s.steps, 0);
+        let mut records = Records::default();
+        let ended = run(&mut world, &mut faults, s.steps, stop, agents, &mut records);
+        (ended, records, world)
+    }
+
+    #[test]
+    fn every_tick_is_exchanged_stepped_and_recorded_in_order() {
+        let s = scenario(4, 30, FaultPlan::default());
+        let mut agents = Scripted::default();
+        let (ended, records, world) = run_scripted(&s, &mut agents, &AtomicBool::new(false));
+        assert_eq!(
+            ended.unwrap(),
+            Ended {
+                ticks: 30,
+                complete: true
+            }
+        );
+        assert_eq!(records.ticks.len(), 30);
+        assert!(records
+            .ticks
+            .iter()
+            .enumerate()
+            .all(|(i, (t, given, _))| *t == i as u64 && *given == 4));
+        assert_eq!(world.tick(), 30);
+        assert_eq!(agents.calls, ["end after 30"]);
+    }
+
+    #[test]
+    fn a_planned_kill_is_carried_out_and_its_robot_no_longer_expected() {
+        let plan = FaultPlan {
+            kill: vec![KillAt { robot: 2, tick: 10 }],
+            ..FaultPlan::default()
+        };
+        let s = scenario(4, 20, plan);
+        let mut agents = Scripted::default();
+        let (ended, records, world) = run_scripted(&s, &mut agents, &AtomicBool::new(false));
+        assert!(ended.unwrap().complete);
+        assert_eq!(agents.calls[0], "kill 2@10");
+        // Its body crashed at the tick of the kill, first among the tick's deaths.
+        assert_eq!(world.bodies()[2].fate, Fate::Crashed);
+        let (_, given, events) = &records.ticks[10];
+        assert_eq!(*given, 3);
+        assert_eq!(events.deaths[0].robot, 2);
+        assert_eq!(records.ticks[9].1, 4);
+        // The kill's record carries the detection time the agents measured.
+        let kill = &records.faults[0];
+        assert_eq!(kill.robot, Some(2));
+        assert_eq!(kill.wall.as_ref().and_then(|w| w.detection_ms), Some(1.5));
+    }
+
+    #[test]
+    fn a_lost_agent_is_decided_by_the_fault_state_and_a_failed_restart_crashes_its_body() {
+        let plan = FaultPlan {
+            restart: RestartPolicy::OnFailure,
+            backoff_ticks: 5,
+            ..FaultPlan::default()
+        };
+        let s = scenario(3, 30, plan);
+        let mut agents = Scripted {
+            lose_at: vec![(4, 1)],
+            restarts_join: false,
+            ..Scripted::default()
+        };
+        let (ended, records, world) = run_scripted(&s, &mut agents, &AtomicBool::new(false));
+        assert!(ended.unwrap().complete);
+        // Lost at 4: down for the back-off, then a restart that never joins: the body crashes.
+        assert_eq!(records.ticks[4].1, 2);
+        assert_eq!(agents.calls[0], "restart 1#1@9");
+        assert_eq!(world.bodies()[1].fate, Fate::Crashed);
+        assert_eq!(world.bodies()[1].died_at, Some(9));
+        let lost = &records.faults[0];
+        assert_eq!(lost.outcome, FaultOutcome::Down);
+        assert_eq!(lost.wall.as_ref().and_then(|w| w.detection_ms), Some(2.0));
+        assert!(records
+            .faults
+            .iter()
+            .any(|r| r.outcome == FaultOutcome::RestartFailed));
+    }
+
+    #[test]
+    fn a_killed_world_fails_the_trial_after_recording_the_tick_s_faults() {
+        let plan = FaultPlan {
+            kill_world: Some(7),
+            ..FaultPlan::default()
+        };
+        let s = scenario(2, 20, plan);
+        let mut agents = Scripted::default();
+        let (ended, records, _) = run_scripted(&s, &mut agents, &AtomicBool::new(false));
+        assert!(matches!(ended, Err(LockstepError::WorldKilled { tick: 7 })));
+        assert_eq!(records.ticks.len(), 7);
+        assert_eq!(agents.calls, ["kill world@7"]);
+        assert_eq!(records.faults.len(), 1);
+    }
+
+    #[test]
+    fn a_stop_ends_the_run_incomplete_and_the_agents_are_told() {
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let s = scenario(2, 50, FaultPlan::default());
+        let mut agents = Scripted {
+            stop_at: Some((12, stop.clone())),
+            ..Scripted::default()
+        };
+        let (ended, records, _) = run_scripted(&s, &mut agents, &stop);
+        assert_eq!(
+            ended.unwrap(),
+            Ended {
+                ticks: 12,
+                complete: false
+            }
+        );
+        assert_eq!(records.ticks.len(), 12);
+        assert_eq!(agents.calls, ["end after 12"]);
+    }
+}

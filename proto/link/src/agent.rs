@@ -2,7 +2,7 @@
 //! bridge, a test process) calls to join a run and take part in its lockstep.
 //!
 //! ```no_run
-//! # fn main() -> Result<(), link::TransportError> {
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
 //! use link::{AgentLink, JoinOptions, Next};
 //! let (mut link, joined) = AgentLink::join(JoinOptions::new("my-run", 3))?;
 //! loop {

@@ -49,8 +49,21 @@ pub fn init_logging(default_filter: &str) {
     set_iceoryx_log_level(false);
 }
 
-/// The start of a run process (world, agent): [`exit_with_parent`], then [`init_logging`].
-pub fn start_process(default_filter: &str) {
+/// Names this process `name` in `ps`, `top` and /proc/PID/comm (at most 15 bytes are kept):
+/// every role runs from the one `cogswarm` executable, and is told apart by this name.
+pub fn set_process_name(name: &str) {
+    let mut bytes: Vec<u8> = name.bytes().filter(|&b| b != 0).take(15).collect();
+    bytes.push(0);
+    // SAFETY: PR_SET_NAME reads a NUL-terminated string of at most 16 bytes from the pointer.
+    unsafe {
+        libc::prctl(libc::PR_SET_NAME, bytes.as_ptr() as libc::c_ulong, 0, 0, 0);
+    }
+}
+
+/// The start of a run process: named `role` ([`set_process_name`]), [`exit_with_parent`], then
+/// [`init_logging`].
+pub fn start_process(role: &str, default_filter: &str) {
+    set_process_name(role);
     exit_with_parent();
     init_logging(default_filter);
 }
