@@ -7,12 +7,12 @@
 //! Light from the `epaint_default_fonts` crate (egui's default fonts, Ubuntu Font Licence) and
 //! renders the same text everywhere with no system font at all.
 
-use crate::outputs::write_atomic;
+use cogswarm_analysis::run_dir::write_atomic;
 use crate::replay::{read_trajectories, TrajectoryRow};
 use crate::report::{
     showcase_cell, showcase_trial, Analysis, ArmStats, ReportError, SweepData, TrialData,
 };
-use crate::stats::KaplanMeier;
+use cogswarm_analysis::stats::KaplanMeier;
 use crate::sweep::show_value;
 use plotters::coord::Shift;
 use plotters::prelude::*;

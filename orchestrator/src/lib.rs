@@ -7,14 +7,12 @@ pub mod bench;
 pub mod faults;
 pub mod figures;
 pub mod inproc;
-pub mod outputs;
 pub mod process;
 pub mod recorder;
 pub mod replay;
 pub mod report;
-pub mod stats;
 pub mod sweep;
 pub mod trial;
 
-pub use outputs::{ModeCounts, RobotDetail, Summary};
+pub use cogswarm_analysis::{ModeCounts, RobotDetail, Summary};
 pub use trial::{run_trial, EngineKind, TrialError, TrialOptions, TrialOutput};

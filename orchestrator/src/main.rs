@@ -153,7 +153,7 @@ fn bench(args: BenchArgs) -> Result<()> {
     print!("{}", orchestrator::bench::markdown(&rows));
     if let Some(path) = &args.json {
         let json = serde_json::to_vec_pretty(&rows)?;
-        orchestrator::outputs::write_atomic(path, &json)
+        cogswarm_analysis::run_dir::write_atomic(path, &json)
             .with_context(|| format!("{}: cannot write", path.display()))?;
     }
     Ok(())
@@ -271,7 +271,7 @@ fn run(args: RunArgs) -> Result<()> {
             let failure = e.failure_json(&scenario, args.engine);
             let file = out.join("failure.json");
             let json = serde_json::to_vec_pretty(&failure).expect("a failure serialises");
-            if let Err(w) = orchestrator::outputs::write_atomic(&file, &json) {
+            if let Err(w) = cogswarm_analysis::run_dir::write_atomic(&file, &json) {
                 tracing::warn!("{}: cannot write: {w}", file.display());
             }
             return Err(e).with_context(|| format!("the trial failed (see {})", file.display()));

@@ -2,7 +2,7 @@
 //! (the commands' modes, the world's events, the robots' published poses), so that both engines
 //! write the same summary.
 
-use crate::outputs::{
+use cogswarm_analysis::run_dir::{
     mean_and_median, FaultCounts, ModeCounts, RobotDetail, Summary, Timing, TrajectoryPoint,
     SUMMARY_SCHEMA,
 };

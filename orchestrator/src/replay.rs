@@ -11,7 +11,7 @@
 //! can check it. Opening it with `#select=ID&frame=F` picks robot ID and shows frame F at load.
 
 use crate::figures::read_map;
-use crate::outputs::{write_atomic, Summary};
+use cogswarm_analysis::run_dir::{write_atomic, Summary};
 use crate::report::ReportError;
 use proto::Scenario;
 use serde::Serialize;

@@ -16,8 +16,8 @@
 //! Nothing here depends on the clock or on the order the trials ran in: the same trials give the
 //! same files, byte for byte.
 
-use crate::outputs::{write_atomic, Summary};
-use crate::stats::{
+use cogswarm_analysis::run_dir::{write_atomic, Summary};
+use cogswarm_analysis::stats::{
     holm, mann_whitney, mean_ci, welch_difference, Difference, Fisher, KaplanMeier, MannWhitney,
     MeanCi, Observation,
 };
@@ -339,7 +339,7 @@ impl Comparison {
                 LEVEL,
             ),
             survival_test: mann_whitney(&control.survival_rates, &treatment.survival_rates),
-            survival_fisher_pooled: crate::stats::fisher_exact(
+            survival_fisher_pooled: cogswarm_analysis::stats::fisher_exact(
                 treatment.survivors as u64,
                 died(treatment),
                 control.survivors as u64,
@@ -832,8 +832,8 @@ fn fmt_test(t: &Option<MannWhitney>) -> (String, String, String) {
                 "{} ({})",
                 fmt_p(t.p),
                 match t.method {
-                    crate::stats::PMethod::Exact => "exact",
-                    crate::stats::PMethod::Normal => "normal approx.",
+                    cogswarm_analysis::stats::PMethod::Exact => "exact",
+                    cogswarm_analysis::stats::PMethod::Normal => "normal approx.",
                 }
             ),
             format!("{:+.3}", t.cliffs_delta),
@@ -1165,7 +1165,7 @@ fn verdict_sentence(c: &Comparison) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::outputs::{RobotDetail, Timing, SUMMARY_SCHEMA};
+    use cogswarm_analysis::run_dir::{RobotDetail, Timing, SUMMARY_SCHEMA};
 
     fn robot(id: u32, fate: &str, died_at: Option<u64>, all_goals_at: Option<u64>) -> RobotDetail {
         RobotDetail {

@@ -15,7 +15,7 @@
 //! again (`deny_unknown_fields`) and validated, so every scenario key can be varied and a wrong
 //! key or value is an error naming the sweep file and the key.
 
-use crate::outputs::{write_atomic, Summary};
+use cogswarm_analysis::run_dir::{write_atomic, Summary};
 use crate::trial::{run_trial_retrying, EngineKind, TrialError, TrialOptions};
 use proto::Scenario;
 use serde::{Deserialize, Serialize};

@@ -1,6 +1,6 @@
 //! One trial, whichever engine runs it: options, output, and writing the run directory.
 
-use crate::outputs::{
+use cogswarm_analysis::run_dir::{
     modes_csv, robots_csv, trajectories_csv, write_atomic, ModeCounts, Summary, TrajectoryPoint,
 };
 use proto::Scenario;
