@@ -2,8 +2,11 @@
 //! display and messages around `orchestrator::{sweep, report, replay}`.
 
 use anyhow::{bail, Context, Result};
+use cogswarm_analysis::sweep_dir::SweepPlan;
 use orchestrator::report::{fmt_p, pct, pct_ci, write_report, Replays, ReportOptions};
-use orchestrator::sweep::{run_sweep, PlanOverrides, Shard, SweepEvent, SweepOptions, SweepPlan};
+use orchestrator::sweep::{
+    run_sweep, PlanOverrides, Shard, SweepEvent, SweepOptions, SweepPlanning,
+};
 use orchestrator::EngineKind;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};

@@ -7,13 +7,13 @@
 //! Light from the `epaint_default_fonts` crate (egui's default fonts, Ubuntu Font Licence) and
 //! renders the same text everywhere with no system font at all.
 
-use cogswarm_analysis::run_dir::write_atomic;
 use crate::replay::{read_trajectories, TrajectoryRow};
 use crate::report::{
     showcase_cell, showcase_trial, Analysis, ArmStats, ReportError, SweepData, TrialData,
 };
+use cogswarm_analysis::run_dir::write_atomic;
 use cogswarm_analysis::stats::KaplanMeier;
-use crate::sweep::show_value;
+use cogswarm_analysis::sweep_dir::{show_value, IMITATION_KEY};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
@@ -211,7 +211,7 @@ pub fn draw_all(
             },
             arms: baseline.iter().map(|c| c.arms.clone()).collect(),
             arm_names: arm_names(&baseline, contrast.as_deref()),
-            paper: contrast.as_deref() == Some(crate::sweep::IMITATION_KEY),
+            paper: contrast.as_deref() == Some(IMITATION_KEY),
         };
         out.push(render(
             &fig,
@@ -324,7 +324,7 @@ pub fn draw_all(
         let label_of = |treated: bool| -> String {
             let name = if treated { names.last() } else { names.first() };
             match &contrast {
-                Some(k) if k == crate::sweep::IMITATION_KEY => {
+                Some(k) if k == IMITATION_KEY => {
                     format!("imitation {}", name.cloned().unwrap_or_default())
                 }
                 Some(k) => format!("{k} = {}", name.cloned().unwrap_or_default()),
@@ -484,7 +484,7 @@ fn arm_names(cells: &[&crate::report::CellStats], contrast: Option<&str>) -> Vec
                 .map(|x| x.label.clone())
                 .unwrap_or_default();
             match contrast {
-                Some(k) if k == crate::sweep::IMITATION_KEY => format!("imitation {label}"),
+                Some(k) if k == IMITATION_KEY => format!("imitation {label}"),
                 Some(k) => format!("{k} = {label}"),
                 None => label,
             }

@@ -11,8 +11,8 @@
 //! can check it. Opening it with `#select=ID&frame=F` picks robot ID and shows frame F at load.
 
 use crate::figures::read_map;
-use cogswarm_analysis::run_dir::{write_atomic, Summary};
 use crate::report::ReportError;
+use cogswarm_analysis::run_dir::{write_atomic, Summary};
 use proto::Scenario;
 use serde::Serialize;
 use std::collections::BTreeMap;

@@ -16,14 +16,13 @@
 //! Nothing here depends on the clock or on the order the trials ran in: the same trials give the
 //! same files, byte for byte.
 
+use cogswarm_analysis::readers::{read_plan, ReadError, RunDir};
 use cogswarm_analysis::run_dir::{write_atomic, Summary};
 use cogswarm_analysis::stats::{
     holm, mann_whitney, mean_ci, welch_difference, Difference, Fisher, KaplanMeier, MannWhitney,
     MeanCi, Observation,
 };
-use crate::sweep::{
-    override_label, read_complete_trial, show_value, trial_dir, Cell, SweepError, SweepPlan,
-};
+use cogswarm_analysis::sweep_dir::{override_label, show_value, trial_dir, Cell, SweepPlan};
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -44,7 +43,7 @@ pub const ALPHA: f64 = 0.05;
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
     #[error(transparent)]
-    Sweep(#[from] SweepError),
+    ReadDir(#[from] ReadError),
     #[error("{path}: {reason}")]
     Read { path: String, reason: String },
     #[error("{path}: cannot write: {source}")]
@@ -151,13 +150,13 @@ pub struct SweepData {
 impl SweepData {
     /// Reads the plan and every complete trial of `dir`.
     pub fn load(dir: &Path) -> Result<SweepData, ReportError> {
-        let plan = SweepPlan::read(dir)?;
+        let plan = read_plan(dir)?;
         let mut trials = Vec::new();
         let mut missing = Vec::new();
         for (c, k) in plan.trials() {
             let id = &plan.conditions[c].id;
             let path = trial_dir(dir, id, k);
-            match read_complete_trial(&path)? {
+            match RunDir::new(&path).complete_summary()? {
                 Some(summary) => trials.push(TrialData {
                     condition: c,
                     trial: k,

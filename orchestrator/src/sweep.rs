@@ -4,8 +4,10 @@
 //!
 //! ```text
 //! DIR/sweep.json                              the plan (schema `cogswarm.sweep/1`)
-//! DIR/trials/<condition-id>/trial-<k>/        one run directory per trial (see outputs.rs)
+//! DIR/trials/<condition-id>/trial-<k>/        one run directory per trial
 //! ```
+//!
+//! (the format of both: `cogswarm_analysis::{sweep_dir, run_dir}`).
 //!
 //! A trial's directory is written under a temporary name and renamed once complete, so a trial
 //! directory that exists is complete: re-running the sweep skips it (resume), and `--shard i/n`
@@ -15,12 +17,17 @@
 //! again (`deny_unknown_fields`) and validated, so every scenario key can be varied and a wrong
 //! key or value is an error naming the sweep file and the key.
 
-use cogswarm_analysis::run_dir::{write_atomic, Summary};
 use crate::trial::{run_trial_retrying, EngineKind, TrialError, TrialOptions};
+use cogswarm_analysis::readers::{read_plan, ReadError, RunDir};
+use cogswarm_analysis::run_dir::{Summary, WriteError};
+use cogswarm_analysis::sweep_dir::{
+    override_label, show_value, trial_dir, Cell, Condition, Design, Factor, Override, SweepPlan,
+    IMITATION_KEY, PLAN_SCHEMA,
+};
 use proto::Scenario;
-use serde::{Deserialize, Serialize};
+use serde::Deserialize;
 use std::collections::VecDeque;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
@@ -29,12 +36,8 @@ use std::time::Instant;
 pub const PAPER_SWEEP_TOML: &str = include_str!("../../sweeps/paper.toml");
 /// How the embedded sweep is named in messages.
 pub const PAPER_SWEEP_SOURCE: &str = "<embedded paper sweep>";
-/// Version tag of `sweep.json`.
-pub const PLAN_SCHEMA: &str = "cogswarm.sweep/1";
 /// The key that sets the population.
 pub const ROBOTS_KEY: &str = "robots";
-/// The default contrast, when it is a crossed factor.
-pub const IMITATION_KEY: &str = "imitation.enabled";
 
 /// A sweep that cannot be planned or run.
 #[derive(Debug, thiserror::Error)]
@@ -61,6 +64,12 @@ pub enum SweepError {
     },
     #[error("{path}: {reason}")]
     Dir { path: String, reason: String },
+    /// A file of the sweep directory (its plan, a trial's summary) that cannot be read.
+    #[error(transparent)]
+    ReadDir(#[from] ReadError),
+    /// The plan that cannot be written.
+    #[error(transparent)]
+    WritePlan(#[from] WriteError),
     #[error("{path}: cannot write: {source}")]
     Write {
         path: String,
@@ -112,80 +121,6 @@ fn default_trajectory_every() -> u64 {
     20
 }
 
-/// How a factor is varied.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Design {
-    Crossed,
-    OneAtATime,
-}
-
-/// One varied parameter.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Factor {
-    pub key: String,
-    pub values: Vec<toml::Value>,
-    pub design: Design,
-}
-
-/// A (key, value) override of the base scenario.
-pub type Override = (String, toml::Value);
-
-/// One condition: the base scenario with some overrides, run for every trial.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Condition {
-    /// Directory name under `trials/`: the overrides as `key=value` joined by `+`, or `base`.
-    pub id: String,
-    pub overrides: Vec<Override>,
-    pub robots: usize,
-    /// The condition's scenario (trial 0) as TOML.
-    pub scenario: String,
-}
-
-impl Condition {
-    /// The condition's scenario for trial `k`.
-    pub fn scenario_for(&self, k: u64) -> Scenario {
-        let mut s = Scenario::from_toml_str(&self.scenario, &self.id)
-            .expect("a planned condition's scenario is valid");
-        s.trial = k;
-        s
-    }
-}
-
-/// What the report compares: the arms of one cell differ only by the contrast's value.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Cell {
-    /// The cell's overrides other than the contrast, as `key=value+...`, or `base`.
-    pub id: String,
-    /// The crossed factors' values (contrast excluded).
-    pub crossed: Vec<Override>,
-    /// The one-at-a-time factor varied in this cell, `None` for the baseline.
-    pub variant: Option<Override>,
-    /// The condition of each contrast value, in the contrast's order (one arm without contrast).
-    pub arms: Vec<String>,
-}
-
-/// A sweep expanded: every condition, every cell, what to run.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct SweepPlan {
-    pub schema: String,
-    pub name: String,
-    /// The sweep file (or `<embedded paper sweep>`).
-    pub source: String,
-    /// The base scenario as named in the sweep file.
-    pub base: String,
-    pub trials: u64,
-    pub steps: u64,
-    /// The contrast factor, if any (its first value is the control).
-    pub contrast: Option<Factor>,
-    pub factors: Vec<Factor>,
-    pub set: Vec<Override>,
-    pub detail_trials: Vec<u64>,
-    pub trajectory_every: u64,
-    pub conditions: Vec<Condition>,
-    pub cells: Vec<Cell>,
-}
-
 /// Changes to a sweep file from the command line.
 #[derive(Clone, Debug, Default)]
 pub struct PlanOverrides {
@@ -193,14 +128,28 @@ pub struct PlanOverrides {
     pub steps: Option<u64>,
 }
 
-impl SweepPlan {
+/// Making a plan: a sweep file expanded into the conditions and cells that `sweep.json` keeps.
+/// (What a plan holds is `cogswarm_analysis::sweep_dir`'s; making one is the orchestrator's.)
+pub trait SweepPlanning: Sized {
     /// The embedded paper sweep.
-    pub fn paper(cli: &PlanOverrides) -> Result<SweepPlan, SweepError> {
+    fn paper(cli: &PlanOverrides) -> Result<Self, SweepError>;
+    /// Reads and expands a sweep file.
+    fn from_file(path: &Path, cli: &PlanOverrides) -> Result<Self, SweepError>;
+    /// Parses and expands sweep text; `file` names it in errors, `dir` anchors a relative base.
+    fn from_toml_str(
+        text: &str,
+        file: &str,
+        dir: &Path,
+        cli: &PlanOverrides,
+    ) -> Result<Self, SweepError>;
+}
+
+impl SweepPlanning for SweepPlan {
+    fn paper(cli: &PlanOverrides) -> Result<SweepPlan, SweepError> {
         SweepPlan::from_toml_str(PAPER_SWEEP_TOML, PAPER_SWEEP_SOURCE, Path::new("."), cli)
     }
 
-    /// Reads and expands a sweep file.
-    pub fn from_file(path: &Path, cli: &PlanOverrides) -> Result<SweepPlan, SweepError> {
+    fn from_file(path: &Path, cli: &PlanOverrides) -> Result<SweepPlan, SweepError> {
         let file = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| SweepError::Read {
             file: file.clone(),
@@ -210,8 +159,7 @@ impl SweepPlan {
         SweepPlan::from_toml_str(&text, &file, dir, cli)
     }
 
-    /// Parses and expands sweep text; `file` names it in errors, `dir` anchors a relative base.
-    pub fn from_toml_str(
+    fn from_toml_str(
         text: &str,
         file: &str,
         dir: &Path,
@@ -443,54 +391,6 @@ impl SweepPlan {
             cells,
         })
     }
-
-    /// Every trial of the plan in a fixed order (condition by condition, trial by trial); the
-    /// index in this list decides the shard.
-    pub fn trials(&self) -> Vec<(usize, u64)> {
-        (0..self.conditions.len())
-            .flat_map(|c| (0..self.trials).map(move |k| (c, k)))
-            .collect()
-    }
-
-    pub fn condition(&self, id: &str) -> Option<&Condition> {
-        self.conditions.iter().find(|c| c.id == id)
-    }
-
-    /// Whether two plans run the same conditions for the same number of ticks (the trial count
-    /// may differ: a sweep can be extended).
-    pub fn same_design(&self, other: &SweepPlan) -> bool {
-        self.steps == other.steps && self.conditions == other.conditions
-    }
-
-    /// Reads `DIR/sweep.json`.
-    pub fn read(dir: &Path) -> Result<SweepPlan, SweepError> {
-        let path = dir.join("sweep.json");
-        let text = std::fs::read_to_string(&path).map_err(|source| SweepError::Read {
-            file: path.display().to_string(),
-            source,
-        })?;
-        let plan: SweepPlan = serde_json::from_str(&text).map_err(|e| SweepError::Parse {
-            file: path.display().to_string(),
-            message: e.to_string(),
-        })?;
-        if plan.schema != PLAN_SCHEMA {
-            return Err(SweepError::Parse {
-                file: path.display().to_string(),
-                message: format!("schema {:?}, expected {PLAN_SCHEMA:?}", plan.schema),
-            });
-        }
-        Ok(plan)
-    }
-
-    /// Writes `DIR/sweep.json` atomically.
-    pub fn write(&self, dir: &Path) -> Result<(), SweepError> {
-        let path = dir.join("sweep.json");
-        let json = serde_json::to_vec_pretty(self).expect("plans serialise");
-        write_atomic(&path, &json).map_err(|source| SweepError::Write {
-            path: path.display().to_string(),
-            source,
-        })
-    }
 }
 
 /// Flattens nested tables into dotted keys; every non-table value is a leaf.
@@ -505,17 +405,6 @@ fn flatten_values(table: &toml::Table, prefix: &str, out: &mut Vec<Override>) {
             toml::Value::Table(t) => flatten_values(t, &key, out),
             other => out.push((key, other.clone())),
         }
-    }
-}
-
-/// A value as written in a condition id or a message.
-pub fn show_value(v: &toml::Value) -> String {
-    match v {
-        toml::Value::String(s) => s.clone(),
-        toml::Value::Integer(i) => i.to_string(),
-        toml::Value::Float(f) => f.to_string(),
-        toml::Value::Boolean(b) => b.to_string(),
-        other => other.to_string(),
     }
 }
 
@@ -541,18 +430,6 @@ pub fn override_id(overrides: &[Override]) -> String {
         .map(|(k, v)| format!("{}={}", clean(k), clean(&show_value(v))))
         .collect::<Vec<_>>()
         .join("+")
-}
-
-/// A readable label of overrides: `key = value, ...`, or `base`.
-pub fn override_label(overrides: &[Override]) -> String {
-    if overrides.is_empty() {
-        return "base".into();
-    }
-    overrides
-        .iter()
-        .map(|(k, v)| format!("{k} = {}", show_value(v)))
-        .collect::<Vec<_>>()
-        .join(", ")
 }
 
 /// The condition for `overrides` on the fixed tree. With imitation off, the other `imitation.*`
@@ -785,27 +662,6 @@ pub struct SweepOutcome {
     pub trial_seconds: f64,
 }
 
-/// The directory of trial `k` of condition `id`.
-pub fn trial_dir(dir: &Path, id: &str, k: u64) -> PathBuf {
-    dir.join("trials").join(id).join(format!("trial-{k}"))
-}
-
-/// Reads a trial's summary if the trial is complete; `Ok(None)` if it is absent.
-pub fn read_complete_trial(path: &Path) -> Result<Option<Summary>, SweepError> {
-    let file = path.join("summary.json");
-    if !file.exists() {
-        return Ok(None);
-    }
-    let bad = |reason: String| SweepError::Dir {
-        path: file.display().to_string(),
-        reason,
-    };
-    let text = std::fs::read_to_string(&file).map_err(|e| bad(format!("cannot read: {e}")))?;
-    let summary: Summary =
-        serde_json::from_str(&text).map_err(|e| bad(format!("not a trial summary: {e}")))?;
-    Ok(summary.complete.then_some(summary))
-}
-
 struct Job {
     condition: usize,
     trial: u64,
@@ -824,7 +680,7 @@ pub fn run_sweep(
         reason,
     };
     if dir.join("sweep.json").exists() {
-        let old = SweepPlan::read(dir)?;
+        let old = read_plan(dir)?;
         if !old.same_design(plan) {
             return Err(dir_err(format!(
                 "already holds sweep {:?} ({} conditions, {} ticks) with another design; \
@@ -847,7 +703,7 @@ pub fn run_sweep(
         }
         let condition = &plan.conditions[c];
         let path = trial_dir(dir, &condition.id, k);
-        if let Some(summary) = read_complete_trial(&path)? {
+        if let Some(summary) = RunDir::new(&path).complete_summary()? {
             let expected = condition.scenario_for(k).to_toml_string();
             let found = std::fs::read_to_string(path.join("scenario.toml")).unwrap_or_default();
             if found != expected || summary.trial != k {

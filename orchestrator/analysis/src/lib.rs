@@ -3,7 +3,9 @@
 //! statistics computed from it. It runs nothing and talks to no process: no transport, no
 //! command line.
 
+pub mod readers;
 pub mod run_dir;
 pub mod stats;
+pub mod sweep_dir;
 
 pub use run_dir::{ModeCounts, RobotDetail, Summary};

@@ -1,13 +1,23 @@
 //! The output contract of a run directory: `summary.json` (schema `cogswarm.summary/1`),
-//! `robots.csv`, `modes.csv`, `scenario.toml` and `maps/robot-<id>.json`, all written atomically.
+//! `robots.csv`, `modes.csv`, `trajectories.csv`, `scenario.toml` and `maps/robot-<id>.json`, all
+//! written atomically. The types and the csv writers are here; reading them back is
+//! [`crate::readers`]'.
 
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 use std::io::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Version tag of `summary.json`; bump it when a field changes meaning or disappears.
 pub const SUMMARY_SCHEMA: &str = "cogswarm.summary/1";
+
+/// The files of a run directory that are read back.
+pub const SUMMARY_FILE: &str = "summary.json";
+pub const SCENARIO_FILE: &str = "scenario.toml";
+pub const MODES_FILE: &str = "modes.csv";
+pub const TRAJECTORIES_FILE: &str = "trajectories.csv";
+/// The folder of the dumped cognitive maps, `maps/robot-<id>.json`.
+pub const MAPS_DIR: &str = "maps";
 
 /// One robot's line of the summary.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -134,6 +144,23 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         file.sync_all()?;
     }
     std::fs::rename(&tmp, path)
+}
+
+/// A file of a run or sweep directory that could not be written.
+#[derive(Debug, thiserror::Error)]
+#[error("{}: cannot write: {source}", path.display())]
+pub struct WriteError {
+    pub path: PathBuf,
+    #[source]
+    pub source: std::io::Error,
+}
+
+/// [`write_atomic`], with the path in the error.
+pub fn write_file(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
+    write_atomic(path, bytes).map_err(|source| WriteError {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// `robots.csv`: the summary's per-robot fields, flattened (one `discovered_at_k` per goal type).
