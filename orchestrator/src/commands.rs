@@ -1,9 +1,10 @@
 //! The `sweep`, `report` and `replay` subcommands of `cogswarm`: argument parsing, progress
-//! display and messages around `orchestrator::{sweep, report, replay}`.
+//! display and messages around `orchestrator::sweep` and `cogswarm_analysis::{report, replay}`.
 
 use anyhow::{bail, Context, Result};
+use cogswarm_analysis::replay::write_replay;
+use cogswarm_analysis::report::{fmt_p, pct, pct_ci, write_report, Replays, ReportOptions};
 use cogswarm_analysis::sweep_dir::SweepPlan;
-use orchestrator::report::{fmt_p, pct, pct_ci, write_report, Replays, ReportOptions};
 use orchestrator::sweep::{
     run_sweep, PlanOverrides, Shard, SweepEvent, SweepOptions, SweepPlanning,
 };
@@ -47,10 +48,30 @@ pub struct ReportArgs {
     dir: PathBuf,
     /// Which replay pages to write.
     #[arg(long, value_enum, default_value = "showcase")]
-    replays: Replays,
+    replays: ReplaysArg,
     /// Print nothing but errors.
     #[arg(long, short)]
     quiet: bool,
+}
+
+/// `--replays`: the command line's face of [`Replays`] (clap stays in the binary).
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum ReplaysArg {
+    /// `DIR/replay.html`: the detailed trial of the largest baseline cell, with the contrast on.
+    Showcase,
+    /// Also `DIR/replays/<condition>.html` for the detailed trial of every condition.
+    All,
+    None,
+}
+
+impl From<ReplaysArg> for Replays {
+    fn from(arg: ReplaysArg) -> Replays {
+        match arg {
+            ReplaysArg::Showcase => Replays::Showcase,
+            ReplaysArg::All => Replays::All,
+            ReplaysArg::None => Replays::None,
+        }
+    }
 }
 
 #[derive(clap::Args)]
@@ -211,7 +232,7 @@ pub fn sweep(args: SweepArgs) -> Result<()> {
 }
 
 pub fn report(args: ReportArgs) -> Result<()> {
-    report_dir(&args.dir, args.replays, args.quiet)
+    report_dir(&args.dir, args.replays.into(), args.quiet)
 }
 
 fn report_dir(dir: &Path, replays: Replays, quiet: bool) -> Result<()> {
@@ -271,7 +292,7 @@ fn report_dir(dir: &Path, replays: Replays, quiet: bool) -> Result<()> {
 
 pub fn replay(args: ReplayArgs) -> Result<()> {
     let out = args.out.unwrap_or_else(|| args.run.join("replay.html"));
-    orchestrator::replay::write_replay(&args.run, &out)?;
+    write_replay(&args.run, &out)?;
     writeln!(std::io::stdout().lock(), "{}", out.display())?;
     Ok(())
 }

@@ -5,12 +5,9 @@
 
 pub mod bench;
 pub mod faults;
-pub mod figures;
 pub mod inproc;
 pub mod process;
 pub mod recorder;
-pub mod replay;
-pub mod report;
 pub mod sweep;
 pub mod trial;
 

@@ -3,8 +3,15 @@
 //! must be there, unreadable, or not what cogswarm writes is a [`ReadError`] naming the file and
 //! the reason (never a panic).
 
-use crate::run_dir::{Summary, SUMMARY_FILE};
-use crate::sweep_dir::{SweepPlan, PLAN_FILE, PLAN_SCHEMA};
+use crate::run_dir::{
+    ModeCounts, Summary, TrajectoryPoint, MAPS_DIR, MODES_FILE, SCENARIO_FILE, SUMMARY_FILE,
+    TRAJECTORIES_FILE,
+};
+use crate::sweep_dir::{
+    override_label, show_value, trial_dir, Cell, SweepPlan, PLAN_FILE, PLAN_SCHEMA,
+};
+use proto::{Mode, Scenario};
+use robot_agent::CognitiveMapDump;
 use std::path::{Path, PathBuf};
 
 /// A file of a run or sweep directory that could not be read.
@@ -71,6 +78,228 @@ impl RunDir {
         let summary = self.summary()?;
         Ok(summary.complete.then_some(summary))
     }
+
+    /// `scenario.toml`: the scenario the run ran.
+    pub fn scenario(&self) -> Result<Scenario, ReadError> {
+        Ok(Scenario::from_file(&self.path.join(SCENARIO_FILE))?)
+    }
+
+    /// `modes.csv`: robots in each mode at every tick.
+    pub fn modes(&self) -> Result<Vec<ModeCounts>, ReadError> {
+        let path = self.path.join(MODES_FILE);
+        let text = read_text(&path)?;
+        let mut lines = text.lines();
+        let header = lines.next().unwrap_or_default();
+        if header != "tick,exploring,planning,imitating,starved,crashed" {
+            return Err(invalid(&path, format!("unexpected header {header:?}")));
+        }
+        lines
+            .enumerate()
+            .filter(|(_, l)| !l.is_empty())
+            .map(|(i, line)| {
+                let bad = || invalid(&path, format!("line {}: cannot parse {line:?}", i + 2));
+                let f: Vec<&str> = line.split(',').collect();
+                if f.len() != 6 {
+                    return Err(bad());
+                }
+                Ok(ModeCounts {
+                    tick: f[0].parse().map_err(|_| bad())?,
+                    exploring: f[1].parse().map_err(|_| bad())?,
+                    planning: f[2].parse().map_err(|_| bad())?,
+                    imitating: f[3].parse().map_err(|_| bad())?,
+                    starved: f[4].parse().map_err(|_| bad())?,
+                    crashed: f[5].parse().map_err(|_| bad())?,
+                })
+            })
+            .collect()
+    }
+
+    /// Whether the run kept its trajectories (`--trajectory-every N`, a sweep's detailed trials).
+    pub fn has_trajectories(&self) -> bool {
+        self.path.join(TRAJECTORIES_FILE).exists()
+    }
+
+    /// Whether the run dumped its robots' cognitive maps.
+    pub fn has_maps(&self) -> bool {
+        self.path.join(MAPS_DIR).exists()
+    }
+
+    /// `trajectories.csv` (tick, id, x, y, heading, mode, discovered); `Ok(None)` if the run
+    /// kept none.
+    pub fn trajectories(&self) -> Result<Option<Vec<TrajectoryPoint>>, ReadError> {
+        let path = self.path.join(TRAJECTORIES_FILE);
+        if !path.exists() {
+            return Ok(None);
+        }
+        let text = read_text(&path)?;
+        let mut lines = text.lines();
+        let header = lines.next().unwrap_or_default();
+        if header != "tick,id,x,y,heading,mode,discovered" {
+            return Err(invalid(&path, format!("unexpected header {header:?}")));
+        }
+        lines
+            .enumerate()
+            .filter(|(_, l)| !l.is_empty())
+            .map(|(i, line)| {
+                let bad = || invalid(&path, format!("line {}: cannot parse {line:?}", i + 2));
+                let f: Vec<&str> = line.split(',').collect();
+                if f.len() != 7 {
+                    return Err(bad());
+                }
+                let mode = [Mode::Exploring, Mode::Planning, Mode::Imitating]
+                    .into_iter()
+                    .find(|m| m.name() == f[5])
+                    .ok_or_else(bad)?;
+                Ok(TrajectoryPoint {
+                    tick: f[0].parse().map_err(|_| bad())?,
+                    id: f[1].parse().map_err(|_| bad())?,
+                    x: f[2].parse().map_err(|_| bad())?,
+                    y: f[3].parse().map_err(|_| bad())?,
+                    heading: f[4].parse().map_err(|_| bad())?,
+                    mode: mode.to_byte(),
+                    discovered: f[6].parse().map_err(|_| bad())?,
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()
+            .map(Some)
+    }
+
+    /// `maps/robot-<id>.json`; `Ok(None)` if the run did not dump it.
+    pub fn map(&self, robot: u32) -> Result<Option<CognitiveMapDump>, ReadError> {
+        let path = self.path.join(MAPS_DIR).join(format!("robot-{robot}.json"));
+        if !path.exists() {
+            return Ok(None);
+        }
+        let text = read_text(&path)?;
+        serde_json::from_str(&text)
+            .map(Some)
+            .map_err(|e| invalid(&path, format!("not a cognitive map: {e}")))
+    }
+}
+
+/// One complete trial as read from its directory.
+#[derive(Clone, Debug)]
+pub struct TrialData {
+    /// Index of its condition in the plan.
+    pub condition: usize,
+    pub trial: u64,
+    /// Its run directory.
+    pub run: RunDir,
+    pub summary: Summary,
+}
+
+/// A sweep's plan and the trials found in its directory.
+#[derive(Clone, Debug)]
+pub struct SweepData {
+    pub dir: PathBuf,
+    pub plan: SweepPlan,
+    /// In the plan's order: condition by condition, trial by trial.
+    pub trials: Vec<TrialData>,
+    /// Planned trials not (or not completely) there.
+    pub missing: Vec<(String, u64)>,
+}
+
+impl SweepData {
+    /// Reads the plan and every complete trial of `dir` (none may be there yet).
+    pub fn load(dir: &Path) -> Result<SweepData, ReadError> {
+        let plan = read_plan(dir)?;
+        let mut trials = Vec::new();
+        let mut missing = Vec::new();
+        for (c, k) in plan.trials() {
+            let id = &plan.conditions[c].id;
+            let run = RunDir::new(trial_dir(dir, id, k));
+            match run.complete_summary()? {
+                Some(summary) => trials.push(TrialData {
+                    condition: c,
+                    trial: k,
+                    run,
+                    summary,
+                }),
+                None => missing.push((id.clone(), k)),
+            }
+        }
+        Ok(SweepData {
+            dir: dir.to_path_buf(),
+            plan,
+            trials,
+            missing,
+        })
+    }
+
+    /// The trials of the conditions named.
+    pub fn trials_of<'a>(
+        &'a self,
+        conditions: &'a [String],
+    ) -> impl Iterator<Item = &'a TrialData> {
+        self.trials
+            .iter()
+            .filter(move |t| conditions.contains(&self.plan.conditions[t.condition].id))
+    }
+
+    /// A trial of a condition, if present.
+    pub fn trial(&self, condition: &str, k: u64) -> Option<&TrialData> {
+        self.trials
+            .iter()
+            .find(|t| self.plan.conditions[t.condition].id == condition && t.trial == k)
+    }
+
+    /// How an arm (a condition) is named in tables: the contrast's value (`off`/`on` for a
+    /// boolean), or the condition id without a contrast.
+    pub fn arm_label(&self, condition: &str) -> String {
+        let Some(contrast) = &self.plan.contrast else {
+            return condition.to_string();
+        };
+        let value = self
+            .plan
+            .condition(condition)
+            .and_then(|c| c.overrides.iter().find(|(k, _)| k == &contrast.key))
+            .map(|(_, v)| v.clone());
+        match value {
+            Some(toml::Value::Boolean(b)) => if b { "on" } else { "off" }.to_string(),
+            Some(v) => show_value(&v),
+            None => "base".into(),
+        }
+    }
+
+    /// A readable label of a cell.
+    pub fn cell_label(cell: &Cell) -> String {
+        let mut all = cell.crossed.clone();
+        all.extend(cell.variant.clone());
+        override_label(&all)
+    }
+
+    /// The cell shown in the map and trajectory figures: the baseline cell with the most robots.
+    pub fn showcase_cell(&self) -> Option<&Cell> {
+        let plan = &self.plan;
+        plan.cells
+            .iter()
+            .filter(|c| c.variant.is_none())
+            .max_by_key(|c| {
+                c.arms
+                    .iter()
+                    .filter_map(|id| plan.condition(id))
+                    .map(|c| c.robots)
+                    .max()
+                    .unwrap_or(0)
+            })
+            .or_else(|| plan.cells.first())
+    }
+
+    /// The detailed trial (maps and trajectories) of the showcase cell's treatment arm (`treated`)
+    /// or control arm.
+    pub fn showcase_trial(&self, treated: bool) -> Option<&TrialData> {
+        let cell = self.showcase_cell()?;
+        let id = if treated {
+            cell.arms.last()?
+        } else {
+            cell.arms.first()?
+        };
+        self.plan
+            .detail_trials
+            .iter()
+            .filter_map(|&k| self.trial(id, k))
+            .find(|t| t.run.has_trajectories() || t.run.has_maps())
+    }
 }
 
 /// Reads a sweep directory's plan, `DIR/sweep.json`.
@@ -89,4 +318,73 @@ pub fn read_plan(dir: &Path) -> Result<SweepPlan, ReadError> {
         ));
     }
     Ok(plan)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn trajectories_parse_and_reject_garbage() {
+        let dir = std::env::temp_dir().join(format!("cogswarm-traj-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("trajectories.csv");
+        let run = RunDir::new(&dir);
+        std::fs::write(
+            &path,
+            "tick,id,x,y,heading,mode,discovered\n0,1,0.5,-1.25,3.1,imitating,2\n",
+        )
+        .unwrap();
+        let rows = run.trajectories().unwrap().unwrap();
+        assert_eq!(rows.len(), 1);
+        assert_eq!((rows[0].id, rows[0].mode, rows[0].discovered), (1, 2, 2));
+        std::fs::write(
+            &path,
+            "tick,id,x,y,heading,mode,discovered\n0,1,zz,0,0,planning,0\n",
+        )
+        .unwrap();
+        assert!(run
+            .trajectories()
+            .unwrap_err()
+            .to_string()
+            .contains("line 2"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn bad_or_missing_files_are_errors_naming_the_file() {
+        let dir = std::env::temp_dir().join(format!("cogswarm-readers-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("maps")).unwrap();
+        let run = RunDir::new(&dir);
+        // Absent: optional files are None, required ones are errors.
+        assert!(run.complete_summary().unwrap().is_none());
+        assert!(run.trajectories().unwrap().is_none());
+        assert!(run.map(3).unwrap().is_none());
+        let names = |e: ReadError, file: &str| {
+            let text = e.to_string();
+            assert!(text.contains(file), "{text}");
+            text
+        };
+        assert!(names(run.summary().unwrap_err(), "summary.json").contains("cannot read"));
+        names(run.modes().unwrap_err(), "modes.csv");
+        names(run.scenario().unwrap_err(), "scenario.toml");
+        names(read_plan(&dir).unwrap_err(), "sweep.json");
+        // Present but not what cogswarm writes.
+        std::fs::write(dir.join("summary.json"), "{\"schema\": 1}").unwrap();
+        assert!(names(run.summary().unwrap_err(), "summary.json").contains("not a run summary"));
+        assert!(run.complete_summary().is_err());
+        std::fs::write(dir.join("modes.csv"), "tick,imitating\n0,1\n").unwrap();
+        assert!(names(run.modes().unwrap_err(), "modes.csv").contains("header"));
+        std::fs::write(
+            dir.join("modes.csv"),
+            "tick,exploring,planning,imitating,starved,crashed\n0,1,2,x,0,0\n",
+        )
+        .unwrap();
+        assert!(names(run.modes().unwrap_err(), "modes.csv").contains("line 2"));
+        std::fs::write(dir.join("maps").join("robot-3.json"), "[").unwrap();
+        assert!(names(run.map(3).unwrap_err(), "robot-3.json").contains("not a cognitive map"));
+        std::fs::write(dir.join("sweep.json"), "{}").unwrap();
+        names(read_plan(&dir).unwrap_err(), "sweep.json");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

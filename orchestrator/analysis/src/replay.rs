@@ -10,64 +10,27 @@
 //! it has drawn its first frame, and `error: ...` on a script error, so that a headless browser
 //! can check it. Opening it with `#select=ID&frame=F` picks robot ID and shows frame F at load.
 
-use crate::figures::read_map;
-use crate::report::ReportError;
-use cogswarm_analysis::run_dir::{write_atomic, Summary};
-use proto::Scenario;
+use crate::readers::{ReadError, RunDir};
+use crate::run_dir::{write_file, WriteError, TRAJECTORIES_FILE};
 use serde::Serialize;
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 const TEMPLATE: &str = include_str!("../assets/replay.html");
 const PLACEHOLDER: &str = "/*__COGSWARM_DATA__*/";
 
-/// One line of `trajectories.csv`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct TrajectoryRow {
-    pub tick: u64,
-    pub id: u32,
-    pub x: f64,
-    pub y: f64,
-    pub heading: f64,
-    /// 0 exploring, 1 planning, 2 imitating.
-    pub mode: u8,
-    pub discovered: u32,
-}
-
-/// Reads `trajectories.csv` (tick, id, x, y, heading, mode, discovered).
-pub fn read_trajectories(path: &Path) -> Result<Vec<TrajectoryRow>, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read: {e}"))?;
-    let mut lines = text.lines();
-    let header = lines.next().unwrap_or_default();
-    if header != "tick,id,x,y,heading,mode,discovered" {
-        return Err(format!("unexpected header {header:?}"));
-    }
-    lines
-        .enumerate()
-        .filter(|(_, l)| !l.is_empty())
-        .map(|(i, line)| {
-            let bad = || format!("line {}: cannot parse {line:?}", i + 2);
-            let f: Vec<&str> = line.split(',').collect();
-            if f.len() != 7 {
-                return Err(bad());
-            }
-            let mode = match f[5] {
-                "exploring" => 0,
-                "planning" => 1,
-                "imitating" => 2,
-                _ => return Err(bad()),
-            };
-            Ok(TrajectoryRow {
-                tick: f[0].parse().map_err(|_| bad())?,
-                id: f[1].parse().map_err(|_| bad())?,
-                x: f[2].parse().map_err(|_| bad())?,
-                y: f[3].parse().map_err(|_| bad())?,
-                heading: f[4].parse().map_err(|_| bad())?,
-                mode,
-                discovered: f[6].parse().map_err(|_| bad())?,
-            })
-        })
-        .collect()
+/// A replay page that cannot be made.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error(transparent)]
+    Read(#[from] ReadError),
+    #[error(
+        "{}: missing: the run kept no trajectories (run it with --trajectory-every N)",
+        path.display()
+    )]
+    NoTrajectories { path: PathBuf },
+    #[error(transparent)]
+    Write(#[from] WriteError),
 }
 
 #[derive(Serialize)]
@@ -124,36 +87,15 @@ fn round(v: f64, digits: i32) -> f64 {
 }
 
 /// Writes the replay page of the run directory `run` to `out`.
-pub fn write_replay(run: &Path, out: &Path) -> Result<(), ReportError> {
-    let read = |name: &str| -> Result<String, ReportError> {
-        let path = run.join(name);
-        std::fs::read_to_string(&path).map_err(|e| ReportError::Read {
-            path: path.display().to_string(),
-            reason: format!("cannot read: {e}"),
-        })
-    };
-    let summary: Summary =
-        serde_json::from_str(&read("summary.json")?).map_err(|e| ReportError::Read {
-            path: run.join("summary.json").display().to_string(),
-            reason: format!("not a run summary: {e}"),
+pub fn write_replay(run: &Path, out: &Path) -> Result<(), ReplayError> {
+    let run = RunDir::new(run);
+    let summary = run.summary()?;
+    let scenario = run.scenario()?;
+    let rows = run
+        .trajectories()?
+        .ok_or_else(|| ReplayError::NoTrajectories {
+            path: run.path().join(TRAJECTORIES_FILE),
         })?;
-    let scenario_path = run.join("scenario.toml");
-    let scenario = Scenario::from_file(&scenario_path).map_err(|e| ReportError::Read {
-        path: scenario_path.display().to_string(),
-        reason: e.to_string(),
-    })?;
-    let traj_path = run.join("trajectories.csv");
-    if !traj_path.exists() {
-        return Err(ReportError::Read {
-            path: traj_path.display().to_string(),
-            reason: "missing: the run kept no trajectories (run it with --trajectory-every N)"
-                .into(),
-        });
-    }
-    let rows = read_trajectories(&traj_path).map_err(|reason| ReportError::Read {
-        path: traj_path.display().to_string(),
-        reason,
-    })?;
     let n = summary.robots;
     let mut frames: Vec<Frame> = Vec::new();
     for r in &rows {
@@ -170,7 +112,7 @@ pub fn write_replay(run: &Path, out: &Path) -> Result<(), ReportError> {
     }
     let mut maps = BTreeMap::new();
     for id in 0..n as u32 {
-        if let Some(map) = read_map(run, id)? {
+        if let Some(map) = run.map(id)? {
             let size = map
                 .place_cells
                 .iter()
@@ -250,10 +192,7 @@ pub fn write_replay(run: &Path, out: &Path) -> Result<(), ReportError> {
         .expect("replay data serialises")
         .replace("</", "<\\/");
     let html = TEMPLATE.replacen(PLACEHOLDER, &json, 1);
-    write_atomic(out, html.as_bytes()).map_err(|source| ReportError::Write {
-        path: out.display().to_string(),
-        source,
-    })
+    Ok(write_file(out, html.as_bytes())?)
 }
 
 #[cfg(test)]
@@ -276,27 +215,5 @@ mod tests {
                 "the page must load nothing: {banned}"
             );
         }
-    }
-
-    #[test]
-    fn trajectories_parse_and_reject_garbage() {
-        let dir = std::env::temp_dir().join(format!("cogswarm-traj-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("trajectories.csv");
-        std::fs::write(
-            &path,
-            "tick,id,x,y,heading,mode,discovered\n0,1,0.5,-1.25,3.1,imitating,2\n",
-        )
-        .unwrap();
-        let rows = read_trajectories(&path).unwrap();
-        assert_eq!(rows.len(), 1);
-        assert_eq!((rows[0].id, rows[0].mode, rows[0].discovered), (1, 2, 2));
-        std::fs::write(
-            &path,
-            "tick,id,x,y,heading,mode,discovered\n0,1,zz,0,0,planning,0\n",
-        )
-        .unwrap();
-        assert!(read_trajectories(&path).unwrap_err().contains("line 2"));
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -7,13 +7,11 @@
 //! Light from the `epaint_default_fonts` crate (egui's default fonts, Ubuntu Font Licence) and
 //! renders the same text everywhere with no system font at all.
 
-use crate::replay::{read_trajectories, TrajectoryRow};
-use crate::report::{
-    showcase_cell, showcase_trial, Analysis, ArmStats, ReportError, SweepData, TrialData,
-};
-use cogswarm_analysis::run_dir::write_atomic;
-use cogswarm_analysis::stats::KaplanMeier;
-use cogswarm_analysis::sweep_dir::{show_value, IMITATION_KEY};
+use crate::readers::{ReadError, SweepData, TrialData};
+use crate::run_dir::{write_file, TrajectoryPoint, WriteError};
+use crate::stats::KaplanMeier;
+use crate::sweep_dir::{show_value, IMITATION_KEY};
+use crate::sweep_stats::{Analysis, ArmStats, CellStats, PAPER_SURVIVAL};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
@@ -23,6 +21,17 @@ use robot_agent::transitions::{TransitionGraph, TransitionRates};
 use robot_agent::CognitiveMapDump;
 use std::error::Error;
 use std::path::{Path, PathBuf};
+
+/// A figure that cannot be drawn.
+#[derive(Debug, thiserror::Error)]
+pub enum FigureError {
+    #[error(transparent)]
+    Read(#[from] ReadError),
+    #[error("figure {name}: {reason}")]
+    Draw { name: String, reason: String },
+    #[error(transparent)]
+    Write(#[from] WriteError),
+}
 
 /// A figure written by the report.
 #[derive(Clone, Debug, PartialEq)]
@@ -68,9 +77,9 @@ fn render(
     name: &str,
     title: &str,
     caption: String,
-) -> Result<FigureFile, ReportError> {
+) -> Result<FigureFile, FigureError> {
     ensure_font();
-    let fail = |reason: String| ReportError::Figure {
+    let fail = |reason: String| FigureError::Draw {
         name: name.to_string(),
         reason,
     };
@@ -91,10 +100,7 @@ fn render(
     let svg_path = dir.join(format!("{name}.svg"));
     let png_path = dir.join(format!("{name}.png"));
     for (path, bytes) in [(&svg_path, svg.as_bytes()), (&png_path, png.as_slice())] {
-        write_atomic(path, bytes).map_err(|source| ReportError::Write {
-            path: path.display().to_string(),
-            source,
-        })?;
+        write_file(path, bytes)?;
     }
     Ok(FigureFile {
         name: name.to_string(),
@@ -167,9 +173,9 @@ pub fn draw_all(
     data: &SweepData,
     analysis: &Analysis,
     dir: &Path,
-) -> Result<Vec<FigureFile>, ReportError> {
+) -> Result<Vec<FigureFile>, FigureError> {
     let mut out = Vec::new();
-    let baseline: Vec<&crate::report::CellStats> = analysis
+    let baseline: Vec<&CellStats> = analysis
         .cells
         .iter()
         .filter(|c| c.variant.is_none())
@@ -319,7 +325,7 @@ pub fn draw_all(
     }
 
     // Cognitive maps, gradient and trajectories of the showcase cell.
-    if let Some(cell) = showcase_cell(data) {
+    if let Some(cell) = data.showcase_cell() {
         let names: Vec<String> = cell.arms.iter().map(|a| data.arm_label(a)).collect();
         let label_of = |treated: bool| -> String {
             let name = if treated { names.last() } else { names.first() };
@@ -339,13 +345,13 @@ pub fn draw_all(
         let mut maps = Vec::new();
         let mut trails = Vec::new();
         for &treated in &arms {
-            let Some(trial) = showcase_trial(data, treated) else {
+            let Some(trial) = data.showcase_trial(treated) else {
                 continue;
             };
-            let scenario = read_scenario(&trial.dir)?;
+            let scenario = trial.run.scenario()?;
             let arena = ArenaGeometry::of(&scenario);
             let robot = pick_robot(trial);
-            if let Some(map) = read_map(&trial.dir, robot)? {
+            if let Some(map) = trial.run.map(robot)? {
                 maps.push(MapPanel {
                     title: format!(
                         "{}: robot {robot}, {} place cells, {} transitions{}",
@@ -369,12 +375,7 @@ pub fn draw_all(
                     treated,
                 });
             }
-            let path = trial.dir.join("trajectories.csv");
-            if path.exists() {
-                let rows = read_trajectories(&path).map_err(|reason| ReportError::Read {
-                    path: path.display().to_string(),
-                    reason,
-                })?;
+            if let Some(rows) = trial.run.trajectories()? {
                 trails.push(TrajectoryPanel {
                     title: format!(
                         "{}, trial {}: ticks 0-{}",
@@ -403,7 +404,7 @@ pub fn draw_all(
                      drawn over the arena (walls, landmarks as triangles, goal discs); cells tagged \
                      with a goal's motivation are coloured as that goal. The robot shown is the \
                      survivor with the median time to discover all goal types.",
-                    showcase_trial(data, true).map_or(0, |t| t.trial)
+                    data.showcase_trial(true).map_or(0, |t| t.trial)
                 ),
             )?);
             let panel = maps
@@ -474,7 +475,7 @@ pub fn draw_all(
     Ok(out)
 }
 
-fn arm_names(cells: &[&crate::report::CellStats], contrast: Option<&str>) -> Vec<String> {
+fn arm_names(cells: &[&CellStats], contrast: Option<&str>) -> Vec<String> {
     let n = cells.iter().map(|c| c.arms.len()).max().unwrap_or(0);
     (0..n)
         .map(|a| {
@@ -490,32 +491,6 @@ fn arm_names(cells: &[&crate::report::CellStats], contrast: Option<&str>) -> Vec
             }
         })
         .collect()
-}
-
-fn read_scenario(dir: &Path) -> Result<Scenario, ReportError> {
-    let path = dir.join("scenario.toml");
-    Scenario::from_file(&path).map_err(|e| ReportError::Read {
-        path: path.display().to_string(),
-        reason: e.to_string(),
-    })
-}
-
-/// Reads `maps/robot-<id>.json` of a run directory, if it is there.
-pub fn read_map(dir: &Path, robot: u32) -> Result<Option<CognitiveMapDump>, ReportError> {
-    let path = dir.join("maps").join(format!("robot-{robot}.json"));
-    if !path.exists() {
-        return Ok(None);
-    }
-    let text = std::fs::read_to_string(&path).map_err(|e| ReportError::Read {
-        path: path.display().to_string(),
-        reason: e.to_string(),
-    })?;
-    serde_json::from_str(&text)
-        .map(Some)
-        .map_err(|e| ReportError::Read {
-            path: path.display().to_string(),
-            reason: format!("not a cognitive map: {e}"),
-        })
 }
 
 /// The robot a figure shows: the survivor with the median time to all goals, else the robot
@@ -537,34 +512,13 @@ pub fn pick_robot(trial: &TrialData) -> u32 {
 }
 
 /// Mean robots imitating per 10-tick bin over the trials, from their `modes.csv`.
-fn mean_imitating(trials: &[&TrialData]) -> Result<Option<Vec<(f64, f64)>>, ReportError> {
+fn mean_imitating(trials: &[&TrialData]) -> Result<Option<Vec<(f64, f64)>>, ReadError> {
     const BIN: usize = 10;
     let mut sums: Vec<f64> = Vec::new();
     let mut counts: Vec<f64> = Vec::new();
     for t in trials {
-        let path = t.dir.join("modes.csv");
-        let text = std::fs::read_to_string(&path).map_err(|e| ReportError::Read {
-            path: path.display().to_string(),
-            reason: e.to_string(),
-        })?;
-        let mut lines = text.lines();
-        let header = lines.next().unwrap_or_default();
-        let column = header
-            .split(',')
-            .position(|h| h == "imitating")
-            .ok_or_else(|| ReportError::Read {
-                path: path.display().to_string(),
-                reason: "no `imitating` column".into(),
-            })?;
-        for (row, line) in lines.enumerate() {
-            let value: f64 = line
-                .split(',')
-                .nth(column)
-                .and_then(|v| v.parse().ok())
-                .ok_or_else(|| ReportError::Read {
-                    path: path.display().to_string(),
-                    reason: format!("line {}: bad `imitating` value", row + 2),
-                })?;
+        for (row, m) in t.run.modes()?.iter().enumerate() {
+            let value = f64::from(m.imitating);
             let bin = row / BIN;
             if sums.len() <= bin {
                 sums.resize(bin + 1, 0.0);
@@ -757,16 +711,8 @@ impl Figure for SurvivalFigure {
         let n_arms = self.arm_names.len().max(1);
         if self.paper {
             for (value, colour, label) in [
-                (
-                    crate::report::PAPER_SURVIVAL.0,
-                    CONTROL,
-                    "paper, imitation off",
-                ),
-                (
-                    crate::report::PAPER_SURVIVAL.1,
-                    TREATMENT,
-                    "paper, imitation on",
-                ),
+                (PAPER_SURVIVAL.0, CONTROL, "paper, imitation off"),
+                (PAPER_SURVIVAL.1, TREATMENT, "paper, imitation on"),
             ] {
                 chart
                     .draw_series(DashedLineSeries::new(
@@ -1276,7 +1222,7 @@ const TRAJECTORY_TICKS: u64 = 2000;
 struct TrajectoryPanel {
     title: String,
     arena: ArenaGeometry,
-    rows: Vec<TrajectoryRow>,
+    rows: Vec<TrajectoryPoint>,
 }
 
 struct TrajectoriesFigure {
@@ -1297,7 +1243,7 @@ impl Figure for TrajectoriesFigure {
         for (area, panel) in areas.iter().zip(&self.panels) {
             let mut chart = arena_chart(area, &panel.title, &panel.arena)?;
             draw_arena(&mut chart, &panel.arena)?;
-            let mut rows: Vec<&TrajectoryRow> = panel
+            let mut rows: Vec<&TrajectoryPoint> = panel
                 .rows
                 .iter()
                 .filter(|r| r.tick <= TRAJECTORY_TICKS)

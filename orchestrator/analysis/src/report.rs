@@ -1,0 +1,619 @@
+//! `cogswarm report DIR`: the statistics of a sweep, from its files alone.
+//!
+//! It reads `DIR/sweep.json` and every complete `DIR/trials/<condition>/trial-<k>/` (through
+//! [`crate::readers`]), computes the [`Analysis`] ([`crate::sweep_stats`]), and writes
+//! `DIR/trials.csv` (a row per trial), `DIR/robots.csv` (a row per robot per trial),
+//! `DIR/report.json` (every number of the report), `DIR/report.md` (the paper's numbers and
+//! ours side by side), `DIR/figures/*.svg|png` ([`crate::figures`]) and `DIR/replay.html`
+//! ([`crate::replay`]).
+//!
+//! Nothing here depends on the clock or on the order the trials ran in: the same trials give the
+//! same files, byte for byte.
+
+use crate::figures::{draw_all, FigureError, FigureFile};
+use crate::readers::{ReadError, SweepData};
+use crate::replay::{write_replay, ReplayError};
+use crate::run_dir::{write_file, WriteError};
+use crate::stats::{Difference, MannWhitney, MeanCi, PMethod};
+use crate::sweep_dir::show_value;
+use crate::sweep_stats::{
+    Analysis, ArmStats, Comparison, ALPHA, LEVEL, PAPER_DISCOVERY, PAPER_SURVIVAL,
+};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// A report that cannot be made.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error(transparent)]
+    Read(#[from] ReadError),
+    #[error(transparent)]
+    Write(#[from] WriteError),
+    #[error("{0}: no complete trial to report on")]
+    Empty(String),
+    #[error(transparent)]
+    Figure(#[from] FigureError),
+    #[error(transparent)]
+    Replay(#[from] ReplayError),
+}
+
+/// What `cogswarm report` wrote.
+#[derive(Clone, Debug)]
+pub struct ReportOutcome {
+    pub analysis: Analysis,
+    pub files: Vec<PathBuf>,
+}
+
+/// Which replays the report writes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Replays {
+    /// `DIR/replay.html`: the detailed trial of the largest baseline cell, with the contrast on.
+    #[default]
+    Showcase,
+    /// Also `DIR/replays/<condition>.html` for the detailed trial of every condition.
+    All,
+    None,
+}
+
+/// How to report.
+#[derive(Clone, Debug, Default)]
+pub struct ReportOptions {
+    pub replays: Replays,
+}
+
+/// Reads a sweep directory and writes every report file into it.
+pub fn write_report(dir: &Path, options: &ReportOptions) -> Result<ReportOutcome, ReportError> {
+    let data = SweepData::load(dir)?;
+    if data.trials.is_empty() {
+        return Err(ReportError::Empty(dir.display().to_string()));
+    }
+    let analysis = Analysis::of(&data);
+    let mut files = Vec::new();
+    let mut put = |name: &str, bytes: &[u8]| -> Result<(), ReportError> {
+        let path = dir.join(name);
+        write_file(&path, bytes)?;
+        files.push(path);
+        Ok(())
+    };
+    put("trials.csv", trials_csv(&data).as_bytes())?;
+    put("robots.csv", robots_csv(&data).as_bytes())?;
+    let json = serde_json::to_vec_pretty(&analysis).expect("analyses serialise");
+    put("report.json", &json)?;
+    let figures = draw_all(&data, &analysis, &dir.join("figures"))?;
+    put(
+        "report.md",
+        report_md(&data, &analysis, &figures).as_bytes(),
+    )?;
+    files.extend(figures.iter().flat_map(|f| [f.svg.clone(), f.png.clone()]));
+    if options.replays != Replays::None {
+        if let Some(trial) = data.showcase_trial(true) {
+            let path = dir.join("replay.html");
+            write_replay(trial.run.path(), &path)?;
+            files.push(path);
+        }
+    }
+    if options.replays == Replays::All {
+        for c in &data.plan.conditions {
+            let k = data.plan.detail_trials.first().copied().unwrap_or(0);
+            if let Some(t) = data.trial(&c.id, k) {
+                if t.run.has_trajectories() {
+                    let path = dir.join("replays").join(format!("{}.html", c.id));
+                    write_replay(t.run.path(), &path)?;
+                    files.push(path);
+                }
+            }
+        }
+    }
+    Ok(ReportOutcome { analysis, files })
+}
+
+fn opt<T: ToString>(v: Option<T>) -> String {
+    v.map(|v| v.to_string()).unwrap_or_default()
+}
+
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+/// `trials.csv`: a row per trial.
+pub fn trials_csv(data: &SweepData) -> String {
+    let plan = &data.plan;
+    let mut out = String::from("condition,arm,trial,seed,engine,steps");
+    for f in &plan.factors {
+        let _ = write!(out, ",{}", csv_field(&format!("factor:{}", f.key)));
+    }
+    out.push_str(
+        ",robots,survivors,starved,crashed,survival_rate,all_goals_found,mean_all_goals_at,\
+         all_goals_km_median,all_goals_rmst,mean_imitation_ticks,mean_place_cells,\
+         mean_transition_cells\n",
+    );
+    for t in &data.trials {
+        let c = &plan.conditions[t.condition];
+        let s = &t.summary;
+        let m = t.metrics();
+        let _ = write!(
+            out,
+            "{},{},{},{},{},{}",
+            csv_field(&c.id),
+            csv_field(&data.arm_label(&c.id)),
+            t.trial,
+            s.seed,
+            s.engine,
+            s.steps
+        );
+        for f in &plan.factors {
+            let v = c
+                .overrides
+                .iter()
+                .find(|(k, _)| k == &f.key)
+                .map(|(_, v)| show_value(v))
+                .unwrap_or_default();
+            let _ = write!(out, ",{}", csv_field(&v));
+        }
+        let _ = writeln!(
+            out,
+            ",{},{},{},{},{},{},{},{},{},{},{},{}",
+            s.robots,
+            s.survivors,
+            s.starved,
+            s.crashed,
+            s.survival_rate,
+            s.all_goals_discovered,
+            opt(s.mean_all_goals_at),
+            opt(m.all_goals_km_median),
+            m.all_goals_rmst,
+            m.mean_imitation_ticks,
+            m.mean_place_cells,
+            m.mean_transition_cells
+        );
+    }
+    out
+}
+
+/// `robots.csv`: a row per robot per trial, with the censored durations of the Kaplan-Meier
+/// analyses (`lifetime`/`lifetime_event`, `all_goals_time`/`all_goals_event`).
+pub fn robots_csv(data: &SweepData) -> String {
+    let k = data
+        .trials
+        .iter()
+        .map(|t| t.summary.goal_types)
+        .max()
+        .unwrap_or(0);
+    let mut out = String::from("condition,arm,trial,id,kind,fate,died_at");
+    for g in 1..=k {
+        let _ = write!(out, ",discovered_at_{g}");
+    }
+    out.push_str(
+        ",all_goals_at,place_cells,transition_cells,imitation_ticks,lifetime,lifetime_event,\
+         all_goals_time,all_goals_event\n",
+    );
+    for t in &data.trials {
+        let id = &data.plan.conditions[t.condition].id;
+        let arm = data.arm_label(id);
+        let lifetimes = t.lifetime_observations();
+        let all_goals = t.all_goals_observations();
+        for ((r, life), goals) in t
+            .summary
+            .robots_detail
+            .iter()
+            .zip(&lifetimes)
+            .zip(&all_goals)
+        {
+            let _ = write!(
+                out,
+                "{},{},{},{},{},{},{}",
+                csv_field(id),
+                csv_field(&arm),
+                t.trial,
+                r.id,
+                r.kind,
+                r.fate,
+                opt(r.died_at)
+            );
+            for g in 0..k as usize {
+                let _ = write!(out, ",{}", opt(r.discovered_at.get(g).copied().flatten()));
+            }
+            let _ = writeln!(
+                out,
+                ",{},{},{},{},{},{},{},{}",
+                opt(r.all_goals_at),
+                r.place_cells,
+                r.transition_cells,
+                r.imitation_ticks,
+                life.time,
+                u8::from(life.event),
+                goals.time,
+                u8::from(goals.event)
+            );
+        }
+    }
+    out
+}
+
+/// A percentage with two decimals, e.g. `45.66 %`.
+pub fn pct(x: f64) -> String {
+    format!("{:.2} %", 100.0 * x)
+}
+
+/// A confidence interval in percent, e.g. `[40.12, 51.20]`.
+pub fn pct_ci(m: &MeanCi) -> String {
+    match (m.lo, m.hi) {
+        (Some(lo), Some(hi)) => format!("[{:.2}, {:.2}]", 100.0 * lo, 100.0 * hi),
+        _ => "n/a".into(),
+    }
+}
+
+/// A p-value: four decimals, or scientific notation below 0.0001.
+pub fn fmt_p(p: f64) -> String {
+    if p >= 1e-4 {
+        format!("{p:.4}")
+    } else {
+        format!("{p:.2e}")
+    }
+}
+
+fn fmt_ticks(t: Option<f64>) -> String {
+    t.map_or("not reached".into(), |t| format!("{t:.0}"))
+}
+
+fn fmt_diff_points(d: &Option<Difference>) -> (String, String) {
+    match d {
+        Some(d) => (
+            format!("{:+.2}", 100.0 * d.diff),
+            format!("[{:+.2}, {:+.2}]", 100.0 * d.lo, 100.0 * d.hi),
+        ),
+        None => ("n/a".into(), "n/a".into()),
+    }
+}
+
+fn fmt_diff_ticks(d: &Option<Difference>) -> (String, String) {
+    match d {
+        Some(d) => (
+            format!("{:+.0}", d.diff),
+            format!("[{:+.0}, {:+.0}]", d.lo, d.hi),
+        ),
+        None => ("n/a".into(), "n/a".into()),
+    }
+}
+
+fn fmt_test(t: &Option<MannWhitney>) -> (String, String, String) {
+    match t {
+        Some(t) => (
+            format!("{}", t.u),
+            format!(
+                "{} ({})",
+                fmt_p(t.p),
+                match t.method {
+                    PMethod::Exact => "exact",
+                    PMethod::Normal => "normal approx.",
+                }
+            ),
+            format!("{:+.3}", t.cliffs_delta),
+        ),
+        None => ("n/a".into(), "n/a".into(), "n/a".into()),
+    }
+}
+
+/// The markdown report.
+pub fn report_md(data: &SweepData, a: &Analysis, figures: &[FigureFile]) -> String {
+    let mut md = String::new();
+    let plan = &data.plan;
+    let _ = writeln!(
+        md,
+        "# Sweep `{}`: does imitation raise survival and cut discovery time?\n",
+        a.sweep
+    );
+    let _ = writeln!(
+        md,
+        "Sweep file: `{}`; base scenario: `{}`; {} ticks per trial; {} trials per condition; \
+         {} of {} trials found; engine: {}.\n",
+        a.source,
+        a.base,
+        a.steps,
+        a.trials_per_condition,
+        a.trials_found,
+        a.trials_expected,
+        a.engines.join(", ")
+    );
+    if !a.missing.is_empty() {
+        let _ = writeln!(
+            md,
+            "**Incomplete sweep**: {} planned trials are missing (run the sweep again, or every \
+             shard, to complete it): {}.\n",
+            a.missing.len(),
+            a.missing.join(", ")
+        );
+    }
+    let _ = writeln!(
+        md,
+        "The unit of analysis is the trial (robots of one trial share a world and follow one \
+         another, so they are not independent). Intervals are {:.0} % intervals: t-based for a \
+         mean over trials, Welch's for a difference. Survival is compared with the Mann-Whitney U \
+         test on per-trial survival rates (two-sided; exact permutation p-value, ties included) \
+         and Cliff's delta (= rank-biserial correlation; > 0 favours the second arm). Fisher's \
+         exact test on the robots' pooled counts is shown too and labelled *pooled*: it treats \
+         robots as independent and so overstates the evidence. The time to discover all goal \
+         types is censored at a robot's death or at the end of the trial (Kaplan-Meier); its \
+         median is over robots pooled, its restricted mean (RMST, the area under the curve up to \
+         the trial's length) is computed per trial and compared between trials. t-intervals of \
+         survival are not clipped to [0, 100] %. The paper gives its survival pooled over \
+         populations and its discovery times for one example robot each.\n",
+        100.0 * LEVEL
+    );
+
+    if let Some(h) = &a.headline {
+        let _ = writeln!(md, "## The paper and this reproduction\n");
+        let _ = writeln!(md, "Populations {}.\n", h.label);
+        let (off, on) = (h.arms.first(), h.arms.last());
+        let surv = |arm: Option<&ArmStats>| {
+            arm.and_then(|x| {
+                x.survival
+                    .map(|m| format!("{} {}", pct(m.mean), pct_ci(&m)))
+            })
+            .unwrap_or_else(|| "n/a".into())
+        };
+        let disc = |arm: Option<&ArmStats>| {
+            arm.map(|x| {
+                format!(
+                    "KM median {} ticks (robots pooled); restricted mean {:.0} ticks (mean of trials)",
+                    fmt_ticks(x.all_goals_median),
+                    x.all_goals_trial_rmst.map_or(x.all_goals_rmst, |m| m.mean)
+                )
+            })
+            .unwrap_or_else(|| "n/a".into())
+        };
+        let _ = writeln!(
+            md,
+            "| measure | paper, imitation off | paper, imitation on | ours, {} | ours, {} |",
+            off.map_or("control".into(), |x| format!("imitation {}", x.label)),
+            on.map_or("treatment".into(), |x| format!("imitation {}", x.label))
+        );
+        let _ = writeln!(md, "| --- | --- | --- | --- | --- |");
+        let _ = writeln!(
+            md,
+            "| survival (mean of trials, 95 % CI) | {:.2} % | {:.2} % | {} | {} |",
+            PAPER_SURVIVAL.0,
+            PAPER_SURVIVAL.1,
+            surv(off),
+            surv(on)
+        );
+        let pooled = |arm: Option<&ArmStats>| {
+            arm.filter(|x| x.robots > 0)
+                .map(|x| {
+                    format!(
+                        "{} ({} / {})",
+                        pct(x.survivors as f64 / x.robots as f64),
+                        x.survivors,
+                        x.robots
+                    )
+                })
+                .unwrap_or_else(|| "n/a".into())
+        };
+        let _ = writeln!(
+            md,
+            "| survival (robots pooled) | | | {} | {} |",
+            pooled(off),
+            pooled(on)
+        );
+        let _ = writeln!(
+            md,
+            "| time to discover all goal types | {:.0} ticks (one robot) | {:.0} ticks (one robot) | {} | {} |",
+            PAPER_DISCOVERY.0,
+            PAPER_DISCOVERY.1,
+            disc(off),
+            disc(on)
+        );
+        let _ = writeln!(
+            md,
+            "| robots that found every goal type (pooled) | | | {} | {} |\n",
+            off.map_or("n/a".into(), |x| format!(
+                "{} / {}",
+                x.all_goals_found, x.robots
+            )),
+            on.map_or("n/a".into(), |x| format!(
+                "{} / {}",
+                x.all_goals_found, x.robots
+            ))
+        );
+        if let Some(c) = h.comparisons.first() {
+            let (d, dci) = fmt_diff_points(&c.survival_diff);
+            let (u, p, delta) = fmt_test(&c.survival_test);
+            let (rd, rdci) = fmt_diff_ticks(&c.all_goals_rmst_diff);
+            let (_, rp, rdelta) = fmt_test(&c.all_goals_rmst_test);
+            let _ = writeln!(
+                md,
+                "| test (imitation {} vs {}) | difference (95 % CI) | Mann-Whitney U | p | Cliff's δ | Fisher p (pooled robots) |",
+                c.treatment, c.control
+            );
+            let _ = writeln!(md, "| --- | --- | --- | --- | --- | --- |");
+            let _ = writeln!(
+                md,
+                "| survival, percentage points | {d} {dci} | {u} | {p} | {delta} | {} |",
+                fmt_p(c.survival_fisher_pooled.p)
+            );
+            let _ = writeln!(
+                md,
+                "| time to all goals, RMST ticks | {rd} {rdci} | {} | {rp} | {rdelta} | |\n",
+                c.all_goals_rmst_test
+                    .map_or("n/a".into(), |t| t.u.to_string())
+            );
+            let _ = writeln!(md, "{}\n", verdict_sentence(c));
+        }
+    }
+
+    if plan.contrast.is_some() {
+        let _ = writeln!(md, "## Comparisons by cell\n");
+        let _ = writeln!(
+            md,
+            "| cell | arms | Δ survival, points | 95 % CI (Welch) | U | p (Mann-Whitney) | Cliff's δ | Fisher p (pooled robots) | Δ RMST all goals, ticks | p (RMST) |"
+        );
+        let _ = writeln!(
+            md,
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+        );
+        for cell in &a.cells {
+            for c in &cell.comparisons {
+                let (d, dci) = fmt_diff_points(&c.survival_diff);
+                let (u, p, delta) = fmt_test(&c.survival_test);
+                let (rd, _) = fmt_diff_ticks(&c.all_goals_rmst_diff);
+                let (_, rp, _) = fmt_test(&c.all_goals_rmst_test);
+                let _ = writeln!(
+                    md,
+                    "| {} | {} vs {} | {d} | {dci} | {u} | {p} | {delta} | {} | {rd} | {rp} |",
+                    cell.label,
+                    c.treatment,
+                    c.control,
+                    fmt_p(c.survival_fisher_pooled.p)
+                );
+            }
+        }
+        md.push('\n');
+    }
+
+    if !a.sensitivity.is_empty() {
+        let _ = writeln!(
+            md,
+            "## Sensitivity: which rules and values make imitation help\n"
+        );
+        let _ = writeln!(
+            md,
+            "Each row compares the treatment arm with its control in one cell; p-values are \
+             Mann-Whitney on per-trial survival, Holm-adjusted over the {} rows for the verdict.\n",
+            a.sensitivity.len()
+        );
+        let _ = writeln!(
+            md,
+            "| cell | survival control | survival treatment | Δ, points | 95 % CI | p | p (Holm) | Cliff's δ | Δ RMST, ticks | p (RMST) | verdict |"
+        );
+        let _ = writeln!(
+            md,
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+        );
+        for r in &a.sensitivity {
+            let (d, dci) = fmt_diff_points(&r.diff);
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {d} | {dci} | {} | {} | {} | {} | {} | {} |",
+                r.label,
+                r.control_survival.map_or("n/a".into(), pct),
+                r.treatment_survival.map_or("n/a".into(), pct),
+                r.p.map_or("n/a".into(), fmt_p),
+                r.p_holm.map_or("n/a".into(), fmt_p),
+                r.cliffs_delta.map_or("n/a".into(), |x| format!("{x:+.3}")),
+                r.rmst_diff.map_or("n/a".into(), |x| format!("{x:+.0}")),
+                r.rmst_p.map_or("n/a".into(), fmt_p),
+                r.verdict
+            );
+        }
+        md.push('\n');
+    }
+
+    let _ = writeln!(md, "## Conditions\n");
+    let _ = writeln!(
+        md,
+        "| condition | trials | survival (mean of trials) | 95 % CI | survivors / robots (pooled) | found all goals (pooled) | KM median all goals, ticks | RMST all goals, ticks (mean of trials) | KM median lifetime, ticks | imitation ticks per robot | place cells | transitions |"
+    );
+    let _ = writeln!(
+        md,
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+    );
+    for c in &a.conditions {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} / {} | {} | {} | {} | {} | {:.1} | {:.1} | {:.1} |",
+            c.label,
+            c.trials,
+            c.survival.map_or("n/a".into(), |m| pct(m.mean)),
+            c.survival.as_ref().map_or("n/a".into(), pct_ci),
+            c.survivors,
+            c.robots,
+            c.all_goals_found,
+            fmt_ticks(c.all_goals_median),
+            c.all_goals_trial_rmst
+                .map_or("n/a".into(), |m| format!("{:.0}", m.mean)),
+            fmt_ticks(c.lifetime_median),
+            c.mean_imitation_ticks,
+            c.mean_place_cells,
+            c.mean_transition_cells
+        );
+    }
+    md.push('\n');
+
+    if !figures.is_empty() {
+        let _ = writeln!(md, "## Figures\n");
+        for f in figures {
+            let svg = f
+                .svg
+                .strip_prefix(&data.dir)
+                .unwrap_or(&f.svg)
+                .display()
+                .to_string();
+            let png = f
+                .png
+                .strip_prefix(&data.dir)
+                .unwrap_or(&f.png)
+                .display()
+                .to_string();
+            let _ = writeln!(
+                md,
+                "### {}\n\n{}\n\n![{}]({svg}) ([PNG]({png}))\n",
+                f.title, f.caption, f.title
+            );
+        }
+    }
+    let _ = writeln!(
+        md,
+        "Files: `trials.csv` (a row per trial), `robots.csv` (a row per robot per trial, with the \
+         censored durations), `report.json` (every number above), `replay.html` (one trial to \
+         watch in a browser)."
+    );
+    md
+}
+
+/// One sentence on what the headline comparison shows.
+fn verdict_sentence(c: &Comparison) -> String {
+    let survival = match (&c.survival_diff, &c.survival_test) {
+        (Some(d), Some(t)) if t.p < ALPHA => format!(
+            "Imitation {} survival by {:.2} points (95 % CI {:.2} to {:.2}; Mann-Whitney p = {}).",
+            if d.diff > 0.0 { "raised" } else { "lowered" },
+            100.0 * d.diff.abs(),
+            100.0 * d.lo,
+            100.0 * d.hi,
+            fmt_p(t.p)
+        ),
+        (Some(d), Some(t)) => format!(
+            "No detectable effect of imitation on survival at the 5 % level: difference {:+.2} \
+             points (95 % CI {:.2} to {:.2}; Mann-Whitney p = {}).",
+            100.0 * d.diff,
+            100.0 * d.lo,
+            100.0 * d.hi,
+            fmt_p(t.p)
+        ),
+        _ => "Too few trials to compare survival.".into(),
+    };
+    let discovery = match (&c.all_goals_rmst_diff, &c.all_goals_rmst_test) {
+        (Some(d), Some(t)) if t.p < ALPHA => format!(
+            "Imitation {} the restricted mean time to discover all goal types by {:.0} ticks \
+             (95 % CI {:.0} to {:.0}; p = {}).",
+            if d.diff < 0.0 { "cut" } else { "lengthened" },
+            d.diff.abs(),
+            d.lo,
+            d.hi,
+            fmt_p(t.p)
+        ),
+        (Some(d), Some(t)) => format!(
+            "No detectable effect on the time to discover all goal types: RMST difference {:+.0} \
+             ticks (95 % CI {:.0} to {:.0}; p = {}).",
+            d.diff,
+            d.lo,
+            d.hi,
+            fmt_p(t.p)
+        ),
+        _ => String::new(),
+    };
+    format!("{survival} {discovery}").trim_end().to_string()
+}

@@ -1,0 +1,569 @@
+//! The statistics of a sweep, from what [`crate::readers`] read: per trial (the censored
+//! observations and the derived numbers of `trials.csv`), per arm (a condition, or several
+//! pooled), arms compared within each cell of the design, and the sensitivity table.
+//! [`Analysis`] is every number of the report (`report.json`); the methods themselves are
+//! [`crate::stats`]'.
+//!
+//! The unit of analysis is the trial: robots of one trial share a world and follow one another,
+//! so they are not independent. Survival is compared on per-trial survival rates (Mann-Whitney U,
+//! Cliff's delta, Welch's interval for the difference); Fisher's exact test on the robots' pooled
+//! counts is given as well, labelled as pooled (it treats robots as independent). The time to
+//! discover all goal types is a censored outcome: a robot that died or reached the end without
+//! finding every type is censored at its death or at the end (Kaplan-Meier); per trial it is
+//! summarised by its restricted mean up to the trial's length, compared between trials.
+
+use crate::readers::{SweepData, TrialData};
+use crate::stats::{
+    fisher_exact, holm, mann_whitney, mean_ci, welch_difference, Difference, Fisher, KaplanMeier,
+    MannWhitney, MeanCi, Observation,
+};
+use crate::sweep_dir::{override_label, Cell};
+use crate::RobotDetail;
+use serde::Serialize;
+
+/// Version tag of `report.json`.
+pub const REPORT_SCHEMA: &str = "cogswarm.report/1";
+/// The paper's survival without and with imitation (section V.A, populations pooled), percent.
+pub const PAPER_SURVIVAL: (f64, f64) = (45.66, 60.64);
+/// The paper's time to discover all goals without and with imitation (section V.B, one example
+/// robot each), ticks.
+pub const PAPER_DISCOVERY: (f64, f64) = (1683.0, 505.0);
+/// Confidence level of every interval.
+pub const LEVEL: f64 = 0.95;
+/// Significance level of the verdicts.
+pub const ALPHA: f64 = 0.05;
+
+impl TrialData {
+    /// Time to all goal types of each robot: an event at `all_goals_at`, else censored at the
+    /// robot's death or at the end of the trial.
+    pub fn all_goals_observations(&self) -> Vec<Observation> {
+        let end = self.summary.steps as f64;
+        self.summary
+            .robots_detail
+            .iter()
+            .map(|r| match (r.all_goals_at, r.died_at) {
+                (Some(t), _) => Observation {
+                    time: t as f64,
+                    event: true,
+                },
+                (None, Some(d)) => Observation {
+                    time: d as f64,
+                    event: false,
+                },
+                (None, None) => Observation {
+                    time: end,
+                    event: false,
+                },
+            })
+            .collect()
+    }
+
+    /// Lifetime of each robot: an event when it starved, censored at the end for a survivor and
+    /// at the crash for a crashed robot (a crash is not the model's death).
+    pub fn lifetime_observations(&self) -> Vec<Observation> {
+        let end = self.summary.steps as f64;
+        self.summary
+            .robots_detail
+            .iter()
+            .map(|r| Observation {
+                time: r.died_at.map_or(end, |d| d as f64),
+                event: r.fate == "starved",
+            })
+            .collect()
+    }
+
+    /// The per-trial numbers of `trials.csv`.
+    pub fn metrics(&self) -> TrialMetrics {
+        let s = &self.summary;
+        let km = KaplanMeier::estimate(&self.all_goals_observations());
+        let n = s.robots.max(1) as f64;
+        let mean = |f: &dyn Fn(&RobotDetail) -> f64| s.robots_detail.iter().map(f).sum::<f64>() / n;
+        TrialMetrics {
+            survival_rate: s.survival_rate,
+            all_goals_km_median: km.median(),
+            all_goals_rmst: km.restricted_mean(s.steps as f64),
+            mean_imitation_ticks: mean(&|r| r.imitation_ticks as f64),
+            mean_place_cells: mean(&|r| f64::from(r.place_cells)),
+            mean_transition_cells: mean(&|r| f64::from(r.transition_cells)),
+        }
+    }
+}
+
+/// Derived numbers of one trial.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct TrialMetrics {
+    pub survival_rate: f64,
+    pub all_goals_km_median: Option<f64>,
+    pub all_goals_rmst: f64,
+    pub mean_imitation_ticks: f64,
+    pub mean_place_cells: f64,
+    pub mean_transition_cells: f64,
+}
+
+/// The summary of one arm: a condition, or several pooled.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ArmStats {
+    pub label: String,
+    pub conditions: Vec<String>,
+    pub trials: usize,
+    /// Per-trial survival rate: mean and 95 % CI (fractions).
+    pub survival: Option<MeanCi>,
+    pub survivors: usize,
+    pub robots: usize,
+    /// Robots that discovered every goal type (pooled).
+    pub all_goals_found: usize,
+    /// Kaplan-Meier median of the time to all goal types, robots pooled (None: not reached).
+    pub all_goals_median: Option<f64>,
+    /// Kaplan-Meier restricted mean of the time to all goal types up to the trial length,
+    /// robots pooled.
+    pub all_goals_rmst: f64,
+    /// Per-trial restricted mean: mean and 95 % CI across trials.
+    pub all_goals_trial_rmst: Option<MeanCi>,
+    /// Kaplan-Meier median lifetime, robots pooled (None: more than half survive).
+    pub lifetime_median: Option<f64>,
+    pub mean_imitation_ticks: f64,
+    pub mean_place_cells: f64,
+    pub mean_transition_cells: f64,
+    #[serde(skip)]
+    pub survival_rates: Vec<f64>,
+    #[serde(skip)]
+    pub trial_rmst: Vec<f64>,
+    #[serde(skip)]
+    pub all_goals_km: KaplanMeier,
+    #[serde(skip)]
+    pub lifetime_km: KaplanMeier,
+}
+
+impl ArmStats {
+    fn of<'a>(
+        label: String,
+        conditions: Vec<String>,
+        trials: impl Iterator<Item = &'a TrialData>,
+    ) -> ArmStats {
+        let trials: Vec<&TrialData> = trials.collect();
+        let metrics: Vec<TrialMetrics> = trials.iter().map(|t| t.metrics()).collect();
+        let survival_rates: Vec<f64> = metrics.iter().map(|m| m.survival_rate).collect();
+        let trial_rmst: Vec<f64> = metrics.iter().map(|m| m.all_goals_rmst).collect();
+        let all_goals: Vec<Observation> = trials
+            .iter()
+            .flat_map(|t| t.all_goals_observations())
+            .collect();
+        let lifetimes: Vec<Observation> = trials
+            .iter()
+            .flat_map(|t| t.lifetime_observations())
+            .collect();
+        let all_goals_km = KaplanMeier::estimate(&all_goals);
+        let lifetime_km = KaplanMeier::estimate(&lifetimes);
+        let tau = trials.iter().map(|t| t.summary.steps).max().unwrap_or(0) as f64;
+        let robots: usize = trials.iter().map(|t| t.summary.robots).sum();
+        let per_robot = |f: &dyn Fn(&TrialMetrics) -> f64| {
+            if robots == 0 {
+                return 0.0;
+            }
+            trials
+                .iter()
+                .zip(&metrics)
+                .map(|(t, m)| f(m) * t.summary.robots as f64)
+                .sum::<f64>()
+                / robots as f64
+        };
+        ArmStats {
+            label,
+            conditions,
+            trials: trials.len(),
+            survival: mean_ci(&survival_rates, LEVEL),
+            survivors: trials.iter().map(|t| t.summary.survivors).sum(),
+            robots,
+            all_goals_found: trials.iter().map(|t| t.summary.all_goals_discovered).sum(),
+            all_goals_median: all_goals_km.median(),
+            all_goals_rmst: all_goals_km.restricted_mean(tau),
+            all_goals_trial_rmst: mean_ci(&trial_rmst, LEVEL),
+            lifetime_median: lifetime_km.median(),
+            mean_imitation_ticks: per_robot(&|m| m.mean_imitation_ticks),
+            mean_place_cells: per_robot(&|m| m.mean_place_cells),
+            mean_transition_cells: per_robot(&|m| m.mean_transition_cells),
+            survival_rates,
+            trial_rmst,
+            all_goals_km,
+            lifetime_km,
+        }
+    }
+}
+
+/// A treatment arm against the control arm.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Comparison {
+    pub control: String,
+    pub treatment: String,
+    /// Treatment minus control, per-trial survival rates (fractions), Welch's 95 % CI.
+    pub survival_diff: Option<Difference>,
+    /// Mann-Whitney U on per-trial survival rates (U of the treatment).
+    pub survival_test: Option<MannWhitney>,
+    /// Fisher's exact test on the pooled robot counts (survived / died, control vs treatment).
+    pub survival_fisher_pooled: Fisher,
+    /// Treatment minus control, per-trial restricted mean time to all goals (ticks).
+    pub all_goals_rmst_diff: Option<Difference>,
+    pub all_goals_rmst_test: Option<MannWhitney>,
+}
+
+impl Comparison {
+    fn of(control: &ArmStats, treatment: &ArmStats) -> Comparison {
+        let died = |a: &ArmStats| (a.robots - a.survivors) as u64;
+        Comparison {
+            control: control.label.clone(),
+            treatment: treatment.label.clone(),
+            survival_diff: welch_difference(
+                &control.survival_rates,
+                &treatment.survival_rates,
+                LEVEL,
+            ),
+            survival_test: mann_whitney(&control.survival_rates, &treatment.survival_rates),
+            survival_fisher_pooled: fisher_exact(
+                treatment.survivors as u64,
+                died(treatment),
+                control.survivors as u64,
+                died(control),
+            ),
+            all_goals_rmst_diff: welch_difference(
+                &control.trial_rmst,
+                &treatment.trial_rmst,
+                LEVEL,
+            ),
+            all_goals_rmst_test: mann_whitney(&control.trial_rmst, &treatment.trial_rmst),
+        }
+    }
+}
+
+/// One cell of the design: its arms and their comparisons with the first (control) arm.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct CellStats {
+    pub id: String,
+    pub label: String,
+    /// The one-at-a-time factor this cell varies, `None` for the baseline.
+    pub variant: Option<String>,
+    pub arms: Vec<ArmStats>,
+    pub comparisons: Vec<Comparison>,
+}
+
+/// A line of the sensitivity table: one cell's treatment against its control.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SensitivityRow {
+    pub cell: String,
+    pub label: String,
+    pub control_survival: Option<f64>,
+    pub treatment_survival: Option<f64>,
+    pub diff: Option<Difference>,
+    pub p: Option<f64>,
+    /// Holm-adjusted over the rows of the table.
+    pub p_holm: Option<f64>,
+    pub cliffs_delta: Option<f64>,
+    pub rmst_diff: Option<f64>,
+    pub rmst_p: Option<f64>,
+    /// `helps`, `hurts` or `no detectable effect` (Holm-adjusted p < 0.05).
+    pub verdict: String,
+}
+
+/// Everything the report says.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Analysis {
+    pub schema: String,
+    pub sweep: String,
+    pub source: String,
+    pub base: String,
+    pub steps: u64,
+    pub trials_per_condition: u64,
+    pub trials_expected: usize,
+    pub trials_found: usize,
+    pub missing: Vec<String>,
+    pub engines: Vec<String>,
+    pub contrast: Option<String>,
+    /// The baseline cells pooled (the paper pools its populations).
+    pub headline: Option<CellStats>,
+    pub cells: Vec<CellStats>,
+    /// Every condition alone.
+    pub conditions: Vec<ArmStats>,
+    pub sensitivity: Vec<SensitivityRow>,
+}
+
+impl Analysis {
+    /// Computes the whole analysis of a sweep's data.
+    pub fn of(data: &SweepData) -> Analysis {
+        let plan = &data.plan;
+        let cells: Vec<CellStats> = plan
+            .cells
+            .iter()
+            .map(|cell| {
+                let arms: Vec<ArmStats> = cell
+                    .arms
+                    .iter()
+                    .map(|id| {
+                        let ids = vec![id.clone()];
+                        ArmStats::of(data.arm_label(id), ids.clone(), data.trials_of(&ids))
+                    })
+                    .collect();
+                let comparisons = compare_arms(&arms);
+                CellStats {
+                    id: cell.id.clone(),
+                    label: SweepData::cell_label(cell),
+                    variant: cell
+                        .variant
+                        .as_ref()
+                        .map(|v| override_label(std::slice::from_ref(v))),
+                    arms,
+                    comparisons,
+                }
+            })
+            .collect();
+        let baseline: Vec<&Cell> = plan.cells.iter().filter(|c| c.variant.is_none()).collect();
+        let headline = (plan.contrast.is_some() && !baseline.is_empty()).then(|| {
+            let n_arms = baseline.iter().map(|c| c.arms.len()).max().unwrap_or(0);
+            let arms: Vec<ArmStats> = (0..n_arms)
+                .map(|a| {
+                    let ids: Vec<String> = baseline
+                        .iter()
+                        .filter_map(|c| c.arms.get(a).cloned())
+                        .collect();
+                    let label = ids.first().map(|id| data.arm_label(id)).unwrap_or_default();
+                    ArmStats::of(label, ids.clone(), data.trials_of(&ids))
+                })
+                .collect();
+            let pooled: Vec<String> = baseline.iter().map(|c| SweepData::cell_label(c)).collect();
+            CellStats {
+                id: "pooled".into(),
+                label: format!("pooled over {}", pooled.join("; ")),
+                variant: None,
+                comparisons: compare_arms(&arms),
+                arms,
+            }
+        });
+        let conditions: Vec<ArmStats> = plan
+            .conditions
+            .iter()
+            .map(|c| {
+                let ids = vec![c.id.clone()];
+                ArmStats::of(c.id.clone(), ids.clone(), data.trials_of(&ids))
+            })
+            .collect();
+        let sensitivity = if plan.cells.iter().any(|c| c.variant.is_some()) {
+            sensitivity_rows(&cells)
+        } else {
+            Vec::new()
+        };
+        let mut engines: Vec<String> = data
+            .trials
+            .iter()
+            .map(|t| t.summary.engine.clone())
+            .collect();
+        engines.sort();
+        engines.dedup();
+        Analysis {
+            schema: REPORT_SCHEMA.into(),
+            sweep: plan.name.clone(),
+            source: plan.source.clone(),
+            base: plan.base.clone(),
+            steps: plan.steps,
+            trials_per_condition: plan.trials,
+            trials_expected: plan.trials().len(),
+            trials_found: data.trials.len(),
+            missing: data
+                .missing
+                .iter()
+                .map(|(c, k)| format!("{c}/trial-{k}"))
+                .collect(),
+            engines,
+            contrast: plan.contrast.as_ref().map(|c| c.key.clone()),
+            headline,
+            cells,
+            conditions,
+            sensitivity,
+        }
+    }
+}
+
+fn compare_arms(arms: &[ArmStats]) -> Vec<Comparison> {
+    match arms.split_first() {
+        Some((control, rest)) if control.trials > 0 => rest
+            .iter()
+            .filter(|t| t.trials > 0)
+            .map(|t| Comparison::of(control, t))
+            .collect(),
+        _ => Vec::new(),
+    }
+}
+
+fn sensitivity_rows(cells: &[CellStats]) -> Vec<SensitivityRow> {
+    let mut rows: Vec<SensitivityRow> = cells
+        .iter()
+        .flat_map(|cell| {
+            cell.comparisons.iter().map(move |c| {
+                let arm = |label: &str| cell.arms.iter().find(|a| a.label == label);
+                SensitivityRow {
+                    cell: cell.id.clone(),
+                    label: cell.label.clone(),
+                    control_survival: arm(&c.control).and_then(|a| a.survival).map(|m| m.mean),
+                    treatment_survival: arm(&c.treatment).and_then(|a| a.survival).map(|m| m.mean),
+                    diff: c.survival_diff,
+                    p: c.survival_test.map(|t| t.p),
+                    p_holm: None,
+                    cliffs_delta: c.survival_test.map(|t| t.cliffs_delta),
+                    rmst_diff: c.all_goals_rmst_diff.map(|d| d.diff),
+                    rmst_p: c.all_goals_rmst_test.map(|t| t.p),
+                    verdict: String::new(),
+                }
+            })
+        })
+        .collect();
+    let ps: Vec<f64> = rows.iter().map(|r| r.p.unwrap_or(1.0)).collect();
+    for (row, adj) in rows.iter_mut().zip(holm(&ps)) {
+        row.p_holm = row.p.map(|_| adj);
+        let diff = row.diff.map_or(0.0, |d| d.diff);
+        row.verdict = match row.p_holm {
+            Some(p) if p < ALPHA && diff > 0.0 => "helps",
+            Some(p) if p < ALPHA && diff < 0.0 => "hurts",
+            _ => "no detectable effect",
+        }
+        .to_string();
+    }
+    rows
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::readers::RunDir;
+    use crate::run_dir::{Summary, Timing, SUMMARY_SCHEMA};
+
+    fn robot(id: u32, fate: &str, died_at: Option<u64>, all_goals_at: Option<u64>) -> RobotDetail {
+        RobotDetail {
+            id,
+            kind: "cognitive".into(),
+            fate: fate.into(),
+            died_at,
+            discovered_at: vec![all_goals_at; 2],
+            all_goals_at,
+            place_cells: 10 * (id + 1),
+            transition_cells: 20,
+            imitation_ticks: u64::from(id) * 100,
+            restarts: 0,
+        }
+    }
+
+    fn trial(robots: Vec<RobotDetail>) -> TrialData {
+        let survivors = robots.iter().filter(|r| r.fate == "survived").count();
+        TrialData {
+            condition: 0,
+            trial: 0,
+            run: RunDir::new(""),
+            summary: Summary {
+                schema: SUMMARY_SCHEMA.into(),
+                scenario: "t".into(),
+                engine: "inproc".into(),
+                seed: 1,
+                trial: 0,
+                robots: robots.len(),
+                steps: 1000,
+                imitation: true,
+                goal_types: 2,
+                complete: true,
+                survivors,
+                starved: robots.iter().filter(|r| r.fate == "starved").count(),
+                crashed: robots.iter().filter(|r| r.fate == "crashed").count(),
+                survival_rate: survivors as f64 / robots.len() as f64,
+                all_goals_discovered: robots.iter().filter(|r| r.all_goals_at.is_some()).count(),
+                mean_all_goals_at: None,
+                median_all_goals_at: None,
+                robots_detail: robots,
+                faults: Default::default(),
+                timing: Timing {
+                    wall_seconds: 0.0,
+                    ticks_per_second: 0.0,
+                },
+            },
+        }
+    }
+
+    #[test]
+    fn robots_are_censored_at_death_or_end_not_dropped() {
+        let t = trial(vec![
+            robot(0, "survived", None, Some(300)),
+            robot(1, "starved", Some(600), None),
+            robot(2, "survived", None, None),
+            robot(3, "crashed", Some(200), None),
+            robot(4, "starved", Some(800), Some(500)),
+        ]);
+        let goals = t.all_goals_observations();
+        let at = |time: f64, event: bool| Observation { time, event };
+        assert_eq!(
+            goals,
+            vec![
+                at(300.0, true),
+                at(600.0, false),
+                at(1000.0, false),
+                at(200.0, false),
+                at(500.0, true)
+            ]
+        );
+        let life = t.lifetime_observations();
+        assert_eq!(
+            life,
+            vec![
+                at(1000.0, false),
+                at(600.0, true),
+                at(1000.0, false),
+                at(200.0, false),
+                at(800.0, true)
+            ]
+        );
+        // By hand: at risk 5; censored at 200 -> 4; event at 300 -> S = 3/4; event at 500 ->
+        // S = 3/4 * 2/3 = 1/2 (median 500); censored at 600 and 1000.
+        // Restricted mean to 1000: 300 + 0.75 * 200 + 0.5 * 500 = 700.
+        let m = t.metrics();
+        assert_eq!(m.all_goals_km_median, Some(500.0));
+        assert!((m.all_goals_rmst - 700.0).abs() < 1e-9);
+        assert!((m.survival_rate - 0.4).abs() < 1e-12);
+        assert!((m.mean_imitation_ticks - 200.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn comparisons_count_pooled_robots_and_trials() {
+        let a = ArmStats::of(
+            "off".into(),
+            vec![],
+            [
+                trial(vec![
+                    robot(0, "starved", Some(9), None),
+                    robot(1, "survived", None, None),
+                ]),
+                trial(vec![
+                    robot(0, "starved", Some(9), None),
+                    robot(1, "starved", Some(9), None),
+                ]),
+            ]
+            .iter(),
+        );
+        let b = ArmStats::of(
+            "on".into(),
+            vec![],
+            [
+                trial(vec![
+                    robot(0, "survived", None, None),
+                    robot(1, "survived", None, None),
+                ]),
+                trial(vec![
+                    robot(0, "survived", None, None),
+                    robot(1, "starved", Some(9), None),
+                ]),
+            ]
+            .iter(),
+        );
+        assert_eq!((a.trials, a.survivors, a.robots), (2, 1, 4));
+        assert_eq!(a.survival_rates, vec![0.5, 0.0]);
+        let c = Comparison::of(&a, &b);
+        assert!((c.survival_diff.unwrap().diff - 0.5).abs() < 1e-12);
+        let t = c.survival_test.unwrap();
+        // Trials on {1, 0.5} against off {0.5, 0}: U = 3.5 of 4.
+        assert_eq!(t.u, 3.5);
+        // Fisher on [[3, 1], [1, 3]]: the tea-tasting table.
+        assert!((c.survival_fisher_pooled.p - 34.0 / 70.0).abs() < 1e-12);
+    }
+}
