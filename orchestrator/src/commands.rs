@@ -236,9 +236,8 @@ pub fn report(args: ReportArgs) -> Result<()> {
 }
 
 fn report_dir(dir: &Path, replays: Replays, quiet: bool) -> Result<()> {
-    let outcome = write_report(dir, &ReportOptions { replays })
+    let a = &write_report(dir, &ReportOptions { replays })
         .with_context(|| format!("cannot report on {}", dir.display()))?;
-    let a = &outcome.analysis;
     if quiet {
         return Ok(());
     }

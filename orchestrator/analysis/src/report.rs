@@ -20,7 +20,7 @@ use crate::sweep_stats::{
     Analysis, ArmStats, Comparison, ALPHA, LEVEL, PAPER_DISCOVERY, PAPER_SURVIVAL,
 };
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// A report that cannot be made.
 #[derive(Debug, thiserror::Error)]
@@ -35,13 +35,6 @@ pub enum ReportError {
     Figure(#[from] FigureError),
     #[error(transparent)]
     Replay(#[from] ReplayError),
-}
-
-/// What `cogswarm report` wrote.
-#[derive(Clone, Debug)]
-pub struct ReportOutcome {
-    pub analysis: Analysis,
-    pub files: Vec<PathBuf>,
 }
 
 /// Which replays the report writes.
@@ -61,20 +54,14 @@ pub struct ReportOptions {
     pub replays: Replays,
 }
 
-/// Reads a sweep directory and writes every report file into it.
-pub fn write_report(dir: &Path, options: &ReportOptions) -> Result<ReportOutcome, ReportError> {
+/// Reads a sweep directory and writes every report file into it; returns what the report says.
+pub fn write_report(dir: &Path, options: &ReportOptions) -> Result<Analysis, ReportError> {
     let data = SweepData::load(dir)?;
     if data.trials.is_empty() {
         return Err(ReportError::Empty(dir.display().to_string()));
     }
     let analysis = Analysis::of(&data);
-    let mut files = Vec::new();
-    let mut put = |name: &str, bytes: &[u8]| -> Result<(), ReportError> {
-        let path = dir.join(name);
-        write_file(&path, bytes)?;
-        files.push(path);
-        Ok(())
-    };
+    let put = |name: &str, bytes: &[u8]| write_file(&dir.join(name), bytes);
     put("trials.csv", trials_csv(&data).as_bytes())?;
     put("robots.csv", robots_csv(&data).as_bytes())?;
     let json = serde_json::to_vec_pretty(&analysis).expect("analyses serialise");
@@ -84,12 +71,10 @@ pub fn write_report(dir: &Path, options: &ReportOptions) -> Result<ReportOutcome
         "report.md",
         report_md(&data, &analysis, &figures).as_bytes(),
     )?;
-    files.extend(figures.iter().flat_map(|f| [f.svg.clone(), f.png.clone()]));
     if options.replays != Replays::None {
         if let Some(trial) = data.showcase_trial(true) {
             let path = dir.join("replay.html");
             write_replay(trial.run.path(), &path)?;
-            files.push(path);
         }
     }
     if options.replays == Replays::All {
@@ -99,12 +84,11 @@ pub fn write_report(dir: &Path, options: &ReportOptions) -> Result<ReportOutcome
                 if t.run.has_trajectories() {
                     let path = dir.join("replays").join(format!("{}.html", c.id));
                     write_replay(t.run.path(), &path)?;
-                    files.push(path);
                 }
             }
         }
     }
-    Ok(ReportOutcome { analysis, files })
+    Ok(analysis)
 }
 
 fn opt<T: ToString>(v: Option<T>) -> String {

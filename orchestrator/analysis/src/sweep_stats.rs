@@ -13,12 +13,12 @@
 //! summarised by its restricted mean up to the trial's length, compared between trials.
 
 use crate::readers::{SweepData, TrialData};
+use crate::run_dir::RobotDetail;
 use crate::stats::{
     fisher_exact, holm, mann_whitney, mean_ci, welch_difference, Difference, Fisher, KaplanMeier,
     MannWhitney, MeanCi, Observation,
 };
 use crate::sweep_dir::{override_label, Cell};
-use crate::RobotDetail;
 use serde::Serialize;
 
 /// Version tag of `report.json`.
