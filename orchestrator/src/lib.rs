@@ -1,7 +1,10 @@
 //! `orchestrator` owns the user's side of cogswarm: reading scenarios, running trials on an
 //! engine (in-process here; the process engine spawns the world and the agents), recording what a
-//! trial measures, and writing the run directory (`summary.json`, `robots.csv`, `modes.csv`,
-//! maps). The `cogswarm` binary is a thin command line over it.
+//! trial measures, writing the run directory (`summary.json`, `robots.csv`, `modes.csv`, maps),
+//! and planning and running sweeps. The `cogswarm` binary is a thin command line over it.
+//!
+//! The format of run and sweep directories, reading them back, the statistics, the report, the
+//! figures and the replay are `cogswarm_analysis`'s (orchestrator/analysis), which runs nothing.
 
 pub mod bench;
 pub mod faults;
