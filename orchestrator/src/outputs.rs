@@ -3,8 +3,6 @@
 
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
-use std::io::Write as _;
-use std::path::Path;
 
 /// Version tag of `summary.json`; bump it when a field changes meaning or disappears.
 pub const SUMMARY_SCHEMA: &str = "cogswarm.summary/1";
@@ -119,22 +117,8 @@ pub fn trajectories_csv(points: &[TrajectoryPoint]) -> String {
     out
 }
 
-/// Writes `bytes` to `path` atomically: a temporary file beside it, flushed, then renamed.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = path.parent().unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir)?;
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    {
-        let mut file = std::fs::File::create(&tmp)?;
-        file.write_all(bytes)?;
-        file.sync_all()?;
-    }
-    std::fs::rename(&tmp, path)
-}
+/// The one atomic write (temporary file, fsync, rename, fsync of the directory).
+pub use proto::files::write_atomic;
 
 /// `robots.csv`: the summary's per-robot fields, flattened (one `discovered_at_k` per goal type).
 pub fn robots_csv(summary: &Summary) -> String {

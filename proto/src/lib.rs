@@ -10,6 +10,7 @@
 pub mod doorbell;
 pub mod events;
 pub mod faults;
+pub mod files;
 pub mod math;
 pub mod messages;
 pub mod scenario;

@@ -146,27 +146,25 @@ pub fn path(dir: &Path, robot: u32) -> PathBuf {
     dir.join(format!("robot-{robot}.ckpt"))
 }
 
-/// Writes the checkpoint of `brain` (about to step `tick`) to `dir` atomically: a temporary file
-/// beside it, then a rename, so that a reader (or a kill) only ever sees a whole checkpoint.
+/// Writes the checkpoint of `brain` (about to step `tick`) to `dir` with the one atomic write,
+/// readable by its owner only, so that a reader (or a kill) only ever sees a whole checkpoint.
+///
+/// Not durable (no fsync): a checkpoint serves a restart after the agent's death within the same
+/// run, which the page cache survives, while the run's scratch directory does not outlive a crash
+/// of the machine; and the write happens inside the agent's tick, under the world's command
+/// deadline, which an fsync (milliseconds, more on a busy disk) would eat into.
 pub fn write(dir: &Path, brain: &Brain, tick: u64) -> Result<(), CheckpointError> {
-    use std::io::Write;
-    use std::os::unix::fs::OpenOptionsExt;
     let target = path(dir, brain.id());
-    let tmp = dir.join(format!(".robot-{}.ckpt.tmp", brain.id()));
-    let io = |p: &Path| {
-        let path = p.display().to_string();
-        move |source| CheckpointError::Io { path, source }
+    let options = proto::files::WriteOptions {
+        mode: 0o600,
+        durable: false,
     };
-    let mut file = std::fs::OpenOptions::new()
-        .write(true)
-        .create(true)
-        .truncate(true)
-        .mode(0o600)
-        .open(&tmp)
-        .map_err(io(&tmp))?;
-    file.write_all(&encode(brain, tick)).map_err(io(&tmp))?;
-    drop(file);
-    std::fs::rename(&tmp, &target).map_err(io(&target))
+    proto::files::write_atomic_with(&target, &encode(brain, tick), options).map_err(|source| {
+        CheckpointError::Io {
+            path: target.display().to_string(),
+            source,
+        }
+    })
 }
 
 /// Reads the header of robot `robot`'s checkpoint in `dir`, checked whole (length, checksum);

@@ -371,11 +371,8 @@ fn receive_control(
 
 /// Writes the brain's cognitive map atomically to DIR/robot-<id>.json.
 fn write_map(dir: &std::path::Path, brain: &Brain) -> Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     let path = dir.join(format!("robot-{}.json", brain.id()));
-    let tmp = dir.join(format!(".robot-{}.json.tmp", brain.id()));
     let json = serde_json::to_vec(&brain.dump()).map_err(|e| anyhow!("{e}"))?;
-    std::fs::write(&tmp, json).with_context(|| format!("{}: cannot write", tmp.display()))?;
-    std::fs::rename(&tmp, &path).with_context(|| format!("{}: cannot write", path.display()))?;
-    Ok(())
+    proto::files::write_atomic(&path, &json)
+        .with_context(|| format!("{}: cannot write", path.display()))
 }
