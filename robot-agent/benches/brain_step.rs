@@ -18,7 +18,7 @@ fn course(ticks: u64) -> Vec<proto::Perception> {
         y = (y + 0.05 * h.sin()).clamp(-4.0, 4.0);
         let e = 1.0 - (t % 3000) as f64 / 3000.0;
         let touched = if t % 3000 == 0 { 0b111 } else { 0 };
-        let heading = robot_agent::angles::wrap(h);
+        let heading = proto::math::wrap_angle(h);
         out.push(ring_perception(
             t,
             [x, y, heading],

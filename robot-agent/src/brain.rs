@@ -4,13 +4,14 @@
 //! when something is close; planning when a drive is active and the map (or the goal sensor)
 //! gives a way; imitation otherwise; exploration last.
 
-use crate::angles::{heading_of, unit, wrap};
+use crate::angles::{heading_of, unit};
 use crate::imitation::{
     choose_target, follow_heading, imitation_probability, Imitation, StopReason,
 };
 use crate::place_cells::{LandmarkPattern, PlaceCell, PlaceCellMap};
 use crate::propagation::{dijkstra, flood, DijkstraScratch};
 use crate::transitions::{TransitionGraph, TransitionRates, TransitionRecord};
+use proto::math::wrap_angle;
 use proto::seeds::{stream_seed, Stream};
 use proto::{
     BrainParams, Command, ImitationParams, ImitatorRule, Mode, PeerBoard, PeerPose, Perception,
@@ -263,7 +264,7 @@ impl Brain {
             robot_id: self.id,
             mode: mode.to_byte(),
             _pad: [0; 3],
-            heading: wrap(heading),
+            heading: wrap_angle(heading),
             speed,
         };
         let pose = PeerPose {
@@ -478,7 +479,7 @@ impl Brain {
         } else {
             0.0
         };
-        wrap(base + turn)
+        wrap_angle(base + turn)
     }
 
     /// Obstacle avoidance: close proximity rays push the heading away from what they hit.

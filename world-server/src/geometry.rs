@@ -4,7 +4,6 @@
 //! every machine, rather than from the platform's maths library.
 
 use serde::{Deserialize, Serialize};
-use std::f64::consts::{PI, TAU};
 
 /// A wall: the segment from `a` to `b`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -29,26 +28,6 @@ impl Segment {
     pub fn ray_hit(&self, origin: [f64; 2], dir: [f64; 2]) -> Option<f64> {
         ray_segment(origin, dir, self.a, self.b)
     }
-}
-
-/// Wraps an angle into [-pi, pi). A non-finite input gives NaN.
-#[inline]
-pub fn wrap_angle(a: f64) -> f64 {
-    if (-PI..PI).contains(&a) {
-        return a;
-    }
-    if !a.is_finite() {
-        return f64::NAN;
-    }
-    let mut r = a - TAU * ((a + PI) / TAU).floor();
-    if r >= PI {
-        r -= TAU;
-    }
-    // Rounding can leave r a hair outside; both ends then stand for the angle pi.
-    if !(-PI..PI).contains(&r) {
-        r = -PI;
-    }
-    r
 }
 
 /// Squared distance from `p` to the segment `a`-`b`.
@@ -142,33 +121,11 @@ pub fn ray_circle(origin: [f64; 2], dir: [f64; 2], c: [f64; 2], r: f64) -> Optio
     Some((tca - (r2 - d2).sqrt()).max(0.0))
 }
 
-pub use proto::math::{atan2, exp, sin_cos};
+pub use proto::math::{atan2, exp, sin_cos, wrap_angle};
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::{Rng, SeedableRng};
-    use rand_chacha::ChaCha8Rng;
-
-    #[test]
-    fn wrap_angle_lands_in_range() {
-        let mut rng = ChaCha8Rng::seed_from_u64(10);
-        for _ in 0..100_000 {
-            let a: f64 = rng.random_range(-1e4..1e4);
-            let w = wrap_angle(a);
-            assert!((-PI..PI).contains(&w), "wrap({a}) = {w}");
-            let (s1, c1) = (a.sin(), a.cos());
-            let (s2, c2) = (w.sin(), w.cos());
-            assert!((s1 - s2).abs() < 1e-9 && (c1 - c2).abs() < 1e-9);
-        }
-        assert_eq!(wrap_angle(PI), -PI);
-        assert_eq!(wrap_angle(-PI), -PI);
-        assert_eq!(wrap_angle(3.0 * PI), -PI);
-        for a in [1e300, -1e300, f64::MAX] {
-            assert!((-PI..PI).contains(&wrap_angle(a)));
-        }
-        assert!(wrap_angle(f64::NAN).is_nan());
-    }
 
     #[test]
     fn point_segment_and_crossing() {

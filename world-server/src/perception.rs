@@ -10,17 +10,11 @@ use proto::{
     GoalSighting, LandmarkSighting, Perception, RobotSighting, MAX_GOAL_TYPES, MAX_LANDMARKS,
     MAX_RAYS,
 };
-use std::f64::consts::PI;
 
-/// An azimuth in [-pi, pi) (atan2 may give exactly pi).
+/// An azimuth in [-pi, pi) (atan2 may give exactly pi, which becomes -pi).
 #[inline]
 fn azimuth(dy: f64, dx: f64) -> f64 {
-    let a = atan2(dy, dx);
-    if a >= PI {
-        -PI
-    } else {
-        a
-    }
+    wrap_angle(atan2(dy, dx))
 }
 
 pub(crate) fn perceive(world: &World, id: u32, out: &mut Perception) {
