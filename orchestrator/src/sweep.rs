@@ -11,12 +11,14 @@
 //! directory that exists is complete: re-running the sweep skips it (resume), and `--shard i/n`
 //! runs only every n-th trial so that shards can run anywhere and be merged by `cogswarm report`.
 //!
-//! Overrides are applied to the base scenario's TOML value tree and the result is deserialised
-//! again (`deny_unknown_fields`) and validated, so every scenario key can be varied and a wrong
-//! key or value is an error naming the sweep file and the key.
+//! Keys and values are those of the one override grammar (`proto::overrides`): they apply to the
+//! base scenario's TOML value tree and the result is deserialised again (`deny_unknown_fields`)
+//! and validated, so every scenario key can be varied and a wrong key or value is an error naming
+//! the sweep file and the key.
 
 use crate::outputs::{write_atomic, Summary};
 use crate::trial::{run_trial_retrying, EngineKind, TrialError, TrialOptions};
+use proto::overrides::{flatten, read_tree, scenario_tree};
 use proto::Scenario;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
@@ -32,7 +34,7 @@ pub const PAPER_SWEEP_SOURCE: &str = "<embedded paper sweep>";
 /// Version tag of `sweep.json`.
 pub const PLAN_SCHEMA: &str = "cogswarm.sweep/1";
 /// The key that sets the population.
-pub const ROBOTS_KEY: &str = "robots";
+pub use proto::overrides::ROBOTS_KEY;
 /// The default contrast, when it is a crossed factor.
 pub const IMITATION_KEY: &str = "imitation.enabled";
 
@@ -240,16 +242,13 @@ impl SweepPlan {
                 source,
             })?
         };
-        let mut set = Vec::new();
-        flatten_values(&raw.set, "", &mut set);
+        let set = flatten(&raw.set);
         let mut factors = Vec::new();
         for (table, design, section) in [
             (&raw.crossed, Design::Crossed, "crossed"),
             (&raw.one_at_a_time, Design::OneAtATime, "one_at_a_time"),
         ] {
-            let mut leaves = Vec::new();
-            flatten_values(table, "", &mut leaves);
-            for (key, value) in leaves {
+            for (key, value) in flatten(table) {
                 let toml::Value::Array(values) = value else {
                     return Err(invalid(
                         &format!("{section}.{key}"),
@@ -285,7 +284,7 @@ impl SweepPlan {
             }
         }
         // Every value alone must make a valid scenario: errors then name the key.
-        let mut fixed = toml::Value::try_from(&base).expect("a scenario serialises");
+        let mut fixed = scenario_tree(&base);
         for (key, value) in &set {
             set_key(&mut fixed, key, value.clone()).map_err(|r| invalid(key, r))?;
         }
@@ -297,7 +296,7 @@ impl SweepPlan {
             Ok(s) => s,
             Err(e) => {
                 // Name the [set] key that is wrong by itself, if one is.
-                let alone = toml::Value::try_from(&base).expect("a scenario serialises");
+                let alone = scenario_tree(&base);
                 for (key, value) in &set {
                     let mut tree = alone.clone();
                     if set_key(&mut tree, key, value.clone()).is_ok() {
@@ -493,31 +492,8 @@ impl SweepPlan {
     }
 }
 
-/// Flattens nested tables into dotted keys; every non-table value is a leaf.
-fn flatten_values(table: &toml::Table, prefix: &str, out: &mut Vec<Override>) {
-    for (k, v) in table {
-        let key = if prefix.is_empty() {
-            k.clone()
-        } else {
-            format!("{prefix}.{k}")
-        };
-        match v {
-            toml::Value::Table(t) => flatten_values(t, &key, out),
-            other => out.push((key, other.clone())),
-        }
-    }
-}
-
 /// A value as written in a condition id or a message.
-pub fn show_value(v: &toml::Value) -> String {
-    match v {
-        toml::Value::String(s) => s.clone(),
-        toml::Value::Integer(i) => i.to_string(),
-        toml::Value::Float(f) => f.to_string(),
-        toml::Value::Boolean(b) => b.to_string(),
-        other => other.to_string(),
-    }
-}
+pub use proto::overrides::show_value;
 
 /// `key=value` pairs joined by `+` (characters other than letters, digits, `.`, `_` and `-` in
 /// values become `_`), or `base` for none.
@@ -597,14 +573,11 @@ fn make_condition(
 
 /// Deserialises and validates a scenario tree; `what` names the overrides in errors.
 fn scenario_from_value(tree: &toml::Value, file: &str, what: &str) -> Result<Scenario, SweepError> {
-    let scenario: Scenario =
-        tree.clone()
-            .try_into()
-            .map_err(|e: toml::de::Error| SweepError::Invalid {
-                file: file.to_string(),
-                key: what.to_string(),
-                reason: e.message().trim_end().to_string(),
-            })?;
+    let scenario = read_tree(tree).map_err(|reason| SweepError::Invalid {
+        file: file.to_string(),
+        key: what.to_string(),
+        reason,
+    })?;
     scenario.validate(file).map_err(|e| SweepError::Invalid {
         file: file.to_string(),
         key: what.to_string(),
@@ -618,83 +591,12 @@ fn scenario_from_value(tree: &toml::Value, file: &str, what: &str) -> Result<Sce
     Ok(scenario)
 }
 
-/// Sets a dotted key (`a.b`, `goal[1].x`) in a TOML tree. `robots = N` replaces the population
-/// by N robots of the first group's kind. Missing tables are created (deserialisation then
-/// rejects unknown keys).
+/// Sets a dotted key (`a.b`, `goal[1].x`, `robots = N`) in a TOML tree: the override
+/// `key = value` of the one grammar; the error is its reason.
 fn set_key(tree: &mut toml::Value, key: &str, value: toml::Value) -> Result<(), String> {
-    if key == ROBOTS_KEY {
-        if let toml::Value::Integer(n) = value {
-            if n < 1 {
-                return Err(format!("the population must be at least 1, got {n}"));
-            }
-            let kind = tree
-                .get("robots")
-                .and_then(|r| r.get(0))
-                .and_then(|g| g.get("kind"))
-                .cloned()
-                .unwrap_or_else(|| toml::Value::String("cognitive".into()));
-            let mut group = toml::Table::new();
-            group.insert("count".into(), toml::Value::Integer(n));
-            group.insert("kind".into(), kind);
-            tree.as_table_mut()
-                .expect("a scenario is a table")
-                .insert("robots".into(), toml::Value::Array(vec![group.into()]));
-            return Ok(());
-        }
-        if !value.is_array() {
-            return Err(format!(
-                "must be a number of robots or a list of robot groups, got {}",
-                show_value(&value)
-            ));
-        }
-    }
-    let parts: Vec<&str> = key.split('.').collect();
-    let mut node = tree;
-    for (i, part) in parts.iter().enumerate() {
-        let last = i + 1 == parts.len();
-        let (name, index) = match part.find('[') {
-            Some(open) if part.ends_with(']') => {
-                let index: usize = part[open + 1..part.len() - 1]
-                    .parse()
-                    .map_err(|_| format!("`{part}`: the index must be a number"))?;
-                (&part[..open], Some(index))
-            }
-            _ => (*part, None),
-        };
-        if name.is_empty() {
-            return Err("empty key segment".into());
-        }
-        let table = node
-            .as_table_mut()
-            .ok_or_else(|| format!("`{}` is not a table", parts[..i].join(".")))?;
-        match index {
-            None if last => {
-                table.insert(name.to_string(), value);
-                return Ok(());
-            }
-            None => {
-                node = table
-                    .entry(name.to_string())
-                    .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-            }
-            Some(index) => {
-                let array = table
-                    .get_mut(name)
-                    .and_then(toml::Value::as_array_mut)
-                    .ok_or_else(|| format!("`{name}` is not a list in this scenario"))?;
-                let len = array.len();
-                let slot = array
-                    .get_mut(index)
-                    .ok_or_else(|| format!("`{name}` has {len} entries, no [{index}]"))?;
-                if last {
-                    *slot = value;
-                    return Ok(());
-                }
-                node = slot;
-            }
-        }
-    }
-    Ok(())
+    proto::overrides::Override::set(key, value)
+        .apply(tree)
+        .map_err(|e| e.reason().to_string())
 }
 
 /// Which trials a process runs: shard `index` (1-based) of `count`.

@@ -13,6 +13,7 @@ pub mod faults;
 pub mod files;
 pub mod math;
 pub mod messages;
+pub mod overrides;
 pub mod scenario;
 pub mod seeds;
 

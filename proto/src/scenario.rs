@@ -412,15 +412,11 @@ impl Scenario {
             .collect()
     }
 
-    /// Replaces the population by `n` robots, keeping the kinds' proportions of the first group
-    /// (all robots take the first group's kind).
+    /// Replaces the population by `n` robots of the first group's kind: what the override
+    /// `robots = n` of the one grammar does ([`crate::overrides::population`]). Not validated
+    /// (0 robots is then refused by [`Scenario::validate`]).
     pub fn set_robot_count(&mut self, n: usize) {
-        let kind = self
-            .robot_groups
-            .first()
-            .map(|g| g.kind)
-            .unwrap_or_default();
-        self.robot_groups = vec![RobotGroup { count: n, kind }];
+        self.robot_groups = crate::overrides::population(n, &self.robot_groups);
     }
 
     /// Number of goal types K (the largest goal type).
