@@ -1,10 +1,10 @@
 //! `orchestrator` owns the user's side of cogswarm: reading scenarios, running trials on an
 //! engine (in-process here; the process engine spawns the world and the agents), recording what a
 //! trial measures, and writing the run directory (`summary.json`, `robots.csv`, `modes.csv`,
-//! maps). The `cogswarm` binary is a thin command line over it.
+//! maps). The `cogswarm` binary is a thin command line over it, and holds every command-line type
+//! (clap): the run flags, the fault flags (`fault_flags.rs`) and the subcommands' arguments.
 
 pub mod bench;
-pub mod faults;
 pub mod figures;
 pub mod inproc;
 pub mod outputs;

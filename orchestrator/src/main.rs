@@ -1,8 +1,9 @@
 //! `cogswarm`: run swarms of mortal robots that learn cognitive maps and imitate one another.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{anyhow, bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use orchestrator::{run_trial, EngineKind, TrialOptions};
+use proto::overrides::{Override, OverrideError, ROBOTS_KEY};
 use proto::Scenario;
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
@@ -10,6 +11,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 mod commands;
+mod fault_flags;
 
 #[derive(Parser)]
 #[command(
@@ -85,7 +87,43 @@ struct RunArgs {
     #[arg(long, short)]
     quiet: bool,
     #[command(flatten)]
-    faults: orchestrator::faults::FaultArgs,
+    faults: fault_flags::FaultArgs,
+    /// Set any scenario key, as a sweep file does: `KEY=VALUE` (e.g. `imitation.eta=0.02`,
+    /// `goal[0].x=-3.0`) or `KEY+=VALUE` to append to a list (e.g.
+    /// `faults.kill+={robot=3,tick=50}`). Repeatable; applied in order, after the other flags.
+    #[arg(long = "set", value_name = "KEY=VALUE", value_parser = Override::parse)]
+    set: Vec<Override>,
+}
+
+impl RunArgs {
+    /// The flags as overrides of the one grammar (`proto::overrides`), in the order they apply:
+    /// `--robots N` is `robots=N`, `--steps N` `steps=N`, `--seed S` `seed=S`, `--trial K`
+    /// `trial=K`, `--imitation on|off` `imitation.enabled=true|false`, then the fault flags,
+    /// then every `--set` in order.
+    fn overrides(&self) -> Result<Vec<Override>, OverrideError> {
+        let mut out = Vec::new();
+        if let Some(n) = self.robots {
+            out.push(Override::set_whole(ROBOTS_KEY, n as u64)?);
+        }
+        for (key, value) in [
+            ("steps", self.steps),
+            ("seed", self.seed),
+            ("trial", self.trial),
+        ] {
+            if let Some(v) = value {
+                out.push(Override::set_whole(key, v)?);
+            }
+        }
+        if let Some(flag) = self.imitation {
+            out.push(Override::set(
+                "imitation.enabled",
+                matches!(flag, OnOff::On),
+            ));
+        }
+        out.extend(self.faults.overrides()?);
+        out.extend(self.set.iter().cloned());
+        Ok(out)
+    }
 }
 
 fn main() -> std::process::ExitCode {
@@ -175,25 +213,17 @@ fn load_scenario(args: &RunArgs) -> Result<Scenario> {
         Some(path) => (Scenario::from_file(path)?, path.display().to_string()),
         None => (Scenario::paper(), "<embedded paper scenario>".to_string()),
     };
-    if let Some(n) = args.robots {
-        scenario.set_robot_count(n);
-    }
-    if let Some(steps) = args.steps {
-        scenario.steps = steps;
-    }
-    if let Some(seed) = args.seed {
-        scenario.seed = seed;
-    }
-    if let Some(trial) = args.trial {
-        scenario.trial = trial;
-    }
-    if let Some(flag) = args.imitation {
-        scenario.imitation.enabled = matches!(flag, OnOff::On);
-    }
-    args.faults.apply(&mut scenario.faults);
-    scenario
-        .validate(&format!("{source} (with command-line flags)"))
+    let label = format!("{source} (with command-line flags)");
+    let overrides = args
+        .overrides()
+        .map_err(|e| anyhow!("{label}: {e}"))
         .context("invalid run settings")?;
+    if !overrides.is_empty() {
+        scenario = proto::overrides::apply(&scenario, &overrides)
+            .map_err(|e| anyhow!("{label}: {e}"))
+            .context("invalid run settings")?;
+    }
+    scenario.validate(&label).context("invalid run settings")?;
     Ok(scenario)
 }
 
