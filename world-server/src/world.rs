@@ -191,11 +191,6 @@ impl World {
         &self.bodies
     }
 
-    /// Bodies still alive.
-    pub fn alive_count(&self) -> usize {
-        self.bodies.iter().filter(|b| b.is_alive()).count()
-    }
-
     /// Every wall, the outer box's four sides first.
     pub fn walls(&self) -> &[Segment] {
         &self.arena.walls
@@ -212,14 +207,6 @@ impl World {
 
     pub fn arena(&self) -> &Arena {
         &self.arena
-    }
-
-    pub fn body_params(&self) -> &BodyParams {
-        &self.body
-    }
-
-    pub fn perception_params(&self) -> &PerceptionParams {
-        &self.perception
     }
 
     /// Fills `out` with what robot `id` perceives at the start of the current tick. Needs only
