@@ -27,7 +27,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Run one trial and write its run directory.
-    Run(RunArgs),
+    Run(Box<RunArgs>),
     /// Measure ticks/s and memory of both engines on real trials.
     Bench(BenchArgs),
     /// Run a sweep of trials (default: the paper's experiment), then report on it.
@@ -130,7 +130,7 @@ fn main() -> std::process::ExitCode {
     init_logging();
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Run(args) => run(args),
+        Command::Run(args) => run(*args),
         Command::Bench(args) => bench(args),
         Command::Sweep(args) => commands::sweep(args),
         Command::Report(args) => commands::report(args),
