@@ -1,13 +1,14 @@
 //! `orchestrator` owns the user's side of cogswarm: reading scenarios, running trials on an
 //! engine (in-process here; the process engine spawns the world and the agents), recording what a
 //! trial measures, writing the run directory (`summary.json`, `robots.csv`, `modes.csv`, maps),
-//! and planning and running sweeps. The `cogswarm` binary is a thin command line over it.
+//! and planning and running sweeps. The `cogswarm` binary is a thin command line over it, and
+//! holds every command-line type (clap): the run flags, the fault flags (`fault_flags.rs`) and the
+//! subcommands' arguments.
 //!
 //! The format of run and sweep directories, reading them back, the statistics, the report, the
 //! figures and the replay are `cogswarm_analysis`'s (orchestrator/analysis), which runs nothing.
 
 pub mod bench;
-pub mod faults;
 pub mod inproc;
 pub mod process;
 pub mod recorder;

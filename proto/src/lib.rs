@@ -13,8 +13,10 @@
 
 pub mod events;
 pub mod faults;
+pub mod files;
 pub mod math;
 pub mod messages;
+pub mod overrides;
 pub mod scenario;
 pub mod seeds;
 

@@ -165,11 +165,7 @@ fn write_map(dir: &Path, brain: &Brain) -> Result<(), AgentError> {
         path: path.display().to_string(),
         source,
     };
-    std::fs::create_dir_all(dir).map_err(fail)?;
     let json = serde_json::to_vec(&brain.dump())
         .map_err(|e| fail(std::io::Error::new(std::io::ErrorKind::InvalidData, e)))?;
-    let tmp = dir.join(format!(".robot-{}.json.tmp", brain.id()));
-    std::fs::write(&tmp, json).map_err(fail)?;
-    std::fs::rename(&tmp, &path).map_err(fail)?;
-    Ok(())
+    proto::files::write_atomic(&path, &json).map_err(fail)
 }

@@ -129,15 +129,7 @@ pub fn trial_dir(dir: &Path, id: &str, k: u64) -> PathBuf {
 }
 
 /// A value as written in a condition id or a message.
-pub fn show_value(v: &toml::Value) -> String {
-    match v {
-        toml::Value::String(s) => s.clone(),
-        toml::Value::Integer(i) => i.to_string(),
-        toml::Value::Float(f) => f.to_string(),
-        toml::Value::Boolean(b) => b.to_string(),
-        other => other.to_string(),
-    }
-}
+pub use proto::overrides::show_value;
 
 /// A readable label of overrides: `key = value, ...`, or `base`.
 pub fn override_label(overrides: &[Override]) -> String {
