@@ -8,7 +8,7 @@
 //! result on a faulty run too.
 
 use crate::recorder::Recorder;
-use crate::trial::{Progress, TrialError, TrialOptions, TrialOutput};
+use crate::trial::{EngineKind, Progress, TrialError, TrialOptions, TrialOutput};
 use proto::events::TickEvents;
 use proto::faults::{checkpoint_after, AgentStatus, CheckpointRecord, FaultRecord, FaultState};
 use proto::{Command, PeerPose, Perception, Scenario};
@@ -217,14 +217,5 @@ pub fn run_attempt(
             .map(|(_, brain)| brain.dump())
             .collect()
     });
-    let summary = recorder.summary("inproc", started.elapsed().as_secs_f64());
-    Ok(TrialOutput {
-        summary,
-        modes: recorder.modes().to_vec(),
-        maps,
-        trajectories: recorder.trajectories().to_vec(),
-        dropped: None,
-        faults: recorder.faults().to_vec(),
-        attempt,
-    })
+    Ok(recorder.into_output(EngineKind::Inproc, started, maps, None, attempt))
 }

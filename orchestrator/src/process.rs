@@ -9,7 +9,7 @@
 //! writable by the user only (0700); iceoryx2 creates its shared memory owner-only (0600).
 
 use crate::recorder::Recorder;
-use crate::trial::{AgentExits, TrialError, TrialOptions, TrialOutput};
+use crate::trial::{AgentExits, EngineKind, TrialError, TrialOptions, TrialOutput};
 use link::process::PARENT_ENV;
 use link::run as transport;
 use link::secret::{fresh_secret, secret_from_env, EXTERNAL_SECRET_ENV, SECRET_ENV};
@@ -725,16 +725,7 @@ fn run_in(
     } else {
         None
     };
-    let summary = recorder.summary("process", started.elapsed().as_secs_f64());
-    Ok(TrialOutput {
-        summary,
-        modes: recorder.modes().to_vec(),
-        maps,
-        trajectories: recorder.trajectories().to_vec(),
-        dropped: Some(dropped),
-        faults: recorder.faults().to_vec(),
-        attempt,
-    })
+    Ok(recorder.into_output(EngineKind::Process, started, maps, Some(dropped), attempt))
 }
 
 /// Reads the maps the agents wrote when they stopped. An agent killed by a fault (and not

@@ -2,6 +2,7 @@
 //! (the commands' modes, the world's events, the robots' published poses), so that both engines
 //! write the same summary.
 
+use crate::trial::{EngineKind, TrialOutput};
 use cogswarm_analysis::run_dir::{
     mean_and_median, FaultCounts, ModeCounts, RobotDetail, Summary, Timing, TrajectoryPoint,
     SUMMARY_SCHEMA,
@@ -207,6 +208,27 @@ impl Recorder {
     /// The poses kept so far (empty unless trajectories were asked for).
     pub fn trajectories(&self) -> &[TrajectoryPoint] {
         &self.trajectories
+    }
+
+    /// Everything a trial produced, gathered here: the summary (timed from `started`), the modes,
+    /// the trajectories and the faults, with the engine's own `maps` and `dropped` counts.
+    pub fn into_output(
+        self,
+        engine: EngineKind,
+        started: std::time::Instant,
+        maps: Option<Vec<robot_agent::CognitiveMapDump>>,
+        dropped: Option<proto::wire::DropCounts>,
+        attempt: u32,
+    ) -> TrialOutput {
+        TrialOutput {
+            summary: self.summary(engine.name(), started.elapsed().as_secs_f64()),
+            modes: self.modes().to_vec(),
+            maps,
+            trajectories: self.trajectories().to_vec(),
+            dropped,
+            faults: self.faults().to_vec(),
+            attempt,
+        }
     }
 
     /// The summary of what was recorded; `complete` says whether the trial reached its end.

@@ -86,32 +86,17 @@ impl RunDir {
 
     /// `modes.csv`: robots in each mode at every tick.
     pub fn modes(&self) -> Result<Vec<ModeCounts>, ReadError> {
-        let path = self.path.join(MODES_FILE);
-        let text = read_text(&path)?;
-        let mut lines = text.lines();
-        let header = lines.next().unwrap_or_default();
-        if header != "tick,exploring,planning,imitating,starved,crashed" {
-            return Err(invalid(&path, format!("unexpected header {header:?}")));
-        }
-        lines
-            .enumerate()
-            .filter(|(_, l)| !l.is_empty())
-            .map(|(i, line)| {
-                let bad = || invalid(&path, format!("line {}: cannot parse {line:?}", i + 2));
-                let f: Vec<&str> = line.split(',').collect();
-                if f.len() != 6 {
-                    return Err(bad());
-                }
-                Ok(ModeCounts {
-                    tick: f[0].parse().map_err(|_| bad())?,
-                    exploring: f[1].parse().map_err(|_| bad())?,
-                    planning: f[2].parse().map_err(|_| bad())?,
-                    imitating: f[3].parse().map_err(|_| bad())?,
-                    starved: f[4].parse().map_err(|_| bad())?,
-                    crashed: f[5].parse().map_err(|_| bad())?,
-                })
+        let header = "tick,exploring,planning,imitating,starved,crashed";
+        csv_rows(&self.path.join(MODES_FILE), header, |f| {
+            Some(ModeCounts {
+                tick: f[0].parse().ok()?,
+                exploring: f[1].parse().ok()?,
+                planning: f[2].parse().ok()?,
+                imitating: f[3].parse().ok()?,
+                starved: f[4].parse().ok()?,
+                crashed: f[5].parse().ok()?,
             })
-            .collect()
+        })
     }
 
     /// Whether the run kept its trajectories (`--trajectory-every N`, a sweep's detailed trials).
@@ -131,37 +116,22 @@ impl RunDir {
         if !path.exists() {
             return Ok(None);
         }
-        let text = read_text(&path)?;
-        let mut lines = text.lines();
-        let header = lines.next().unwrap_or_default();
-        if header != "tick,id,x,y,heading,mode,discovered" {
-            return Err(invalid(&path, format!("unexpected header {header:?}")));
-        }
-        lines
-            .enumerate()
-            .filter(|(_, l)| !l.is_empty())
-            .map(|(i, line)| {
-                let bad = || invalid(&path, format!("line {}: cannot parse {line:?}", i + 2));
-                let f: Vec<&str> = line.split(',').collect();
-                if f.len() != 7 {
-                    return Err(bad());
-                }
-                let mode = [Mode::Exploring, Mode::Planning, Mode::Imitating]
-                    .into_iter()
-                    .find(|m| m.name() == f[5])
-                    .ok_or_else(bad)?;
-                Ok(TrajectoryPoint {
-                    tick: f[0].parse().map_err(|_| bad())?,
-                    id: f[1].parse().map_err(|_| bad())?,
-                    x: f[2].parse().map_err(|_| bad())?,
-                    y: f[3].parse().map_err(|_| bad())?,
-                    heading: f[4].parse().map_err(|_| bad())?,
-                    mode: mode.to_byte(),
-                    discovered: f[6].parse().map_err(|_| bad())?,
-                })
+        let header = "tick,id,x,y,heading,mode,discovered";
+        csv_rows(&path, header, |f| {
+            let mode = [Mode::Exploring, Mode::Planning, Mode::Imitating]
+                .into_iter()
+                .find(|m| m.name() == f[5])?;
+            Some(TrajectoryPoint {
+                tick: f[0].parse().ok()?,
+                id: f[1].parse().ok()?,
+                x: f[2].parse().ok()?,
+                y: f[3].parse().ok()?,
+                heading: f[4].parse().ok()?,
+                mode: mode.to_byte(),
+                discovered: f[6].parse().ok()?,
             })
-            .collect::<Result<Vec<_>, _>>()
-            .map(Some)
+        })
+        .map(Some)
     }
 
     /// `maps/robot-<id>.json`; `Ok(None)` if the run did not dump it.
@@ -318,6 +288,34 @@ pub fn read_plan(dir: &Path) -> Result<SweepPlan, ReadError> {
         ));
     }
     Ok(plan)
+}
+
+/// The rows of the csv file `path`, whose first line must be `header` exactly: every non-empty
+/// line has as many fields as the header and is parsed by `row`; a line it cannot parse is an
+/// error naming the file and the line.
+fn csv_rows<T>(
+    path: &Path,
+    header: &str,
+    row: impl Fn(&[&str]) -> Option<T>,
+) -> Result<Vec<T>, ReadError> {
+    let text = read_text(path)?;
+    let mut lines = text.lines();
+    let first = lines.next().unwrap_or_default();
+    if first != header {
+        return Err(invalid(path, format!("unexpected header {first:?}")));
+    }
+    let columns = header.split(',').count();
+    lines
+        .enumerate()
+        .filter(|(_, l)| !l.is_empty())
+        .map(|(i, line)| {
+            let fields: Vec<&str> = line.split(',').collect();
+            (fields.len() == columns)
+                .then(|| row(&fields))
+                .flatten()
+                .ok_or_else(|| invalid(path, format!("line {}: cannot parse {line:?}", i + 2)))
+        })
+        .collect()
 }
 
 #[cfg(test)]
