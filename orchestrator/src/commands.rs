@@ -32,8 +32,14 @@ pub struct SweepArgs {
     #[arg(long)]
     jobs: Option<usize>,
     /// Run only shard i of n (every n-th trial, from the i-th); merge with `cogswarm report`.
+    /// Without it, a Slurm job array (`SLURM_ARRAY_TASK_ID`, `SLURM_ARRAY_TASK_COUNT`) or a
+    /// Kubernetes Indexed Job (`JOB_COMPLETION_INDEX` with --shard-count) chooses the shard.
     #[arg(long, value_name = "i/n", value_parser = Shard::parse)]
     shard: Option<Shard>,
+    /// How many shards a job array runs (a Kubernetes Indexed Job's completions; for Slurm it
+    /// defaults to SLURM_ARRAY_TASK_COUNT).
+    #[arg(long, value_name = "N", conflicts_with = "shard")]
+    shard_count: Option<usize>,
     /// Sweep directory (default: runs/sweep-<name>); re-running on it resumes.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -97,7 +103,26 @@ pub fn sweep(args: SweepArgs) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(format!("sweep-{}", plan.name)));
-    let shard = args.shard.unwrap_or(Shard::ALL);
+    let shard = match args.shard {
+        Some(shard) => shard,
+        None => match Shard::from_env(|var| std::env::var(var).ok(), args.shard_count)
+            .map_err(|e| anyhow::anyhow!("--shard from the environment: {e}"))?
+        {
+            Some((shard, source)) => {
+                tracing::info!(
+                    index = shard.index,
+                    count = shard.count,
+                    source,
+                    "shard chosen by the job array"
+                );
+                shard
+            }
+            None if args.shard_count.is_some() => {
+                bail!("--shard-count needs a job array's index (SLURM_ARRAY_TASK_ID or JOB_COMPLETION_INDEX)")
+            }
+            None => Shard::ALL,
+        },
+    };
     let jobs = args
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));

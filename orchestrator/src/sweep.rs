@@ -513,6 +513,63 @@ impl Shard {
         Ok(Shard { index, count })
     }
 
+    /// The shard a cluster's job array gives this process, read through `env` (the process's
+    /// environment in use): Slurm's `SLURM_ARRAY_TASK_ID` with `SLURM_ARRAY_TASK_MIN` and
+    /// `SLURM_ARRAY_TASK_COUNT` (a contiguous `--array=A-B`), or a Kubernetes Indexed Job's
+    /// 0-based `JOB_COMPLETION_INDEX` with `count` (the Job's `completions`, which Kubernetes does
+    /// not put in the environment). `None` outside a job array; an error names the variable that
+    /// is wrong.
+    pub fn from_env(
+        env: impl Fn(&str) -> Option<String>,
+        count: Option<usize>,
+    ) -> Result<Option<(Shard, &'static str)>, String> {
+        let number = |var: &str| -> Result<Option<usize>, String> {
+            env(var)
+                .map(|v| {
+                    v.trim()
+                        .parse::<usize>()
+                        .map_err(|_| format!("{var}={v:?} is not a whole number"))
+                })
+                .transpose()
+        };
+        if let Some(id) = number("SLURM_ARRAY_TASK_ID")? {
+            let min = number("SLURM_ARRAY_TASK_MIN")?.unwrap_or(0);
+            let tasks = match (number("SLURM_ARRAY_TASK_COUNT")?, count) {
+                (_, Some(n)) => n,
+                (Some(n), None) => n,
+                (None, None) => {
+                    return Err("SLURM_ARRAY_TASK_ID is set but SLURM_ARRAY_TASK_COUNT is not:                                 give --shard-count"
+                        .into())
+                }
+            };
+            let max = number("SLURM_ARRAY_TASK_MAX")?;
+            if max.is_some_and(|max| max + 1 != min + tasks) {
+                return Err(format!(
+                    "the Slurm array {min}-{} has gaps or steps ({tasks} tasks): shards need a                      contiguous --array=A-B, or give --shard i/n",
+                    max.unwrap_or_default()
+                ));
+            }
+            if id < min {
+                return Err(format!(
+                    "SLURM_ARRAY_TASK_ID={id} is below SLURM_ARRAY_TASK_MIN={min}"
+                ));
+            }
+            let shard = Shard::parse(&format!("{}/{tasks}", id - min + 1))
+                .map_err(|e| format!("the Slurm array task: {e}"))?;
+            return Ok(Some((shard, "Slurm job array")));
+        }
+        if let Some(index) = number("JOB_COMPLETION_INDEX")? {
+            let Some(n) = count else {
+                return Err("JOB_COMPLETION_INDEX is set (a Kubernetes Indexed Job) but not the                             number of shards: give --shard-count (the Job's completions)"
+                    .into());
+            };
+            let shard = Shard::parse(&format!("{}/{n}", index + 1))
+                .map_err(|e| format!("JOB_COMPLETION_INDEX={index} with --shard-count {n}: {e}"))?;
+            return Ok(Some((shard, "Kubernetes Indexed Job")));
+        }
+        Ok(None)
+    }
+
     /// Whether the trial at `position` in the plan's order belongs to this shard.
     pub fn owns(self, position: usize) -> bool {
         position % self.count == self.index - 1
@@ -826,6 +883,66 @@ fn run_one(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn env<'a>(vars: &'a [(&'a str, &'a str)]) -> impl Fn(&str) -> Option<String> + 'a {
+        move |key| {
+            vars.iter()
+                .find(|(k, _)| *k == key)
+                .map(|(_, v)| v.to_string())
+        }
+    }
+
+    #[test]
+    fn job_arrays_choose_the_shard_or_say_which_variable_is_wrong() {
+        let shard = |index, count| Shard { index, count };
+        assert_eq!(Shard::from_env(env(&[]), None), Ok(None));
+        // Slurm: `--array=0-3`, task 2 is the third shard of four; `--array=1-4` likewise.
+        let slurm = [
+            ("SLURM_ARRAY_TASK_ID", "2"),
+            ("SLURM_ARRAY_TASK_MIN", "0"),
+            ("SLURM_ARRAY_TASK_MAX", "3"),
+            ("SLURM_ARRAY_TASK_COUNT", "4"),
+        ];
+        assert_eq!(
+            Shard::from_env(env(&slurm), None),
+            Ok(Some((shard(3, 4), "Slurm job array")))
+        );
+        let one_based = [
+            ("SLURM_ARRAY_TASK_ID", "4"),
+            ("SLURM_ARRAY_TASK_MIN", "1"),
+            ("SLURM_ARRAY_TASK_MAX", "4"),
+            ("SLURM_ARRAY_TASK_COUNT", "4"),
+        ];
+        assert_eq!(
+            Shard::from_env(env(&one_based), None).unwrap().unwrap().0,
+            shard(4, 4)
+        );
+        // A stepped array (`--array=0-6:2`) is not a set of shards.
+        let stepped = [
+            ("SLURM_ARRAY_TASK_ID", "2"),
+            ("SLURM_ARRAY_TASK_MIN", "0"),
+            ("SLURM_ARRAY_TASK_MAX", "6"),
+            ("SLURM_ARRAY_TASK_COUNT", "4"),
+        ];
+        assert!(Shard::from_env(env(&stepped), None)
+            .unwrap_err()
+            .contains("contiguous"));
+        let bad = [("SLURM_ARRAY_TASK_ID", "x")];
+        assert!(Shard::from_env(env(&bad), None)
+            .unwrap_err()
+            .contains("SLURM_ARRAY_TASK_ID"));
+        // Kubernetes: a 0-based index, the count given.
+        let k8s = [("JOB_COMPLETION_INDEX", "0")];
+        assert_eq!(
+            Shard::from_env(env(&k8s), Some(3)),
+            Ok(Some((shard(1, 3), "Kubernetes Indexed Job")))
+        );
+        assert!(Shard::from_env(env(&k8s), None)
+            .unwrap_err()
+            .contains("--shard-count"));
+        let past = [("JOB_COMPLETION_INDEX", "3")];
+        assert!(Shard::from_env(env(&past), Some(3)).is_err());
+    }
 
     fn plan(text: &str) -> Result<SweepPlan, SweepError> {
         SweepPlan::from_toml_str(text, "test.toml", Path::new("."), &PlanOverrides::default())

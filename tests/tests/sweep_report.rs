@@ -820,3 +820,113 @@ fn a_sweep_on_the_process_engine_gives_the_in_process_results() {
         .unwrap()
         .contains(",process,"));
 }
+
+/// The value of `key` in the first line of `text` that holds `key` (`#SBATCH --array=0-7`,
+/// `completions: 4`).
+fn example_value<'a>(text: &'a str, key: &str) -> &'a str {
+    let line = text
+        .lines()
+        .find(|l| l.contains(key))
+        .unwrap_or_else(|| panic!("no {key} in the example"));
+    line.split(key).nth(1).unwrap().trim()
+}
+
+/// Runs one `cogswarm sweep` process per shard, all at once and into one directory, the shard
+/// chosen by each process's environment only, as a cluster's job array runs them.
+fn run_job_array(sweep: &Path, out: &Path, extra: &[&str], envs: Vec<Vec<(&str, String)>>) {
+    let children: Vec<_> = envs
+        .into_iter()
+        .map(|env| {
+            Command::new(binary("cogswarm"))
+                .args(["sweep", sweep.to_str().unwrap(), "--quiet", "--out"])
+                .arg(out)
+                .args(extra)
+                .envs(env)
+                .env("COGSWARM_LOG", "warn")
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for child in children {
+        let output = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(output.status.success(), "a shard failed: {stderr}");
+    }
+}
+
+#[test]
+fn slurm_and_kubernetes_job_arrays_laid_out_as_the_examples_merge_into_the_same_report() {
+    let examples = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples");
+    let tmp = temp_dir();
+    let sweep = write_sweep(tmp.path(), SWEEP);
+    let one = tmp.path().join("one");
+    run_ok(&[
+        "sweep",
+        sweep.to_str().unwrap(),
+        "--out",
+        one.to_str().unwrap(),
+    ]);
+
+    // Slurm: the tasks of `#SBATCH --array=A-B`, with the variables Slurm sets for each.
+    let sbatch = std::fs::read_to_string(examples.join("slurm/sweep.sbatch")).unwrap();
+    assert!(sbatch.contains("cogswarm sweep") && !sbatch.contains("--shard "));
+    let (a, b) = example_value(&sbatch, "#SBATCH --array=")
+        .split_once('-')
+        .unwrap();
+    let (min, max): (usize, usize) = (a.parse().unwrap(), b.parse().unwrap());
+    let slurm = tmp.path().join("slurm");
+    let tasks = (min..=max)
+        .map(|id| {
+            vec![
+                ("SLURM_ARRAY_TASK_ID", id.to_string()),
+                ("SLURM_ARRAY_TASK_MIN", min.to_string()),
+                ("SLURM_ARRAY_TASK_MAX", max.to_string()),
+                ("SLURM_ARRAY_TASK_COUNT", (max - min + 1).to_string()),
+            ]
+        })
+        .collect();
+    run_job_array(&sweep, &slurm, &[], tasks);
+    assert!(
+        !slurm.join("report.md").exists(),
+        "a shard writes no report"
+    );
+    run_ok(&["report", slurm.to_str().unwrap()]);
+    assert_same_report(&one, &slurm);
+
+    // Kubernetes: an Indexed Job's pods, JOB_COMPLETION_INDEX 0..completions, the count given.
+    let job = std::fs::read_to_string(examples.join("kubernetes/sweep-job.yaml")).unwrap();
+    assert!(job.contains("completionMode: Indexed"));
+    let completions: usize = example_value(&job, "completions:").parse().unwrap();
+    let count_arg = job
+        .lines()
+        .skip_while(|l| l.trim() != "- --shard-count")
+        .nth(1)
+        .unwrap()
+        .trim()
+        .trim_start_matches("- ")
+        .trim_matches('"')
+        .to_string();
+    assert_eq!(
+        count_arg,
+        completions.to_string(),
+        "--shard-count = completions"
+    );
+    let k8s = tmp.path().join("k8s");
+    let pods = (0..completions)
+        .map(|i| vec![("JOB_COMPLETION_INDEX", i.to_string())])
+        .collect();
+    run_job_array(&sweep, &k8s, &["--shard-count", &count_arg], pods);
+    run_ok(&["report", k8s.to_str().unwrap()]);
+    assert_same_report(&one, &k8s);
+
+    // Without the count, an Indexed Job's pod says what is missing.
+    let out = Command::new(binary("cogswarm"))
+        .args(["sweep", sweep.to_str().unwrap(), "--out"])
+        .arg(tmp.path().join("unused"))
+        .env("JOB_COMPLETION_INDEX", "0")
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--shard-count"));
+}
