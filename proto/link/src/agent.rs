@@ -42,7 +42,9 @@ pub struct JoinOptions {
     pub secret: Option<u64>,
     /// Give up joining after this long.
     pub connect_timeout: Duration,
-    /// Check that the world lives after this long without a batch.
+    /// Check that the world lives after this long without a batch (then after twice as long,
+    /// and so on up to eight times: listing the run's nodes costs O(N), and during a long
+    /// admission every joined agent waits).
     pub world_timeout: Duration,
 }
 
@@ -122,6 +124,8 @@ pub struct AgentLink {
     robot: u32,
     tag: u64,
     world_timeout: Duration,
+    /// The current wait before the next liveness check of the world (backs off while silent).
+    liveness_after: Duration,
     ports: AgentPorts,
     doorbell: Doorbell,
     rings: u32,
@@ -173,6 +177,7 @@ impl AgentLink {
             robot,
             tag,
             world_timeout,
+            liveness_after: world_timeout,
             ports,
             doorbell,
             rings,
@@ -293,7 +298,7 @@ impl AgentLink {
             }
             let Some(batch) = batch else {
                 let since = *self.silent_since.get_or_insert_with(Instant::now);
-                if since.elapsed() > self.world_timeout {
+                if since.elapsed() > self.liveness_after {
                     if run::node_alive(self.node.config(), "world") == Some(false) {
                         return Err(TransportError::Protocol(format!(
                             "the world of run {} is gone",
@@ -301,10 +306,12 @@ impl AgentLink {
                         )));
                     }
                     self.silent_since = None;
+                    self.liveness_after = (self.liveness_after * 2).min(self.world_timeout * 8);
                 }
                 continue;
             };
             self.silent_since = None;
+            self.liveness_after = self.world_timeout;
             let header = *batch.user_header();
             if header.flags & FLAG_STOP != 0 {
                 tracing::info!(robot = self.robot, tick = header.tick, "the run is over");
