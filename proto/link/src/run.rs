@@ -88,6 +88,14 @@ pub fn run_config(run_id: &str) -> Result<Config, TransportError> {
     let mut config = Config::default();
     config.global.prefix = FileName::new(shm_prefix(run_id).as_bytes())
         .map_err(|e| TransportError::iceoryx("run prefix", e))?;
+    // By default every process scans all of the run's nodes (reading each node's details) when
+    // it creates its node, when it drops it, and on every service it opens: O(N) each, O(N^2)
+    // for a run of N agents, most of the start-up of a large swarm. The run cleans dead nodes
+    // itself where it matters: the world when an agent misses a deadline or is killed
+    // (`live_nodes`), cogswarm at the end and for crashed runs (`remove_run_resources`).
+    config.global.node.cleanup_dead_nodes_on_creation = false;
+    config.global.node.cleanup_dead_nodes_on_destruction = false;
+    config.global.service.cleanup_dead_nodes_on_open = false;
     let root = format!("{}/", run_root(run_id).display());
     config.global.set_root_path(
         &iceoryx2::prelude::Path::new(root.as_bytes())
