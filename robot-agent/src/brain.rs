@@ -351,6 +351,9 @@ impl Brain {
             return None;
         }
         if let Some(goal) = sensed {
+            // The goal sensor takes over: the transition being followed (if any) is abandoned,
+            // not failed, so it must not be punished at the next change of place.
+            self.following = None;
             return Some(goal.azimuth);
         }
         let here = self.winner?;

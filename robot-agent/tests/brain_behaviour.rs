@@ -1,7 +1,7 @@
 //! Behaviour of a whole brain on synthetic perceptions: learning a route, planning back along it,
 //! active forgetting, imitation on and off, determinism.
 
-use proto::{Mode, PeerPose, Perception, RobotSighting, Scenario};
+use proto::{GoalSighting, Mode, PeerPose, Perception, RobotSighting, Scenario};
 use robot_agent::synthetic::ring_perception;
 use robot_agent::{Brain, BrainConfig};
 use std::f64::consts::PI;
@@ -104,6 +104,48 @@ fn a_failed_transition_is_actively_forgotten() {
     assert!(
         punished,
         "one out-edge of the start lost at least lambda1 of its weight"
+    );
+}
+
+#[test]
+fn a_transition_abandoned_for_a_sensed_goal_is_not_punished() {
+    let mut brain = Brain::new(0, config(false), 7, 0);
+    let full = [1.0; 3];
+    let mut tick = 0;
+    let mut x = -1.0;
+    while x <= 1.0 {
+        brain.step(&perceive(tick, x, 0.0, 0.0, full, 0), &[]);
+        tick += 1;
+        x += 0.05;
+    }
+    brain.step(&perceive(tick, 1.0, 0.0, 0.0, full, 1), &[]);
+    tick += 1;
+    // Back at the start, planning east along the map: a transition is being followed.
+    let needy = [0.3, 1.0, 1.0];
+    let start = brain.step(&perceive(tick, -1.0, 0.0, 0.0, needy, 0), &[]);
+    assert_eq!(Mode::from_byte(start.command.mode), Some(Mode::Planning));
+    // Next tick, still on the same place, the goal sensor sees a goal of the needed type to the
+    // north: the sensor takes over and the map's transition is abandoned.
+    let mut sensed = perceive(tick + 1, -1.0, 0.0, 0.0, needy, 0);
+    sensed.goal_count = 1;
+    sensed.goals[0] = GoalSighting {
+        goal_type: 1,
+        _pad: 0,
+        azimuth: PI / 2.0,
+        distance: 0.8,
+    };
+    let out = brain.step(&sensed, &[]);
+    assert_eq!(Mode::from_byte(out.command.mode), Some(Mode::Planning));
+    assert!(
+        (out.command.heading - PI / 2.0).abs() < 1e-9,
+        "heads for the goal"
+    );
+    // It reaches another place, north: the abandoned transition did not fail, it was dropped.
+    brain.step(&perceive(tick + 2, -1.0, 2.0, PI / 2.0, needy, 0), &[]);
+    assert_eq!(
+        brain.stats().failed_transitions,
+        0,
+        "leaving a transition for the goal sensor is not a failed transition"
     );
 }
 
