@@ -1,6 +1,9 @@
 //! The scenario: world geometry, population, every model parameter and the seed, read from TOML.
 //!
-//! Every section has defaults (those of `docs/model.md`), unknown keys are errors, and
+//! The embedded `paper` scenario (`scenarios/paper.toml`) is the one source of defaults: a
+//! scenario file is laid over its TOML tree ([`Scenario::from_toml_str`]), table by table, so
+//! every key a file leaves out takes the paper's value (a list, such as `walls`, `[[goal]]` or
+//! `[[robots]]`, replaces the paper's whole). Unknown keys are errors, and
 //! [`Scenario::validate`] checks every value's range, naming the key that is wrong.
 
 use crate::faults::FaultPlan;
@@ -37,26 +40,20 @@ pub struct Scenario {
     /// Short name, used in run directory names.
     pub name: String,
     /// The scenario seed: every random stream derives from (seed, trial, robot id).
-    #[serde(default = "defaults::seed")]
     pub seed: u64,
     /// Trial number within a sweep (a second coordinate of every random stream).
     #[serde(default)]
     pub trial: u64,
     /// Ticks in a trial.
-    #[serde(default = "defaults::steps")]
     pub steps: u64,
     pub arena: Arena,
     #[serde(default, rename = "goal")]
     pub goals: Vec<Goal>,
     #[serde(default, rename = "robots")]
     pub robot_groups: Vec<RobotGroup>,
-    #[serde(default)]
     pub body: BodyParams,
-    #[serde(default)]
     pub perception: PerceptionParams,
-    #[serde(default)]
     pub brain: BrainParams,
-    #[serde(default)]
     pub imitation: ImitationParams,
     /// Fault injection and recovery (left out of the TOML when it is the default: no fault).
     #[serde(default, skip_serializing_if = "FaultPlan::is_default")]
@@ -135,11 +132,10 @@ pub struct RobotGroup {
 }
 
 /// What happens to the body of a dead robot.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum DeadBodies {
     /// It stays where it died, an obstacle to the living.
-    #[default]
     Obstacle,
     /// It leaves the arena.
     Removed,
@@ -147,7 +143,7 @@ pub enum DeadBodies {
 
 /// The robots' bodies: size, motion and metabolism.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct BodyParams {
     /// Body radius (m).
     pub radius: f64,
@@ -166,7 +162,7 @@ pub struct BodyParams {
 
 /// What the sensors report.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct PerceptionParams {
     /// Field of view of the landmark camera and robot sight, centred on the heading (degrees).
     pub fov_deg: f64,
@@ -185,11 +181,10 @@ pub struct PerceptionParams {
 }
 
 /// How propagation is computed; both give the same activities.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum PropagationMethod {
     /// Exact max-product shortest path (Dijkstra on -ln W).
-    #[default]
     Dijkstra,
     /// The paper's iterative flooding, run to its fixed point.
     Flooding,
@@ -197,7 +192,7 @@ pub enum PropagationMethod {
 
 /// The cognitive map and behaviour selection.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct BrainParams {
     /// Recruit a new place cell when the best activity is below this, in (0, 1].
     pub vigilance: f64,
@@ -225,11 +220,10 @@ pub struct BrainParams {
 }
 
 /// Who may start imitating.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ImitatorRule {
     /// Any robot that is not planning (MODEL.md).
-    #[default]
     NotPlanning,
     /// Only a robot with an active drive and no known path.
     Needy,
@@ -238,11 +232,10 @@ pub enum ImitatorRule {
 }
 
 /// How an imitator steers.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum FollowRule {
     /// Sum of the unit vector to the target and the target's direction of movement (MODEL.md).
-    #[default]
     AzimuthAndHeading,
     /// Towards the target only.
     Azimuth,
@@ -251,11 +244,10 @@ pub enum FollowRule {
 }
 
 /// Which visible robot becomes the target.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum TargetRule {
     /// The visible robot whose azimuth is closest to the imitator's heading (the paper).
-    #[default]
     ClosestAzimuth,
     /// The nearest visible robot.
     Nearest,
@@ -263,7 +255,7 @@ pub enum TargetRule {
 
 /// Imitation (eq. 4).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct ImitationParams {
     pub enabled: bool,
     /// P = eta * exp(-rho * N_D) per tick.
@@ -279,75 +271,22 @@ pub struct ImitationParams {
 }
 
 mod defaults {
-    pub fn seed() -> u64 {
-        1
-    }
-    pub fn steps() -> u64 {
-        20_000
-    }
+    /// A goal's radius when its `[[goal]]` entry leaves it out (lists replace the paper's whole,
+    /// so an entry's keys cannot come from the paper's tree): the paper's goals' radius.
     pub fn goal_radius() -> f64 {
         0.5
     }
 }
 
-impl Default for BodyParams {
-    fn default() -> Self {
-        BodyParams {
-            radius: 0.1,
-            speed: 0.05,
-            max_turn: 0.35,
-            alpha: 0.00051,
-            death_threshold: 0.05,
-            initial_e_spread: 0.0,
-            dead_bodies: DeadBodies::Obstacle,
-        }
-    }
-}
-
-impl Default for PerceptionParams {
-    fn default() -> Self {
-        PerceptionParams {
-            fov_deg: 360.0,
-            landmark_range: 0.0,
-            landmark_occlusion: false,
-            n_proximity: 8,
-            proximity_range: 0.4,
-            robot_sight_range: 2.0,
-            goal_sense_range: 1.0,
-        }
-    }
-}
-
-impl Default for BrainParams {
-    fn default() -> Self {
-        BrainParams {
-            vigilance: 0.98,
-            max_place_cells: 2000,
-            gamma: 0.9,
-            lambda1: 0.7,
-            lambda2: 1e-4,
-            w_min: 1e-3,
-            motivation_threshold: 0.5,
-            min_activity: 1e-6,
-            propagation: PropagationMethod::Dijkstra,
-            exploration_turn: 0.1,
-            avoid_distance: 0.25,
-            approach_unknown_goals: true,
-        }
-    }
-}
-
-impl Default for ImitationParams {
-    fn default() -> Self {
-        ImitationParams {
-            enabled: true,
-            eta: 0.01,
-            rho: 0.5,
-            lost_ticks: 20,
-            max_ticks: 300,
-            who: ImitatorRule::NotPlanning,
-            follow: FollowRule::AzimuthAndHeading,
-            target: TargetRule::ClosestAzimuth,
+/// Lays `over` on `base`: a table present in both is laid over recursively, key by key; any
+/// other value of `over` (a number, a string, a list) replaces the base's.
+pub fn lay_over(base: &mut toml::Table, over: toml::Table) {
+    for (key, value) in over {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => lay_over(b, o),
+            (_, value) => {
+                base.insert(key, value);
+            }
         }
     }
 }
@@ -384,12 +323,21 @@ impl Scenario {
         Scenario::from_toml_str(&text, &file)
     }
 
-    /// Parses and validates scenario text; `file` names it in error messages.
+    /// Parses and validates scenario text; `file` names it in error messages. The text is laid
+    /// over the embedded paper scenario's TOML tree ([`lay_over`]): every key it leaves out
+    /// takes the paper's value.
     pub fn from_toml_str(text: &str, file: &str) -> Result<Scenario, ScenarioError> {
-        let scenario: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
+        let parse_error = |message: String| ScenarioError::Parse {
             file: file.to_string(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
+            message: message.trim_end().to_string(),
+        };
+        let user: toml::Table = toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
+        let mut tree: toml::Table =
+            toml::from_str(PAPER_SCENARIO_TOML).expect("the embedded paper scenario is TOML");
+        lay_over(&mut tree, user);
+        let scenario: Scenario = toml::Value::Table(tree)
+            .try_into()
+            .map_err(|e: toml::de::Error| parse_error(e.to_string()))?;
         scenario.validate(file)?;
         Ok(scenario)
     }
@@ -664,6 +612,58 @@ impl Scenario {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn a_file_holding_only_the_name_is_the_paper_scenario() {
+        let only_name = Scenario::from_toml_str("name = \"paper\"\n", "n.toml").unwrap();
+        assert_eq!(only_name, Scenario::paper());
+        let empty_sections =
+            "name = \"paper\"\n[arena]\n[body]\n[perception]\n[brain]\n[imitation]\n";
+        assert_eq!(
+            Scenario::from_toml_str(empty_sections, "e.toml").unwrap(),
+            Scenario::paper()
+        );
+    }
+
+    #[test]
+    fn left_out_keys_take_the_paper_values_and_lists_replace_whole() {
+        // No [arena] at all, and an [arena] without width: both accepted.
+        let s = Scenario::from_toml_str("name = \"small\"\nsteps = 10\n", "a.toml").unwrap();
+        assert_eq!(s.name, "small");
+        assert_eq!(s.steps, 10);
+        assert_eq!(s.arena, Scenario::paper().arena);
+        let s = Scenario::from_toml_str(
+            "name = \"narrow\"\n[arena]\nheight = 12.0\nwalls = []\n[body]\nalpha = 0.0005\n",
+            "b.toml",
+        )
+        .unwrap();
+        let paper = Scenario::paper();
+        assert_eq!(s.arena.width, paper.arena.width);
+        assert_eq!(s.arena.height, 12.0);
+        assert!(s.arena.walls.is_empty(), "a list replaces the paper's");
+        assert_eq!(s.arena.landmark_ring, paper.arena.landmark_ring);
+        assert_eq!(s.body.alpha, 0.0005);
+        assert_eq!(s.body.dead_bodies, paper.body.dead_bodies);
+        assert_eq!(s.brain, paper.brain);
+        assert_eq!(s.goals, paper.goals);
+        // One goal given: the paper's three are replaced, its radius takes the paper's.
+        let s = Scenario::from_toml_str(
+            "name = \"one\"\n[[goal]]\ntype = 1\nx = 0.0\ny = 0.0\n",
+            "c.toml",
+        )
+        .unwrap();
+        assert_eq!(s.goals.len(), 1);
+        assert_eq!(s.goals[0].radius, paper.goals[0].radius);
+        // Unknown keys are still refused, by name.
+        let e = Scenario::from_toml_str("[brain]\nvigilence = 0.9\n", "u.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("vigilence"), "{e}");
+        let e = Scenario::from_toml_str("steps = \"many\"\n", "w.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("w.toml"), "{e}");
+    }
 
     #[test]
     fn the_paper_scenario_has_no_faults_and_keeps_them_out_of_its_toml() {

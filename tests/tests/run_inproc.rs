@@ -108,6 +108,23 @@ fn the_same_seed_gives_the_same_summary_and_another_seed_another() {
 }
 
 #[test]
+fn a_scenario_file_holding_only_its_name_runs_as_the_embedded_paper_scenario() {
+    // The embedded paper scenario is the one source of defaults: a file that leaves out every
+    // key but the name (no [arena] either) gives the very summary of the embedded default.
+    let dir = temp_dir();
+    let file = dir.path().join("only-name.toml");
+    std::fs::write(&file, "name = \"paper\"\n").unwrap();
+    let args = ["--steps", "2500"];
+    let embedded = run(&dir.path().join("embedded"), &args);
+    let from_file = run(
+        &dir.path().join("from-file"),
+        &[&[file.to_str().unwrap()][..], &args].concat(),
+    );
+    assert_eq!(embedded["robots"], 60);
+    assert_eq!(comparable(embedded), comparable(from_file));
+}
+
+#[test]
 fn the_thread_count_does_not_change_the_result() {
     let dir = temp_dir();
     let out1 = dir.path().join("one-thread");
