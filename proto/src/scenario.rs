@@ -170,6 +170,9 @@ pub struct PerceptionParams {
     pub landmark_range: f64,
     /// Whether walls hide landmarks behind them.
     pub landmark_occlusion: bool,
+    /// Whether inner walls hide robots (sight) and goals (goal sensing) behind them: a robot or
+    /// goal whose centre lies beyond a wall, on the straight line from the robot, is not seen.
+    pub occlusion: bool,
     /// Number of proximity rays, evenly spread around the body.
     pub n_proximity: usize,
     /// Range of a proximity ray (m).

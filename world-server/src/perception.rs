@@ -56,6 +56,9 @@ pub(crate) fn perceive(world: &World, id: u32, out: &mut Perception) {
     // Landmarks, in id order.
     let range2 = params.landmark_range * params.landmark_range;
     let inner = world.arena.inner_walls();
+    // Whether an inner wall stands between the robot and a point (the outer box never does:
+    // everything lies inside it).
+    let hidden = |at: [f64; 2], q: [f64; 2]| inner.iter().any(|w| segments_cross(at, q, w.a, w.b));
     let mut n = 0;
     for (j, l) in world.arena.landmarks.iter().enumerate().take(MAX_LANDMARKS) {
         let (dx, dy) = (l[0] - p[0], l[1] - p[1]);
@@ -66,7 +69,7 @@ pub(crate) fn perceive(world: &World, id: u32, out: &mut Perception) {
         if !in_view(az) {
             continue;
         }
-        if params.landmark_occlusion && inner.iter().any(|w| segments_cross(p, *l, w.a, w.b)) {
+        if params.landmark_occlusion && hidden(p, *l) {
             continue;
         }
         out.landmarks[n] = LandmarkSighting {
@@ -134,6 +137,9 @@ pub(crate) fn perceive(world: &World, id: u32, out: &mut Perception) {
         if !in_view(az) {
             continue;
         }
+        if params.occlusion && hidden(p, o.pos()) {
+            continue;
+        }
         let sighting = RobotSighting {
             id: o.id,
             _pad: 0,
@@ -155,6 +161,9 @@ pub(crate) fn perceive(world: &World, id: u32, out: &mut Perception) {
         let (dx, dy) = (g.x - p[0], g.y - p[1]);
         let d2 = dx * dx + dy * dy;
         if d2 > sense2 {
+            continue;
+        }
+        if params.occlusion && hidden(p, [g.x, g.y]) {
             continue;
         }
         let sighting = GoalSighting {

@@ -568,6 +568,39 @@ fn an_inner_wall_hides_a_landmark_and_the_outer_box_does_not() {
 }
 
 #[test]
+fn with_occlusion_an_inner_wall_hides_robots_and_goals_behind_it() {
+    // Robot 0 at the origin; a wall at x = 1 from y = -0.5 to 0.5; robot 1 and goal 1 behind it
+    // (at x = 1.6 and 2.0), robot 2 and goal 2 beside it, in the open (north).
+    let mut s = open_box(3);
+    s.arena.walls = vec![[1.0, -0.5, 1.0, 0.5]];
+    s.goals[1].x = 0.0;
+    s.goals[1].y = 1.2;
+    s.perception.goal_sense_range = 2.5;
+    for occlusion in [false, true] {
+        s.perception.occlusion = occlusion;
+        let mut w = World::new(&s).unwrap();
+        put(&mut w, 0, 0.0, 0.0, 0.0);
+        put(&mut w, 1, 1.6, 0.0, 0.0);
+        put(&mut w, 2, 0.0, -1.0, 0.0);
+        let p = perceive(&w, 0);
+        let robots: Vec<u32> = p.robots().iter().map(|r| r.id).collect();
+        let goals: Vec<u32> = p.goals().iter().map(|g| g.goal_type).collect();
+        if occlusion {
+            assert_eq!(robots, vec![2], "robot 1 stands behind the wall");
+            assert_eq!(goals, vec![2], "goal 1 lies behind the wall");
+        } else {
+            assert_eq!(robots, vec![2, 1], "seen through the wall, nearest first");
+            assert_eq!(goals, vec![2, 1]);
+        }
+        // Robot 1, behind the wall, does not see robot 0 either: occlusion is symmetric.
+        let back: Vec<u32> = perceive(&w, 1).robots().iter().map(|r| r.id).collect();
+        assert_eq!(back.contains(&0), !occlusion);
+        // Landmark occlusion is a key of its own: robots and goals hide no landmark.
+        assert_eq!(p.landmark_count, 4);
+    }
+}
+
+#[test]
 fn rays_measure_the_gap_to_walls_and_bodies() {
     let s = open_box(2);
     let r = s.body.radius;
@@ -781,6 +814,7 @@ fn random_scenario() -> impl Strategy<Value = Scenario> {
                 s.perception.proximity_range = rays.1;
                 s.perception.fov_deg = 120.0 + 240.0 * rays.1;
                 s.perception.landmark_occlusion = removed;
+                s.perception.occlusion = !removed;
                 s
             },
         )
