@@ -236,6 +236,11 @@ impl Brain {
                 tracing::trace!(robot = self.id, tick, reason = ?StopReason::Planning, "imitation stops");
             }
             (Mode::Planning, heading)
+        } else if let Some(heading) = self.approach_unknown_goal(perception) {
+            if self.imitation.take().is_some() {
+                tracing::trace!(robot = self.id, tick, reason = ?StopReason::UnknownGoal, "imitation stops");
+            }
+            (Mode::Exploring, heading)
         } else if let Some(heading) = self.imitate(perception, peers, active) {
             (Mode::Imitating, heading)
         } else {
@@ -356,6 +361,10 @@ impl Brain {
             self.following = None;
             return Some(goal.azimuth);
         }
+        if self.unknown_goal_sensed(p).is_some() {
+            // A goal of a type never found is in sense: it is approached first (in every mode).
+            return None;
+        }
         let here = self.winner?;
         let key = (here, active, self.graph.version(), self.tags_version);
         if self.propagated_for != Some(key) {
@@ -458,13 +467,33 @@ impl Brain {
         ))
     }
 
-    /// Exploration: a sensed goal of a type never found (or needed, for a reactive robot) draws
-    /// the robot in; otherwise a correlated random walk.
+    /// With `approach_unknown_goals`, the azimuth of the nearest sensed goal of a type this robot
+    /// has never discovered.
+    fn unknown_goal_sensed(&self, p: &Perception) -> Option<f64> {
+        if !self.config.brain.approach_unknown_goals {
+            return None;
+        }
+        p.goals()
+            .iter()
+            .find(|g| g.goal_type >= 1 && self.discovered & (1 << (g.goal_type - 1)) == 0)
+            .map(|g| g.azimuth)
+    }
+
+    /// `approach_unknown_goals`, in every mode: a sensed goal of a type never found draws the
+    /// robot in, before map planning and imitation (only a sensed goal of a needed type, which
+    /// planning takes, comes first). The followed transition, if any, is abandoned.
+    fn approach_unknown_goal(&mut self, p: &Perception) -> Option<f64> {
+        let azimuth = self.unknown_goal_sensed(p)?;
+        self.following = None;
+        Some(azimuth)
+    }
+
+    /// Exploration: a sensed goal a reactive robot needs draws it in; otherwise a correlated
+    /// random walk.
     fn explore(&mut self, p: &Perception, active: u32) -> f64 {
         let wanted = |goal_type: u32| {
             let bit = 1u32 << (goal_type.max(1) - 1);
-            (self.config.brain.approach_unknown_goals && self.discovered & bit == 0)
-                || (self.config.kind == RobotKind::Reactive && active & bit != 0)
+            self.config.kind == RobotKind::Reactive && active & bit != 0
         };
         if let Some(goal) = p.goals().iter().find(|g| wanted(g.goal_type)) {
             return goal.azimuth;

@@ -42,6 +42,8 @@ pub enum StopReason {
     MaxTicks,
     TargetDead,
     Planning,
+    /// A goal of a type never discovered came in sense (`approach_unknown_goals`).
+    UnknownGoal,
 }
 
 /// An imitation episode in progress.

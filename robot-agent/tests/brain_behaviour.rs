@@ -207,6 +207,71 @@ fn imitation_starts_and_follows_the_target_and_never_happens_when_off() {
     }
 }
 
+fn with_goal(mut p: Perception, goal_type: u32, azimuth: f64) -> Perception {
+    p.goal_count = 1;
+    p.goals[0] = GoalSighting {
+        goal_type,
+        _pad: 0,
+        azimuth,
+        distance: 0.8,
+    };
+    p
+}
+
+#[test]
+fn an_imitator_leaves_its_target_for_a_goal_of_a_type_never_found_only_with_the_rule() {
+    for approach in [true, false] {
+        let mut cfg = config(true);
+        cfg.imitation.eta = 1.0;
+        cfg.brain.approach_unknown_goals = approach;
+        let mut brain = Brain::new(0, cfg, 3, 0);
+        let mut peers = vec![PeerPose::default(); 2];
+        peers[1] = peer(1, 0, 0.0);
+        let p = with_robot(perceive(1, 0.0, 0.0, 0.0, [1.0; 3], 0), 1, 0.0);
+        let out = brain.step(&p, &peers);
+        assert_eq!(Mode::from_byte(out.command.mode), Some(Mode::Imitating));
+        // Satisfied (no drive active) and imitating, it senses goal 2, never found, to the south.
+        peers[1] = peer(1, 1, 0.0);
+        let p = with_goal(
+            with_robot(perceive(2, 0.0, 0.0, 0.0, [1.0; 3], 0), 1, 0.0),
+            2,
+            -PI / 2.0,
+        );
+        let out = brain.step(&p, &peers);
+        if approach {
+            assert_eq!(Mode::from_byte(out.command.mode), Some(Mode::Exploring));
+            assert!(
+                (out.command.heading + PI / 2.0).abs() < 1e-9,
+                "walks to the goal"
+            );
+            assert_eq!(brain.imitation_target(), None, "and stops imitating");
+        } else {
+            assert_eq!(Mode::from_byte(out.command.mode), Some(Mode::Imitating));
+            assert_eq!(brain.imitation_target(), Some(1));
+        }
+    }
+    // A goal type already discovered does not draw it in: imitation goes on.
+    let mut cfg = config(true);
+    cfg.imitation.eta = 1.0;
+    let mut brain = Brain::new(0, cfg, 3, 0);
+    brain.step(&perceive(0, 0.0, 0.0, 0.0, [1.0; 3], 0b010), &[]);
+    assert_eq!(brain.discovered_count(), 1);
+    let mut peers = vec![PeerPose::default(); 2];
+    peers[1] = peer(1, 0, 0.0);
+    brain.step(
+        &with_robot(perceive(1, 0.0, 0.0, 0.0, [1.0; 3], 0), 1, 0.0),
+        &peers,
+    );
+    peers[1] = peer(1, 1, 0.0);
+    let p = with_goal(
+        with_robot(perceive(2, 0.0, 0.0, 0.0, [1.0; 3], 0), 1, 0.0),
+        2,
+        -PI / 2.0,
+    );
+    let out = brain.step(&p, &peers);
+    assert_eq!(Mode::from_byte(out.command.mode), Some(Mode::Imitating));
+}
+
 #[test]
 fn imitation_stops_when_the_target_is_lost() {
     let mut cfg = config(true);
