@@ -253,6 +253,7 @@ fn an_imitator_leaves_its_target_for_a_goal_of_a_type_never_found_only_with_the_
     // A goal type already discovered does not draw it in: imitation goes on.
     let mut cfg = config(true);
     cfg.imitation.eta = 1.0;
+    cfg.brain.approach_unknown_goals = true;
     let mut brain = Brain::new(0, cfg, 3, 0);
     brain.step(&perceive(0, 0.0, 0.0, 0.0, [1.0; 3], 0b010), &[]);
     assert_eq!(brain.discovered_count(), 1);
