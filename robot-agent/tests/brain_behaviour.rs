@@ -1,7 +1,7 @@
 //! Behaviour of a whole brain on synthetic perceptions: learning a route, planning back along it,
 //! active forgetting, imitation on and off, determinism.
 
-use proto::{Mode, PeerPose, Perception, RobotSighting, Scenario};
+use proto::{GoalSighting, Mode, PeerPose, Perception, RobotSighting, Scenario};
 use robot_agent::synthetic::ring_perception;
 use robot_agent::{Brain, BrainConfig};
 use std::f64::consts::PI;
@@ -107,6 +107,48 @@ fn a_failed_transition_is_actively_forgotten() {
     );
 }
 
+#[test]
+fn a_transition_abandoned_for_a_sensed_goal_is_not_punished() {
+    let mut brain = Brain::new(0, config(false), 7, 0);
+    let full = [1.0; 3];
+    let mut tick = 0;
+    let mut x = -1.0;
+    while x <= 1.0 {
+        brain.step(&perceive(tick, x, 0.0, 0.0, full, 0), &[]);
+        tick += 1;
+        x += 0.05;
+    }
+    brain.step(&perceive(tick, 1.0, 0.0, 0.0, full, 1), &[]);
+    tick += 1;
+    // Back at the start, planning east along the map: a transition is being followed.
+    let needy = [0.3, 1.0, 1.0];
+    let start = brain.step(&perceive(tick, -1.0, 0.0, 0.0, needy, 0), &[]);
+    assert_eq!(Mode::from_byte(start.command.mode), Some(Mode::Planning));
+    // Next tick, still on the same place, the goal sensor sees a goal of the needed type to the
+    // north: the sensor takes over and the map's transition is abandoned.
+    let mut sensed = perceive(tick + 1, -1.0, 0.0, 0.0, needy, 0);
+    sensed.goal_count = 1;
+    sensed.goals[0] = GoalSighting {
+        goal_type: 1,
+        _pad: 0,
+        azimuth: PI / 2.0,
+        distance: 0.8,
+    };
+    let out = brain.step(&sensed, &[]);
+    assert_eq!(Mode::from_byte(out.command.mode), Some(Mode::Planning));
+    assert!(
+        (out.command.heading - PI / 2.0).abs() < 1e-9,
+        "heads for the goal"
+    );
+    // It reaches another place, north: the abandoned transition did not fail, it was dropped.
+    brain.step(&perceive(tick + 2, -1.0, 2.0, PI / 2.0, needy, 0), &[]);
+    assert_eq!(
+        brain.stats().failed_transitions,
+        0,
+        "leaving a transition for the goal sensor is not a failed transition"
+    );
+}
+
 fn peer(id: u32, tick: u64, move_heading: f64) -> PeerPose {
     PeerPose {
         tick,
@@ -163,6 +205,72 @@ fn imitation_starts_and_follows_the_target_and_never_happens_when_off() {
         );
         assert_ne!(Mode::from_byte(out.command.mode), Some(Mode::Imitating));
     }
+}
+
+fn with_goal(mut p: Perception, goal_type: u32, azimuth: f64) -> Perception {
+    p.goal_count = 1;
+    p.goals[0] = GoalSighting {
+        goal_type,
+        _pad: 0,
+        azimuth,
+        distance: 0.8,
+    };
+    p
+}
+
+#[test]
+fn an_imitator_leaves_its_target_for_a_goal_of_a_type_never_found_only_with_the_rule() {
+    for approach in [true, false] {
+        let mut cfg = config(true);
+        cfg.imitation.eta = 1.0;
+        cfg.brain.approach_unknown_goals = approach;
+        let mut brain = Brain::new(0, cfg, 3, 0);
+        let mut peers = vec![PeerPose::default(); 2];
+        peers[1] = peer(1, 0, 0.0);
+        let p = with_robot(perceive(1, 0.0, 0.0, 0.0, [1.0; 3], 0), 1, 0.0);
+        let out = brain.step(&p, &peers);
+        assert_eq!(Mode::from_byte(out.command.mode), Some(Mode::Imitating));
+        // Satisfied (no drive active) and imitating, it senses goal 2, never found, to the south.
+        peers[1] = peer(1, 1, 0.0);
+        let p = with_goal(
+            with_robot(perceive(2, 0.0, 0.0, 0.0, [1.0; 3], 0), 1, 0.0),
+            2,
+            -PI / 2.0,
+        );
+        let out = brain.step(&p, &peers);
+        if approach {
+            assert_eq!(Mode::from_byte(out.command.mode), Some(Mode::Exploring));
+            assert!(
+                (out.command.heading + PI / 2.0).abs() < 1e-9,
+                "walks to the goal"
+            );
+            assert_eq!(brain.imitation_target(), None, "and stops imitating");
+        } else {
+            assert_eq!(Mode::from_byte(out.command.mode), Some(Mode::Imitating));
+            assert_eq!(brain.imitation_target(), Some(1));
+        }
+    }
+    // A goal type already discovered does not draw it in: imitation goes on.
+    let mut cfg = config(true);
+    cfg.imitation.eta = 1.0;
+    cfg.brain.approach_unknown_goals = true;
+    let mut brain = Brain::new(0, cfg, 3, 0);
+    brain.step(&perceive(0, 0.0, 0.0, 0.0, [1.0; 3], 0b010), &[]);
+    assert_eq!(brain.discovered_count(), 1);
+    let mut peers = vec![PeerPose::default(); 2];
+    peers[1] = peer(1, 0, 0.0);
+    brain.step(
+        &with_robot(perceive(1, 0.0, 0.0, 0.0, [1.0; 3], 0), 1, 0.0),
+        &peers,
+    );
+    peers[1] = peer(1, 1, 0.0);
+    let p = with_goal(
+        with_robot(perceive(2, 0.0, 0.0, 0.0, [1.0; 3], 0), 1, 0.0),
+        2,
+        -PI / 2.0,
+    );
+    let out = brain.step(&p, &peers);
+    assert_eq!(Mode::from_byte(out.command.mode), Some(Mode::Imitating));
 }
 
 #[test]
