@@ -21,6 +21,7 @@
 pub mod arena;
 pub mod body;
 pub mod geometry;
+mod grid;
 #[cfg(feature = "hub")]
 pub mod hub;
 pub mod lockstep;

@@ -112,9 +112,13 @@ pub(crate) fn perceive(world: &World, id: u32, out: &mut Perception) {
     let body_reach2 = body_reach * body_reach;
     let dead = world.body.dead_bodies;
     let mut seen = 0usize;
-    for o in &world.bodies {
+    // Only the bodies binned near p (the grid's cells come in no particular id order: a ray keeps
+    // the minimum, which does not depend on the order, and sightings are sorted by distance with
+    // ties broken by id, which is the order a scan of every body in id order gave).
+    world.grid.for_each_near(p, sight.max(body_reach), |j| {
+        let o = &world.bodies[j];
         if o.id == id {
-            continue;
+            return;
         }
         let (dx, dy) = (o.x - p[0], o.y - p[1]);
         let d2 = dx * dx + dy * dy;
@@ -128,11 +132,11 @@ pub(crate) fn perceive(world: &World, id: u32, out: &mut Perception) {
             }
         }
         if d2 > sight2 || o.fate != Fate::Alive {
-            continue;
+            return;
         }
         let az = azimuth(dy, dx);
         if !in_view(az) {
-            continue;
+            return;
         }
         let sighting = RobotSighting {
             id: o.id,
@@ -140,8 +144,10 @@ pub(crate) fn perceive(world: &World, id: u32, out: &mut Perception) {
             azimuth: az,
             distance: d2.sqrt(),
         };
-        insert_sorted(&mut out.robots, &mut seen, sighting, |s| s.distance);
-    }
+        insert_sorted_by(&mut out.robots, &mut seen, sighting, |a, b| {
+            a.distance > b.distance || (a.distance == b.distance && a.id > b.id)
+        });
+    });
     out.robot_count = seen as u32;
     for (slot, h) in out.rays.iter_mut().zip(&hit).take(n_rays) {
         *slot = (h - r).max(0.0).min(ray_range);
@@ -177,9 +183,21 @@ fn insert_sorted<T: Copy, const N: usize>(
     item: T,
     key: impl Fn(&T) -> f64,
 ) {
-    let k = key(&item);
+    insert_sorted_by(slots, len, item, |a, b| key(a) > key(b));
+}
+
+/// Inserts `item` into the first `*len` slots of `slots`, kept sorted: `after(a, b)` says `a` goes
+/// after `b` (items neither after the other keep arrival order); when the array is full the last
+/// item falls off.
+#[inline]
+fn insert_sorted_by<T: Copy, const N: usize>(
+    slots: &mut [T; N],
+    len: &mut usize,
+    item: T,
+    after: impl Fn(&T, &T) -> bool,
+) {
     let mut pos = *len;
-    while pos > 0 && key(&slots[pos - 1]) > k {
+    while pos > 0 && after(&slots[pos - 1], &item) {
         pos -= 1;
     }
     if pos >= N {

@@ -69,6 +69,7 @@ fn put(w: &mut World, id: u32, x: f64, y: f64, heading: f64) {
     b.x = x;
     b.y = y;
     b.heading = wrap_angle(heading);
+    w.rebuild_grid();
 }
 
 fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {

@@ -3,6 +3,7 @@
 use crate::arena::Arena;
 use crate::body::{Body, Death, Discovery, Fate, TickEvents};
 use crate::geometry::{dist2_point_segment, dist2_segments, exp, sin_cos, wrap_angle, Segment};
+use crate::grid::Grid;
 use proto::seeds::{stream_seed, Stream};
 use proto::{BodyParams, Command, Goal, Perception, PerceptionParams, Scenario, ScenarioError};
 use rand::{Rng, SeedableRng};
@@ -71,6 +72,8 @@ pub struct World {
     pub(crate) ray_offsets: Vec<[f64; 2]>,
     /// Half the field of view (rad); `None` for a full 360-degree view.
     pub(crate) half_fov: Option<f64>,
+    /// The bodies binned by position, rebuilt whenever a body moves (end of every step).
+    pub(crate) grid: Grid,
 }
 
 impl World {
@@ -159,7 +162,15 @@ impl World {
             landmarks = arena.landmarks.len(),
             "world created"
         );
+        let mut grid = Grid::new(
+            arena.half_w,
+            arena.half_h,
+            World::largest_reach(&body, &perception),
+            n,
+        );
+        grid.rebuild(&bodies);
         Ok(World {
+            grid,
             decay: exp(-body.alpha),
             body,
             perception,
@@ -170,6 +181,21 @@ impl World {
             ray_offsets,
             half_fov,
         })
+    }
+
+    /// The farthest any query of the grid reaches: robot sight, a proximity ray's reach to a
+    /// body's centre, a move's collision check (plus the move of a body already moved this tick).
+    fn largest_reach(body: &BodyParams, perception: &PerceptionParams) -> f64 {
+        let r = body.radius;
+        perception
+            .robot_sight_range
+            .max(2.0 * r + perception.proximity_range)
+            .max(2.0 * r + 2.0 * body.speed)
+    }
+
+    /// Bins the bodies again after they moved.
+    pub(crate) fn rebuild_grid(&mut self) {
+        self.grid.rebuild(&self.bodies);
     }
 
     /// The tick whose perceptions are now ready (starts at 0).
@@ -320,6 +346,7 @@ impl World {
                 });
             }
         }
+        self.grid.rebuild(&self.bodies);
         self.tick = t + 1;
     }
 
@@ -344,20 +371,27 @@ impl World {
         let reach = d + len;
         let reach2 = reach * reach;
         let dead = self.body.dead_bodies;
-        for (j, o) in self.bodies.iter().enumerate() {
-            if j == i || !o.is_obstacle(dead) {
-                continue;
+        // The grid holds the positions at the start of the tick; a body already moved this tick
+        // is at most `speed` from where it was binned.
+        let mut free = true;
+        self.grid.for_each_near(p, reach + self.body.speed, |j| {
+            if !free || j == i {
+                return;
+            }
+            let o = &self.bodies[j];
+            if !o.is_obstacle(dead) {
+                return;
             }
             let (sx, sy) = (o.x - p[0], o.y - p[1]);
             if sx * sx + sy * sy > reach2 {
-                continue;
+                return;
             }
             let (ex, ey) = (o.x - q[0], o.y - q[1]);
             if ex * ex + ey * ey < d2 || dist2_point_segment(o.pos(), p, q) < d2 {
-                return false;
+                free = false;
             }
-        }
-        true
+        });
+        free
     }
 
     /// The process of robot `id` disappeared: its body becomes `Crashed` at the current tick and
@@ -418,6 +452,7 @@ impl World {
         b.x = x;
         b.y = y;
         b.heading = wrap_angle(heading);
+        self.rebuild_grid();
         Ok(())
     }
 }
