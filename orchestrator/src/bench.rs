@@ -16,12 +16,74 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+/// How the arena follows the population in a benchmark.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Density {
+    /// The scenario's arena at every population (more robots: more crowded).
+    #[default]
+    Arena,
+    /// The scenario's own density (for `paper`: 60 robots per 100 m^2): the arena's width and
+    /// height, the walls, the goals' centres, the listed landmarks and the landmark ring's radius
+    /// scaled by sqrt(N / N0), N0 the scenario's population. Goal radii, body and sensing ranges
+    /// stay as they are.
+    Paper,
+}
+
+impl Density {
+    pub fn name(self) -> &'static str {
+        match self {
+            Density::Arena => "arena",
+            Density::Paper => "paper",
+        }
+    }
+}
+
+/// `scenario` with `robots` robots, its geometry scaled as `density` says.
+pub fn scaled(scenario: &Scenario, robots: usize, density: Density) -> Scenario {
+    let mut s = scenario.clone();
+    let own = scenario.robot_count();
+    s.set_robot_count(robots);
+    if density == Density::Paper && own > 0 {
+        let k = (robots as f64 / own as f64).sqrt();
+        s.arena.width *= k;
+        s.arena.height *= k;
+        for w in &mut s.arena.walls {
+            for v in w.iter_mut() {
+                *v *= k;
+            }
+        }
+        for l in &mut s.arena.landmarks {
+            l[0] *= k;
+            l[1] *= k;
+        }
+        if let Some(ring) = &mut s.arena.landmark_ring {
+            ring.radius *= k;
+        }
+        for g in &mut s.goals {
+            g.x *= k;
+            g.y *= k;
+        }
+    }
+    s
+}
+
 /// One measured configuration.
 #[derive(Clone, Debug, Serialize)]
 pub struct BenchRow {
     pub engine: String,
     pub robots: usize,
     pub steps: u64,
+    /// How the arena followed the population (`arena`: the scenario's; `paper`: scaled).
+    pub density: Density,
+    /// The arena's width and height as measured (m).
+    pub arena: [f64; 2],
+    /// Threads of the in-process engine's pool (rayon), in-process only.
+    pub threads: Option<usize>,
+    /// ticks_per_second * robots.
+    pub robot_ticks_per_second: f64,
+    /// Wall-clock nanoseconds per robot-tick in the steady ticks (1e9 / robot_ticks_per_second).
+    pub ns_per_robot_tick: f64,
     /// From the start of the trial to its first tick (spawning and joining, for the process engine).
     pub startup_seconds: f64,
     /// Ticks per second between the first and the last tick.
@@ -98,9 +160,9 @@ pub fn measure(
     engine: EngineKind,
     robots: usize,
     steps: u64,
+    density: Density,
 ) -> Result<BenchRow, TrialError> {
-    let mut scenario = scenario.clone();
-    scenario.set_robot_count(robots);
+    let mut scenario = scaled(scenario, robots, density);
     scenario.steps = steps;
     let ticks: Arc<Mutex<(Option<Instant>, Option<Instant>)>> = Arc::new(Mutex::new((None, None)));
     let done = Arc::new(AtomicU64::new(0));
@@ -161,10 +223,16 @@ pub fn measure(
     };
     let peaks = peaks.lock().expect("not poisoned");
     let process = engine == EngineKind::Process;
+    let robot_ticks_per_second = ticks_per_second * robots as f64;
     Ok(BenchRow {
         engine: engine.name().to_string(),
         robots,
         steps,
+        density,
+        arena: [scenario.arena.width, scenario.arena.height],
+        threads: (!process).then(rayon::current_num_threads),
+        robot_ticks_per_second,
+        ns_per_robot_tick: 1e9 / robot_ticks_per_second,
         startup_seconds: startup,
         ticks_per_second,
         wall_seconds: wall,
@@ -179,13 +247,16 @@ pub fn measure(
 pub fn markdown(rows: &[BenchRow]) -> String {
     let mib = |k: Option<u64>| k.map_or("-".to_string(), |k| format!("{:.1}", k as f64 / 1024.0));
     let mut out = String::from(
-        "| engine | robots | ticks | start-up (s) | ticks/s | agent RSS (MiB) | world RSS (MiB) | swarm PSS (MiB) | swarm RSS (MiB) |\n|---|---|---|---|---|---|---|---|---|\n",
+        "| engine | robots | density | arena (m) | ticks | start-up (s) | ticks/s | robot-ticks/s | ns/robot-tick | agent RSS (MiB) | world RSS (MiB) | swarm PSS (MiB) | swarm RSS (MiB) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         out.push_str(&format!(
-            "| {} | {} | {} | {} | {:.0} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {:.1} x {:.1} | {} | {} | {:.0} | {:.0} | {:.0} | {} | {} | {} | {} |\n",
             r.engine,
             r.robots,
+            r.density.name(),
+            r.arena[0],
+            r.arena[1],
             r.steps,
             // In-process, there is nothing to start.
             if r.engine == EngineKind::Inproc.name() {
@@ -194,6 +265,8 @@ pub fn markdown(rows: &[BenchRow]) -> String {
                 format!("{:.2}", r.startup_seconds)
             },
             r.ticks_per_second,
+            r.robot_ticks_per_second,
+            r.ns_per_robot_tick,
             mib(r.agent_rss_kib),
             mib(r.world_rss_kib),
             mib(r.swarm_pss_kib),

@@ -184,6 +184,23 @@ struct BenchArgs {
     /// Also write the rows as JSON to this file.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// `arena`: the scenario's arena at every population; `paper`: the scenario's own density
+    /// (60 robots per 100 m^2 for `paper`), arena, walls, goals and landmarks scaled by
+    /// sqrt(N / the scenario's population).
+    #[arg(long, default_value = "arena", value_parser = density_parser())]
+    density: orchestrator::bench::Density,
+}
+
+fn density_parser() -> impl clap::builder::TypedValueParser<Value = orchestrator::bench::Density> {
+    use clap::builder::TypedValueParser;
+    use orchestrator::bench::Density;
+    clap::builder::PossibleValuesParser::new(["arena", "paper"]).map(|name: String| {
+        if name == "paper" {
+            Density::Paper
+        } else {
+            Density::Arena
+        }
+    })
 }
 
 fn bench(args: BenchArgs) -> Result<()> {
@@ -202,7 +219,11 @@ fn bench(args: BenchArgs) -> Result<()> {
         for &engine in &args.engines {
             tracing::info!(robots, engine = engine.name(), "measuring");
             rows.push(orchestrator::bench::measure(
-                &scenario, engine, robots, args.steps,
+                &scenario,
+                engine,
+                robots,
+                args.steps,
+                args.density,
             )?);
         }
     }
