@@ -23,6 +23,11 @@ pub(crate) struct Grid {
     order: Vec<u32>,
     /// Each body's cell at the last rebuild.
     cell_of: Vec<u32>,
+    /// `pts[k]`: the position of body `order[k]` (a copy, the same bits), so that a query reads
+    /// contiguous memory and touches a body only when it is near.
+    pts: Vec<[f64; 2]>,
+    /// `slot[i]`: where body `i` is in `order` and `pts`.
+    slot: Vec<u32>,
 }
 
 /// Widening of every query window, relative and absolute (m): far above the rounding of the
@@ -53,6 +58,8 @@ impl Grid {
             cell_start: vec![0; cols * rows + 1],
             order: Vec::with_capacity(n),
             cell_of: Vec::with_capacity(n),
+            pts: Vec::with_capacity(n),
+            slot: Vec::with_capacity(n),
         }
     }
 
@@ -96,12 +103,32 @@ impl Grid {
             self.cell_start[c] = self.cell_start[c + 1];
         }
         self.cell_start[cells] = bodies.len() as u32;
+        self.pts.clear();
+        self.slot.clear();
+        self.slot.resize(bodies.len(), 0);
+        for (k, &i) in self.order.iter().enumerate() {
+            let b = &bodies[i as usize];
+            self.pts.push([b.x, b.y]);
+            self.slot[i as usize] = k as u32;
+        }
     }
 
-    /// Calls `f` with the index of every body binned within `reach` of `p` (a superset: some are
-    /// farther), cell by cell.
+    /// Body `i` moved to `p` (it stays binned in its old cell until the next rebuild: queries
+    /// made before then widen their window by the farthest a body moves).
     #[inline]
-    pub(crate) fn for_each_near(&self, p: [f64; 2], reach: f64, mut f: impl FnMut(usize)) {
+    pub(crate) fn moved(&mut self, i: usize, p: [f64; 2]) {
+        self.pts[self.slot[i] as usize] = p;
+    }
+
+    /// Calls `f` with the index and the position of every body binned within `reach` of `p` (a
+    /// superset: some are farther), cell by cell.
+    #[inline]
+    pub(crate) fn for_each_near(
+        &self,
+        p: [f64; 2],
+        reach: f64,
+        mut f: impl FnMut(usize, [f64; 2]),
+    ) {
         let reach = reach + reach.abs() * SLACK_REL + SLACK_ABS;
         let cx0 = Self::index(p[0] - reach, self.x0, self.inv, self.cols);
         let cx1 = Self::index(p[0] + reach, self.x0, self.inv, self.cols);
@@ -111,8 +138,8 @@ impl Grid {
             let row = cy * self.cols;
             let start = self.cell_start[row + cx0] as usize;
             let end = self.cell_start[row + cx1 + 1] as usize;
-            for &j in &self.order[start..end] {
-                f(j as usize);
+            for (&j, &q) in self.order[start..end].iter().zip(&self.pts[start..end]) {
+                f(j as usize, q);
             }
         }
     }
@@ -160,7 +187,10 @@ mod tests {
                 let p = [rng.random_range(-11.0..11.0), rng.random_range(-7.0..7.0)];
                 let reach = rng.random_range(0.0..3.0);
                 let mut seen = vec![0u32; bodies.len()];
-                grid.for_each_near(p, reach, |j| seen[j] += 1);
+                grid.for_each_near(p, reach, |j, q| {
+                    assert_eq!(q, bodies[j].pos());
+                    seen[j] += 1;
+                });
                 for (j, b) in bodies.iter().enumerate() {
                     assert!(seen[j] <= 1);
                     let (dx, dy) = (b.x - p[0], b.y - p[1]);

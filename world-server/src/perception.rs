@@ -115,16 +115,21 @@ pub(crate) fn perceive(world: &World, id: u32, out: &mut Perception) {
     // Only the bodies binned near p (the grid's cells come in no particular id order: a ray keeps
     // the minimum, which does not depend on the order, and sightings are sorted by distance with
     // ties broken by id, which is the order a scan of every body in id order gave).
-    world.grid.for_each_near(p, sight.max(body_reach), |j| {
-        let o = &world.bodies[j];
-        if o.id == id {
+    let me = id as usize;
+    world.grid.for_each_near(p, sight.max(body_reach), |j, q| {
+        // Body j has id j; q is its position.
+        if j == me {
             return;
         }
-        let (dx, dy) = (o.x - p[0], o.y - p[1]);
+        let (dx, dy) = (q[0] - p[0], q[1] - p[1]);
         let d2 = dx * dx + dy * dy;
+        if d2 > body_reach2 && d2 > sight2 {
+            return;
+        }
+        let o = &world.bodies[j];
         if d2 <= body_reach2 && o.is_obstacle(dead) {
             for (h, d) in hit.iter_mut().zip(dirs) {
-                if let Some(t) = ray_circle(p, *d, o.pos(), r) {
+                if let Some(t) = ray_circle(p, *d, q, r) {
                     if t < *h {
                         *h = t;
                     }

@@ -298,6 +298,7 @@ impl World {
             b.heading = heading;
             b.x = q[0];
             b.y = q[1];
+            self.grid.moved(i, q);
         }
 
         let r = self.body.radius;
@@ -371,23 +372,19 @@ impl World {
         let reach = d + len;
         let reach2 = reach * reach;
         let dead = self.body.dead_bodies;
-        // The grid holds the positions at the start of the tick; a body already moved this tick
-        // is at most `speed` from where it was binned.
+        // A body is binned where it stood at the start of the tick; one already moved this tick
+        // is at most `speed` from there (the grid's copy of its position is current: `moved`).
         let mut free = true;
-        self.grid.for_each_near(p, reach + self.body.speed, |j| {
+        self.grid.for_each_near(p, reach + self.body.speed, |j, o| {
             if !free || j == i {
                 return;
             }
-            let o = &self.bodies[j];
-            if !o.is_obstacle(dead) {
+            let (sx, sy) = (o[0] - p[0], o[1] - p[1]);
+            if sx * sx + sy * sy > reach2 || !self.bodies[j].is_obstacle(dead) {
                 return;
             }
-            let (sx, sy) = (o.x - p[0], o.y - p[1]);
-            if sx * sx + sy * sy > reach2 {
-                return;
-            }
-            let (ex, ey) = (o.x - q[0], o.y - q[1]);
-            if ex * ex + ey * ey < d2 || dist2_point_segment(o.pos(), p, q) < d2 {
+            let (ex, ey) = (o[0] - q[0], o[1] - q[1]);
+            if ex * ex + ey * ey < d2 || dist2_point_segment(o, p, q) < d2 {
                 free = false;
             }
         });
