@@ -1,6 +1,6 @@
 //! Place cells: landmark/azimuth patterns recognised by winner-take-all under a vigilance threshold.
 
-use crate::angles::similarity;
+use crate::angles::{difference, similarity};
 use proto::{LandmarkSighting, MAX_LANDMARKS};
 use serde::{Deserialize, Serialize};
 
@@ -211,6 +211,13 @@ impl PlaceCellMap {
     /// The activity of a cell, computed exactly as [`Self::activity_of`] does, or `None` as soon
     /// as it is certain to fall below `floor`: with `d` the similarity missing so far, the activity
     /// is at most `1 - d/|L|`.
+    ///
+    /// The pruning pass adds up the missing similarity `|wrap(phi - phi_k)| / pi` as a product by
+    /// `1/pi` (a multiplication instead of a division per landmark). That sum differs from the
+    /// exact one by a few units in the last place of 1 per landmark (below 1e-13 for the 64
+    /// landmarks at most), far inside the 1e-9 margin, so a cell is abandoned only when its exact
+    /// activity is below `floor` too; a cell that survives gets its activity from
+    /// [`Self::activity_of`], the same bits as the plain scan.
     #[inline]
     fn activity_at_least(
         ids: &[u8],
@@ -224,21 +231,19 @@ impl PlaceCellMap {
         let len = ids.len() as f64;
         // A margin far above rounding keeps a cell that might tie.
         let most_missing = (1.0 - floor) * len + 1e-9;
-        let mut sum = 0.0;
+        const INV_PI: f64 = 1.0 / std::f64::consts::PI;
         let mut missing = 0.0;
         for (&lm, &az) in ids.iter().zip(azimuths) {
-            let s = if pattern.visible & (1u64 << lm) != 0 {
-                similarity(pattern.azimuth[lm as usize], az)
+            missing += if pattern.visible & (1u64 << lm) != 0 {
+                difference(pattern.azimuth[lm as usize], az).abs() * INV_PI
             } else {
-                0.0
+                1.0
             };
-            sum += s;
-            missing += 1.0 - s;
             if missing > most_missing {
                 return None;
             }
         }
-        Some(sum / len)
+        Some(Self::activity_of(ids, azimuths, pattern))
     }
 
     /// Winner-take-all with vigilance: the best cell wins unless its activity is below
@@ -392,6 +397,30 @@ mod tests {
             let mut map = PlaceCellMap::new();
             for cell in &stored {
                 map.recruit(&to_pattern(cell), [0.0, 0.0]);
+            }
+            let p = to_pattern(&probe);
+            prop_assert_eq!(map.best_match_near(&p, Some(hint)), map.best_match(&p));
+            prop_assert_eq!(map.best_match_near(&p, None), map.best_match(&p));
+        }
+    }
+
+    proptest! {
+        /// The same with azimuths anywhere and cells close to the probe, where the pruning
+        /// decides by small margins.
+        #[test]
+        fn the_pruned_search_equals_the_exhaustive_one_near_the_probe(
+            probe in proptest::collection::vec(-PI..PI, 16),
+            noise in proptest::collection::vec(proptest::collection::vec(-0.05f64..0.05, 16), 1..40),
+            hint in 0u32..40,
+        ) {
+            let to_pattern = |v: &[f64]| {
+                let pairs: Vec<(u32, f64)> = v.iter().enumerate().map(|(i, &a)| (i as u32, a)).collect();
+                pattern(&pairs)
+            };
+            let mut map = PlaceCellMap::new();
+            for n in &noise {
+                let cell: Vec<f64> = probe.iter().zip(n).map(|(a, d)| a + d).collect();
+                map.recruit(&to_pattern(&cell), [0.0, 0.0]);
             }
             let p = to_pattern(&probe);
             prop_assert_eq!(map.best_match_near(&p, Some(hint)), map.best_match(&p));
