@@ -80,6 +80,10 @@ pub struct BenchRow {
     pub arena: [f64; 2],
     /// Threads of the in-process engine's pool (rayon), in-process only.
     pub threads: Option<usize>,
+    /// The machine: `std::thread::available_parallelism` and the first `model name` of
+    /// /proc/cpuinfo (None where there is none).
+    pub cpus: usize,
+    pub cpu_model: Option<String>,
     /// ticks_per_second * robots.
     pub robot_ticks_per_second: f64,
     /// Wall-clock nanoseconds per robot-tick in the steady ticks (1e9 / robot_ticks_per_second).
@@ -231,6 +235,8 @@ pub fn measure(
         density,
         arena: [scenario.arena.width, scenario.arena.height],
         threads: (!process).then(rayon::current_num_threads),
+        cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        cpu_model: cpu_model(),
         robot_ticks_per_second,
         ns_per_robot_tick: 1e9 / robot_ticks_per_second,
         startup_seconds: startup,
@@ -241,6 +247,15 @@ pub fn measure(
         swarm_pss_kib: process.then_some(peaks.swarm_pss),
         swarm_rss_kib: process.then_some(peaks.swarm_rss),
     })
+}
+
+/// The first `model name` of /proc/cpuinfo.
+fn cpu_model() -> Option<String> {
+    let info = std::fs::read_to_string("/proc/cpuinfo").ok()?;
+    info.lines()
+        .find(|l| l.starts_with("model name"))
+        .and_then(|l| l.split_once(':'))
+        .map(|(_, v)| v.trim().to_string())
 }
 
 /// The rows as a Markdown table.
