@@ -146,8 +146,8 @@ pub(crate) fn perceive(world: &World, id: u32, out: &mut Perception) {
         if !in_view(az) {
             return;
         }
-        if params.occlusion && hidden(p, o.pos()) {
-            continue;
+        if params.occlusion && hidden(p, q) {
+            return;
         }
         let sighting = RobotSighting {
             id: o.id,
