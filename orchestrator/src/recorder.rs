@@ -58,7 +58,8 @@ impl Recorder {
             imitation_ticks: vec![0; n],
             place_cells: vec![0; n],
             transition_cells: vec![0; n],
-            modes: Vec::with_capacity(scenario.steps as usize),
+            // Reserved for at most 2^16 ticks: it grows as the run goes.
+            modes: Vec::with_capacity(scenario.steps.min(1 << 16) as usize),
             starved: 0,
             crashed: 0,
             ticks_done: 0,

@@ -146,6 +146,10 @@ pub struct FaultPlanError {
 /// Largest `max_restarts`.
 pub const MAX_RESTARTS: u32 = 1000;
 
+/// Largest `hang_ticks_to_crash` (with the largest `deadline_ms`, 600 s, a hung agent is found
+/// within about a week; below this bound a wait on it always ends).
+pub const MAX_HANG_TICKS_TO_CRASH: u32 = 1000;
+
 impl FaultPlan {
     /// Whether this is the default plan (it is then left out of `scenario.toml`).
     pub fn is_default(&self) -> bool {
@@ -207,8 +211,11 @@ impl FaultPlan {
                     format!("tick {} is past the run's last tick {}", h.tick, steps - 1),
                 );
             }
-            if h.ticks == 0 {
-                return bad(format!("hang[{i}].ticks"), "must be at least 1".into());
+            if h.ticks == 0 || h.ticks > steps {
+                return bad(
+                    format!("hang[{i}].ticks"),
+                    format!("must lie in 1..={steps} (the run's steps), got {}", h.ticks),
+                );
             }
         }
         if let Some(t) = self.kill_world {
@@ -231,8 +238,14 @@ impl FaultPlan {
         if self.checkpoint_every == 0 {
             return bad("checkpoint_every".into(), "must be at least 1".into());
         }
-        if self.hang_ticks_to_crash == 0 {
-            return bad("hang_ticks_to_crash".into(), "must be at least 1".into());
+        if !(1..=MAX_HANG_TICKS_TO_CRASH).contains(&self.hang_ticks_to_crash) {
+            return bad(
+                "hang_ticks_to_crash".into(),
+                format!(
+                    "must lie in 1..={MAX_HANG_TICKS_TO_CRASH}, got {}",
+                    self.hang_ticks_to_crash
+                ),
+            );
         }
         if !(10..=600_000).contains(&self.deadline_ms) {
             return bad(

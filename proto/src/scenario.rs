@@ -11,6 +11,12 @@ use std::path::Path;
 /// The embedded default scenario, also shipped as `scenarios/paper.toml`.
 pub const PAPER_SCENARIO_TOML: &str = include_str!("../../scenarios/paper.toml");
 
+/// Largest `steps` of a run (about 16 hours at the process engine's 1700 ticks/s).
+pub const MAX_STEPS: u64 = 100_000_000;
+
+/// Largest population of a run (all groups together).
+pub const MAX_ROBOTS: usize = 10_000;
+
 /// A scenario that cannot be used, with where and why.
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
@@ -399,9 +405,17 @@ impl Scenario {
         toml::to_string_pretty(self).expect("a scenario always serialises")
     }
 
-    /// Number of robots in all groups.
+    /// Number of robots in all groups (saturating: a validated scenario has at most
+    /// [`MAX_ROBOTS`]; see [`Scenario::checked_robot_count`]).
     pub fn robot_count(&self) -> usize {
-        self.robot_groups.iter().map(|g| g.count).sum()
+        self.checked_robot_count().unwrap_or(usize::MAX)
+    }
+
+    /// Number of robots in all groups, `None` when the sum overflows.
+    pub fn checked_robot_count(&self) -> Option<usize> {
+        self.robot_groups
+            .iter()
+            .try_fold(0usize, |sum, g| sum.checked_add(g.count))
     }
 
     /// The kind of every robot, in id order.
@@ -476,8 +490,11 @@ impl Scenario {
         };
 
         check_name(&self.name).map_err(|reason| bad("name", reason))?;
-        if self.steps == 0 {
-            return Err(bad("steps", "must be at least 1".into()));
+        if self.steps == 0 || self.steps > MAX_STEPS {
+            return Err(bad(
+                "steps",
+                format!("must lie in 1..={MAX_STEPS}, got {}", self.steps),
+            ));
         }
         // Arena.
         finite_pos("arena.width", self.arena.width)?;
@@ -497,6 +514,13 @@ impl Scenario {
             }
         }
         if let Some(ring) = &self.arena.landmark_ring {
+            // Checked before the ring is expanded into positions.
+            if ring.count > MAX_LANDMARKS {
+                return Err(bad(
+                    "arena.landmark_ring.count",
+                    format!("at most {MAX_LANDMARKS} landmarks, got {}", ring.count),
+                ));
+            }
             finite_pos("arena.landmark_ring.radius", ring.radius)?;
             if !ring.phase_deg.is_finite() {
                 return Err(bad(
@@ -512,6 +536,15 @@ impl Scenario {
                     "coordinates must be finite".into(),
                 ));
             }
+        }
+        if self.arena.landmarks.len() > MAX_LANDMARKS {
+            return Err(bad(
+                "arena.landmarks",
+                format!(
+                    "at most {MAX_LANDMARKS} landmarks, got {}",
+                    self.arena.landmarks.len()
+                ),
+            ));
         }
         let landmarks = self.landmark_positions().len();
         if landmarks == 0 {
@@ -562,17 +595,27 @@ impl Scenario {
                 ));
             }
         }
-        // Robots.
-        if self.robot_groups.is_empty() || self.robot_count() == 0 {
+        // Robots: summed with checked arithmetic (counts whose sum wraps are refused).
+        let Some(robots) = self.checked_robot_count().filter(|&n| n <= MAX_ROBOTS) else {
+            let counts: Vec<String> = self
+                .robot_groups
+                .iter()
+                .map(|g| g.count.to_string())
+                .collect();
+            return Err(bad(
+                "robots",
+                format!(
+                    "at most {MAX_ROBOTS} robots, got {} ({})",
+                    self.checked_robot_count()
+                        .map_or("more than the counter holds".to_string(), |n| n.to_string()),
+                    counts.join(" + ")
+                ),
+            ));
+        };
+        if robots == 0 {
             return Err(bad(
                 "robots",
                 "the population needs at least one robot".into(),
-            ));
-        }
-        if self.robot_count() > 10_000 {
-            return Err(bad(
-                "robots",
-                format!("at most 10000 robots, got {}", self.robot_count()),
             ));
         }
         // Body.
@@ -698,6 +741,105 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("always"), "{e}");
+    }
+
+    /// The paper scenario with `extra` appended (tables and keys the paper's file leaves out)
+    /// and `from` replaced by `to`.
+    fn paper_with(from: &str, to: &str, extra: &str) -> String {
+        assert!(PAPER_SCENARIO_TOML.contains(from), "{from}");
+        format!("{}\n{extra}", PAPER_SCENARIO_TOML.replacen(from, to, 1))
+    }
+
+    fn refused(text: &str) -> ScenarioError {
+        Scenario::from_toml_str(text, "big.toml").expect_err("refused")
+    }
+
+    #[test]
+    fn sizes_that_would_make_an_allocation_impossible_are_refused_by_their_key() {
+        // A landmark ring is counted before it is expanded.
+        let ring = PAPER_SCENARIO_TOML
+            .lines()
+            .find(|l| l.contains("landmark_ring"))
+            .expect("the paper has a ring");
+        let e = refused(&paper_with(
+            ring,
+            "landmark_ring = { count = 4000000000000000000, radius = 3.0 }",
+            "",
+        ))
+        .to_string();
+        assert!(
+            e.contains("arena.landmark_ring.count") && e.contains("at most 64"),
+            "{e}"
+        );
+        // Robot counts whose sum overflows a usize (a TOML integer is at most i64::MAX; three
+        // of them pass usize::MAX, and wrapped used to pass the 10000 check).
+        let big = i64::MAX;
+        let text = format!(
+            "{}\n[[robots]]\ncount = {big}\n[[robots]]\ncount = {big}\n[[robots]]\ncount = {big}\n",
+            PAPER_SCENARIO_TOML
+        );
+        let e = refused(&text).to_string();
+        assert!(e.contains("`robots`") && e.contains("at most 10000"), "{e}");
+        // An unbounded run.
+        let e = refused(&paper_with(
+            "steps = 20000",
+            &format!("steps = {}", u64::MAX >> 1),
+            "",
+        ))
+        .to_string();
+        assert!(e.contains("`steps`") && e.contains("1..=100000000"), "{e}");
+        // A bound on the wait for a hung agent.
+        let e = refused(&paper_with(
+            "",
+            "",
+            "[faults]\nhang_ticks_to_crash = 4294967295\n",
+        ))
+        .to_string();
+        assert!(e.contains("`faults.hang_ticks_to_crash`"), "{e}");
+        let e = refused(&paper_with(
+            "",
+            "",
+            "[faults]\n[[faults.hang]]\nrobot = 1\ntick = 5\nticks = 9223372036854775807\n",
+        ))
+        .to_string();
+        assert!(e.contains("`faults.hang[0].ticks`"), "{e}");
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(128))]
+
+        /// Any robot counts: their sum is checked (never wraps), and a scenario is accepted
+        /// exactly when the true sum lies in 1..=MAX_ROBOTS.
+        #[test]
+        fn robot_counts_are_summed_with_checked_arithmetic(
+            counts in proptest::collection::vec(
+                prop_oneof![0usize..6000, (i64::MAX as usize / 4)..=i64::MAX as usize], 1..6)
+        ) {
+            let mut text = PAPER_SCENARIO_TOML
+                .split("[[robots]]")
+                .next()
+                .expect("text")
+                .to_string();
+            // The paper's sections after the robots, kept.
+            let rest = PAPER_SCENARIO_TOML
+                .split_once("[[robots]]")
+                .map(|(_, r)| r.split_once("\n[").map_or("", |(_, r)| r))
+                .unwrap_or("");
+            for c in &counts {
+                text.push_str(&format!("[[robots]]\ncount = {c}\n"));
+            }
+            if !rest.is_empty() {
+                text.push_str(&format!("\n[{rest}"));
+            }
+            let sum: u128 = counts.iter().map(|&c| c as u128).sum();
+            let result = Scenario::from_toml_str(&text, "counts.toml");
+            if (1..=MAX_ROBOTS as u128).contains(&sum) {
+                prop_assert!(result.is_ok(), "{:?}: {:?}", counts, result.err());
+            } else {
+                let e = result.expect_err("refused").to_string();
+                prop_assert!(e.contains("`robots`"), "{}", e);
+            }
+        }
     }
 
     /// Keys a scenario may hold (and a few it may not), for the TOML-ish generator.

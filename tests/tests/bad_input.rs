@@ -163,3 +163,150 @@ fn a_missing_file_and_bad_flags_are_refused() {
         assert!(!stderr.trim().is_empty(), "{args:?}: no message");
     }
 }
+
+/// Runs `cogswarm run` with `args` on `engine`; returns (exit code, stderr) and checks that it
+/// neither panicked nor aborted.
+fn run_refused(engine: &str, args: &[&str], out: &Path) -> String {
+    let mut all = vec![
+        "run",
+        "--engine",
+        engine,
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    all.extend(args);
+    let output = cogswarm(&all);
+    let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+    assert_eq!(
+        output.status.code(),
+        Some(1),
+        "{engine} {args:?}: a clear error, not a panic (101) or an abort (134): {stderr}"
+    );
+    assert!(!stderr.contains("panicked"), "{engine} {args:?}: {stderr}");
+    stderr
+}
+
+#[test]
+fn sizes_no_allocation_can_hold_are_refused_before_anything_is_spawned() {
+    let dir = temp_dir();
+    let d = dir.path();
+    let big = i64::MAX;
+    let cases = [
+        (
+            "ring.toml",
+            GOOD.replace("count = 8, radius", "count = 4000000000000000000, radius"),
+            "arena.landmark_ring.count",
+        ),
+        (
+            "sum.toml",
+            format!("{GOOD}\n[[robots]]\ncount = {big}\n[[robots]]\ncount = {big}\n[[robots]]\ncount = {big}\n"),
+            "robots",
+        ),
+        (
+            "steps.toml",
+            GOOD.replace("steps = 50", &format!("steps = {big}")),
+            "steps",
+        ),
+        (
+            "hang.toml",
+            format!("{GOOD}\n[faults]\nhang_ticks_to_crash = 4294967295\n"),
+            "faults.hang_ticks_to_crash",
+        ),
+    ];
+    for engine in ["inproc", "process"] {
+        for (name, text, key) in &cases {
+            let path = d.join(name);
+            std::fs::write(&path, text).unwrap();
+            let out = d.join(format!("{engine}-{name}.out"));
+            let stderr = run_refused(engine, &[path.to_str().unwrap()], &out);
+            assert!(
+                stderr.contains(name) && stderr.contains(&format!("`{key}`")),
+                "{engine} {name}: names the file and the key: {stderr}"
+            );
+            // Nothing was started: no process logs, no run directory.
+            assert!(
+                !out.exists(),
+                "{engine} {name}: {} was created",
+                out.display()
+            );
+        }
+        let out = d.join(format!("{engine}-flag.out"));
+        let stderr = run_refused(engine, &["--steps", "18446744073709551615"], &out);
+        assert!(stderr.contains("steps"), "{stderr}");
+        assert!(!out.exists());
+    }
+}
+
+#[test]
+fn a_map_or_summary_read_back_is_checked_before_anything_is_sized_by_it() {
+    let dir = temp_dir();
+    let scenario = dir.path().join("good.toml");
+    std::fs::write(&scenario, GOOD).unwrap();
+    let run = dir.path().join("run");
+    tests::run_ok(
+        &run,
+        &[
+            scenario.to_str().unwrap(),
+            "--engine",
+            "inproc",
+            "--trajectory-every",
+            "10",
+            "--dump-maps",
+        ],
+    );
+    let replay = |what: &str| {
+        let output = cogswarm(&["replay", run.to_str().unwrap()]);
+        let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+        assert_eq!(output.status.code(), Some(1), "{what}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{what}: {stderr}");
+        stderr
+    };
+    assert!(cogswarm(&["replay", run.to_str().unwrap()])
+        .status
+        .success());
+
+    // A place cell whose id would size a vector of four billion entries.
+    let map_path = run.join("maps").join("robot-1.json");
+    let good_map = std::fs::read_to_string(&map_path).unwrap();
+    let mut map: serde_json::Value = serde_json::from_str(&good_map).unwrap();
+    let cells = map["place_cells"].as_array_mut().unwrap();
+    assert!(!cells.is_empty(), "robot 1 learned places");
+    cells[0]["id"] = serde_json::json!(4_000_000_000u32);
+    std::fs::write(&map_path, map.to_string()).unwrap();
+    let stderr = replay("map id");
+    assert!(
+        stderr.contains("robot-1.json") && stderr.contains("place_cells[0].id"),
+        "{stderr}"
+    );
+    // A transition to a place cell that does not exist.
+    let mut map: serde_json::Value = serde_json::from_str(&good_map).unwrap();
+    map["transitions"] = serde_json::json!([
+        { "from": 0, "to": 99999, "weight": 0.5, "action_heading": 0.0, "traversals": 1 }
+    ]);
+    std::fs::write(&map_path, map.to_string()).unwrap();
+    let stderr = replay("map edge");
+    assert!(
+        stderr.contains("robot-1.json") && stderr.contains("transitions[0]"),
+        "{stderr}"
+    );
+    std::fs::write(&map_path, &good_map).unwrap();
+
+    // A summary announcing a trillion robots.
+    let summary_path = run.join("summary.json");
+    let good_summary = std::fs::read_to_string(&summary_path).unwrap();
+    let mut summary: serde_json::Value = serde_json::from_str(&good_summary).unwrap();
+    summary["robots"] = serde_json::json!(1_000_000_000_000u64);
+    std::fs::write(&summary_path, summary.to_string()).unwrap();
+    let stderr = replay("summary robots");
+    assert!(
+        stderr.contains("summary.json") && stderr.contains("robots"),
+        "{stderr}"
+    );
+    // Details that do not match the robots.
+    let mut summary: serde_json::Value = serde_json::from_str(&good_summary).unwrap();
+    summary["robots_detail"].as_array_mut().unwrap().pop();
+    std::fs::write(&summary_path, summary.to_string()).unwrap();
+    let stderr = replay("summary details");
+    assert!(stderr.contains("robots_detail"), "{stderr}");
+}
