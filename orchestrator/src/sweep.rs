@@ -110,6 +110,15 @@ struct SweepFile {
     one_at_a_time: toml::Table,
 }
 
+/// Largest `trials` of a sweep.
+pub const MAX_TRIALS: u64 = 10_000;
+
+/// Largest number of conditions a sweep expands to (before equal ones are merged).
+pub const MAX_CONDITIONS: usize = 1_000;
+
+/// Largest number of trials in a sweep (conditions times `trials`).
+pub const MAX_SWEEP_TRIALS: u64 = 100_000;
+
 fn default_base() -> String {
     "paper".into()
 }
@@ -178,8 +187,11 @@ impl SweepPlanning for SweepPlan {
         };
         proto::check_name(&raw.name).map_err(|reason| invalid("name", reason))?;
         let trials = cli.trials.unwrap_or(raw.trials);
-        if trials == 0 {
-            return Err(invalid("trials", "must be at least 1".into()));
+        if !(1..=MAX_TRIALS).contains(&trials) {
+            return Err(invalid(
+                "trials",
+                format!("must lie in 1..={MAX_TRIALS}, got {trials}"),
+            ));
         }
         let base = if raw.base == "paper" {
             Scenario::paper()
@@ -237,7 +249,13 @@ impl SweepPlanning for SweepPlan {
             set_key(&mut fixed, key, value.clone()).map_err(|r| invalid(key, r))?;
         }
         if let Some(steps) = cli.steps.or(raw.steps) {
-            set_key(&mut fixed, "steps", toml::Value::Integer(steps as i64))
+            let steps = i64::try_from(steps).map_err(|_| {
+                invalid(
+                    "steps",
+                    format!("must lie in 1..={}, got {steps}", proto::MAX_STEPS),
+                )
+            })?;
+            set_key(&mut fixed, "steps", toml::Value::Integer(steps))
                 .map_err(|r| invalid("steps", r))?;
         }
         let fixed_scenario = match scenario_from_value(&fixed, file, "set") {
@@ -287,11 +305,47 @@ impl SweepPlanning for SweepPlan {
             }
         }
 
-        // Expand: the crossed product, times the baseline and each one-at-a-time value.
+        // Expand: the crossed product, times the baseline and each one-at-a-time value. Its size
+        // is bounded, with checked arithmetic, before anything is expanded.
         let crossed: Vec<&Factor> = factors
             .iter()
             .filter(|f| f.design == Design::Crossed)
             .collect();
+        let count = crossed
+            .iter()
+            .try_fold(1usize, |n, f| n.checked_mul(f.values.len()))
+            .and_then(|product| {
+                factors
+                    .iter()
+                    .filter(|f| f.design == Design::OneAtATime)
+                    .try_fold(1usize, |n, f| n.checked_add(f.values.len()))
+                    .and_then(|variants| product.checked_mul(variants))
+            })
+            .filter(|&n| n <= MAX_CONDITIONS);
+        let Some(count) = count else {
+            let sizes: Vec<String> = factors
+                .iter()
+                .map(|f| format!("{} x{}", f.key, f.values.len()))
+                .collect();
+            return Err(invalid(
+                "crossed",
+                format!(
+                    "at most {MAX_CONDITIONS} conditions (the crossed product times 1 + the \
+                     one-at-a-time values); these factors give more: {}",
+                    sizes.join(", ")
+                ),
+            ));
+        };
+        if (count as u64).saturating_mul(trials) > MAX_SWEEP_TRIALS {
+            return Err(invalid(
+                "trials",
+                format!(
+                    "at most {MAX_SWEEP_TRIALS} trials in a sweep; {count} conditions x \
+                     {trials} trials is {}",
+                    (count as u64).saturating_mul(trials)
+                ),
+            ));
+        }
         let mut variants: Vec<Option<Override>> = vec![None];
         for f in factors.iter().filter(|f| f.design == Design::OneAtATime) {
             variants.extend(f.values.iter().map(|v| Some((f.key.clone(), v.clone()))));
@@ -831,6 +885,15 @@ mod tests {
         SweepPlan::from_toml_str(text, "test.toml", Path::new("."), &PlanOverrides::default())
     }
 
+    fn plan_with(
+        text: &str,
+        trials: Option<u64>,
+        steps: Option<u64>,
+    ) -> Result<SweepPlan, SweepError> {
+        let cli = PlanOverrides { trials, steps };
+        SweepPlan::from_toml_str(text, "test.toml", Path::new("."), &cli)
+    }
+
     #[test]
     fn the_paper_sweep_is_the_papers_design() {
         let p = SweepPlan::paper(&PlanOverrides::default()).unwrap();
@@ -924,6 +987,47 @@ body.alpha = [0.0006]
 
     fn error(text: &str) -> String {
         plan(text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn sweeps_too_large_to_expand_are_refused_before_expansion() {
+        let e = error("name = \"s\"\ntrials = 9000000000000000000\n");
+        assert!(e.contains("trials") && e.contains("1..=10000"), "{e}");
+        let e = plan_with("name = \"s\"\n", Some(u64::MAX), None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("trials"), "{e}");
+        let e = plan_with("name = \"s\"\n", None, Some(u64::MAX))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("steps") && e.contains("100000000"), "{e}");
+        // 40^4 = 2.56 million conditions, every value valid alone: refused by its size, at once.
+        let list = |f: &dyn Fn(u32) -> String| (1..=40).map(f).collect::<Vec<_>>().join(", ");
+        let text = format!(
+            "name = \"s\"\n[crossed]\nseed = [{}]\nsteps = [{}]\n\"imitation.eta\" = [{}]\n\
+             \"body.alpha\" = [{}]\n",
+            list(&|k| k.to_string()),
+            list(&|k| k.to_string()),
+            list(&|k| format!("{}", f64::from(k) / 100.0)),
+            list(&|k| format!("{}", f64::from(k) / 10000.0)),
+        );
+        let e = error(&text);
+        assert!(
+            e.contains("crossed")
+                && e.contains("at most 1000 conditions")
+                && e.contains("seed x40"),
+            "{e}"
+        );
+        // 100 conditions of 10000 trials each: a million trials.
+        let text = format!(
+            "name = \"s\"\ntrials = 10000\n[crossed]\nseed = [{}]\n",
+            (1..=100)
+                .map(|k| k.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        let e = error(&text);
+        assert!(e.contains("at most 100000 trials"), "{e}");
     }
 
     #[test]
