@@ -87,6 +87,56 @@ pub struct CognitiveMapDump {
     pub transitions: Vec<TransitionRecord>,
 }
 
+/// Most place cells a dumped map read back may hold.
+pub const MAX_DUMPED_PLACE_CELLS: usize = 1 << 20;
+
+impl CognitiveMapDump {
+    /// Checks a map read back (`maps/robot-<id>.json`) before anything is sized by it: it is
+    /// robot `robot`'s, every place cell's id is its index (at most
+    /// [`MAX_DUMPED_PLACE_CELLS`]), every transition joins two of its cells, its numbers are
+    /// finite. The reason names the first entry that is wrong.
+    pub fn check(&self, robot: u32) -> Result<(), String> {
+        if self.robot_id != robot {
+            return Err(format!("robot_id is {}, not {robot}", self.robot_id));
+        }
+        if self.goal_types as usize > proto::MAX_GOAL_TYPES {
+            return Err(format!(
+                "goal_types: at most {}, got {}",
+                proto::MAX_GOAL_TYPES,
+                self.goal_types
+            ));
+        }
+        let n = self.place_cells.len();
+        if n > MAX_DUMPED_PLACE_CELLS {
+            return Err(format!(
+                "place_cells: at most {MAX_DUMPED_PLACE_CELLS}, got {n}"
+            ));
+        }
+        for (i, c) in self.place_cells.iter().enumerate() {
+            if c.id as usize != i {
+                return Err(format!("place_cells[{i}].id: must be {i}, got {}", c.id));
+            }
+            if !c.recruited_at.iter().all(|v| v.is_finite())
+                || !c.pattern.iter().all(|p| p.1.is_finite())
+            {
+                return Err(format!("place_cells[{i}]: a number is not finite"));
+            }
+        }
+        for (i, t) in self.transitions.iter().enumerate() {
+            if t.from as usize >= n || t.to as usize >= n {
+                return Err(format!(
+                    "transitions[{i}]: {} -> {} joins no two of the {n} place cells",
+                    t.from, t.to
+                ));
+            }
+            if !(t.weight.is_finite() && t.action_heading.is_finite()) {
+                return Err(format!("transitions[{i}]: a number is not finite"));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The brain of one robot: its private cognitive map and its behaviour state.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Brain {
@@ -145,6 +195,105 @@ impl Brain {
             last_tick: 0,
             config,
         }
+    }
+
+    /// Number of the structured corruptions [`Brain::forged`] knows.
+    #[cfg(test)]
+    pub(crate) const FORGERIES: u8 = 10;
+
+    /// A copy of this brain made unsound in one way (`case` < [`Brain::FORGERIES`], `value`
+    /// how far out of range): what a checkpoint with a valid checksum but wrong content holds.
+    #[cfg(test)]
+    pub(crate) fn forged(&self, case: u8, value: u32) -> Brain {
+        let mut b = self.clone();
+        let n = b.places.len() as u32;
+        match case {
+            0 => b.winner = Some(n + value),
+            1 => b.following = Some((0, n + value)),
+            2 => {
+                let (cells, _, _) = b.places.parts_mut();
+                cells[0].id = value + 1;
+            }
+            3 => {
+                let (cells, flat, _) = b.places.parts_mut();
+                let lm = (proto::MAX_LANDMARKS as u32 + value % 192) as u8;
+                cells[0].pattern.push((lm, 0.0));
+                flat.push(lm);
+            }
+            4 => {
+                let (_, _, starts) = b.places.parts_mut();
+                starts.pop();
+            }
+            5 => {
+                let (out, edges) = b.graph.parts_mut();
+                out[0].push(crate::transitions::TransitionCell::forged(n + value));
+                *edges += 1;
+            }
+            6 => b.dwell_heading[value as usize % 2] = f64::NAN,
+            7 => b.config.goal_types = proto::MAX_GOAL_TYPES as u32 + 1 + value,
+            8 => {
+                let (out, _) = b.graph.parts_mut();
+                out.resize_with(n as usize + 1 + value as usize, Vec::new);
+            }
+            _ => {
+                // A cached propagation that does not cover the graph.
+                b.graph.learn(0, n - 1, None, 0);
+                b.propagated_for = Some((0, 0, b.graph.version(), b.tags_version));
+                b.activity.truncate((value as usize).min(n as usize - 1));
+            }
+        }
+        b
+    }
+
+    /// Checks a decoded brain (a checkpoint's whose checksum is valid) before it is used: every
+    /// index points into its map (cells, transitions, the winner, the transition followed, the
+    /// cached propagation), every number that steers is finite, the goal types are bounded.
+    /// The reason names what is wrong.
+    pub fn check(&self) -> Result<(), String> {
+        let n = self.places.len();
+        if self.config.goal_types as usize > proto::MAX_GOAL_TYPES {
+            return Err(format!(
+                "{} goal types (at most {})",
+                self.config.goal_types,
+                proto::MAX_GOAL_TYPES
+            ));
+        }
+        self.places.check()?;
+        self.graph.check(n)?;
+        if let Some(w) = self.winner.filter(|&w| w as usize >= n) {
+            return Err(format!("the winner is place cell {w}, of {n}"));
+        }
+        if let Some((a, b)) = self.following {
+            if a as usize >= n || b as usize >= n {
+                return Err(format!("follows transition {a} -> {b}, of {n} place cells"));
+            }
+        }
+        let finite = self.dwell_heading.iter().all(|v| v.is_finite())
+            && self.wander_heading.is_none_or(f64::is_finite)
+            && self
+                .imitation
+                .as_ref()
+                .is_none_or(|i| i.last_azimuth.is_finite());
+        if !finite {
+            return Err("a heading is not finite".into());
+        }
+        if let Some((w, _, graph, tags)) = self.propagated_for {
+            // The cached activity is used while its key holds: it must cover every edge.
+            if graph == self.graph.version() && tags == self.tags_version {
+                if w as usize >= n {
+                    return Err(format!("the propagation is for place cell {w}, of {n}"));
+                }
+                if self.activity.len() < self.graph.max_target_bound()
+                    || !self.activity.iter().all(|v| v.is_finite())
+                {
+                    return Err(format!(
+                        "the cached activity ({} values) does not cover the graph",
+                        self.activity.len()
+                    ));
+                }
+            }
+        }
+        Ok(())
     }
 
     pub fn id(&self) -> u32 {

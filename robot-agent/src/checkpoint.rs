@@ -52,6 +52,8 @@ pub enum CheckpointError {
     Checksum,
     #[error("corrupt: the brain does not decode: {0}")]
     Decode(String),
+    #[error("corrupt: the brain decodes but is not sound: {0}")]
+    Content(String),
 }
 
 /// FNV-1a, 64 bits: any change of one byte changes it.
@@ -137,6 +139,18 @@ pub fn decode(bytes: &[u8], robot: u32) -> Result<(CheckpointHeader, Brain), Che
             found: brain.id(),
             expected: robot,
         });
+    }
+    brain.check().map_err(CheckpointError::Content)?;
+    if header.place_cells as usize != brain.place_cells().len()
+        || header.transition_cells as usize != brain.transitions().len()
+    {
+        return Err(CheckpointError::Content(format!(
+            "the header announces {} place cells and {} transitions, the brain holds {} and {}",
+            header.place_cells,
+            header.transition_cells,
+            brain.place_cells().len(),
+            brain.transitions().len()
+        )));
     }
     Ok((header, brain))
 }
@@ -295,6 +309,27 @@ mod tests {
         #[test]
         fn decoding_garbage_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..600)) {
             let _ = decode(&bytes, 0);
+        }
+
+        /// A checkpoint whose checksum is valid but whose brain is unsound (an index past its
+        /// map, a landmark that does not exist, a number that is not finite, a count that
+        /// lies) is refused with the reason, never used and never a panic.
+        #[test]
+        fn a_valid_checksum_over_wrong_content_is_refused(
+            case in 0u8..Brain::FORGERIES,
+            value in 0u32..100_000,
+            ticks in 30u64..200,
+        ) {
+            let (brain, _) = trained(0, ticks);
+            prop_assert!(brain.place_cells().len() > 1);
+            let forged = brain.forged(case, value);
+            let bytes = encode(&forged, ticks);
+            prop_assert!(verify(&bytes, 0).is_ok(), "the checksum is valid");
+            match decode(&bytes, 0) {
+                Err(CheckpointError::Content(reason)) => prop_assert!(!reason.is_empty()),
+                Err(other) => prop_assert!(false, "case {}: refused for another reason: {}", case, other),
+                Ok(_) => prop_assert!(false, "case {}: an unsound brain was accepted", case),
+            }
         }
 
         /// A checkpoint cut anywhere or with any one byte changed is refused.

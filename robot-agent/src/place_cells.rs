@@ -84,6 +84,62 @@ impl PlaceCellMap {
         PlaceCellMap::default()
     }
 
+    /// The raw parts, for tests that forge unsound maps.
+    #[cfg(test)]
+    pub(crate) fn parts_mut(&mut self) -> (&mut Vec<PlaceCell>, &mut Vec<u8>, &mut Vec<u32>) {
+        (&mut self.cells, &mut self.flat_ids, &mut self.starts)
+    }
+
+    /// Checks a decoded map (a checkpoint's): every cell's id is its index, its landmarks exist
+    /// and its numbers are finite, and the flat copy is the cells' patterns. The reason names the
+    /// first cell that is wrong.
+    pub fn check(&self) -> Result<(), String> {
+        let mut offset = 0usize;
+        if self.starts.len() != self.cells.len() {
+            return Err(format!(
+                "{} place cells but {} pattern offsets",
+                self.cells.len(),
+                self.starts.len()
+            ));
+        }
+        for (i, c) in self.cells.iter().enumerate() {
+            if c.id as usize != i {
+                return Err(format!("place cell {i} has id {}", c.id));
+            }
+            if !c.recruited_at.iter().all(|v| v.is_finite()) {
+                return Err(format!("place cell {i}: recruited_at is not finite"));
+            }
+            for &(lm, az) in &c.pattern {
+                if lm as usize >= MAX_LANDMARKS || !az.is_finite() {
+                    return Err(format!(
+                        "place cell {i}: landmark {lm} at azimuth {az} (landmarks are \
+                         0..{MAX_LANDMARKS}, azimuths finite)"
+                    ));
+                }
+            }
+            let end = offset + c.pattern.len();
+            let ids = self.flat_ids.get(offset..end);
+            let azimuths = self.flat_azimuths.get(offset..end);
+            let same = self.starts[i] as usize == offset
+                && ids.is_some_and(|ids| ids.iter().eq(c.pattern.iter().map(|p| &p.0)))
+                && azimuths.is_some_and(|a| {
+                    a.iter()
+                        .zip(&c.pattern)
+                        .all(|(x, p)| x.to_bits() == p.1.to_bits())
+                });
+            if !same {
+                return Err(format!(
+                    "place cell {i}: the flat pattern copy does not match its pattern"
+                ));
+            }
+            offset = end;
+        }
+        if self.flat_ids.len() != offset || self.flat_azimuths.len() != offset {
+            return Err("the flat pattern copy is longer than the cells' patterns".into());
+        }
+        Ok(())
+    }
+
     /// Number of place cells.
     pub fn len(&self) -> usize {
         self.cells.len()

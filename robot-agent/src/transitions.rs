@@ -22,6 +22,18 @@ pub struct TransitionCell {
 }
 
 impl TransitionCell {
+    /// An edge to `to`, for tests that forge unsound graphs.
+    #[cfg(test)]
+    pub(crate) fn forged(to: u32) -> TransitionCell {
+        TransitionCell {
+            to,
+            weight_at_set: 0.5,
+            set_at: 0,
+            action_sum: [1.0, 0.0],
+            traversals: 1,
+        }
+    }
+
     /// The action: the circular mean of the headings moved with from i on the way to j.
     pub fn action_heading(&self) -> f64 {
         heading_of(self.action_sum).unwrap_or(0.0)
@@ -60,6 +72,62 @@ pub struct TransitionGraph {
 }
 
 impl TransitionGraph {
+    /// The raw out-edges and edge count, for tests that forge unsound graphs.
+    #[cfg(test)]
+    pub(crate) fn parts_mut(&mut self) -> (&mut Vec<Vec<TransitionCell>>, &mut usize) {
+        (&mut self.out, &mut self.edges)
+    }
+
+    /// Checks a decoded graph (a checkpoint's) against its `places` place cells: every edge
+    /// joins two of them, its numbers are finite, the count is the edges', the rates are rates.
+    pub fn check(&self, places: usize) -> Result<(), String> {
+        let r = self.rates;
+        if ![r.gamma, r.lambda1, r.lambda2, r.w_min, self.log_decay]
+            .iter()
+            .all(|v| v.is_finite())
+        {
+            return Err("the transition rates are not finite".into());
+        }
+        if self.out.len() > places {
+            return Err(format!(
+                "the transition graph has {} nodes for {places} place cells",
+                self.out.len()
+            ));
+        }
+        let mut edges = 0usize;
+        for (from, out) in self.out.iter().enumerate() {
+            for e in out {
+                if e.to as usize >= places {
+                    return Err(format!(
+                        "transition {from} -> {}: no place cell {} (there are {places})",
+                        e.to, e.to
+                    ));
+                }
+                if !(e.weight_at_set.is_finite() && e.action_sum.iter().all(|v| v.is_finite())) {
+                    return Err(format!("transition {from} -> {}: not finite", e.to));
+                }
+            }
+            edges += out.len();
+        }
+        if edges != self.edges {
+            return Err(format!(
+                "the graph counts {} transitions but holds {edges}",
+                self.edges
+            ));
+        }
+        Ok(())
+    }
+
+    /// The largest `to` of any edge, plus one (0 without edges).
+    pub fn max_target_bound(&self) -> usize {
+        self.out
+            .iter()
+            .flatten()
+            .map(|e| e.to as usize + 1)
+            .max()
+            .unwrap_or(0)
+    }
+
     pub fn new(rates: TransitionRates) -> TransitionGraph {
         TransitionGraph {
             rates,

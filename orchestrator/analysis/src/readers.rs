@@ -46,6 +46,52 @@ fn invalid(path: &Path, reason: String) -> ReadError {
     }
 }
 
+/// Checks a summary read back before anything is sized by it: the counts within the scenario's
+/// bounds, one detail per robot with its own id and one discovery per goal type.
+fn check_summary(s: &Summary) -> Result<(), String> {
+    if s.robots == 0 || s.robots > proto::MAX_ROBOTS {
+        return Err(format!(
+            "robots: must lie in 1..={}, got {}",
+            proto::MAX_ROBOTS,
+            s.robots
+        ));
+    }
+    if s.steps == 0 || s.steps > proto::MAX_STEPS {
+        return Err(format!(
+            "steps: must lie in 1..={}, got {}",
+            proto::MAX_STEPS,
+            s.steps
+        ));
+    }
+    if s.goal_types as usize > proto::MAX_GOAL_TYPES {
+        return Err(format!(
+            "goal_types: at most {}, got {}",
+            proto::MAX_GOAL_TYPES,
+            s.goal_types
+        ));
+    }
+    if s.robots_detail.len() != s.robots {
+        return Err(format!(
+            "robots_detail: {} entries for {} robots",
+            s.robots_detail.len(),
+            s.robots
+        ));
+    }
+    for (i, r) in s.robots_detail.iter().enumerate() {
+        if r.id as usize != i {
+            return Err(format!("robots_detail[{i}].id: must be {i}, got {}", r.id));
+        }
+        if r.discovered_at.len() != s.goal_types as usize {
+            return Err(format!(
+                "robots_detail[{i}].discovered_at: {} entries for {} goal types",
+                r.discovered_at.len(),
+                s.goal_types
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// A run directory: `cogswarm run --out DIR`, or a sweep's `DIR/trials/<condition>/trial-<k>`.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct RunDir {
@@ -65,7 +111,10 @@ impl RunDir {
     pub fn summary(&self) -> Result<Summary, ReadError> {
         let path = self.path.join(SUMMARY_FILE);
         let text = read_text(&path)?;
-        serde_json::from_str(&text).map_err(|e| invalid(&path, format!("not a run summary: {e}")))
+        let summary: Summary = serde_json::from_str(&text)
+            .map_err(|e| invalid(&path, format!("not a run summary: {e}")))?;
+        check_summary(&summary).map_err(|reason| invalid(&path, reason))?;
+        Ok(summary)
     }
 
     /// `summary.json` if the run is complete; `Ok(None)` if the file is absent or the run was
@@ -141,9 +190,11 @@ impl RunDir {
             return Ok(None);
         }
         let text = read_text(&path)?;
-        serde_json::from_str(&text)
-            .map(Some)
-            .map_err(|e| invalid(&path, format!("not a cognitive map: {e}")))
+        let map: CognitiveMapDump = serde_json::from_str(&text)
+            .map_err(|e| invalid(&path, format!("not a cognitive map: {e}")))?;
+        map.check(robot)
+            .map_err(|reason| invalid(&path, format!("not a sound cognitive map: {reason}")))?;
+        Ok(Some(map))
     }
 }
 
