@@ -98,6 +98,10 @@ struct RunArgs {
     /// Print nothing but errors.
     #[arg(long, short)]
     quiet: bool,
+    /// Process engine: end the run (failure.json) when the world sends nothing for this many
+    /// seconds (default: longer than any wait the world makes; see docs/faults.md).
+    #[arg(long, value_name = "SECONDS", value_parser = clap::value_parser!(u64).range(1..=604_800))]
+    watchdog: Option<u64>,
     #[command(flatten)]
     faults: fault_flags::FaultArgs,
     /// Set any scenario key, as a sweep file does: `KEY=VALUE` (e.g. `imitation.eta=0.02`,
@@ -311,6 +315,7 @@ fn run(args: RunArgs) -> Result<()> {
         external_agents: args.external.clone(),
         stop: stop.clone(),
         progress,
+        watchdog: args.watchdog.map(std::time::Duration::from_secs),
     };
     let output = match run_trial(&scenario, args.engine, &options) {
         Ok(output) => output,

@@ -57,12 +57,36 @@ pub enum ProcessError {
         tick: u64,
         agents: Box<AgentExits>,
     },
+    #[error(
+        "the world sent nothing for {} s (the progress watchdog) after tick {tick}: it was killed; {agents}; see {log}",
+        after.as_secs_f64()
+    )]
+    Stalled {
+        after: Duration,
+        log: String,
+        /// Ticks recorded before the world stalled.
+        tick: u64,
+        agents: Box<AgentExits>,
+    },
     #[error("{path}: {source}")]
     Io {
         path: String,
         #[source]
         source: std::io::Error,
     },
+}
+
+/// How long the world waits at most for the agents and the recorder at admission (its
+/// `--connect-timeout-s` default).
+const ADMISSION_WAIT: Duration = Duration::from_secs(60);
+
+/// The default progress watchdog of a run of `plan`: longer than the longest wait the world
+/// may make between two events (admission or a restarted agent's join, a supervisor's answer,
+/// `hang_ticks_to_crash + 1` command deadlines), so that it only fires on a world that stopped.
+pub fn default_watchdog(plan: &proto::faults::FaultPlan) -> Duration {
+    ADMISSION_WAIT
+        + link::hub::SUPERVISOR_TIMEOUT
+        + Duration::from_millis(plan.deadline_ms) * (plan.hang_ticks_to_crash + 1)
 }
 
 /// A fresh run id: unique on this machine, never part of any result. It starts with this
@@ -398,6 +422,18 @@ impl Supervision<'_> {
         };
         let external =
             |robot: u32| format!("robot {robot}'s agent is external: cogswarm did not start it");
+        let robot = action_robot(action);
+        if robot != usize::MAX
+            && robot >= swarm.agents.len()
+            && !matches!(action, FaultAction::CrashBody { .. })
+        {
+            // A request the world would never make (a forged one): refused, never a panic.
+            reply.error = Some(format!(
+                "no robot {robot}: the robots are 0..{}",
+                swarm.agents.len()
+            ));
+            return reply;
+        }
         let result: Result<(), String> = match action {
             FaultAction::KillAgent { robot } => match swarm.agents[robot as usize].as_mut() {
                 Some(child) => {
@@ -616,6 +652,10 @@ fn run_in(
     let mut stop_deadline = None;
     let mut finished = false;
     let mut last_reap = Instant::now();
+    let watchdog = options
+        .watchdog
+        .unwrap_or_else(|| default_watchdog(&scenario.faults));
+    let mut last_event = Instant::now();
     while !finished {
         if options.stop.load(Ordering::Relaxed) && !stop_sent {
             // SAFETY: kill(2) on our own child's pid.
@@ -685,6 +725,25 @@ fn run_in(
         }
         if finished {
             break;
+        }
+        if got_any {
+            last_event = Instant::now();
+        } else if !stop_sent && last_event.elapsed() > watchdog {
+            tracing::error!(
+                after_s = watchdog.as_secs_f64(),
+                tick = recorder.ticks_done(),
+                "the world sent nothing within the progress watchdog: killing it"
+            );
+            let _ = swarm.world.kill();
+            let _ = swarm.world.wait();
+            let agents = swarm.watch_agents_exit(EXIT_GRACE);
+            return Err(ProcessError::Stalled {
+                after: watchdog,
+                log: world_log.display().to_string(),
+                tick: recorder.ticks_done(),
+                agents: Box::new(agents),
+            }
+            .into());
         }
         if last_reap.elapsed() >= REAP_EVERY {
             swarm.reap_exited();

@@ -52,6 +52,10 @@ pub struct TrialOptions {
     /// Set to stop the trial early (Ctrl-C); what was gathered is kept, marked incomplete.
     pub stop: Arc<AtomicBool>,
     pub progress: Option<Progress>,
+    /// The process engine's progress watchdog: a run whose world sends nothing (no tick, no
+    /// fault request) for this long is ended with a failure naming it (default:
+    /// [`crate::process::default_watchdog`], longer than every wait the world may make).
+    pub watchdog: Option<std::time::Duration>,
 }
 
 impl Default for TrialOptions {
@@ -64,6 +68,7 @@ impl Default for TrialOptions {
             external_agents: Vec::new(),
             stop: Arc::new(AtomicBool::new(false)),
             progress: None,
+            watchdog: None,
         }
     }
 }
@@ -170,6 +175,12 @@ impl TrialError {
                 agents.as_deref().cloned()
             }
             TrialError::Process(crate::process::ProcessError::WorldDied { agents, .. }) => {
+                Some(agents.as_ref().clone())
+            }
+            TrialError::Process(crate::process::ProcessError::Stalled {
+                agents, after, ..
+            }) => {
+                value["watchdog_s"] = serde_json::json!(after.as_secs_f64());
                 Some(agents.as_ref().clone())
             }
             _ => None,

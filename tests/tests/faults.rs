@@ -797,3 +797,63 @@ fn forged_supervisor_answers_are_dropped_and_counted() {
     let summary = read_json(&out.join("summary.json"));
     assert_eq!(summary["robots_detail"][1]["died_at"], 30000);
 }
+
+#[test]
+fn a_stopped_world_is_ended_by_the_progress_watchdog() {
+    let dir = temp_dir();
+    let d = dir.path();
+    let run_id = format!("t-watchdog-{}", std::process::id());
+    let out = d.join("run");
+    let child = cogswarm_run(
+        &out,
+        &[
+            "--robots",
+            "4",
+            "--steps",
+            "10000000",
+            "--watchdog",
+            "2",
+            "--run-id",
+            &run_id,
+        ],
+    )
+    .spawn()
+    .unwrap();
+    let mut child = Guard(child);
+    let pid = child.id();
+    // Once every agent runs, the world is stopped (as a debugger or a bug would stop it).
+    assert!(
+        eventually(Duration::from_secs(30), || children_of_orchestrator(pid)
+            .len()
+            == 5),
+        "the run started"
+    );
+    let world = children_of_orchestrator(pid)
+        .into_iter()
+        .find(|(_, name)| name == "world-server")
+        .expect("a world")
+        .0;
+    // SAFETY: kill(2) on a process of this test's run.
+    assert_eq!(unsafe { libc::kill(world as i32, libc::SIGSTOP) }, 0);
+    let status = wait_bounded(&mut child, Duration::from_secs(60));
+    assert_eq!(status.code(), Some(1), "the run fails");
+    assert!(children_of_orchestrator(pid).is_empty(), "nothing lingers");
+    assert!(link::run::run_leftovers(&run_id).is_empty());
+    let failure = read_json(&out.join("failure.json"));
+    assert_eq!(failure["watchdog_s"], 2.0, "{failure}");
+    let reason = failure["reason"].as_str().unwrap();
+    assert!(
+        reason.contains("progress watchdog") && reason.contains("sent nothing for 2 s"),
+        "{reason}"
+    );
+}
+
+#[test]
+fn the_watchdog_flag_is_bounded() {
+    for bad in ["0", "604801", "soon"] {
+        let output = tests::cogswarm(&["run", "--watchdog", bad, "--quiet"]);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(2), "{bad}: {stderr}");
+        assert!(stderr.contains("--watchdog"), "{bad}: {stderr}");
+    }
+}
