@@ -170,11 +170,21 @@ fn bad_wire_input_is_dropped_counted_and_never_applied() {
         .args([&run_id, "0"])
         .output()
         .unwrap();
-    assert!(
-        rogue.status.success(),
-        "{}",
-        String::from_utf8_lossy(&rogue.stderr)
-    );
+    let rogue_err = String::from_utf8_lossy(&rogue.stderr);
+    assert!(rogue.status.success(), "{rogue_err}");
+    for port in [
+        "perception publisher",
+        "command subscriber",
+        "control publisher",
+        "events publisher",
+        "events subscriber",
+        "supervisor publisher",
+    ] {
+        assert!(
+            rogue_err.contains(&format!("refused: {port}")),
+            "a second {port} is refused: {rogue_err}"
+        );
+    }
     let output = run.wait_with_output().unwrap();
     assert!(
         output.status.success(),

@@ -123,7 +123,8 @@ pub fn create_perception(
     node.service_builder(&service_name(run_id, services::PERCEPTION)?)
         .publish_subscribe::<[TickSlot]>()
         .user_header::<WireHeader>()
-        .max_publishers(2)
+        // The world is its only publisher: no other process can send a batch.
+        .max_publishers(1)
         .max_subscribers(limits.perception_subscribers)
         .max_nodes(limits.nodes)
         .subscriber_max_buffer_size(2)
@@ -145,7 +146,8 @@ pub fn create_rest(
         .service_builder(&name(services::COMMAND)?)
         .publish_subscribe::<AgentMessage>()
         .max_publishers(limits.command_publishers)
-        .max_subscribers(2)
+        // The world is its only reader.
+        .max_subscribers(1)
         .max_nodes(nodes)
         .subscriber_max_buffer_size(limits.command_buffer)
         .history_size(0)
@@ -154,7 +156,7 @@ pub fn create_rest(
     let command_event = node
         .service_builder(&name(services::COMMAND)?)
         .event()
-        .max_listeners(2)
+        .max_listeners(1)
         .max_notifiers(limits.command_publishers)
         .max_nodes(nodes)
         .create()
@@ -170,10 +172,12 @@ pub fn create_rest(
         .history_size(0)
         .create()
         .map_err(iox("create the pose service"))?;
+    // One publisher each (the world on `control` and `events`, cogswarm on `supervisor`): a
+    // second one, any other process's, is refused by iceoryx2 when it is created.
     let bytes = |service: &'static str, subscribers: usize, buffer: usize, safe_overflow: bool| {
         node.service_builder(&name(service)?)
             .publish_subscribe::<[u8]>()
-            .max_publishers(2)
+            .max_publishers(1)
             .max_subscribers(subscribers)
             .max_nodes(nodes)
             .subscriber_max_buffer_size(buffer)
@@ -193,8 +197,10 @@ pub fn create_rest(
         true,
     )?;
     // No overflow: the world waits for a slow recorder rather than lose a record.
-    let events = bytes(services::EVENTS, 2, limits.events_buffer, false)?;
-    let supervisor = bytes(services::SUPERVISOR, 2, 16, true)?;
+    // One reader each: the recorder of `events` (so no other subscriber can hold the world back:
+    // the service waits for its readers), the world of `supervisor`.
+    let events = bytes(services::EVENTS, 1, limits.events_buffer, false)?;
+    let supervisor = bytes(services::SUPERVISOR, 1, 16, true)?;
     Ok(WorldServices {
         limits,
         perception,

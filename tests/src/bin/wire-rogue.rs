@@ -4,7 +4,10 @@
 //! tick on the run's doorbell as if it were every agent, waking the world before the commands are
 //! there. The world must drop and count every bad message, apply none, and wait for the real
 //! commands. It opens the run's services as an agent does (`link::ports::AgentPorts`), without
-//! joining.
+//! joining. Then it tries to become a second publisher of every service one process owns
+//! (`perception`, `control`, `events` the world's, `supervisor` cogswarm's) and a second reader
+//! of `events` and `command`: each must be refused (it prints `refused: <port>` for each, and
+//! exits non-zero naming any port it got).
 
 use link::doorbell::Doorbell;
 use link::ports::AgentPorts;
@@ -33,6 +36,7 @@ fn main() {
     };
     let tag = run::run_tag(&run_id);
     let mut sent_rounds = 0;
+    let mut taken = Vec::new();
     while sent_rounds < 20 {
         assert!(Instant::now() < until, "the run never ticked");
         let Ok(Some(batch)) = ports.perception_in.receive() else {
@@ -44,6 +48,38 @@ fn main() {
             continue;
         }
         let tick = header.tick;
+        if sent_rounds == 0 {
+            // The world ticks, so the recorder holds its ports: try to take second ones.
+            drop(batch);
+            // The ports one process owns: iceoryx2 must refuse a second one.
+            let never = || None;
+            let perception_publisher = ports.perception.publisher_builder().create();
+            let command_subscriber = ports.command.subscriber_builder().create();
+            for (port, got) in [
+                ("perception publisher", perception_publisher.is_ok()),
+                ("command subscriber", command_subscriber.is_ok()),
+            ] {
+                report(port, got, &mut taken);
+            }
+            for service in [
+                link::ports::services::CONTROL,
+                link::ports::services::EVENTS,
+                link::ports::services::SUPERVISOR,
+            ] {
+                let bytes = link::ports::open_bytes(&node, &run_id, service, until, never)
+                    .expect("the run's byte services");
+                let publisher = bytes.publisher_builder().create();
+                report(
+                    &format!("{service} publisher"),
+                    publisher.is_ok(),
+                    &mut taken,
+                );
+                if service == link::ports::services::EVENTS {
+                    let subscriber = bytes.subscriber_builder().create();
+                    report("events subscriber", subscriber.is_ok(), &mut taken);
+                }
+            }
+        }
         let good = |tick: u64| {
             let mut m = AgentMessage {
                 header: WireHeader::new(KIND_COMMAND, tag, tick, robot),
@@ -69,5 +105,18 @@ fn main() {
             let _ = ports.command_out.send_copy(message);
         }
         sent_rounds += 1;
+    }
+
+    if !taken.is_empty() {
+        eprintln!("wire-rogue got ports it must not: {}", taken.join(", "));
+        std::process::exit(1);
+    }
+}
+
+fn report(port: &str, got: bool, taken: &mut Vec<String>) {
+    if got {
+        taken.push(port.to_string());
+    } else {
+        eprintln!("refused: {port}");
     }
 }
