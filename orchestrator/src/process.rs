@@ -57,6 +57,12 @@ pub enum ProcessError {
         tick: u64,
         agents: Box<AgentExits>,
     },
+    #[error("robot {robot}'s agent exited ({status}) before the run started, during admission; see {log}")]
+    AgentDiedAtAdmission {
+        robot: usize,
+        status: String,
+        log: String,
+    },
     #[error(
         "the world sent nothing for {} s (the progress watchdog) after tick {tick}: it was killed; {agents}; see {log}",
         after.as_secs_f64()
@@ -172,6 +178,14 @@ impl Swarm {
             }
             let _ = child.wait();
         }
+    }
+
+    /// The first agent (by robot id) that has exited, with its status.
+    fn first_exited_agent(&mut self) -> Option<(usize, String)> {
+        self.agents.iter_mut().enumerate().find_map(|(i, c)| {
+            let status = c.as_mut()?.try_wait().ok()??;
+            Some((i, status.to_string()))
+        })
     }
 
     /// Reaps the agents that exited (so that iceoryx2 sees their nodes dead).
@@ -389,8 +403,12 @@ impl Supervision<'_> {
         args
     }
 
+    fn agent_log(&self, robot: usize) -> PathBuf {
+        self.logs.join(format!("robot-{robot}.log"))
+    }
+
     fn spawn_agent(&self, robot: usize, resume: bool) -> Result<Child, ProcessError> {
-        let log = log_file(&self.logs.join(format!("robot-{robot}.log")), resume)?;
+        let log = log_file(&self.agent_log(robot), resume)?;
         spawn_role(
             &self.exe,
             "agent",
@@ -656,6 +674,7 @@ fn run_in(
         .watchdog
         .unwrap_or_else(|| default_watchdog(&scenario.faults));
     let mut last_event = Instant::now();
+    let mut ticking = false;
     while !finished {
         if options.stop.load(Ordering::Relaxed) && !stop_sent {
             // SAFETY: kill(2) on our own child's pid.
@@ -670,6 +689,7 @@ fn run_in(
             got_any = true;
             match event {
                 WorldEvent::Started { robots } => {
+                    ticking = true;
                     tracing::info!(robots, run_id, "every agent joined, tick 0");
                 }
                 WorldEvent::Refused { robot, reason } => {
@@ -748,6 +768,20 @@ fn run_in(
         if last_reap.elapsed() >= REAP_EVERY {
             swarm.reap_exited();
             last_reap = Instant::now();
+            if !ticking && !stop_sent {
+                // An agent that dies before tick 0 would stall admission until its timeout (and
+                // count as joined): fail at once, naming it.
+                if let Some((robot, status)) = swarm.first_exited_agent() {
+                    tracing::error!(robot, %status, "an agent died during admission");
+                    swarm.wind_down(Duration::ZERO);
+                    return Err(ProcessError::AgentDiedAtAdmission {
+                        robot,
+                        status,
+                        log: supervision.agent_log(robot).display().to_string(),
+                    }
+                    .into());
+                }
+            }
         }
         if !got_any {
             if let Ok(Some(status)) = swarm.world.try_wait() {

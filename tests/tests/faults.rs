@@ -857,3 +857,59 @@ fn the_watchdog_flag_is_bounded() {
         assert!(stderr.contains("--watchdog"), "{bad}: {stderr}");
     }
 }
+
+#[test]
+fn an_agent_that_dies_during_admission_fails_the_run_at_once_naming_it() {
+    let dir = temp_dir();
+    let out = dir.path().join("run");
+    let run_id = format!("t-admission-{}", std::process::id());
+    // Robot 2 is left to an agent started by hand, which never comes: the world waits in
+    // admission (60 s) while robot 0's agent is killed.
+    let child = cogswarm_run(
+        &out,
+        &[
+            "--robots",
+            "3",
+            "--steps",
+            "100",
+            "--external",
+            "2",
+            "--run-id",
+            &run_id,
+        ],
+    )
+    .env(tests_secret().0, tests_secret().1)
+    .spawn()
+    .unwrap();
+    let mut child = Guard(child);
+    let pid = child.id();
+    assert!(
+        eventually(Duration::from_secs(30), || agent_pid(pid, 0).is_some()
+            && agent_pid(pid, 1).is_some()),
+        "the agents started"
+    );
+    let victim = agent_pid(pid, 0).unwrap();
+    let killed = Instant::now();
+    // SAFETY: kill(2) on a process of this test's run.
+    assert_eq!(unsafe { libc::kill(victim as i32, libc::SIGKILL) }, 0);
+    let status = wait_bounded(&mut child, Duration::from_secs(50));
+    let waited = killed.elapsed();
+    assert_eq!(status.code(), Some(1));
+    assert!(
+        waited < Duration::from_secs(30),
+        "seen at once, not after the admission's 60 s: {waited:?}"
+    );
+    assert!(children_of_orchestrator(pid).is_empty(), "nothing lingers");
+    assert!(link::run::run_leftovers(&run_id).is_empty());
+    let failure = read_json(&out.join("failure.json"));
+    let reason = failure["reason"].as_str().unwrap();
+    assert!(
+        reason.contains("robot 0's agent exited") && reason.contains("during admission"),
+        "{reason}"
+    );
+}
+
+/// The user's run secret, for runs with `--external` robots.
+fn tests_secret() -> (&'static str, &'static str) {
+    ("COGSWARM_RUN_SECRET", "12345")
+}

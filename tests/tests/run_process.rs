@@ -323,3 +323,38 @@ fn a_cogswarm_copied_alone_runs_the_process_engine() {
     assert!(logs.contains(&"world.log".to_string()), "{logs:?}");
     assert!(logs.contains(&"robot-3.log".to_string()), "{logs:?}");
 }
+
+#[test]
+fn sigterm_and_sighup_stop_a_run_like_ctrl_c() {
+    let dir = temp_dir();
+    for (name, signal) in [("term", libc::SIGTERM), ("hup", libc::SIGHUP)] {
+        let out = dir.path().join(name);
+        let mut child = cogswarm_run(&out, &["--robots", "4", "--steps", "10000000"])
+            .spawn()
+            .unwrap();
+        let pid = child.id();
+        assert!(
+            eventually(Duration::from_secs(20), || children_of_orchestrator(pid)
+                .len()
+                == 5),
+            "{name}: the swarm starts"
+        );
+        // Some ticks first: the run is under way.
+        assert!(
+            eventually(Duration::from_secs(20), || {
+                std::fs::read_to_string(out.join("logs/world.log")).is_ok()
+            }),
+            "{name}: the world logs"
+        );
+        // SAFETY: signalling our own child.
+        unsafe { libc::kill(pid as i32, signal) };
+        let status = child.wait().unwrap();
+        assert_eq!(status.code(), Some(1), "{name}: an interrupted run exits 1");
+        assert!(
+            children_of_orchestrator(pid).is_empty(),
+            "{name}: nothing lingers"
+        );
+        let summary = read_json(&out.join("summary.json"));
+        assert_eq!(summary["complete"], false, "{name}");
+    }
+}
