@@ -178,7 +178,6 @@ fn bad_wire_input_is_dropped_counted_and_never_applied() {
         "control publisher",
         "events publisher",
         "events subscriber",
-        "supervisor publisher",
     ] {
         assert!(
             rogue_err.contains(&format!("refused: {port}")),

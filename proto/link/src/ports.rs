@@ -172,12 +172,18 @@ pub fn create_rest(
         .history_size(0)
         .create()
         .map_err(iox("create the pose service"))?;
-    // One publisher each (the world on `control` and `events`, cogswarm on `supervisor`): a
-    // second one, any other process's, is refused by iceoryx2 when it is created.
+    // One publisher of `control` and `events` (the world): a second one, any other process's,
+    // is refused by iceoryx2 when it is created. `supervisor` keeps two: its answers carry the
+    // run's secret, checked by the world (a forged one is dropped and counted).
     let bytes = |service: &'static str, subscribers: usize, buffer: usize, safe_overflow: bool| {
+        let publishers = if service == services::SUPERVISOR {
+            2
+        } else {
+            1
+        };
         node.service_builder(&name(service)?)
             .publish_subscribe::<[u8]>()
-            .max_publishers(1)
+            .max_publishers(publishers)
             .max_subscribers(subscribers)
             .max_nodes(nodes)
             .subscriber_max_buffer_size(buffer)

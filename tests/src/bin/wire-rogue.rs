@@ -5,8 +5,8 @@
 //! there. The world must drop and count every bad message, apply none, and wait for the real
 //! commands. It opens the run's services as an agent does (`link::ports::AgentPorts`), without
 //! joining. Then it tries to become a second publisher of every service one process owns
-//! (`perception`, `control`, `events` the world's, `supervisor` cogswarm's) and a second reader
-//! of `events` and `command`: each must be refused (it prints `refused: <port>` for each, and
+//! (`perception`, `control`, `events`: the world's) and a second reader of `events` and
+//! `command`: each must be refused (it prints `refused: <port>` for each, and
 //! exits non-zero naming any port it got).
 
 use link::doorbell::Doorbell;
@@ -64,7 +64,6 @@ fn main() {
             for service in [
                 link::ports::services::CONTROL,
                 link::ports::services::EVENTS,
-                link::ports::services::SUPERVISOR,
             ] {
                 let bytes = link::ports::open_bytes(&node, &run_id, service, until, never)
                     .expect("the run's byte services");
