@@ -554,6 +554,12 @@ fn run_in(
         .log_dir
         .clone()
         .unwrap_or_else(|| scratch.join("logs"));
+    // A retry keeps the first attempt's logs: its own go to `attempt-<k>/` beside them.
+    let logs = if attempt > 0 {
+        logs.join(format!("attempt-{attempt}"))
+    } else {
+        logs
+    };
     std::fs::create_dir_all(&logs).map_err(|source| ProcessError::Io {
         path: logs.display().to_string(),
         source,

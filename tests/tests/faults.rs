@@ -711,6 +711,17 @@ fn a_sweep_retries_a_trial_whose_world_was_killed_and_goes_on() {
             1,
             "trial {k} is the retry"
         );
+        // Both attempts' logs are kept: the first's world was killed at tick 100.
+        let logs = out.join(format!("logs/base/trial-{k}"));
+        for attempt in [logs.clone(), logs.join("attempt-1")] {
+            for file in ["world.log", "robot-0.log", "robot-3.log"] {
+                assert!(
+                    attempt.join(file).exists(),
+                    "{}: kept",
+                    attempt.join(file).display()
+                );
+            }
+        }
     }
 }
 
