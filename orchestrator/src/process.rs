@@ -57,12 +57,42 @@ pub enum ProcessError {
         tick: u64,
         agents: Box<AgentExits>,
     },
+    #[error("robot {robot}'s agent exited ({status}) before the run started, during admission; see {log}")]
+    AgentDiedAtAdmission {
+        robot: usize,
+        status: String,
+        log: String,
+    },
+    #[error(
+        "the world sent nothing for {} s (the progress watchdog) after tick {tick}: it was killed; {agents}; see {log}",
+        after.as_secs_f64()
+    )]
+    Stalled {
+        after: Duration,
+        log: String,
+        /// Ticks recorded before the world stalled.
+        tick: u64,
+        agents: Box<AgentExits>,
+    },
     #[error("{path}: {source}")]
     Io {
         path: String,
         #[source]
         source: std::io::Error,
     },
+}
+
+/// How long the world waits at most for the agents and the recorder at admission (its
+/// `--connect-timeout-s` default).
+const ADMISSION_WAIT: Duration = Duration::from_secs(60);
+
+/// The default progress watchdog of a run of `plan`: longer than the longest wait the world
+/// may make between two events (admission or a restarted agent's join, a supervisor's answer,
+/// `hang_ticks_to_crash + 1` command deadlines), so that it only fires on a world that stopped.
+pub fn default_watchdog(plan: &proto::faults::FaultPlan) -> Duration {
+    ADMISSION_WAIT
+        + link::hub::SUPERVISOR_TIMEOUT
+        + Duration::from_millis(plan.deadline_ms) * (plan.hang_ticks_to_crash + 1)
 }
 
 /// A fresh run id: unique on this machine, never part of any result. It starts with this
@@ -148,6 +178,14 @@ impl Swarm {
             }
             let _ = child.wait();
         }
+    }
+
+    /// The first agent (by robot id) that has exited, with its status.
+    fn first_exited_agent(&mut self) -> Option<(usize, String)> {
+        self.agents.iter_mut().enumerate().find_map(|(i, c)| {
+            let status = c.as_mut()?.try_wait().ok()??;
+            Some((i, status.to_string()))
+        })
     }
 
     /// Reaps the agents that exited (so that iceoryx2 sees their nodes dead).
@@ -365,8 +403,12 @@ impl Supervision<'_> {
         args
     }
 
+    fn agent_log(&self, robot: usize) -> PathBuf {
+        self.logs.join(format!("robot-{robot}.log"))
+    }
+
     fn spawn_agent(&self, robot: usize, resume: bool) -> Result<Child, ProcessError> {
-        let log = log_file(&self.logs.join(format!("robot-{robot}.log")), resume)?;
+        let log = log_file(&self.agent_log(robot), resume)?;
         spawn_role(
             &self.exe,
             "agent",
@@ -398,6 +440,18 @@ impl Supervision<'_> {
         };
         let external =
             |robot: u32| format!("robot {robot}'s agent is external: cogswarm did not start it");
+        let robot = action_robot(action);
+        if robot != usize::MAX
+            && robot >= swarm.agents.len()
+            && !matches!(action, FaultAction::CrashBody { .. })
+        {
+            // A request the world would never make (a forged one): refused, never a panic.
+            reply.error = Some(format!(
+                "no robot {robot}: the robots are 0..{}",
+                swarm.agents.len()
+            ));
+            return reply;
+        }
         let result: Result<(), String> = match action {
             FaultAction::KillAgent { robot } => match swarm.agents[robot as usize].as_mut() {
                 Some(child) => {
@@ -500,6 +554,12 @@ fn run_in(
         .log_dir
         .clone()
         .unwrap_or_else(|| scratch.join("logs"));
+    // A retry keeps the first attempt's logs: its own go to `attempt-<k>/` beside them.
+    let logs = if attempt > 0 {
+        logs.join(format!("attempt-{attempt}"))
+    } else {
+        logs
+    };
     std::fs::create_dir_all(&logs).map_err(|source| ProcessError::Io {
         path: logs.display().to_string(),
         source,
@@ -616,6 +676,11 @@ fn run_in(
     let mut stop_deadline = None;
     let mut finished = false;
     let mut last_reap = Instant::now();
+    let watchdog = options
+        .watchdog
+        .unwrap_or_else(|| default_watchdog(&scenario.faults));
+    let mut last_event = Instant::now();
+    let mut ticking = false;
     while !finished {
         if options.stop.load(Ordering::Relaxed) && !stop_sent {
             // SAFETY: kill(2) on our own child's pid.
@@ -630,6 +695,7 @@ fn run_in(
             got_any = true;
             match event {
                 WorldEvent::Started { robots } => {
+                    ticking = true;
                     tracing::info!(robots, run_id, "every agent joined, tick 0");
                 }
                 WorldEvent::Refused { robot, reason } => {
@@ -686,9 +752,42 @@ fn run_in(
         if finished {
             break;
         }
+        if got_any {
+            last_event = Instant::now();
+        } else if !stop_sent && last_event.elapsed() > watchdog {
+            tracing::error!(
+                after_s = watchdog.as_secs_f64(),
+                tick = recorder.ticks_done(),
+                "the world sent nothing within the progress watchdog: killing it"
+            );
+            let _ = swarm.world.kill();
+            let _ = swarm.world.wait();
+            let agents = swarm.watch_agents_exit(EXIT_GRACE);
+            return Err(ProcessError::Stalled {
+                after: watchdog,
+                log: world_log.display().to_string(),
+                tick: recorder.ticks_done(),
+                agents: Box::new(agents),
+            }
+            .into());
+        }
         if last_reap.elapsed() >= REAP_EVERY {
             swarm.reap_exited();
             last_reap = Instant::now();
+            if !ticking && !stop_sent {
+                // An agent that dies before tick 0 would stall admission until its timeout (and
+                // count as joined): fail at once, naming it.
+                if let Some((robot, status)) = swarm.first_exited_agent() {
+                    tracing::error!(robot, %status, "an agent died during admission");
+                    swarm.wind_down(Duration::ZERO);
+                    return Err(ProcessError::AgentDiedAtAdmission {
+                        robot,
+                        status,
+                        log: supervision.agent_log(robot).display().to_string(),
+                    }
+                    .into());
+                }
+            }
         }
         if !got_any {
             if let Ok(Some(status)) = swarm.world.try_wait() {

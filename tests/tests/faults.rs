@@ -711,6 +711,17 @@ fn a_sweep_retries_a_trial_whose_world_was_killed_and_goes_on() {
             1,
             "trial {k} is the retry"
         );
+        // Both attempts' logs are kept: the first's world was killed at tick 100.
+        let logs = out.join(format!("logs/base/trial-{k}"));
+        for attempt in [logs.clone(), logs.join("attempt-1")] {
+            for file in ["world.log", "robot-0.log", "robot-3.log"] {
+                assert!(
+                    attempt.join(file).exists(),
+                    "{}: kept",
+                    attempt.join(file).display()
+                );
+            }
+        }
     }
 }
 
@@ -796,4 +807,120 @@ fn forged_supervisor_answers_are_dropped_and_counted() {
     assert!(dropped["wrong_robot"].as_u64().unwrap() >= 1, "{dropped}");
     let summary = read_json(&out.join("summary.json"));
     assert_eq!(summary["robots_detail"][1]["died_at"], 30000);
+}
+
+#[test]
+fn a_stopped_world_is_ended_by_the_progress_watchdog() {
+    let dir = temp_dir();
+    let d = dir.path();
+    let run_id = format!("t-watchdog-{}", std::process::id());
+    let out = d.join("run");
+    let child = cogswarm_run(
+        &out,
+        &[
+            "--robots",
+            "4",
+            "--steps",
+            "10000000",
+            "--watchdog",
+            "2",
+            "--run-id",
+            &run_id,
+        ],
+    )
+    .spawn()
+    .unwrap();
+    let mut child = Guard(child);
+    let pid = child.id();
+    // Once every agent runs, the world is stopped (as a debugger or a bug would stop it).
+    assert!(
+        eventually(Duration::from_secs(30), || children_of_orchestrator(pid)
+            .len()
+            == 5),
+        "the run started"
+    );
+    let world = children_of_orchestrator(pid)
+        .into_iter()
+        .find(|(_, name)| name == "world-server")
+        .expect("a world")
+        .0;
+    // SAFETY: kill(2) on a process of this test's run.
+    assert_eq!(unsafe { libc::kill(world as i32, libc::SIGSTOP) }, 0);
+    let status = wait_bounded(&mut child, Duration::from_secs(60));
+    assert_eq!(status.code(), Some(1), "the run fails");
+    assert!(children_of_orchestrator(pid).is_empty(), "nothing lingers");
+    assert!(link::run::run_leftovers(&run_id).is_empty());
+    let failure = read_json(&out.join("failure.json"));
+    assert_eq!(failure["watchdog_s"], 2.0, "{failure}");
+    let reason = failure["reason"].as_str().unwrap();
+    assert!(
+        reason.contains("progress watchdog") && reason.contains("sent nothing for 2 s"),
+        "{reason}"
+    );
+}
+
+#[test]
+fn the_watchdog_flag_is_bounded() {
+    for bad in ["0", "604801", "soon"] {
+        let output = tests::cogswarm(&["run", "--watchdog", bad, "--quiet"]);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(2), "{bad}: {stderr}");
+        assert!(stderr.contains("--watchdog"), "{bad}: {stderr}");
+    }
+}
+
+#[test]
+fn an_agent_that_dies_during_admission_fails_the_run_at_once_naming_it() {
+    let dir = temp_dir();
+    let out = dir.path().join("run");
+    let run_id = format!("t-admission-{}", std::process::id());
+    // Robot 2 is left to an agent started by hand, which never comes: the world waits in
+    // admission (60 s) while robot 0's agent is killed.
+    let child = cogswarm_run(
+        &out,
+        &[
+            "--robots",
+            "3",
+            "--steps",
+            "100",
+            "--external",
+            "2",
+            "--run-id",
+            &run_id,
+        ],
+    )
+    .env(tests_secret().0, tests_secret().1)
+    .spawn()
+    .unwrap();
+    let mut child = Guard(child);
+    let pid = child.id();
+    assert!(
+        eventually(Duration::from_secs(30), || agent_pid(pid, 0).is_some()
+            && agent_pid(pid, 1).is_some()),
+        "the agents started"
+    );
+    let victim = agent_pid(pid, 0).unwrap();
+    let killed = Instant::now();
+    // SAFETY: kill(2) on a process of this test's run.
+    assert_eq!(unsafe { libc::kill(victim as i32, libc::SIGKILL) }, 0);
+    let status = wait_bounded(&mut child, Duration::from_secs(50));
+    let waited = killed.elapsed();
+    assert_eq!(status.code(), Some(1));
+    assert!(
+        waited < Duration::from_secs(30),
+        "seen at once, not after the admission's 60 s: {waited:?}"
+    );
+    assert!(children_of_orchestrator(pid).is_empty(), "nothing lingers");
+    assert!(link::run::run_leftovers(&run_id).is_empty());
+    let failure = read_json(&out.join("failure.json"));
+    let reason = failure["reason"].as_str().unwrap();
+    assert!(
+        reason.contains("robot 0's agent exited") && reason.contains("during admission"),
+        "{reason}"
+    );
+}
+
+/// The user's run secret, for runs with `--external` robots.
+fn tests_secret() -> (&'static str, &'static str) {
+    ("COGSWARM_RUN_SECRET", "12345")
 }
