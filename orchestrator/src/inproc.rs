@@ -202,7 +202,17 @@ pub fn run_attempt(
     ) {
         Ok(_) => {}
         Err(LockstepError::WorldKilled { tick }) => {
-            return Err(TrialError::WorldKilled { tick, agents: None })
+            return Err(TrialError::WorldKilled {
+                tick,
+                agents: None,
+                gathered: Some(Box::new(recording.recorder.into_output(
+                    EngineKind::Inproc,
+                    started,
+                    None,
+                    None,
+                    attempt,
+                ))),
+            })
         }
         Err(LockstepError::Failed(e)) => return Err(TrialError::Engine(e.to_string())),
     }

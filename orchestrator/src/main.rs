@@ -2,6 +2,7 @@
 
 use anyhow::{anyhow, bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
+use orchestrator::trial::TrialError;
 use orchestrator::{run_trial, EngineKind, TrialOptions};
 use proto::overrides::{Override, OverrideError, ROBOTS_KEY};
 use proto::Scenario;
@@ -143,6 +144,12 @@ impl RunArgs {
 }
 
 fn main() -> std::process::ExitCode {
+    // A file-size limit (`ulimit -f`) makes a write that passes it fail (EFBIG) instead of
+    // killing the process (SIGXFSZ), so that a run writes what it can and says what it could not.
+    // SAFETY: setting a signal's disposition to "ignore" at start, before any thread.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+    }
     let cli = Cli::parse();
     // The run's own processes log as such (and die with the cogswarm that started them).
     match &cli.command {
@@ -338,34 +345,69 @@ fn run(args: RunArgs) -> Result<()> {
         progress,
         watchdog: args.watchdog.map(std::time::Duration::from_secs),
     };
-    let output = match run_trial(&scenario, args.engine, &options) {
-        Ok(output) => output,
-        Err(e) => {
-            // The trial failed: say why beside where its results would have been.
-            let failure = e.failure_json(&scenario, args.engine);
-            let file = out.join("failure.json");
-            let json = serde_json::to_vec_pretty(&failure).expect("a failure serialises");
-            if let Err(w) = cogswarm_analysis::run_dir::write_atomic(&file, &json) {
-                tracing::warn!("{}: cannot write: {w}", file.display());
-            }
-            return Err(e).with_context(|| format!("the trial failed (see {})", file.display()));
-        }
+    // Nothing gathered is lost: what the trial gathered is written whatever ended it (a failure
+    // that kept it, a signal), as far as the disk allows, and `failure.json` names the cause and
+    // every file that could not be written.
+    let (output, mut cause) = match run_trial(&scenario, args.engine, &options) {
+        Ok(output) => (Some(output), None),
+        Err(mut e) => (e.take_gathered(), Some(e)),
     };
     if let Some(bar) = bar {
         bar.finish_and_clear();
     }
-    output.write(&scenario, &out)?;
-    if !args.quiet {
-        print_summary(&output.summary, &out)?;
+    let mut unwritten = None;
+    if let Some(output) = &output {
+        if cause.is_none() && !output.summary.complete {
+            cause = Some(TrialError::Interrupted {
+                tick: output.modes.len() as u64,
+            });
+        }
+        if let Err(e) = output.write(&scenario, &out) {
+            unwritten = Some(e);
+        }
     }
-    if !output.summary.complete {
-        bail!(
-            "the run was interrupted at tick {}; what was gathered is in {} (marked incomplete)",
-            output.modes.len(),
-            out.display()
-        );
+    let failure = match (&cause, &unwritten) {
+        (Some(cause), unwritten) => {
+            let mut failure = cause.failure_json(&scenario, args.engine);
+            if let Some(TrialError::Write { failed, .. }) = unwritten {
+                failure["unwritten"] = serde_json::to_value(failed).expect("paths serialise");
+            }
+            Some(failure)
+        }
+        (None, Some(unwritten)) => Some(unwritten.failure_json(&scenario, args.engine)),
+        (None, None) => None,
+    };
+    let Some(failure) = failure else {
+        let output = output.expect("a trial without a failure has an output");
+        if !args.quiet {
+            print_summary(&output.summary, &out)?;
+        }
+        return Ok(());
+    };
+    let file = out.join("failure.json");
+    let json = serde_json::to_vec_pretty(&failure).expect("a failure serialises");
+    let written = cogswarm_analysis::run_dir::write_atomic(&file, &json);
+    if let Err(w) = &written {
+        tracing::error!("{}: cannot write: {w}", file.display());
     }
-    Ok(())
+    if let (Some(output), false) = (&output, args.quiet) {
+        if unwritten.is_none() {
+            print_summary(&output.summary, &out)?;
+        }
+    }
+    let see = match written {
+        Ok(()) => format!("see {}", file.display()),
+        Err(_) => format!("{} could not be written either", file.display()),
+    };
+    match (cause, unwritten) {
+        (Some(cause), None) => Err(cause).with_context(|| format!("the trial failed ({see})")),
+        (Some(cause), Some(unwritten)) => Err(anyhow!("{unwritten}"))
+            .with_context(|| format!("the trial failed: {cause} ({see})")),
+        (None, Some(unwritten)) => {
+            Err(unwritten).with_context(|| format!("the run's results are incomplete ({see})"))
+        }
+        (None, None) => unreachable!("a failure has a cause"),
+    }
 }
 
 fn print_summary(s: &orchestrator::Summary, out: &std::path::Path) -> Result<()> {

@@ -56,6 +56,8 @@ pub enum ProcessError {
         /// Ticks recorded before it died.
         tick: u64,
         agents: Box<AgentExits>,
+        /// What was gathered until then (marked incomplete).
+        gathered: Option<Box<TrialOutput>>,
     },
     #[error("robot {robot}'s agent exited ({status}) before the run started, during admission; see {log}")]
     AgentDiedAtAdmission {
@@ -73,6 +75,8 @@ pub enum ProcessError {
         /// Ticks recorded before the world stalled.
         tick: u64,
         agents: Box<AgentExits>,
+        /// What was gathered until then (marked incomplete).
+        gathered: Option<Box<TrialOutput>>,
     },
     #[error("{path}: {source}")]
     Io {
@@ -635,6 +639,7 @@ fn run_in(
                     log: world_log.display().to_string(),
                     tick: 0,
                     agents: Box::default(),
+                    gathered: None,
                 });
                 Some(transport::TransportError::Protocol("the world died".into()))
             }
@@ -652,6 +657,7 @@ fn run_in(
                     log,
                     tick,
                     agents: Box::new(swarm.watch_agents_exit(EXIT_GRACE)),
+                    gathered: None,
                 },
                 _ => ProcessError::from(e),
             }
@@ -729,6 +735,13 @@ fn run_in(
                     return Err(TrialError::WorldKilled {
                         tick,
                         agents: Some(Box::new(agents)),
+                        gathered: Some(Box::new(recorder.into_output(
+                            EngineKind::Process,
+                            started,
+                            None,
+                            Some(dropped),
+                            attempt,
+                        ))),
                     });
                 }
                 WorldEvent::FaultRequest { id, tick, action } => {
@@ -768,6 +781,13 @@ fn run_in(
                 log: world_log.display().to_string(),
                 tick: recorder.ticks_done(),
                 agents: Box::new(agents),
+                gathered: Some(Box::new(recorder.into_output(
+                    EngineKind::Process,
+                    started,
+                    None,
+                    Some(dropped),
+                    attempt,
+                ))),
             }
             .into());
         }
@@ -804,6 +824,13 @@ fn run_in(
                     log: world_log.display().to_string(),
                     tick: recorder.ticks_done(),
                     agents: Box::new(agents),
+                    gathered: Some(Box::new(recorder.into_output(
+                        EngineKind::Process,
+                        started,
+                        None,
+                        Some(dropped),
+                        attempt,
+                    ))),
                 }
                 .into());
             }

@@ -125,22 +125,36 @@ pub enum TrialError {
     World(#[from] world_server::WorldError),
     #[error(transparent)]
     Process(#[from] crate::process::ProcessError),
-    #[error("{path}: cannot write: {source}")]
+    /// Files of the run directory that could not be written (every one that failed; the others
+    /// were written).
+    #[error("{dir}: {} of the run's files could not be written: {}", failed.len(), failed.iter().map(|f| format!("{}: {}", f.path, f.reason)).collect::<Vec<_>>().join("; "))]
     Write {
-        path: String,
-        #[source]
-        source: std::io::Error,
+        dir: String,
+        failed: Vec<WriteFailure>,
     },
     /// The engine failed under the trial.
     #[error("the engine failed: {0}")]
     Engine(String),
+    /// The run was stopped early by Ctrl-C, SIGTERM or SIGHUP; what was gathered is written,
+    /// marked incomplete.
+    #[error("the run was interrupted (Ctrl-C, SIGTERM or SIGHUP) at tick {tick}; what was gathered is kept, marked incomplete")]
+    Interrupted { tick: u64 },
     /// The fault plan killed the world (`faults.kill_world`): the trial failed.
     #[error("the world was killed at tick {tick} by the fault plan (`faults.kill_world`){}", agents.as_ref().map(|a| format!("; {a}")).unwrap_or_default())]
     WorldKilled {
         tick: u64,
         /// Process engine only.
         agents: Option<Box<AgentExits>>,
+        /// What was gathered until then (marked incomplete).
+        gathered: Option<Box<TrialOutput>>,
     },
+}
+
+/// A file of the run directory that could not be written, and why.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct WriteFailure {
+    pub path: String,
+    pub reason: String,
 }
 
 impl TrialError {
@@ -170,7 +184,7 @@ impl TrialError {
             "reason": format!("{self}"),
         });
         let agents = match self {
-            TrialError::WorldKilled { tick, agents } => {
+            TrialError::WorldKilled { tick, agents, .. } => {
                 value["world_killed_at"] = serde_json::json!(tick);
                 agents.as_deref().cloned()
             }
@@ -183,12 +197,34 @@ impl TrialError {
                 value["watchdog_s"] = serde_json::json!(after.as_secs_f64());
                 Some(agents.as_ref().clone())
             }
+            TrialError::Write { failed, .. } => {
+                value["unwritten"] = serde_json::to_value(failed).expect("paths serialise");
+                None
+            }
+            TrialError::Interrupted { tick } => {
+                value["interrupted_at"] = serde_json::json!(tick);
+                None
+            }
             _ => None,
         };
         if let Some(agents) = agents {
             value["agents"] = serde_json::to_value(agents).expect("counts serialise");
         }
         value
+    }
+
+    /// What the trial gathered before it failed, if its engine kept it (a world that died,
+    /// was killed or was ended by the watchdog), to be written marked incomplete.
+    pub fn take_gathered(&mut self) -> Option<TrialOutput> {
+        use crate::process::ProcessError;
+        let gathered = match self {
+            TrialError::WorldKilled { gathered, .. }
+            | TrialError::Process(
+                ProcessError::WorldDied { gathered, .. } | ProcessError::Stalled { gathered, .. },
+            ) => gathered.take(),
+            _ => None,
+        };
+        gathered.map(|g| *g)
     }
 }
 
@@ -238,18 +274,24 @@ pub fn run_trial(
 
 impl TrialOutput {
     /// Writes the run directory: scenario.toml, summary.json, robots.csv, modes.csv and, with
-    /// dumped maps, maps/robot-<id>.json. Every file is written atomically; summary.json last.
+    /// dumped maps, maps/robot-<id>.json. Every file is written atomically (a file that cannot be
+    /// written leaves no temporary file); summary.json last. Best effort: a file that fails does
+    /// not stop the others, and the error lists every file that failed.
     pub fn write(&self, scenario: &Scenario, dir: &Path) -> Result<(), TrialError> {
-        let put = |name: &str, bytes: &[u8]| {
+        let mut failed = Vec::new();
+        let mut put = |name: &str, bytes: &[u8]| {
             let path = dir.join(name);
-            write_atomic(&path, bytes).map_err(|source| TrialError::Write {
-                path: path.display().to_string(),
-                source,
-            })
+            if let Err(e) = write_atomic(&path, bytes) {
+                tracing::error!("{}: cannot write: {e}", path.display());
+                failed.push(WriteFailure {
+                    path: path.display().to_string(),
+                    reason: e.to_string(),
+                });
+            }
         };
-        put("scenario.toml", scenario.to_toml_string().as_bytes())?;
-        put("robots.csv", robots_csv(&self.summary).as_bytes())?;
-        put("modes.csv", modes_csv(&self.modes).as_bytes())?;
+        put("scenario.toml", scenario.to_toml_string().as_bytes());
+        put("robots.csv", robots_csv(&self.summary).as_bytes());
+        put("modes.csv", modes_csv(&self.modes).as_bytes());
         if !self.faults.is_empty() || !scenario.faults.is_default() {
             let json = serde_json::to_vec_pretty(&serde_json::json!({
                 "schema": "cogswarm.faults/1",
@@ -258,26 +300,34 @@ impl TrialOutput {
                 "faults": self.faults,
             }))
             .expect("faults serialise");
-            put("faults.json", &json)?;
+            put("faults.json", &json);
         }
         if let Some(dropped) = &self.dropped {
             let json = serde_json::to_vec_pretty(&serde_json::json!({ "dropped": dropped }))
                 .expect("counts serialise");
-            put("transport.json", &json)?;
+            put("transport.json", &json);
         }
         if !self.trajectories.is_empty() {
             put(
                 "trajectories.csv",
                 trajectories_csv(&self.trajectories).as_bytes(),
-            )?;
+            );
         }
         if let Some(maps) = &self.maps {
             for map in maps {
                 let json = serde_json::to_vec(map).expect("maps serialise");
-                put(&format!("maps/robot-{}.json", map.robot_id), &json)?;
+                put(&format!("maps/robot-{}.json", map.robot_id), &json);
             }
         }
         let json = serde_json::to_vec_pretty(&self.summary).expect("summaries serialise");
-        put("summary.json", &json)
+        put("summary.json", &json);
+        if failed.is_empty() {
+            Ok(())
+        } else {
+            Err(TrialError::Write {
+                dir: dir.display().to_string(),
+                failed,
+            })
+        }
     }
 }

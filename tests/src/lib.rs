@@ -129,3 +129,24 @@ pub fn run_ok(out: &Path, extra: &[&str]) -> serde_json::Value {
     );
     read_json(&out.join("summary.json"))
 }
+
+/// Every temporary file of an atomic write (`.<name>.tmp-*`) under `dir`, at any depth.
+pub fn temporary_files(dir: &Path) -> Vec<PathBuf> {
+    let mut found = Vec::new();
+    let mut todo = vec![dir.to_path_buf()];
+    while let Some(dir) = todo.pop() {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for entry in entries.flatten() {
+            let path = entry.path();
+            if entry.file_name().to_string_lossy().contains(".tmp-") {
+                found.push(path.clone());
+            }
+            if entry.file_type().is_ok_and(|t| t.is_dir()) {
+                todo.push(path);
+            }
+        }
+    }
+    found
+}

@@ -480,7 +480,13 @@ fn a_killed_world_fails_the_trial_with_the_reason_and_every_agent_exits_within_2
     assert!(!status.success(), "a trial whose world was killed fails");
     assert!(children_of_orchestrator(pid).is_empty(), "nothing lingers");
     assert!(link::run::run_leftovers(&run_id).is_empty());
-    assert!(!d.join("process/summary.json").exists());
+    // What was gathered until the world died is kept, marked incomplete.
+    let gathered = read_json(&d.join("process/summary.json"));
+    assert_eq!(gathered["complete"], false, "{gathered}");
+    assert_eq!(
+        tests::temporary_files(&d.join("process")),
+        Vec::<std::path::PathBuf>::new()
+    );
     let failure = read_json(&d.join("process/failure.json"));
     assert_eq!(failure["world_killed_at"], 300, "{failure}");
     assert_eq!(failure["world_failure"], true);
@@ -506,6 +512,11 @@ fn a_killed_world_fails_the_trial_with_the_reason_and_every_agent_exits_within_2
     assert_eq!(
         read_json(&d.join("inproc/failure.json"))["world_killed_at"],
         300
+    );
+    // ... and keeps the same bits of what was gathered.
+    assert_eq!(
+        comparable(read_json(&d.join("inproc/summary.json"))),
+        comparable(gathered)
     );
 }
 
@@ -852,6 +863,12 @@ fn a_stopped_world_is_ended_by_the_progress_watchdog() {
     assert!(link::run::run_leftovers(&run_id).is_empty());
     let failure = read_json(&out.join("failure.json"));
     assert_eq!(failure["watchdog_s"], 2.0, "{failure}");
+    // What was gathered before the world stopped is kept, marked incomplete.
+    assert_eq!(read_json(&out.join("summary.json"))["complete"], false);
+    assert_eq!(
+        tests::temporary_files(&out),
+        Vec::<std::path::PathBuf>::new()
+    );
     let reason = failure["reason"].as_str().unwrap();
     assert!(
         reason.contains("progress watchdog") && reason.contains("sent nothing for 2 s"),

@@ -211,3 +211,58 @@ fn robots_learn_discover_die_and_imitation_changes_the_outcome() {
         comparable(off.clone())["robots_detail"]
     );
 }
+
+/// A results file that cannot be written (a file-size limit, as a full disk would) does not stop
+/// the others: every file that fits is written, `failure.json` lists each one that did not and
+/// why, no temporary file is left, and the run exits non-zero.
+#[test]
+fn a_file_that_cannot_be_written_is_reported_and_the_others_are_written() {
+    let dir = temp_dir();
+    let out = dir.path().join("run");
+    // 2 KiB: scenario.toml (~1.2 KB) and robots.csv fit; modes.csv (300 ticks) and the summary
+    // of 12 robots do not. (The process engine's shared memory is a file too: under such a
+    // limit it cannot start, hence the in-process engine.)
+    let script = format!(
+        "ulimit -f 2; exec {} run --quiet --engine inproc --robots 12 --steps 300 --out {}",
+        tests::binary("cogswarm").display(),
+        out.display()
+    );
+    let output = std::process::Command::new("bash")
+        .args(["-c", &script])
+        .env("COGSWARM_LOG", "off")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("could not be written"), "{stderr}");
+    assert!(out.join("scenario.toml").exists());
+    assert!(out.join("robots.csv").exists());
+    assert!(!out.join("summary.json").exists());
+    let failure = read_json(&out.join("failure.json"));
+    assert_eq!(failure["complete"], false, "{failure}");
+    let unwritten: Vec<&str> = failure["unwritten"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["path"].as_str().unwrap())
+        .collect();
+    assert!(
+        unwritten.iter().any(|p| p.ends_with("modes.csv"))
+            && unwritten.iter().any(|p| p.ends_with("summary.json")),
+        "{failure}"
+    );
+    for f in failure["unwritten"].as_array().unwrap() {
+        assert!(
+            f["reason"].as_str().unwrap().contains("File too large"),
+            "{failure}"
+        );
+    }
+    assert!(failure["reason"]
+        .as_str()
+        .unwrap()
+        .contains("could not be written"));
+    assert_eq!(
+        tests::temporary_files(&out),
+        Vec::<std::path::PathBuf>::new()
+    );
+}

@@ -355,5 +355,16 @@ fn sigterm_and_sighup_stop_a_run_like_ctrl_c() {
         );
         let summary = read_json(&out.join("summary.json"));
         assert_eq!(summary["complete"], false, "{name}");
+        let failure = read_json(&out.join("failure.json"));
+        assert!(
+            failure["reason"].as_str().unwrap().contains("interrupted"),
+            "{name}: {failure}"
+        );
+        assert!(failure["interrupted_at"].is_u64(), "{name}: {failure}");
+        assert_eq!(
+            tests::temporary_files(&out),
+            Vec::<std::path::PathBuf>::new(),
+            "{name}"
+        );
     }
 }
