@@ -377,6 +377,15 @@ fn run(args: RunArgs) -> Result<()> {
         (None, Some(unwritten)) => Some(unwritten.failure_json(&scenario, args.engine)),
         (None, None) => None,
     };
+    if let Some(output) = &output {
+        let lost = output.summary.faults.unplanned_losses;
+        if lost > 0 {
+            tracing::warn!(
+                "{lost} robots' agents were lost outside the fault plan (found dead or silent; \
+                 see faults.json): summary.json counts them in faults.unplanned_losses"
+            );
+        }
+    }
     let Some(failure) = failure else {
         let output = output.expect("a trial without a failure has an output");
         if !args.quiet {

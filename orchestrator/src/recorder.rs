@@ -188,8 +188,14 @@ impl Recorder {
                         c.hangs_detected += 1;
                     }
                 }
-                FaultKind::Stall => c.hangs_detected += 1,
-                FaultKind::Crash => c.crashes_detected += 1,
+                FaultKind::Stall => {
+                    c.hangs_detected += 1;
+                    c.unplanned_losses += 1;
+                }
+                FaultKind::Crash => {
+                    c.crashes_detected += 1;
+                    c.unplanned_losses += 1;
+                }
                 FaultKind::Restart if f.outcome == FaultOutcome::Restarted => c.restarts += 1,
                 _ => {}
             }

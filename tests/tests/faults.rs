@@ -443,6 +443,10 @@ fn an_agent_that_stops_on_its_own_is_declared_hung_killed_and_replaced() {
         .unwrap_or_else(|| panic!("no stall in {faults}"));
     assert_eq!(stall["robot"], 2);
     assert_eq!(stall["outcome"], "down");
+    assert_eq!(
+        read_json(&out.join("summary.json"))["faults"]["unplanned_losses"],
+        1
+    );
     let ms = stall["wall"]["detection_ms"].as_f64().unwrap();
     eprintln!("spontaneous hang: detected after {ms:.0} ms (3 deadlines of 150 ms)");
     assert!((450.0..5000.0).contains(&ms), "{ms} ms");
@@ -451,6 +455,67 @@ fn an_agent_that_stops_on_its_own_is_declared_hung_killed_and_replaced() {
         .unwrap()
         .iter()
         .any(|r| r["kind"] == "restart" && r["robot"] == 2 && r["outcome"] == "restarted"));
+}
+
+/// An agent killed from outside the plan is a loss the summary counts apart from the plan's:
+/// `faults.unplanned_losses` (and `crashes_detected`) is 1, the planned kill is not in it.
+#[test]
+fn an_agent_killed_outside_the_plan_is_counted_as_an_unplanned_loss() {
+    let dir = temp_dir();
+    let out = dir.path().join("run");
+    let run_id = format!("t-fault-outside-{}", std::process::id());
+    let child = cogswarm_run(
+        &out,
+        &[
+            "--run-id",
+            &run_id,
+            "--robots",
+            "4",
+            "--steps",
+            "400000",
+            "--deadline-ms",
+            "150",
+            "--restart",
+            "on-failure",
+            "--kill",
+            "3@1",
+        ],
+    )
+    .spawn()
+    .unwrap();
+    let mut child = Guard(child);
+    let pid = child.id();
+    // The clock runs once robot 1 wrote its first checkpoint (tick 500).
+    let first_checkpoint = std::env::temp_dir()
+        .join("cogswarm-runs")
+        .join(&run_id)
+        .join("checkpoints/robot-1.ckpt");
+    assert!(eventually(Duration::from_secs(30), || first_checkpoint.exists()));
+    let victim = agent_pid(pid, 1).unwrap();
+    // SAFETY: killing a process of this test's run.
+    assert_eq!(unsafe { libc::kill(victim as i32, libc::SIGKILL) }, 0);
+    assert!(
+        eventually(Duration::from_secs(20), || agent_pid(pid, 1)
+            .is_some_and(|p| p != victim)),
+        "a new agent replaces the killed one"
+    );
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(pid as i32, libc::SIGINT) };
+    let _ = wait_bounded(&mut child, Duration::from_secs(10));
+    let summary = read_json(&out.join("summary.json"));
+    let faults = &summary["faults"];
+    assert_eq!(faults["unplanned_losses"], 1, "{faults}");
+    assert_eq!(faults["crashes_detected"], 1, "{faults}");
+    assert_eq!(faults["kills"], 1, "the planned kill: {faults}");
+    let records = read_json(&out.join("faults.json"))["faults"].clone();
+    assert!(
+        records
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|r| r["kind"] == "crash" && r["robot"] == 1),
+        "{records}"
+    );
 }
 
 #[test]

@@ -50,6 +50,11 @@ pub struct FaultCounts {
     pub hangs_detected: u32,
     /// Agents found dead after a missed deadline, without a planned kill.
     pub crashes_detected: u32,
+    /// Robots' agents lost to anything but the fault plan: found dead (`crash`) or silent
+    /// (`stall`) without a planned kill or hang. A run with any is not the run its scenario
+    /// describes, whether or not it is `complete`. (Absent in summaries of older versions: 0.)
+    #[serde(default)]
+    pub unplanned_losses: u32,
     /// New agents that took a body over.
     pub restarts: u32,
 }
@@ -74,7 +79,9 @@ pub struct Summary {
     pub steps: u64,
     pub imitation: bool,
     pub goal_types: u32,
-    /// Whether the run went to its last tick (false when it was interrupted).
+    /// Whether the run went to its last tick (false when it was interrupted, its world died or
+    /// a results file could not be written: `failure.json` says why). It says nothing of robots
+    /// lost outside the fault plan: `faults.unplanned_losses` counts them.
     pub complete: bool,
     pub survivors: usize,
     pub starved: usize,
