@@ -357,7 +357,13 @@ pub fn run_attempt(
     let user_secret = secret_from_env(SECRET_ENV).map_err(ProcessError::from)?;
     transport::claim_run_root(&run_id).map_err(ProcessError::from)?;
     let scratch = scratch_base().join(&run_id);
-    let result = private_dir(&scratch, &run_id)
+    // From here on the run's resources go whatever ends the attempt, a panic included (the
+    // swarm's own guard, `Swarm`'s drop, has reaped the children by then).
+    let _cleanup = RunCleanup {
+        run_id: run_id.clone(),
+        scratch: scratch.clone(),
+    };
+    private_dir(&scratch, &run_id)
         .map_err(TrialError::from)
         .and_then(|()| {
             run_in(
@@ -369,10 +375,21 @@ pub fn run_attempt(
                 started,
                 attempt,
             )
-        });
-    transport::remove_run_resources(&run_id);
-    let _ = std::fs::remove_dir_all(&scratch);
-    result
+        })
+}
+
+/// Removes a run's shared memory, root and scratch directory when dropped: at the end of an
+/// attempt, however it ends (an error or a panic unwinding through it).
+struct RunCleanup {
+    run_id: String,
+    scratch: PathBuf,
+}
+
+impl Drop for RunCleanup {
+    fn drop(&mut self) {
+        transport::remove_run_resources(&self.run_id);
+        let _ = std::fs::remove_dir_all(&self.scratch);
+    }
 }
 
 /// What the supervisor needs to act for the world.
@@ -875,4 +892,35 @@ fn read_maps(dir: &Path, n: usize) -> Result<Vec<CognitiveMapDump>, ProcessError
         );
     }
     Ok(maps)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A panic in the middle of a run still removes its shared memory, root and scratch
+    /// directory (real files, in the real places).
+    #[test]
+    fn a_panic_during_a_run_still_removes_its_resources() {
+        let run_id = format!("t-guard-{}", std::process::id());
+        transport::claim_run_root(&run_id).unwrap();
+        let scratch = scratch_base().join(&run_id);
+        private_dir(&scratch, &run_id).unwrap();
+        std::fs::write(scratch.join("scenario.toml"), "x").unwrap();
+        let shm =
+            Path::new("/dev/shm").join(format!("{}panic-test", transport::shm_prefix(&run_id)));
+        std::fs::write(&shm, "x").unwrap();
+        assert!(!transport::run_leftovers(&run_id).is_empty());
+        let unwound = std::panic::catch_unwind(|| {
+            let _cleanup = RunCleanup {
+                run_id: run_id.clone(),
+                scratch: scratch.clone(),
+            };
+            panic!("a bug in the middle of a run");
+        });
+        assert!(unwound.is_err());
+        assert_eq!(transport::run_leftovers(&run_id), Vec::<PathBuf>::new());
+        assert!(!shm.exists());
+        assert!(!scratch.exists());
+    }
 }
