@@ -56,6 +56,8 @@ pub enum ProcessError {
         /// Ticks recorded before it died.
         tick: u64,
         agents: Box<AgentExits>,
+        /// What was gathered until then (marked incomplete).
+        gathered: Option<Box<TrialOutput>>,
     },
     #[error("robot {robot}'s agent exited ({status}) before the run started, during admission; see {log}")]
     AgentDiedAtAdmission {
@@ -73,6 +75,8 @@ pub enum ProcessError {
         /// Ticks recorded before the world stalled.
         tick: u64,
         agents: Box<AgentExits>,
+        /// What was gathered until then (marked incomplete).
+        gathered: Option<Box<TrialOutput>>,
     },
     #[error("{path}: {source}")]
     Io {
@@ -353,7 +357,13 @@ pub fn run_attempt(
     let user_secret = secret_from_env(SECRET_ENV).map_err(ProcessError::from)?;
     transport::claim_run_root(&run_id).map_err(ProcessError::from)?;
     let scratch = scratch_base().join(&run_id);
-    let result = private_dir(&scratch, &run_id)
+    // From here on the run's resources go whatever ends the attempt, a panic included (the
+    // swarm's own guard, `Swarm`'s drop, has reaped the children by then).
+    let _cleanup = RunCleanup {
+        run_id: run_id.clone(),
+        scratch: scratch.clone(),
+    };
+    private_dir(&scratch, &run_id)
         .map_err(TrialError::from)
         .and_then(|()| {
             run_in(
@@ -365,10 +375,21 @@ pub fn run_attempt(
                 started,
                 attempt,
             )
-        });
-    transport::remove_run_resources(&run_id);
-    let _ = std::fs::remove_dir_all(&scratch);
-    result
+        })
+}
+
+/// Removes a run's shared memory, root and scratch directory when dropped: at the end of an
+/// attempt, however it ends (an error or a panic unwinding through it).
+struct RunCleanup {
+    run_id: String,
+    scratch: PathBuf,
+}
+
+impl Drop for RunCleanup {
+    fn drop(&mut self) {
+        transport::remove_run_resources(&self.run_id);
+        let _ = std::fs::remove_dir_all(&self.scratch);
+    }
 }
 
 /// What the supervisor needs to act for the world.
@@ -635,6 +656,7 @@ fn run_in(
                     log: world_log.display().to_string(),
                     tick: 0,
                     agents: Box::default(),
+                    gathered: None,
                 });
                 Some(transport::TransportError::Protocol("the world died".into()))
             }
@@ -652,6 +674,7 @@ fn run_in(
                     log,
                     tick,
                     agents: Box::new(swarm.watch_agents_exit(EXIT_GRACE)),
+                    gathered: None,
                 },
                 _ => ProcessError::from(e),
             }
@@ -729,6 +752,13 @@ fn run_in(
                     return Err(TrialError::WorldKilled {
                         tick,
                         agents: Some(Box::new(agents)),
+                        gathered: Some(Box::new(recorder.into_output(
+                            EngineKind::Process,
+                            started,
+                            None,
+                            Some(dropped),
+                            attempt,
+                        ))),
                     });
                 }
                 WorldEvent::FaultRequest { id, tick, action } => {
@@ -768,6 +798,13 @@ fn run_in(
                 log: world_log.display().to_string(),
                 tick: recorder.ticks_done(),
                 agents: Box::new(agents),
+                gathered: Some(Box::new(recorder.into_output(
+                    EngineKind::Process,
+                    started,
+                    None,
+                    Some(dropped),
+                    attempt,
+                ))),
             }
             .into());
         }
@@ -804,6 +841,13 @@ fn run_in(
                     log: world_log.display().to_string(),
                     tick: recorder.ticks_done(),
                     agents: Box::new(agents),
+                    gathered: Some(Box::new(recorder.into_output(
+                        EngineKind::Process,
+                        started,
+                        None,
+                        Some(dropped),
+                        attempt,
+                    ))),
                 }
                 .into());
             }
@@ -848,4 +892,35 @@ fn read_maps(dir: &Path, n: usize) -> Result<Vec<CognitiveMapDump>, ProcessError
         );
     }
     Ok(maps)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A panic in the middle of a run still removes its shared memory, root and scratch
+    /// directory (real files, in the real places).
+    #[test]
+    fn a_panic_during_a_run_still_removes_its_resources() {
+        let run_id = format!("t-guard-{}", std::process::id());
+        transport::claim_run_root(&run_id).unwrap();
+        let scratch = scratch_base().join(&run_id);
+        private_dir(&scratch, &run_id).unwrap();
+        std::fs::write(scratch.join("scenario.toml"), "x").unwrap();
+        let shm =
+            Path::new("/dev/shm").join(format!("{}panic-test", transport::shm_prefix(&run_id)));
+        std::fs::write(&shm, "x").unwrap();
+        assert!(!transport::run_leftovers(&run_id).is_empty());
+        let unwound = std::panic::catch_unwind(|| {
+            let _cleanup = RunCleanup {
+                run_id: run_id.clone(),
+                scratch: scratch.clone(),
+            };
+            panic!("a bug in the middle of a run");
+        });
+        assert!(unwound.is_err());
+        assert_eq!(transport::run_leftovers(&run_id), Vec::<PathBuf>::new());
+        assert!(!shm.exists());
+        assert!(!scratch.exists());
+    }
 }
