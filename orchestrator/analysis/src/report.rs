@@ -17,7 +17,8 @@ use crate::run_dir::{write_file, WriteError};
 use crate::stats::{Difference, MannWhitney, MeanCi, PMethod};
 use crate::sweep_dir::show_value;
 use crate::sweep_stats::{
-    Analysis, ArmStats, Comparison, ALPHA, LEVEL, PAPER_DISCOVERY, PAPER_SURVIVAL,
+    Analysis, ArmStats, Comparison, DiscoveryFigures, QuantileTicks, ALPHA, LEVEL, PAPER_DISCOVERY,
+    PAPER_SURVIVAL,
 };
 use std::fmt::Write as _;
 use std::path::Path;
@@ -282,6 +283,101 @@ fn fmt_test(t: &Option<MannWhitney>) -> (String, String, String) {
     }
 }
 
+fn fmt_quantiles(qs: &[QuantileTicks]) -> String {
+    qs.iter()
+        .map(|q| fmt_ticks(q.ticks))
+        .collect::<Vec<_>>()
+        .join(" / ")
+}
+
+/// The discovery figures that do not restate survival: quantiles, shares by the paper's two
+/// example ticks, first discovery of each goal type; over every robot and over the robots that
+/// found every type; for the pooled arms and every condition.
+fn discovery_md(md: &mut String, a: &Analysis) {
+    let mut arms: Vec<(String, &ArmStats)> = Vec::new();
+    if let Some(h) = &a.headline {
+        arms.extend(
+            h.arms
+                .iter()
+                .map(|x| (format!("pooled, imitation {}", x.label), x)),
+        );
+    }
+    arms.extend(a.conditions.iter().map(|c| (c.label.clone(), c)));
+    let types = arms
+        .iter()
+        .map(|(_, x)| x.discovery.all_robots.first_discovery.len())
+        .max()
+        .unwrap_or(0);
+    if arms.is_empty() {
+        return;
+    }
+    let _ = writeln!(md, "## Discovery, robot by robot\n");
+    let _ = writeln!(
+        md,
+        "Quantiles (10 % / 25 % / 50 %) of the time to all goal types and of the time to the first \
+         discovery of each goal type, in ticks. Over *all robots* they are Kaplan-Meier \
+         quantiles: a robot that never found it is censored at its death or at the end of its \
+         trial, so they estimate the time of a robot that does not die; `not reached` when fewer \
+         than that share found it. Over the robots that *found all* goal types nothing is \
+         censored (plain order statistics), but that population is selected by its outcome. \
+         The shares by tick {} and {} (the paper's one example robot with imitation and \
+         without) are shares of the robots started: a robot that died before finding every \
+         type counts as not found.\n",
+        crate::sweep_stats::DISCOVERY_MARKS[0],
+        crate::sweep_stats::DISCOVERY_MARKS[1]
+    );
+    let mut head = String::from(
+        "| arm | robots | all goal types, 10/25/50 % | found all by 505 | found all by 1683 |",
+    );
+    let mut rule = String::from("| --- | --- | --- | --- | --- |");
+    for g in 1..=types {
+        let _ = write!(head, " first goal type {g}, 10/25/50 % (found) |");
+        rule.push_str(" --- |");
+    }
+    let row = |md: &mut String, label: &str, f: &DiscoveryFigures| {
+        let by = |i: usize| {
+            f.found_all_by.get(i).map_or("n/a".into(), |s| {
+                format!("{} ({} / {})", pct(s.share), s.found, f.robots)
+            })
+        };
+        let _ = write!(
+            md,
+            "| {label} | {} | {} | {} | {} |",
+            f.robots,
+            fmt_quantiles(&f.all_goals),
+            by(0),
+            by(1)
+        );
+        for g in 0..types {
+            let _ = write!(
+                md,
+                " {} |",
+                f.first_discovery.get(g).map_or("n/a".into(), |d| format!(
+                    "{} ({})",
+                    fmt_quantiles(&d.quantiles),
+                    d.found
+                ))
+            );
+        }
+        md.push('\n');
+    };
+    for (title, population) in [
+        ("All robots", false),
+        ("Robots that found all goal types", true),
+    ] {
+        let _ = writeln!(md, "{title}:\n\n{head}\n{rule}");
+        for (label, x) in &arms {
+            let f = if population {
+                &x.discovery.found_all
+            } else {
+                &x.discovery.all_robots
+            };
+            row(md, label, f);
+        }
+        md.push('\n');
+    }
+}
+
 /// The markdown report.
 pub fn report_md(data: &SweepData, a: &Analysis, figures: &[FigureFile]) -> String {
     let mut md = String::new();
@@ -428,6 +524,8 @@ pub fn report_md(data: &SweepData, a: &Analysis, figures: &[FigureFile]) -> Stri
             let _ = writeln!(md, "{}\n", verdict_sentence(c));
         }
     }
+
+    discovery_md(&mut md, a);
 
     if plan.contrast.is_some() {
         let _ = writeln!(md, "## Comparisons by cell\n");

@@ -89,6 +89,147 @@ impl TrialData {
     }
 }
 
+/// The paper's two example robots' times to all goal types (ticks, section V.B): the report gives
+/// the share of robots that had found every goal type by each.
+pub const DISCOVERY_MARKS: [u64; 2] = [505, 1683];
+/// The quantiles of the discovery times the report gives.
+pub const DISCOVERY_QUANTILES: [f64; 3] = [0.10, 0.25, 0.50];
+
+/// A quantile of a time to discovery, `None` if fewer than that share of robots found it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct QuantileTicks {
+    pub q: f64,
+    pub ticks: Option<f64>,
+}
+
+/// How many robots had found every goal type by a tick.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ShareBy {
+    pub tick: u64,
+    pub found: usize,
+    /// `found` over the robots of the population (0 for an empty population).
+    pub share: f64,
+}
+
+/// The first discovery of one goal type.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct GoalTypeDiscovery {
+    /// 1-based, as in the scenario.
+    pub goal_type: usize,
+    /// Robots that found it.
+    pub found: usize,
+    pub quantiles: Vec<QuantileTicks>,
+}
+
+/// The discovery figures of one population of robots.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct DiscoveryFigures {
+    pub robots: usize,
+    /// Quantiles of the time to all goal types (Kaplan-Meier: a robot that never found every
+    /// type is censored at its death or at the end of its trial).
+    pub all_goals: Vec<QuantileTicks>,
+    /// Robots that had found every goal type by each of [`DISCOVERY_MARKS`]; a robot that died
+    /// first counts as not found (a share of the robots started, not a Kaplan-Meier estimate).
+    pub found_all_by: Vec<ShareBy>,
+    /// Time to the first discovery of each goal type (Kaplan-Meier, censored as above).
+    pub first_discovery: Vec<GoalTypeDiscovery>,
+}
+
+impl DiscoveryFigures {
+    /// The figures of `robots`, each with its trial's length.
+    fn of(robots: &[(&RobotDetail, u64)], goal_types: usize) -> DiscoveryFigures {
+        let observation = |found: Option<u64>, r: &RobotDetail, end: u64| match found {
+            Some(t) => Observation {
+                time: t as f64,
+                event: true,
+            },
+            None => Observation {
+                time: r.died_at.unwrap_or(end) as f64,
+                event: false,
+            },
+        };
+        let quantiles = |obs: &[Observation]| {
+            let km = KaplanMeier::estimate(obs);
+            DISCOVERY_QUANTILES
+                .iter()
+                .map(|&q| QuantileTicks {
+                    q,
+                    ticks: km.quantile_time(q),
+                })
+                .collect::<Vec<_>>()
+        };
+        let all: Vec<Observation> = robots
+            .iter()
+            .map(|&(r, end)| observation(r.all_goals_at, r, end))
+            .collect();
+        let n = robots.len();
+        let found_all_by = DISCOVERY_MARKS
+            .iter()
+            .map(|&tick| {
+                let found = robots
+                    .iter()
+                    .filter(|(r, _)| r.all_goals_at.is_some_and(|t| t <= tick))
+                    .count();
+                ShareBy {
+                    tick,
+                    found,
+                    share: if n == 0 { 0.0 } else { found as f64 / n as f64 },
+                }
+            })
+            .collect();
+        let first_discovery = (0..goal_types)
+            .map(|g| {
+                let at = |r: &RobotDetail| r.discovered_at.get(g).copied().flatten();
+                let obs: Vec<Observation> = robots
+                    .iter()
+                    .map(|&(r, end)| observation(at(r), r, end))
+                    .collect();
+                GoalTypeDiscovery {
+                    goal_type: g + 1,
+                    found: robots.iter().filter(|(r, _)| at(r).is_some()).count(),
+                    quantiles: quantiles(&obs),
+                }
+            })
+            .collect();
+        DiscoveryFigures {
+            robots: n,
+            all_goals: quantiles(&all),
+            found_all_by,
+            first_discovery,
+        }
+    }
+}
+
+/// The discovery figures of an arm: over every robot, and over the robots that found every goal
+/// type (for these nothing is censored: the quantiles are plain order statistics, the smallest
+/// time by which at least that share had found it).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Discovery {
+    pub all_robots: DiscoveryFigures,
+    pub found_all: DiscoveryFigures,
+}
+
+impl Discovery {
+    /// The figures of the robots of `trials`, pooled.
+    pub fn of<'a>(trials: impl IntoIterator<Item = &'a TrialData>) -> Discovery {
+        let mut goal_types = 0;
+        let mut robots: Vec<(&RobotDetail, u64)> = Vec::new();
+        for t in trials {
+            goal_types = goal_types.max(t.summary.goal_types as usize);
+            robots.extend(t.summary.robots_detail.iter().map(|r| (r, t.summary.steps)));
+        }
+        let found: Vec<(&RobotDetail, u64)> = robots
+            .iter()
+            .copied()
+            .filter(|(r, _)| r.all_goals_at.is_some())
+            .collect();
+        Discovery {
+            all_robots: DiscoveryFigures::of(&robots, goal_types),
+            found_all: DiscoveryFigures::of(&found, goal_types),
+        }
+    }
+}
+
 /// Derived numbers of one trial.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct TrialMetrics {
@@ -124,6 +265,9 @@ pub struct ArmStats {
     pub mean_imitation_ticks: f64,
     pub mean_place_cells: f64,
     pub mean_transition_cells: f64,
+    /// Quantiles and shares of the discovery times, over every robot and over those that found
+    /// every goal type.
+    pub discovery: Discovery,
     #[serde(skip)]
     pub survival_rates: Vec<f64>,
     #[serde(skip)]
@@ -182,6 +326,7 @@ impl ArmStats {
             mean_imitation_ticks: per_robot(&|m| m.mean_imitation_ticks),
             mean_place_cells: per_robot(&|m| m.mean_place_cells),
             mean_transition_cells: per_robot(&|m| m.mean_transition_cells),
+            discovery: Discovery::of(trials.iter().copied()),
             survival_rates,
             trial_rmst,
             all_goals_km,
@@ -565,5 +710,81 @@ mod tests {
         assert_eq!(t.u, 3.5);
         // Fisher on [[3, 1], [1, 3]]: the tea-tasting table.
         assert!((c.survival_fisher_pooled.p - 34.0 / 70.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn discovery_quantiles_and_shares_by_the_papers_ticks() {
+        let r = |id: u32, fate: &str, died_at: Option<u64>, found: [Option<u64>; 2]| {
+            let mut d = robot(id, fate, died_at, None);
+            d.discovered_at = found.to_vec();
+            d.all_goals_at = match found {
+                [Some(a), Some(b)] => Some(a.max(b)),
+                _ => None,
+            };
+            d
+        };
+        let mut t = trial(vec![
+            r(0, "survived", None, [Some(100), Some(400)]),
+            r(1, "starved", Some(600), [Some(200), None]),
+            r(2, "survived", None, [Some(300), Some(1500)]),
+            r(3, "crashed", Some(50), [None, None]),
+            r(4, "survived", None, [Some(700), Some(600)]),
+            r(5, "survived", None, [None, Some(1000)]),
+        ]);
+        t.summary.steps = 2000;
+        let d = Discovery::of([&t]);
+        let ticks = |f: &[QuantileTicks]| f.iter().map(|q| q.ticks).collect::<Vec<_>>();
+        let shares = |f: &DiscoveryFigures| {
+            f.found_all_by
+                .iter()
+                .map(|s| (s.tick, s.found, s.share))
+                .collect::<Vec<_>>()
+        };
+        // All goals, by hand: censored 50 (at risk 6 -> 5); event 400: S = 4/5; censored 600;
+        // event 700 (at risk 3): S = 8/15; event 1500 (at risk 2): S = 4/15; censored 2000.
+        // 10 %: first S <= 0.9 -> 400; 25 %: S <= 0.75 -> 700; 50 %: S <= 0.5 -> 1500.
+        let a = &d.all_robots;
+        assert_eq!(a.robots, 6);
+        assert_eq!(
+            ticks(&a.all_goals),
+            vec![Some(400.0), Some(700.0), Some(1500.0)]
+        );
+        // By 505 only robot 0 (400); by 1683 robots 0, 2 and 4; the dead count as not found.
+        assert_eq!(shares(a), vec![(505, 1, 1.0 / 6.0), (1683, 3, 0.5)]);
+        // Type 1: censored 50; events 100, 200, 300, 700: S = 0.8, 0.6, 0.4, 0.2.
+        assert_eq!(a.first_discovery[0].goal_type, 1);
+        assert_eq!(a.first_discovery[0].found, 4);
+        assert_eq!(
+            ticks(&a.first_discovery[0].quantiles),
+            vec![Some(100.0), Some(200.0), Some(300.0)]
+        );
+        // Type 2: censored 50; event 400 (5 at risk): 0.8; at 600 an event and a censoring
+        // (event first, 4 at risk): 0.6; event 1000 (2 at risk): 0.3; event 1500: 0.
+        assert_eq!(a.first_discovery[1].found, 4);
+        assert_eq!(
+            ticks(&a.first_discovery[1].quantiles),
+            vec![Some(400.0), Some(600.0), Some(1000.0)]
+        );
+        // Among the three that found both (400, 700, 1500): nothing censored.
+        let f = &d.found_all;
+        assert_eq!(f.robots, 3);
+        assert_eq!(
+            ticks(&f.all_goals),
+            vec![Some(400.0), Some(400.0), Some(700.0)]
+        );
+        assert_eq!(shares(f), vec![(505, 1, 1.0 / 3.0), (1683, 3, 1.0)]);
+        assert_eq!(
+            ticks(&f.first_discovery[0].quantiles),
+            vec![Some(100.0), Some(100.0), Some(300.0)]
+        );
+        assert_eq!(
+            ticks(&f.first_discovery[1].quantiles),
+            vec![Some(400.0), Some(400.0), Some(600.0)]
+        );
+        // A quantile no robot reaches is None, not a number.
+        let none = Discovery::of([&trial(vec![robot(0, "starved", Some(9), None)])]);
+        assert_eq!(ticks(&none.all_robots.all_goals), vec![None, None, None]);
+        assert_eq!(none.found_all.robots, 0);
+        assert_eq!(shares(&none.found_all), vec![(505, 0, 0.0), (1683, 0, 0.0)]);
     }
 }
