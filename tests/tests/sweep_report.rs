@@ -930,3 +930,54 @@ fn slurm_and_kubernetes_job_arrays_laid_out_as_the_examples_merge_into_the_same_
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--shard-count"));
 }
+
+#[test]
+fn discovery_shares_by_the_papers_ticks_are_those_counted_from_robots_csv() {
+    let (_tmp, out) = small_sweep();
+    let text = std::fs::read_to_string(out.join("robots.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (condition, all_goals_at) = (col("condition"), col("all_goals_at"));
+    // Per condition: robots, found all by 505, by 1683, found all at all.
+    let mut by: BTreeMap<String, [usize; 4]> = BTreeMap::new();
+    for line in lines {
+        let f: Vec<&str> = line.split(',').collect();
+        let n = by.entry(f[condition].to_string()).or_default();
+        n[0] += 1;
+        if let Ok(t) = f[all_goals_at].parse::<u64>() {
+            n[1] += usize::from(t <= 505);
+            n[2] += usize::from(t <= 1683);
+            n[3] += 1;
+        }
+    }
+    assert_eq!(by.len(), 4);
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    let all = md
+        .split("## Discovery, robot by robot")
+        .nth(1)
+        .expect("the discovery section");
+    for (c, [robots, by505, by1683, found]) in &by {
+        let row = table_row(all, "All robots:", c);
+        assert_eq!(row[1], robots.to_string(), "{c}: robots");
+        assert!(
+            row[3].ends_with(&format!("({by505} / {robots})")),
+            "{c}: {row:?}"
+        );
+        assert!(
+            row[4].ends_with(&format!("({by1683} / {robots})")),
+            "{c}: {row:?}"
+        );
+        let row = table_row(all, "Robots that found all goal types:", c);
+        assert_eq!(row[1], found.to_string(), "{c}: robots that found all");
+        assert!(
+            row[4].ends_with(&format!("({by1683} / {found})")),
+            "{c}: {row:?}"
+        );
+    }
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let d = &json["conditions"][0]["discovery"]["all_robots"];
+    assert_eq!(d["found_all_by"][1]["tick"], 1683);
+    assert_eq!(d["all_goals"].as_array().unwrap().len(), 3);
+}

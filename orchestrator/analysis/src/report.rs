@@ -481,11 +481,29 @@ pub fn report_md(data: &SweepData, a: &Analysis, figures: &[FigureFile]) -> Stri
         );
         let _ = writeln!(
             md,
-            "| time to discover all goal types | {:.0} ticks (one robot) | {:.0} ticks (one robot) | {} | {} |",
-            PAPER_DISCOVERY.0,
-            PAPER_DISCOVERY.1,
+            "| time to discover all goal types, over robots | not given | not given | {} | {} |",
             disc(off),
             disc(on)
+        );
+        let by = |arm: Option<&ArmStats>, tick: f64| {
+            arm.and_then(|x| {
+                let f = &x.discovery.all_robots;
+                f.found_all_by
+                    .iter()
+                    .find(|s| s.tick as f64 == tick)
+                    .map(|s| format!("{} ({} / {})", pct(s.share), s.found, f.robots))
+            })
+            .unwrap_or_else(|| "n/a".into())
+        };
+        let _ = writeln!(
+            md,
+            "| the paper's one example robot found all goal types at (ticks); ours: share of robots that had by then | {:.0} | {:.0} | {} by {:.0} | {} by {:.0} |",
+            PAPER_DISCOVERY.0,
+            PAPER_DISCOVERY.1,
+            by(off, PAPER_DISCOVERY.0),
+            PAPER_DISCOVERY.0,
+            by(on, PAPER_DISCOVERY.1),
+            PAPER_DISCOVERY.1
         );
         let _ = writeln!(
             md,
