@@ -752,13 +752,7 @@ fn run_in(
                     return Err(TrialError::WorldKilled {
                         tick,
                         agents: Some(Box::new(agents)),
-                        gathered: Some(Box::new(recorder.into_output(
-                            EngineKind::Process,
-                            started,
-                            None,
-                            Some(dropped),
-                            attempt,
-                        ))),
+                        gathered: gathered(recorder, started, dropped, attempt),
                     });
                 }
                 WorldEvent::FaultRequest { id, tick, action } => {
@@ -798,13 +792,7 @@ fn run_in(
                 log: world_log.display().to_string(),
                 tick: recorder.ticks_done(),
                 agents: Box::new(agents),
-                gathered: Some(Box::new(recorder.into_output(
-                    EngineKind::Process,
-                    started,
-                    None,
-                    Some(dropped),
-                    attempt,
-                ))),
+                gathered: gathered(recorder, started, dropped, attempt),
             }
             .into());
         }
@@ -841,13 +829,7 @@ fn run_in(
                     log: world_log.display().to_string(),
                     tick: recorder.ticks_done(),
                     agents: Box::new(agents),
-                    gathered: Some(Box::new(recorder.into_output(
-                        EngineKind::Process,
-                        started,
-                        None,
-                        Some(dropped),
-                        attempt,
-                    ))),
+                    gathered: gathered(recorder, started, dropped, attempt),
                 }
                 .into());
             }
@@ -869,6 +851,22 @@ fn run_in(
         None
     };
     Ok(recorder.into_output(EngineKind::Process, started, maps, Some(dropped), attempt))
+}
+
+/// What a run that ends early gathered up to then (no maps: the agents did not write theirs).
+fn gathered(
+    recorder: Recorder,
+    started: Instant,
+    dropped: DropCounts,
+    attempt: u32,
+) -> Option<Box<TrialOutput>> {
+    Some(Box::new(recorder.into_output(
+        EngineKind::Process,
+        started,
+        None,
+        Some(dropped),
+        attempt,
+    )))
 }
 
 /// Reads the maps the agents wrote when they stopped. An agent killed by a fault (and not
