@@ -86,9 +86,8 @@ fn bad_input_is_counted_and_never_returned() {
     put(odom(15, "robot2/base_link", 9.0, 0.0).to_cdr()); // another robot's odometry
     put(odom(9, "robot1/base_link", 4.0, 0.0).to_cdr()); // older than the newest taken
 
-    let r = robot.rejections();
     wait_until("every rejection", Duration::from_secs(10), || {
-        let s = r.snapshot();
+        let s = robot.rejections().snapshot();
         s.malformed >= before.malformed + 2
             && s.non_finite >= before.non_finite + 2
             && s.oversized >= before.oversized + 1
@@ -105,10 +104,10 @@ fn bad_input_is_counted_and_never_returned() {
     }
     let flood_secs = t0.elapsed().as_secs_f64();
     wait_until("the flood to be counted", Duration::from_secs(10), || {
-        r.count(RejectReason::Flood) > 0
+        robot.rejections().count(RejectReason::Flood) > 0
     });
     std::thread::sleep(Duration::from_millis(300));
-    let s = r.snapshot();
+    let s = robot.rejections().snapshot();
     let accepted_in_flood = 2000 - (s.flood - before.flood);
     assert!(
         (accepted_in_flood as f64) <= 100.0 * (flood_secs + 1.5) + 100.0,
