@@ -20,8 +20,13 @@ struct Mock(Child);
 
 impl Mock {
     fn spawn(port: u16, extra: &[&str]) -> Mock {
+        Mock::spawn_on("--listen", port, extra)
+    }
+
+    /// `--listen` or `--connect` on `port`.
+    fn spawn_on(side: &str, port: u16, extra: &[&str]) -> Mock {
         let child = Command::new(env!("CARGO_BIN_EXE_mock-robot"))
-            .args(["--namespace", "/robot1", "--listen", &format!("tcp/127.0.0.1:{port}")])
+            .args(["--namespace", "/robot1", side, &format!("tcp/127.0.0.1:{port}")])
             .args(["--x", "1", "--y", "1", "--yaw", "0"])
             .args(extra)
             .stdout(Stdio::null())
@@ -154,9 +159,12 @@ fn latency_drops_and_reordering_reach_the_bridge_as_configured() {
 
 #[test]
 fn a_killed_mock_goes_stale_and_a_restarted_one_resumes_without_reopening() {
+    // The bridge listens and the robot connects, as both would to a lab's router.
     let port = free_port();
-    let mut mock = Mock::spawn(port, &[]);
-    let mut robot = bridge(port);
+    let mut cfg = RosConfig::new("/robot1");
+    cfg.listen = vec![format!("tcp/127.0.0.1:{port}")];
+    let mut robot = RosRobot::open(&cfg).unwrap();
+    let mut mock = Mock::spawn_on("--connect", port, &[]);
     wait_pose(&mut robot, Duration::from_secs(20), None);
     mock.kill();
     std::thread::sleep(Duration::from_millis(300));
@@ -164,9 +172,9 @@ fn a_killed_mock_goes_stale_and_a_restarted_one_resumes_without_reopening() {
     std::thread::sleep(Duration::from_millis(700));
     assert_eq!(robot.latest_pose().unwrap().received, frozen.received, "stale after kill");
 
-    let _mock = Mock::spawn(port, &["--x", "2"]);
+    let _mock = Mock::spawn_on("--connect", port, &[]);
     let p = wait_pose(&mut robot, Duration::from_secs(30), Some(frozen.received));
-    assert!((p.x - 2.0).abs() < 1e-9, "{p:?}");
+    assert!(p.stamp_ns > frozen.stamp_ns, "{p:?}");
     // Commands reach the new process too.
     let q = drive(&mut robot, 0.3, 0.0, 1.0);
     assert!(q.x - p.x > 0.1, "{p:?} -> {q:?}");

@@ -105,7 +105,9 @@ pub fn fully_qualified(namespace: &str, topic: &str) -> Result<String, NameError
     if topic.starts_with('/') {
         return Ok(topic.to_owned());
     }
-    validate_name(namespace)?;
+    if !namespace.is_empty() {
+        validate_name(namespace)?;
+    }
     let ns = namespace.trim_matches('/');
     Ok(if ns.is_empty() {
         format!("/{topic}")
