@@ -185,7 +185,11 @@ impl<T> Outbox<T> {
             due += self.faults.reorder_hold;
             self.reordered += 1;
         }
-        let at = self.queue.iter().position(|(d, _)| *d > due).unwrap_or(self.queue.len());
+        let at = self
+            .queue
+            .iter()
+            .position(|(d, _)| *d > due)
+            .unwrap_or(self.queue.len());
         self.queue.insert(at, (due, msg));
     }
 
@@ -244,7 +248,11 @@ mod tests {
 
     #[test]
     fn the_base_drives_clamps_and_stops_without_commands() {
-        let start = Pose2 { x: 1.0, y: 1.0, yaw: 0.0 };
+        let start = Pose2 {
+            x: 1.0,
+            y: 1.0,
+            yaw: 0.0,
+        };
         let mut b = Base::new(start, params(), ChaCha8Rng::seed_from_u64(1));
         b.command(9.0, 0.0);
         for _ in 0..10 {
@@ -262,8 +270,20 @@ mod tests {
     #[test]
     fn noise_is_seeded() {
         let run = |seed| {
-            let p = BaseParams { noise_linear: 0.05, noise_angular: 0.1, ..params() };
-            let mut b = Base::new(Pose2 { x: 0.0, y: 0.0, yaw: 0.0 }, p, ChaCha8Rng::seed_from_u64(seed));
+            let p = BaseParams {
+                noise_linear: 0.05,
+                noise_angular: 0.1,
+                ..params()
+            };
+            let mut b = Base::new(
+                Pose2 {
+                    x: 0.0,
+                    y: 0.0,
+                    yaw: 0.0,
+                },
+                p,
+                ChaCha8Rng::seed_from_u64(seed),
+            );
             b.command(0.3, 0.2);
             for _ in 0..20 {
                 b.step(Duration::from_millis(20));
@@ -292,9 +312,21 @@ mod tests {
         o.push(ms(150), 1);
         o.push(ms(210), 2);
         assert_eq!(o.due(ms(300)), vec![2]);
-        let mut r = Outbox::new(LinkFaults { reorder_prob: 1.0, ..faults }, ChaCha8Rng::seed_from_u64(1));
+        let mut r = Outbox::new(
+            LinkFaults {
+                reorder_prob: 1.0,
+                ..faults
+            },
+            ChaCha8Rng::seed_from_u64(1),
+        );
         r.push(ms(0), 0);
-        let mut d = Outbox::new(LinkFaults { drop_prob: 1.0, ..faults }, ChaCha8Rng::seed_from_u64(1));
+        let mut d = Outbox::new(
+            LinkFaults {
+                drop_prob: 1.0,
+                ..faults
+            },
+            ChaCha8Rng::seed_from_u64(1),
+        );
         d.push(ms(0), 0);
         assert!(d.due(ms(99)).is_empty() && d.dropped == 1);
         assert!(r.due(ms(40)).is_empty());

@@ -152,12 +152,18 @@ fn check(args: &Args) -> Result<()> {
             bail!("{name} must be a positive number, got {v}");
         }
     }
-    for (name, v) in [("--noise-linear", args.noise_linear), ("--noise-angular", args.noise_angular)] {
+    for (name, v) in [
+        ("--noise-linear", args.noise_linear),
+        ("--noise-angular", args.noise_angular),
+    ] {
         if !(v.is_finite() && v >= 0.0) {
             bail!("{name} must be >= 0, got {v}");
         }
     }
-    for (name, p) in [("--drop-prob", args.drop_prob), ("--reorder-prob", args.reorder_prob)] {
+    for (name, p) in [
+        ("--drop-prob", args.drop_prob),
+        ("--reorder-prob", args.reorder_prob),
+    ] {
         if !(0.0..=1.0).contains(&p) {
             bail!("{name} must be in [0, 1], got {p}");
         }
@@ -216,7 +222,10 @@ fn main() -> Result<()> {
         }
     };
     let odom_frame = args.odom_frame.clone().unwrap_or_else(|| frame("odom"));
-    let base_frame = args.base_frame.clone().unwrap_or_else(|| frame("base_link"));
+    let base_frame = args
+        .base_frame
+        .clone()
+        .unwrap_or_else(|| frame("base_link"));
     let laser_frame = frame("base_scan");
 
     let stop = Arc::new(AtomicBool::new(false));
@@ -259,7 +268,8 @@ fn main() -> Result<()> {
                 if faults.silent_at(started.elapsed()) {
                     return;
                 }
-                *last_cmd.lock().unwrap_or_else(|p| p.into_inner()) = Some((t.linear.x, t.angular.z));
+                *last_cmd.lock().unwrap_or_else(|p| p.into_inner()) =
+                    Some((t.linear.x, t.angular.z));
             })
             .map_err(|e| anyhow::anyhow!("subscribing cmd_vel: {e}"))?
     };
@@ -315,7 +325,11 @@ fn main() -> Result<()> {
         base.step(period);
         if base.stopped_by_watchdog() != was_stopped {
             was_stopped = base.stopped_by_watchdog();
-            tracing::info!(stopped = was_stopped, "safety stop (no cmd_vel for {} ms)", args.cmd_timeout_ms);
+            tracing::info!(
+                stopped = was_stopped,
+                "safety stop (no cmd_vel for {} ms)",
+                args.cmd_timeout_ms
+            );
         }
         let t = started.elapsed();
         let stamp = stamp_now();

@@ -26,7 +26,12 @@ impl Mock {
     /// `--listen` or `--connect` on `port`.
     fn spawn_on(side: &str, port: u16, extra: &[&str]) -> Mock {
         let child = Command::new(env!("CARGO_BIN_EXE_mock-robot"))
-            .args(["--namespace", "/robot1", side, &format!("tcp/127.0.0.1:{port}")])
+            .args([
+                "--namespace",
+                "/robot1",
+                side,
+                &format!("tcp/127.0.0.1:{port}"),
+            ])
             .args(["--x", "1", "--y", "1", "--yaw", "0"])
             .args(extra)
             .stdout(Stdio::null())
@@ -79,7 +84,10 @@ fn drive(robot: &mut RosRobot, v: f64, w: f64, secs: f64) -> StampedPose {
 }
 
 fn wall_ns() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).unwrap().as_nanos() as u64
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64
 }
 
 #[test]
@@ -96,7 +104,10 @@ fn commands_move_the_mock_and_its_odometry_comes_back() {
     assert!((p1.y - p0.y).abs() < 0.02, "{p0:?} -> {p1:?}");
     // Turning on the spot counter-clockwise at 1 rad/s for 1 s.
     let p2 = drive(&mut robot, 0.0, 1.0, 1.0);
-    assert!(p2.yaw - p1.yaw > 0.5 && p2.yaw - p1.yaw < 1.6, "{p1:?} -> {p2:?}");
+    assert!(
+        p2.yaw - p1.yaw > 0.5 && p2.yaw - p1.yaw < 1.6,
+        "{p1:?} -> {p2:?}"
+    );
     assert!((p2.x - p1.x).abs() < 0.05);
     // Then forward again: along the new heading (+y component now).
     let p3 = drive(&mut robot, 0.3, 0.0, 1.0);
@@ -107,7 +118,12 @@ fn commands_move_the_mock_and_its_odometry_comes_back() {
     std::thread::sleep(Duration::from_millis(300));
     let b = robot.latest_pose().unwrap();
     assert!(b.stamp_ns > a.stamp_ns && (b.x - a.x).abs() < 1e-9 && (b.y - a.y).abs() < 1e-9);
-    assert_eq!(robot.rejections().snapshot().total(), 0, "{:?}", robot.rejections().snapshot());
+    assert_eq!(
+        robot.rejections().snapshot().total(),
+        0,
+        "{:?}",
+        robot.rejections().snapshot()
+    );
 }
 
 #[test]
@@ -139,7 +155,10 @@ fn latency_drops_and_reordering_reach_the_bridge_as_configured() {
     let last = robot.latest_pose().unwrap();
     let sent = (last.stamp_ns - first.stamp_ns) as f64 * 1e-9 * 50.0;
     let got = (robot.poses_accepted() - n0) as f64;
-    assert!(got > 0.2 * sent && got < 0.8 * sent, "{got} of about {sent}");
+    assert!(
+        got > 0.2 * sent && got < 0.8 * sent,
+        "{got} of about {sent}"
+    );
     drop(robot);
 
     // Reordering: late poses are refused as stale, the stamps taken only go forward.
@@ -154,7 +173,11 @@ fn latency_drops_and_reordering_reach_the_bridge_as_configured() {
         prev = p;
         std::thread::sleep(Duration::from_millis(5));
     }
-    assert!(robot.rejections().snapshot().stale > 0, "{:?}", robot.rejections().snapshot());
+    assert!(
+        robot.rejections().snapshot().stale > 0,
+        "{:?}",
+        robot.rejections().snapshot()
+    );
 }
 
 #[test]
@@ -170,7 +193,11 @@ fn a_killed_mock_goes_stale_and_a_restarted_one_resumes_without_reopening() {
     std::thread::sleep(Duration::from_millis(300));
     let frozen = robot.latest_pose().unwrap();
     std::thread::sleep(Duration::from_millis(700));
-    assert_eq!(robot.latest_pose().unwrap().received, frozen.received, "stale after kill");
+    assert_eq!(
+        robot.latest_pose().unwrap().received,
+        frozen.received,
+        "stale after kill"
+    );
 
     let _mock = Mock::spawn_on("--connect", port, &[]);
     let p = wait_pose(&mut robot, Duration::from_secs(30), Some(frozen.received));
@@ -183,7 +210,10 @@ fn a_killed_mock_goes_stale_and_a_restarted_one_resumes_without_reopening() {
 #[test]
 fn a_silent_mock_goes_stale_then_resumes() {
     let port = free_port();
-    let _mock = Mock::spawn(port, &["--silent-after-ms", "2500", "--silent-for-ms", "1500"]);
+    let _mock = Mock::spawn(
+        port,
+        &["--silent-after-ms", "2500", "--silent-for-ms", "1500"],
+    );
     let mut robot = bridge(port);
     let first = wait_pose(&mut robot, Duration::from_secs(20), None);
     // Wait for the silence (poses stop advancing), then for them to come back.
@@ -210,7 +240,15 @@ fn scans_and_tracker_poses_arrive() {
     let port = free_port();
     let _mock = Mock::spawn(
         port,
-        &["--scan", "--arena-width", "3", "--arena-height", "2", "--tracker-topic", "/tracker/robot1/pose"],
+        &[
+            "--scan",
+            "--arena-width",
+            "3",
+            "--arena-height",
+            "2",
+            "--tracker-topic",
+            "/tracker/robot1/pose",
+        ],
     );
     let mut cfg = RosConfig::new("/robot1");
     cfg.connect = vec![format!("tcp/127.0.0.1:{port}")];

@@ -129,7 +129,12 @@ pub struct RejectionCounts {
 
 impl RejectionCounts {
     pub fn total(&self) -> u64 {
-        self.malformed + self.oversized + self.non_finite + self.wrong_frame + self.flood + self.stale
+        self.malformed
+            + self.oversized
+            + self.non_finite
+            + self.wrong_frame
+            + self.flood
+            + self.stale
     }
 }
 
@@ -276,7 +281,12 @@ fn check_newer(newest: &mut Option<u64>, stamp: u64) -> Result<(), Rejection> {
 }
 
 impl PoseFilter {
-    pub fn new(kind: PoseKind, frame_id: Option<String>, child_frame_id: Option<String>, max_bytes: usize) -> PoseFilter {
+    pub fn new(
+        kind: PoseKind,
+        frame_id: Option<String>,
+        child_frame_id: Option<String>,
+        max_bytes: usize,
+    ) -> PoseFilter {
         PoseFilter {
             kind,
             frame_id,
@@ -386,7 +396,10 @@ mod tests {
     fn odom(stamp: i32, child: &str, x: f64) -> Vec<u8> {
         Odometry {
             header: Header {
-                stamp: Time { sec: stamp, nanosec: 0 },
+                stamp: Time {
+                    sec: stamp,
+                    nanosec: 0,
+                },
                 frame_id: "r/odom".into(),
             },
             child_frame_id: child.into(),
@@ -421,10 +434,22 @@ mod tests {
         let p = f.accept(&odom(5, "r/base_link", 1.0), now).unwrap();
         assert!((p.yaw - 0.5).abs() < 1e-12 && p.x == 1.0 && p.stamp_ns == 5_000_000_000);
         let reason = |f: &mut PoseFilter, b: &[u8]| f.accept(b, now).unwrap_err().reason;
-        assert_eq!(reason(&mut f, &odom(4, "r/base_link", 1.0)), RejectReason::Stale);
-        assert_eq!(reason(&mut f, &odom(5, "r/base_link", 1.0)), RejectReason::Stale);
-        assert_eq!(reason(&mut f, &odom(6, "q/base_link", 1.0)), RejectReason::WrongFrame);
-        assert_eq!(reason(&mut f, &odom(6, "r/base_link", f64::NAN)), RejectReason::NonFinite);
+        assert_eq!(
+            reason(&mut f, &odom(4, "r/base_link", 1.0)),
+            RejectReason::Stale
+        );
+        assert_eq!(
+            reason(&mut f, &odom(5, "r/base_link", 1.0)),
+            RejectReason::Stale
+        );
+        assert_eq!(
+            reason(&mut f, &odom(6, "q/base_link", 1.0)),
+            RejectReason::WrongFrame
+        );
+        assert_eq!(
+            reason(&mut f, &odom(6, "r/base_link", f64::NAN)),
+            RejectReason::NonFinite
+        );
         assert_eq!(reason(&mut f, &[0, 1, 0, 0, 1]), RejectReason::Malformed);
         assert_eq!(reason(&mut f, &[0u8; 5000]), RejectReason::Oversized);
         assert!(f.accept(&odom(6, "r/base_link", 2.0), now).is_ok());
@@ -457,15 +482,29 @@ mod tests {
         };
         let mut f = ScanFilter::new(Some("r/laser".into()), 4096);
         let got = f.accept(&s.to_cdr(), Instant::now()).unwrap();
-        let r: Vec<f64> = got.ranges.iter().map(|v| (v * 10.0).round() / 10.0).collect();
+        let r: Vec<f64> = got
+            .ranges
+            .iter()
+            .map(|v| (v * 10.0).round() / 10.0)
+            .collect();
         assert_eq!(r, vec![4.0, 0.1, 4.0, 2.0, 4.0]);
     }
 
     #[test]
     fn plausibility_follows_the_stamps() {
         let now = Instant::now();
-        let a = StampedPose { x: 0.0, y: 0.0, yaw: 0.0, stamp_ns: 0, received: now };
-        let b = StampedPose { x: 0.3, stamp_ns: 1_000_000_000, ..a };
+        let a = StampedPose {
+            x: 0.0,
+            y: 0.0,
+            yaw: 0.0,
+            stamp_ns: 0,
+            received: now,
+        };
+        let b = StampedPose {
+            x: 0.3,
+            stamp_ns: 1_000_000_000,
+            ..a
+        };
         assert!(plausible(&a, &b, 0.5));
         assert!(!plausible(&a, &b, 0.2));
         assert!(!plausible(&b, &a, 10.0));

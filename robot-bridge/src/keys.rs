@@ -270,7 +270,10 @@ mod tests {
         assert_eq!(fully_qualified("/robot3", "odom").unwrap(), "/robot3/odom");
         assert_eq!(fully_qualified("robot3", "odom").unwrap(), "/robot3/odom");
         assert_eq!(fully_qualified("", "odom").unwrap(), "/odom");
-        assert_eq!(fully_qualified("/r", "/tracker/r/pose").unwrap(), "/tracker/r/pose");
+        assert_eq!(
+            fully_qualified("/r", "/tracker/r/pose").unwrap(),
+            "/tracker/r/pose"
+        );
         for bad in ["", "a//b", "a/", "3d", "a-b", "a b", "*", "**"] {
             assert!(fully_qualified("/r", bad).is_err(), "{bad:?}");
         }

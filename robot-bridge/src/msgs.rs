@@ -662,7 +662,16 @@ mod tests {
         let mut o = odom();
         o.pose.pose.position.x = f64::NAN;
         let err = Odometry::from_cdr(&o.to_cdr()).unwrap_err();
-        assert!(matches!(err, CdrError::NonFinite { field: "pose.position", .. }), "{err}");
+        assert!(
+            matches!(
+                err,
+                CdrError::NonFinite {
+                    field: "pose.position",
+                    ..
+                }
+            ),
+            "{err}"
+        );
         let mut o = odom();
         o.twist.twist.angular.z = f64::INFINITY;
         assert!(matches!(
@@ -687,16 +696,16 @@ mod tests {
         bytes[count_at..count_at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
         assert!(matches!(
             LaserScan::from_cdr(&bytes),
-            Err(CdrError::Truncated { field: "ranges", .. })
+            Err(CdrError::Truncated {
+                field: "ranges",
+                ..
+            })
         ));
     }
 
     #[test]
     fn big_endian_and_short_payloads_are_refused() {
-        assert_eq!(
-            Twist::from_cdr(&[0, 1]),
-            Err(CdrError::NoHeader { len: 2 })
-        );
+        assert_eq!(Twist::from_cdr(&[0, 1]), Err(CdrError::NoHeader { len: 2 }));
         let mut be = Twist::default().to_cdr();
         be[1] = 0;
         assert!(matches!(

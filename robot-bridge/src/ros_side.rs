@@ -17,9 +17,12 @@ use thiserror::Error;
 use zenoh::Wait;
 
 use crate::filter::{
-    PoseFilter, PoseKind, RateLimiter, RejectReason, Rejection, Rejections, Scan, ScanFilter, StampedPose,
+    PoseFilter, PoseKind, RateLimiter, RejectReason, Rejection, Rejections, Scan, ScanFilter,
+    StampedPose,
 };
-use crate::keys::{self, Attachment, EndpointKind, HashMatch, MessageType, NameError, NodeIdentity};
+use crate::keys::{
+    self, Attachment, EndpointKind, HashMatch, MessageType, NameError, NodeIdentity,
+};
 use crate::msgs::{CdrMessage, Twist, Vector3};
 
 /// How the Zenoh session joins the network.
@@ -115,7 +118,12 @@ impl RosConfig {
 
     /// The Zenoh configuration this asks for.
     pub fn zenoh_config(&self) -> Result<zenoh::Config, BridgeError> {
-        zenoh_config(self.mode, &self.connect, &self.listen, self.multicast_scouting)
+        zenoh_config(
+            self.mode,
+            &self.connect,
+            &self.listen,
+            self.multicast_scouting,
+        )
     }
 }
 
@@ -145,7 +153,11 @@ pub fn zenoh_config(
         ZenohMode::Client => "\"client\"",
     };
     set(&mut c, "mode", mode.to_owned())?;
-    set(&mut c, "scouting/multicast/enabled", multicast_scouting.to_string())?;
+    set(
+        &mut c,
+        "scouting/multicast/enabled",
+        multicast_scouting.to_string(),
+    )?;
     set(&mut c, "connect/endpoints", format!("{connect:?}"))?;
     set(&mut c, "listen/endpoints", format!("{listen:?}"))?;
     // -1 and no exit: connect in the background and keep retrying (zenoh's peer default).
@@ -249,22 +261,57 @@ impl RosRobot {
         let mut tokens = Vec::new();
         let mut token = |key: String| -> Result<(), BridgeError> {
             tracing::debug!(%key, "liveliness token");
-            tokens.push(session.liveliness().declare_token(key).wait().map_err(zerr)?);
+            tokens.push(
+                session
+                    .liveliness()
+                    .declare_token(key)
+                    .wait()
+                    .map_err(zerr)?,
+            );
             Ok(())
         };
         token(keys::node_token(&node))?;
-        token(keys::endpoint_token(&node, 1, EndpointKind::Publisher, &cmd_topic, &keys::TWIST, &qos))?;
-        token(keys::endpoint_token(&node, 2, EndpointKind::Subscription, &pose_topic, &pose_type, &qos))?;
+        token(keys::endpoint_token(
+            &node,
+            1,
+            EndpointKind::Publisher,
+            &cmd_topic,
+            &keys::TWIST,
+            &qos,
+        ))?;
+        token(keys::endpoint_token(
+            &node,
+            2,
+            EndpointKind::Subscription,
+            &pose_topic,
+            &pose_type,
+            &qos,
+        ))?;
         if let Some(t) = &scan_topic {
-            token(keys::endpoint_token(&node, 3, EndpointKind::Subscription, t, &keys::LASER_SCAN, &qos))?;
+            token(keys::endpoint_token(
+                &node,
+                3,
+                EndpointKind::Subscription,
+                t,
+                &keys::LASER_SCAN,
+                &qos,
+            ))?;
         }
 
         let cmd_key = keys::topic_key(cfg.domain_id, &cmd_topic, &keys::TWIST, HashMatch::Exact);
-        let cmd_vel = session.declare_publisher(cmd_key.clone()).wait().map_err(zerr)?;
+        let cmd_vel = session
+            .declare_publisher(cmd_key.clone())
+            .wait()
+            .map_err(zerr)?;
         let inbox = Arc::new(Inbox::default());
 
         let mut subscribers = Vec::new();
-        let pose_filter = PoseFilter::new(kind, cfg.pose_frame_id.clone(), cfg.base_frame_id.clone(), cfg.max_message_bytes);
+        let pose_filter = PoseFilter::new(
+            kind,
+            cfg.pose_frame_id.clone(),
+            cfg.base_frame_id.clone(),
+            cfg.max_message_bytes,
+        );
         subscribers.push(subscribe(
             &session,
             cfg,

@@ -68,9 +68,14 @@ pub fn command_to_twist(
 
 /// The inverse of [`command_to_twist`]: the (heading, speed fraction) command the Twist stands for
 /// at `current_yaw`, clamped to the body's limits (speed fraction in [0, 1]).
-pub fn twist_to_command(twist: CmdVel, current_yaw: f64, limits: &BodyLimits, dt_s: f64) -> (f64, f64) {
-    let turn = (twist.angular_z * dt_s)
-        .clamp(-limits.max_turn_rad_per_tick, limits.max_turn_rad_per_tick);
+pub fn twist_to_command(
+    twist: CmdVel,
+    current_yaw: f64,
+    limits: &BodyLimits,
+    dt_s: f64,
+) -> (f64, f64) {
+    let turn =
+        (twist.angular_z * dt_s).clamp(-limits.max_turn_rad_per_tick, limits.max_turn_rad_per_tick);
     let fraction = if limits.speed_m_per_tick > 0.0 {
         (twist.linear_x * dt_s / limits.speed_m_per_tick).clamp(0.0, 1.0)
     } else {
@@ -144,7 +149,10 @@ mod tests {
     #[test]
     fn bad_inputs_stop_or_keep_heading() {
         assert_eq!(command_to_twist(1.0, 1.0, 0.0, &LIMITS, 0.0), CmdVel::STOP);
-        assert_eq!(command_to_twist(1.0, 1.0, 0.0, &LIMITS, f64::NAN), CmdVel::STOP);
+        assert_eq!(
+            command_to_twist(1.0, 1.0, 0.0, &LIMITS, f64::NAN),
+            CmdVel::STOP
+        );
         let c = command_to_twist(f64::NAN, f64::INFINITY, 0.0, &LIMITS, 0.1);
         assert_eq!(c, CmdVel::STOP);
     }

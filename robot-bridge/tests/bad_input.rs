@@ -58,7 +58,13 @@ fn bad_input_is_counted_and_never_returned() {
     let mut robot = RosRobot::open(&cfg).unwrap();
 
     let attacker = zenoh::open(
-        zenoh_config(ZenohMode::Peer, &[format!("tcp/127.0.0.1:{port}")], &[], false).unwrap(),
+        zenoh_config(
+            ZenohMode::Peer,
+            &[format!("tcp/127.0.0.1:{port}")],
+            &[],
+            false,
+        )
+        .unwrap(),
     )
     .wait()
     .unwrap();

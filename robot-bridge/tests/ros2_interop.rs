@@ -40,14 +40,23 @@ fn talks_to_a_live_ros2_graph() {
         if let Some(p) = robot.latest_pose() {
             break p;
         }
-        assert!(t0.elapsed() < Duration::from_secs(30), "no Odometry from ros2 topic pub");
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "no Odometry from ros2 topic pub"
+        );
         std::thread::sleep(Duration::from_millis(50));
     };
     let _ = publisher.kill();
     assert_eq!((pose.x, pose.y, pose.yaw), (1.5, -0.5, 0.0));
 
     let echo = Command::new("ros2")
-        .args(["topic", "echo", "--once", "/robot1/cmd_vel", "geometry_msgs/msg/Twist"])
+        .args([
+            "topic",
+            "echo",
+            "--once",
+            "/robot1/cmd_vel",
+            "geometry_msgs/msg/Twist",
+        ])
         .stdout(Stdio::piped())
         .spawn()
         .expect("running ros2 topic echo");
@@ -59,6 +68,9 @@ fn talks_to_a_live_ros2_graph() {
     });
     let out = echo.wait_with_output().expect("ros2 topic echo");
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains("x: 0.25") && text.contains("z: -0.5"), "{text}");
+    assert!(
+        text.contains("x: 0.25") && text.contains("z: -0.5"),
+        "{text}"
+    );
     let _ = sender.join();
 }

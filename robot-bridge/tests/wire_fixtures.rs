@@ -130,7 +130,12 @@ fn key_expressions_equal_the_reference() {
         fixture_key("odom")
     );
     assert_eq!(
-        keys::topic_key(7, &fq("/tracker/robot1/pose"), &keys::POSE_STAMPED, HashMatch::Exact),
+        keys::topic_key(
+            7,
+            &fq("/tracker/robot1/pose"),
+            &keys::POSE_STAMPED,
+            HashMatch::Exact
+        ),
         fixture_key("tracker_domain_7")
     );
     assert_eq!(
@@ -152,11 +157,25 @@ fn key_expressions_equal_the_reference() {
     let qos = keys::qos_chunk(true, 10);
     assert_eq!(keys::node_token(&node), fixture_key("node_token"));
     assert_eq!(
-        keys::endpoint_token(&node, 1, EndpointKind::Publisher, &fq("cmd_vel"), &keys::TWIST, &qos),
+        keys::endpoint_token(
+            &node,
+            1,
+            EndpointKind::Publisher,
+            &fq("cmd_vel"),
+            &keys::TWIST,
+            &qos
+        ),
         fixture_key("publisher_token")
     );
     assert_eq!(
-        keys::endpoint_token(&node, 2, EndpointKind::Subscription, &fq("odom"), &keys::ODOMETRY, &qos),
+        keys::endpoint_token(
+            &node,
+            2,
+            EndpointKind::Subscription,
+            &fq("odom"),
+            &keys::ODOMETRY,
+            &qos
+        ),
         fixture_key("subscription_token")
     );
 }
