@@ -57,6 +57,12 @@ enum OnOff {
     Off,
 }
 
+#[derive(Clone, Copy, ValueEnum)]
+enum ClockFlag {
+    Lockstep,
+    Realtime,
+}
+
 #[derive(clap::Args)]
 struct RunArgs {
     /// Scenario file (TOML); without it, the embedded `paper` scenario.
@@ -93,6 +99,18 @@ struct RunArgs {
     /// `robot-agent --run-id ID --id K` started by hand drives them. Repeatable.
     #[arg(long, value_name = "K")]
     external: Vec<u32>,
+    /// Robot ids whose body is external (`bridge.robots`, process engine, real-time clock): a
+    /// `robot-bridge` started by hand reports its measured pose and carries its commands out
+    /// (docs/bridge.md). Repeatable.
+    #[arg(long, value_name = "K")]
+    bridged: Vec<u32>,
+    /// The world's clock (`clock.mode`): `lockstep` waits for every command; `realtime` starts a
+    /// tick every `--tick-ms`, a late command keeping the previous one (process engine).
+    #[arg(long, value_enum)]
+    clock: Option<ClockFlag>,
+    /// Period of a real-time tick (`clock.tick_ms`, ms).
+    #[arg(long, value_name = "MS")]
+    tick_ms: Option<u64>,
     /// Output directory (default: runs/<scenario>-<seed>-<timestamp>/).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -136,6 +154,21 @@ impl RunArgs {
                 "imitation.enabled",
                 matches!(flag, OnOff::On),
             ));
+        }
+        if let Some(clock) = self.clock {
+            out.push(Override::set(
+                "clock.mode",
+                match clock {
+                    ClockFlag::Lockstep => "lockstep",
+                    ClockFlag::Realtime => "realtime",
+                },
+            ));
+        }
+        if let Some(ms) = self.tick_ms {
+            out.push(Override::set_whole("clock.tick_ms", ms)?);
+        }
+        for &k in &self.bridged {
+            out.push(Override::append("bridge.robots", i64::from(k)));
         }
         out.extend(self.faults.overrides()?);
         out.extend(self.set.iter().cloned());
@@ -295,6 +328,14 @@ fn run(args: RunArgs) -> Result<()> {
     }
     if !args.external.is_empty() && args.engine != EngineKind::Process {
         bail!("--external needs the process engine (--engine process)");
+    }
+    if args.engine != EngineKind::Process {
+        if scenario.clock.mode == proto::ClockMode::Realtime {
+            bail!("the real-time clock (`clock.mode = \"realtime\"`) needs the process engine (--engine process)");
+        }
+        if !scenario.bridge.robots.is_empty() {
+            bail!("bridged robots (`bridge.robots`) need the process engine (--engine process)");
+        }
     }
     if out.join("summary.json").exists() {
         bail!(

@@ -695,6 +695,8 @@ fn run_in(
 
     let mut recorder = Recorder::new(scenario, options.trajectory_every);
     let mut dropped = DropCounts::default();
+    let mut clock = None;
+    let mut bodies = Vec::new();
     let mut stop_sent = false;
     let mut stop_deadline = None;
     let mut finished = false;
@@ -763,8 +765,23 @@ fn run_in(
                     }
                     link.answer(reply).map_err(ProcessError::from)?;
                 }
-                WorldEvent::Finished { dropped: d, .. } => {
+                WorldEvent::Finished {
+                    dropped: d,
+                    clock: c,
+                    bodies: b,
+                    ..
+                } => {
                     dropped.add(&d);
+                    if c.overruns > 0 || c.late_commands > 0 {
+                        tracing::warn!(
+                            overruns = c.overruns,
+                            max_overrun_ms = c.max_overrun_ms,
+                            late_commands = c.late_commands,
+                            "the real-time clock did not keep every tick"
+                        );
+                    }
+                    clock = Some(c);
+                    bodies = b;
                     finished = true;
                     break;
                 }
@@ -850,7 +867,11 @@ fn run_in(
     } else {
         None
     };
-    Ok(recorder.into_output(EngineKind::Process, started, maps, Some(dropped), attempt))
+    let mut output =
+        recorder.into_output(EngineKind::Process, started, maps, Some(dropped), attempt);
+    output.clock = clock;
+    output.bodies = bodies;
+    Ok(output)
 }
 
 /// What a run that ends early gathered up to then (no maps: the agents did not write theirs).

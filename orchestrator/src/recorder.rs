@@ -233,6 +233,8 @@ impl Recorder {
             maps,
             trajectories: self.trajectories().to_vec(),
             dropped,
+            clock: None,
+            bodies: Vec::new(),
             faults: self.faults().to_vec(),
             attempt,
         }

@@ -82,6 +82,10 @@ pub struct TrialOutput {
     pub trajectories: Vec<TrajectoryPoint>,
     /// Messages the transport dropped (process engine only), written to `transport.json`.
     pub dropped: Option<proto::wire::DropCounts>,
+    /// How the world's clock kept time (process engine only), in `transport.json`.
+    pub clock: Option<proto::wire::ClockReport>,
+    /// What each external body's bridge sent (runs with `bridge.robots`), in `transport.json`.
+    pub bodies: Vec<proto::wire::BodyReport>,
     /// Every fault and how it ended, written to `faults.json`.
     pub faults: Vec<proto::faults::FaultRecord>,
     /// Which attempt of the trial this is (1 after a retry).
@@ -303,8 +307,14 @@ impl TrialOutput {
             put("faults.json", &json);
         }
         if let Some(dropped) = &self.dropped {
-            let json = serde_json::to_vec_pretty(&serde_json::json!({ "dropped": dropped }))
-                .expect("counts serialise");
+            let mut report = serde_json::json!({ "dropped": dropped });
+            if let Some(clock) = &self.clock {
+                report["clock"] = serde_json::json!(clock);
+            }
+            if !self.bodies.is_empty() {
+                report["bodies"] = serde_json::json!(self.bodies);
+            }
+            let json = serde_json::to_vec_pretty(&report).expect("counts serialise");
             put("transport.json", &json);
         }
         if !self.trajectories.is_empty() {

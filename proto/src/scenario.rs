@@ -64,6 +64,100 @@ pub struct Scenario {
     /// Fault injection and recovery (left out of the TOML when it is the default: no fault).
     #[serde(default, skip_serializing_if = "FaultPlan::is_default")]
     pub faults: FaultPlan,
+    /// How ticks are paced (left out of the TOML when it is the default: the lockstep).
+    #[serde(default, skip_serializing_if = "ClockParams::is_default")]
+    pub clock: ClockParams,
+    /// Robots whose bodies are real, reached through a bridge (left out when there are none).
+    #[serde(default, skip_serializing_if = "BridgeParams::is_default")]
+    pub bridge: BridgeParams,
+}
+
+/// How the world paces its ticks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ClockMode {
+    /// Each tick waits for every expected agent's command (deadlines only find the dead and the
+    /// hung): the results do not depend on the machine's speed.
+    #[default]
+    Lockstep,
+    /// A tick starts every `tick_ms` of wall-clock time: an agent whose command is late keeps
+    /// its previous one, and a tick that starts late is counted as an overrun.
+    Realtime,
+}
+
+impl ClockMode {
+    pub fn name(self) -> &'static str {
+        match self {
+            ClockMode::Lockstep => "lockstep",
+            ClockMode::Realtime => "realtime",
+        }
+    }
+}
+
+/// The world's clock (`[clock]`).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClockParams {
+    #[serde(default)]
+    pub mode: ClockMode,
+    /// Period of a tick in real time (ms); also the period a bridge converts speeds with.
+    #[serde(default = "defaults::tick_ms")]
+    pub tick_ms: u64,
+}
+
+impl Default for ClockParams {
+    fn default() -> ClockParams {
+        ClockParams {
+            mode: ClockMode::Lockstep,
+            tick_ms: defaults::tick_ms(),
+        }
+    }
+}
+
+impl ClockParams {
+    pub fn is_default(&self) -> bool {
+        *self == ClockParams::default()
+    }
+}
+
+/// Robots whose bodies are external (`[bridge]`): a bridge process reports each one's real pose
+/// (a physical robot tracked from above, its odometry), the world computes its perception from
+/// that pose instead of integrating its motion, and the bridge carries its command out.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BridgeParams {
+    /// The bridged robots' ids.
+    #[serde(default)]
+    pub robots: Vec<u32>,
+    /// A bridged robot whose newest accepted pose is older than this is held: its command is
+    /// zero until a fresh pose comes (ms of the world's clock). It is counted, never killed.
+    #[serde(default = "defaults::pose_timeout_ms")]
+    pub pose_timeout_ms: u64,
+    /// A pose that implies a speed above this multiple of the top speed (`body.speed` per
+    /// `clock.tick_ms`) since the last accepted one is refused as implausible.
+    #[serde(default = "defaults::max_speed_factor")]
+    pub max_speed_factor: f64,
+}
+
+impl Default for BridgeParams {
+    fn default() -> BridgeParams {
+        BridgeParams {
+            robots: Vec::new(),
+            pose_timeout_ms: defaults::pose_timeout_ms(),
+            max_speed_factor: defaults::max_speed_factor(),
+        }
+    }
+}
+
+impl BridgeParams {
+    pub fn is_default(&self) -> bool {
+        *self == BridgeParams::default()
+    }
+
+    /// Whether robot `id`'s body is external.
+    pub fn is_bridged(&self, id: u32) -> bool {
+        self.robots.contains(&id)
+    }
 }
 
 /// The arena: an outer box centred on the origin, inner walls and landmarks.
@@ -285,6 +379,21 @@ mod defaults {
     pub fn goal_radius() -> f64 {
         0.5
     }
+
+    /// A tick of real time: 10 Hz, a usual rate for a mobile robot's velocity commands.
+    pub fn tick_ms() -> u64 {
+        100
+    }
+
+    /// Three ticks without a fresh pose hold a bridged robot.
+    pub fn pose_timeout_ms() -> u64 {
+        300
+    }
+
+    /// Three times the top speed: room for tracking noise, none for a teleport.
+    pub fn max_speed_factor() -> f64 {
+        3.0
+    }
 }
 
 /// Lays `over` on `base`: a table present in both is laid over recursively, key by key; any
@@ -402,6 +511,55 @@ impl Scenario {
         }
         out.extend(self.arena.landmarks.iter().copied());
         out
+    }
+
+    /// `[clock]` and `[bridge]`: a bridged body moves in real time, so it needs the real-time
+    /// clock; every bridged id names a robot, once.
+    fn validate_clock_and_bridge(
+        &self,
+        bad: &dyn Fn(&str, String) -> ScenarioError,
+    ) -> Result<(), ScenarioError> {
+        if !(1..=60_000).contains(&self.clock.tick_ms) {
+            return Err(bad(
+                "clock.tick_ms",
+                format!("must lie in 1..=60000, got {}", self.clock.tick_ms),
+            ));
+        }
+        let b = &self.bridge;
+        if !(1..=600_000).contains(&b.pose_timeout_ms) {
+            return Err(bad(
+                "bridge.pose_timeout_ms",
+                format!("must lie in 1..=600000, got {}", b.pose_timeout_ms),
+            ));
+        }
+        if !(b.max_speed_factor.is_finite() && (1.0..=1000.0).contains(&b.max_speed_factor)) {
+            return Err(bad(
+                "bridge.max_speed_factor",
+                format!("must lie in [1, 1000], got {}", b.max_speed_factor),
+            ));
+        }
+        let n = self.robot_count();
+        for (i, &id) in b.robots.iter().enumerate() {
+            if id as usize >= n {
+                return Err(bad(
+                    &format!("bridge.robots[{i}]"),
+                    format!("no robot {id} in a population of {n}"),
+                ));
+            }
+            if b.robots[..i].contains(&id) {
+                return Err(bad(
+                    &format!("bridge.robots[{i}]"),
+                    format!("robot {id} is listed twice"),
+                ));
+            }
+        }
+        if !b.robots.is_empty() && self.clock.mode != ClockMode::Realtime {
+            return Err(bad(
+                "bridge.robots",
+                "a bridged body moves in real time: it needs `clock.mode = \"realtime\"`".into(),
+            ));
+        }
+        Ok(())
     }
 
     /// Checks every value's range; the error names the file, the key and the reason.
@@ -646,6 +804,7 @@ impl Scenario {
         if im.max_ticks == 0 {
             return Err(bad("imitation.max_ticks", "must be at least 1".into()));
         }
+        self.validate_clock_and_bridge(&bad)?;
         // Faults.
         self.faults
             .validate(self.robot_count(), self.steps)
@@ -709,6 +868,47 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("w.toml"), "{e}");
+    }
+
+    #[test]
+    fn clock_and_bridge_default_to_the_lockstep_with_no_bridge_and_are_checked() {
+        let paper = Scenario::paper();
+        assert_eq!(paper.clock.mode, ClockMode::Lockstep);
+        assert!(paper.bridge.robots.is_empty());
+        let toml = paper.to_toml_string();
+        assert!(
+            !toml.contains("[clock]") && !toml.contains("[bridge]"),
+            "{toml}"
+        );
+        let ok = Scenario::from_toml_str(
+            "[clock]\nmode = \"realtime\"\ntick_ms = 50\n[bridge]\nrobots = [3]\n",
+            "t.toml",
+        )
+        .unwrap();
+        assert!(ok.bridge.is_bridged(3) && !ok.bridge.is_bridged(2));
+        assert_eq!(ok.clock.tick_ms, 50);
+        // A bridged body needs the real-time clock; ids must name robots, once.
+        for (text, key) in [
+            ("[bridge]\nrobots = [3]\n", "`bridge.robots`"),
+            (
+                "[clock]\nmode = \"realtime\"\n[bridge]\nrobots = [60]\n",
+                "`bridge.robots[0]`",
+            ),
+            (
+                "[clock]\nmode = \"realtime\"\n[bridge]\nrobots = [1, 1]\n",
+                "`bridge.robots[1]`",
+            ),
+            ("[clock]\ntick_ms = 0\n", "`clock.tick_ms`"),
+            (
+                "[bridge]\nmax_speed_factor = 0.5\n",
+                "`bridge.max_speed_factor`",
+            ),
+        ] {
+            let e = Scenario::from_toml_str(text, "t.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{text}: {e}");
+        }
     }
 
     #[test]

@@ -13,7 +13,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
 /// Version of the wire protocol; bumped on any change of a message's layout or meaning.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// The header of every fixed-size message (and the user header of the perception batch).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -44,7 +44,14 @@ pub const KIND_COMMAND: u32 = 3;
 /// A robot's pose (agent -> peers).
 pub const KIND_POSE: u32 = 4;
 
-/// On a perception batch: the run is over, agents exit.
+/// A bridge asks to carry robot K's body (bridge -> world).
+pub const KIND_BODY_JOIN: u32 = 5;
+/// A bridge reports robot K's measured pose (bridge -> world).
+pub const KIND_BODY_POSE: u32 = 6;
+/// The world's command for an external body (world -> bridge).
+pub const KIND_BODY_COMMAND: u32 = 7;
+
+/// On a perception batch or a body command: the run is over, agents and bridges exit.
 pub const FLAG_STOP: u32 = 1;
 
 impl WireHeader {
@@ -117,6 +124,63 @@ pub struct PoseMessage {
     pub pose: PeerPose,
 }
 
+/// A measured pose of an external body, in the world's frame (m, rad).
+#[derive(Clone, Copy, Debug, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("cogswarm.BodyPose.v1")
+)]
+#[repr(C)]
+pub struct BodyPose {
+    /// When it was measured, on the robot's (or tracker's) clock (ns): orders the poses and
+    /// gives the speed between two of them.
+    pub stamp_ns: u64,
+    pub x: f64,
+    pub y: f64,
+    pub heading: f64,
+}
+
+/// A bridge's message to the world: a join (with the secret) or a measured pose.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("cogswarm.BodyMessage.v1")
+)]
+#[repr(C)]
+pub struct BodyMessage {
+    /// `KIND_BODY_JOIN` or `KIND_BODY_POSE`; `robot_id` is the body's robot.
+    pub header: WireHeader,
+    /// On a join: the secret for hand-started processes (0 when the run has none).
+    pub secret: u64,
+    /// On a join: the bridge's iceoryx2 node, as (high, low).
+    pub node_id: [u64; 2],
+    pub pose: BodyPose,
+}
+
+/// What the world asks of an external body for one tick (world -> its bridge).
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("cogswarm.BodyCommand.v1")
+)]
+#[repr(C)]
+pub struct BodyCommand {
+    /// `KIND_BODY_COMMAND` (`FLAG_STOP` at the end of the run); the tick and the robot.
+    pub header: WireHeader,
+    /// The agent's command for the tick (heading and fraction of top speed, world units).
+    pub command: Command,
+    /// The pose the world used for the tick (the newest accepted one).
+    pub pose: BodyPose,
+    /// 1: the body must stand still (its pose is stale, its agent gave no command, or it is
+    /// dead); the bridge then sends a zero velocity.
+    pub hold: u32,
+    /// 1 while the body lives.
+    pub alive: u32,
+}
+
 /// Splits a u128 id into the (high, low) pair carried on the wire.
 pub fn split_id(id: u128) -> [u64; 2] {
     [(id >> 64) as u64, id as u64]
@@ -138,11 +202,19 @@ pub enum Control {
         tick: u64,
         scenario_toml: String,
     },
-    /// The join of the agent whose node is `node` was refused.
+    /// The join of the agent (or bridge) whose node is `node` was refused.
     JoinRefused {
         robot: u32,
         node: [u64; 2],
         reason: String,
+    },
+    /// The bridge whose node is `node` carries robot `robot`'s body from tick `tick` on; here
+    /// is the scenario (its units, arena and clock).
+    BodyAccepted {
+        robot: u32,
+        node: [u64; 2],
+        tick: u64,
+        scenario_toml: String,
     },
 }
 
@@ -203,6 +275,50 @@ impl DropCounts {
     }
 }
 
+/// How the world's clock kept time over a run (`transport.json`).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ClockReport {
+    /// "lockstep" or "realtime".
+    pub mode: String,
+    pub tick_ms: u64,
+    /// Real-time ticks that started later than their slot (the previous tick overran).
+    pub overruns: u64,
+    /// The latest a tick started after its slot (ms).
+    pub max_overrun_ms: f64,
+    /// Commands that missed their tick's window: the robot kept its previous command.
+    pub late_commands: u64,
+    /// Late commands by robot id (robots never late left out).
+    pub late_by_robot: std::collections::BTreeMap<u32, u64>,
+}
+
+/// Poses an external body's bridge sent that the world refused, by reason.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PoseRefusals {
+    pub non_finite: u64,
+    pub outside_arena: u64,
+    pub implausible_speed: u64,
+    /// Older than (or as old as) the last accepted pose.
+    pub out_of_order: u64,
+}
+
+impl PoseRefusals {
+    pub fn total(&self) -> u64 {
+        self.non_finite + self.outside_arena + self.implausible_speed + self.out_of_order
+    }
+}
+
+/// One external body over a run.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct BodyReport {
+    pub robot: u32,
+    pub poses_accepted: u64,
+    pub poses_refused: PoseRefusals,
+    /// Ticks the body was held for want of a fresh pose.
+    pub held_ticks: u64,
+    /// Times it went from moving to held.
+    pub holds: u64,
+}
+
 /// The world's messages to the orchestrator (or whoever records the run).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum WorldEvent {
@@ -217,6 +333,10 @@ pub enum WorldEvent {
         ticks: u64,
         complete: bool,
         dropped: DropCounts,
+        /// How the clock kept time (real-time runs: overruns and late commands).
+        clock: ClockReport,
+        /// What each external body's bridge sent and what became of it.
+        bodies: Vec<BodyReport>,
     },
     /// The world could not go on.
     Failed { reason: String },

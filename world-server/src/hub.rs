@@ -4,6 +4,7 @@
 //! streamed to the recorder ([`EventSink`]). The `world-server` binary and `cogswarm world` are
 //! thin commands over [`serve`].
 
+use crate::external::ExternalBodies;
 use crate::lockstep::{self, Agents, Interrupt, LockstepError, Lost, TickSink};
 use crate::World;
 use link::hub::{EventsOut, HubError, HubOptions, LostAgent, WorldHub};
@@ -11,7 +12,7 @@ use link::secret::{secret_from_env, EXTERNAL_SECRET_ENV, SECRET_ENV};
 use link::TransportError;
 use proto::events::TickEvents;
 use proto::faults::{FaultAction, FaultRecord, FaultState, FaultWallClock, RestartPolicy};
-use proto::wire::{TickRecord, WorldEvent};
+use proto::wire::{BodyPose, TickRecord, WorldEvent};
 use proto::{Command, PeerPose, Scenario};
 use std::path::PathBuf;
 use std::rc::Rc;
@@ -144,6 +145,11 @@ pub struct HubAgents {
     /// When each stopped (hung) agent was stopped: a later kill's fault began then.
     stopped_at: Vec<Option<Instant>>,
     lost: Vec<LostAgent>,
+    /// The bodies whose poses come through bridges, and the poses received in a tick.
+    external: ExternalBodies,
+    body_poses: Vec<(u32, BodyPose)>,
+    /// The origin of the world's clock for external poses.
+    epoch: Instant,
 }
 
 impl HubAgents {
@@ -273,6 +279,34 @@ impl Agents for HubAgents {
         self.hub.stop_agents(ticks, self.goal_types)?;
         Ok(())
     }
+
+    fn begin_tick(&mut self, tick: u64, world: &mut World) -> Result<(), Interrupt> {
+        self.hub.begin_tick(tick);
+        if self.external.is_empty() {
+            return Ok(());
+        }
+        self.hub.receive_bodies(&mut self.body_poses)?;
+        let now = self.epoch.elapsed().as_nanos() as u64;
+        for (robot, pose) in self.body_poses.drain(..) {
+            if let Err(refusal) = self.external.offer(robot, pose, now) {
+                tracing::debug!(robot, tick, %refusal, "pose refused");
+            }
+        }
+        self.external.apply(world, now);
+        Ok(())
+    }
+
+    fn after_step(
+        &mut self,
+        tick: u64,
+        world: &World,
+        commands: &[Option<Command>],
+    ) -> Result<(), Interrupt> {
+        for command in self.external.commands(tick, world, commands) {
+            self.hub.send_body_command(command)?;
+        }
+        Ok(())
+    }
 }
 
 /// The records of a run, streamed to its recorder on `events`.
@@ -349,6 +383,8 @@ pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeE
         supervised,
         needs_supervisor: faults.needs_supervisor(),
         stop: stop.clone(),
+        bridged: scenario.bridge.robots.clone(),
+        clock: scenario.clock.clone(),
     })?;
     match hub.admit() {
         Ok(()) => {}
@@ -365,6 +401,9 @@ pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeE
         goal_types: world.goal_types(),
         stopped_at: vec![None; n],
         lost: Vec::new(),
+        external: ExternalBodies::new(&scenario),
+        body_poses: Vec::new(),
+        epoch: Instant::now(),
         hub,
     };
     let ended = match lockstep::run(
@@ -383,6 +422,19 @@ pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeE
             return Err(e.into());
         }
     };
-    agents.hub.finish(ended.ticks, ended.complete)?;
+    let bodies = agents.external.reports();
+    for body in &bodies {
+        let refused = body.poses_refused.total();
+        if refused > 0 || body.holds > 0 {
+            tracing::warn!(
+                robot = body.robot,
+                refused,
+                holds = body.holds,
+                held_ticks = body.held_ticks,
+                "external body: poses refused or held"
+            );
+        }
+    }
+    agents.hub.finish(ended.ticks, ended.complete, bodies)?;
     Ok(())
 }

@@ -14,12 +14,16 @@
 //! two implementations. With the `hub` feature (on by default), [`hub`] serves the world as a
 //! process of a run over iceoryx2; without it the crate builds and tests with no transport.
 //!
+//! [`external`] keeps the bodies whose poses are measured outside the world (a physical robot
+//! behind a bridge): it checks each pose and holds a body whose pose went stale.
+//!
 //! One tick `t`: [`World::perceive`] describes the state at the start of `t`;
 //! [`World::step`] applies the commands of `t` in robot-id order (turn, then move unless blocked),
 //! then decays, refuels and kills, and moves the clock to `t + 1`.
 
 pub mod arena;
 pub mod body;
+pub mod external;
 pub mod geometry;
 mod grid;
 #[cfg(feature = "hub")]

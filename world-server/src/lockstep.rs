@@ -1,6 +1,8 @@
 //! The lockstep: the one tick algorithm of every engine, generic over where the brains are.
 //!
 //! Each tick `t`:
+//! 0. the engine begins the tick ([`Agents::begin_tick`]): a real-time clock waits for the
+//!    tick's slot, and external bodies (a bridge's physical robot) take their measured poses;
 //! 1. the faults due at the start of `t` are decided ([`FaultState::begin_tick`]) and applied:
 //!    agent actions (kill, stop, resume, restart) through the [`Agents`] seam, body crashes on the
 //!    world, and every decision recorded;
@@ -10,6 +12,7 @@
 //!    fault state decides what that means);
 //! 3. the world steps on the commands in robot-id order; crash deaths come first among the
 //!    tick's deaths;
+//!    then the engine hands the external bodies their commands ([`Agents::after_step`]);
 //! 4. the [`TickSink`] records the tick.
 //!
 //! The in-process engine (brains in threads of one process) and the world-server (brains in
@@ -104,6 +107,22 @@ pub trait Agents {
     ) -> Result<(), Interrupt>;
     /// The run is over after `ticks` ticks: the agents are told.
     fn end(&mut self, ticks: u64, world: &World) -> Result<(), Interrupt>;
+    /// The start of `tick`, before its faults and perceptions: a real-time engine waits for the
+    /// tick's slot, and brings external bodies' measured poses into `world`. Default: nothing
+    /// (the lockstep, every body simulated).
+    fn begin_tick(&mut self, _tick: u64, _world: &mut World) -> Result<(), Interrupt> {
+        Ok(())
+    }
+    /// After the step of `tick`: the external bodies' commands go to their bridges. Default:
+    /// nothing.
+    fn after_step(
+        &mut self,
+        _tick: u64,
+        _world: &World,
+        _commands: &[Option<Command>],
+    ) -> Result<(), Interrupt> {
+        Ok(())
+    }
 }
 
 /// Where the records go.
@@ -207,6 +226,7 @@ impl Clock {
         sink: &mut impl TickSink,
     ) -> Result<(), Step> {
         self.crash_deaths.clear();
+        agents.begin_tick(tick, world)?;
         if faults.due(tick) {
             let due = faults.begin_tick(tick, |r| world.bodies()[r as usize].is_alive());
             apply(
@@ -251,6 +271,7 @@ impl Clock {
             )?;
         }
         let mut events = world.step(&self.commands);
+        agents.after_step(tick, world, &self.commands)?;
         if !self.crash_deaths.is_empty() {
             self.crash_deaths.append(&mut events.deaths);
             std::mem::swap(&mut events.deaths, &mut self.crash_deaths);

@@ -74,6 +74,9 @@ pub struct World {
     pub(crate) half_fov: Option<f64>,
     /// The bodies binned by position, rebuilt whenever a body moves (end of every step).
     pub(crate) grid: Grid,
+    /// By robot id: whether its body is external (`bridge.robots`): its pose comes from
+    /// [`World::set_external_pose`], a step does not move it.
+    pub(crate) external: Vec<bool>,
 }
 
 impl World {
@@ -169,7 +172,14 @@ impl World {
             n,
         );
         grid.rebuild(&bodies);
+        let mut external = vec![false; n];
+        for &id in &scenario.bridge.robots {
+            if let Some(e) = external.get_mut(id as usize) {
+                *e = true;
+            }
+        }
         Ok(World {
+            external,
             grid,
             decay: exp(-body.alpha),
             body,
@@ -257,7 +267,8 @@ impl World {
     /// `max_turn` the shortest way round, then moves `speed * clamp(command.speed, 0, 1)` along
     /// the new heading, unless the move would bring it within `radius` of a wall or within
     /// `2 * radius` of an obstacle body (robots of lower id have already moved); a blocked move is
-    /// not made but the turn is kept. The whole path is checked, so no speed tunnels through a
+    /// not made but the turn is kept. An external body is not moved (its bridge carries the
+    /// command out; its next pose comes from [`World::set_external_pose`]). The whole path is checked, so no speed tunnels through a
     /// wall. A non-finite heading keeps the current one; a non-finite speed is 0. Then every live
     /// body decays, refuels on the goal discs it touches (discovering their type the first time)
     /// and starves if any e_k is below `death_threshold`.
@@ -266,7 +277,7 @@ impl World {
         let t = self.tick;
         for i in 0..self.bodies.len() {
             let b = &self.bodies[i];
-            if b.fate != Fate::Alive {
+            if b.fate != Fate::Alive || self.external[i] {
                 continue;
             }
             let Some(cmd) = commands.get(i).copied().flatten() else {
@@ -349,6 +360,27 @@ impl World {
         }
         self.grid.rebuild(&self.bodies);
         self.tick = t + 1;
+    }
+
+    /// Whether robot `id`'s body is external (`bridge.robots`).
+    pub fn is_external(&self, id: u32) -> bool {
+        self.external.get(id as usize).copied().unwrap_or(false)
+    }
+
+    /// Sets the measured pose of external body `id` (checked by the caller:
+    /// [`crate::external::ExternalBodies`]): reality wins, so no collision is checked. Ignored
+    /// for a simulated body, a dead one or an unknown id (returns false).
+    pub fn set_external_pose(&mut self, id: u32, x: f64, y: f64, heading: f64) -> bool {
+        let i = id as usize;
+        if !self.is_external(id) || !self.bodies[i].is_alive() {
+            return false;
+        }
+        let b = &mut self.bodies[i];
+        b.x = x;
+        b.y = y;
+        b.heading = wrap_angle(heading);
+        self.grid.rebuild(&self.bodies);
+        true
     }
 
     /// Whether body `i` may move from `p` to `q` (`len` = |q - p| > 0): the path keeps `radius`

@@ -27,8 +27,8 @@ use crate::TransportError;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use proto::wire::{
-    codec, split_id, AgentMessage, Control, ControlEnvelope, DropCounts, PoseMessage, TickSlot,
-    WireHeader, FLAG_STOP, KIND_COMMAND, KIND_JOIN, KIND_PERCEPTION, KIND_POSE, PROTOCOL_VERSION,
+    split_id, AgentMessage, Control, DropCounts, PoseMessage, TickSlot, WireHeader, FLAG_STOP,
+    KIND_COMMAND, KIND_JOIN, KIND_PERCEPTION, KIND_POSE,
 };
 use proto::{Command, PeerPose, Perception, Scenario};
 use std::time::{Duration, Instant};
@@ -244,25 +244,7 @@ impl AgentLink {
 
     /// The next control message of this run, if any (others are dropped and counted).
     fn receive_control(&mut self) -> Result<Option<Control>, TransportError> {
-        while let Some(sample) = self
-            .ports
-            .control_in
-            .receive()
-            .map_err(iox("receive control messages"))?
-        {
-            match codec::decode::<ControlEnvelope>(sample.payload()) {
-                Ok(envelope) if envelope.protocol != PROTOCOL_VERSION => {
-                    self.drops.wrong_protocol += 1
-                }
-                Ok(envelope) if envelope.run_tag != self.tag => self.drops.wrong_run += 1,
-                Ok(envelope) => return Ok(Some(envelope.control)),
-                Err(e) => {
-                    tracing::warn!(%e, "undecodable control message dropped");
-                    self.drops.malformed += 1;
-                }
-            }
-        }
-        Ok(None)
+        crate::ports::receive_control(&self.ports.control_in, self.tag, &mut self.drops)
     }
 
     pub fn robot(&self) -> u32 {

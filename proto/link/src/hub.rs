@@ -6,7 +6,9 @@
 //! It knows nothing of the world's physics: the caller fills each robot's perception through a
 //! closure, and decides what a lost agent means (the lockstep in `world-server` does).
 
+use crate::body_hub::{BodyHub, BodyJoinDecision};
 use crate::doorbell::Doorbell;
+use crate::pace::Pacer;
 use crate::ports::{
     self, BytesPublisher, BytesSubscriber, CommandListener, CommandSubscriber, PerceptionPublisher,
     ServiceLimits, WorldServices,
@@ -16,11 +18,11 @@ use crate::TransportError;
 use iceoryx2::prelude::*;
 use proto::faults::FaultAction;
 use proto::wire::{
-    codec, join_id, AgentMessage, Control, ControlEnvelope, DropCounts, EventEnvelope, FaultReply,
-    SupervisorEnvelope, TickSlot, WireHeader, WorldEvent, FLAG_STOP, KIND_COMMAND, KIND_JOIN,
-    KIND_PERCEPTION, PROTOCOL_VERSION,
+    codec, join_id, AgentMessage, BodyCommand, BodyPose, BodyReport, ClockReport, Control,
+    ControlEnvelope, DropCounts, EventEnvelope, FaultReply, SupervisorEnvelope, TickSlot,
+    WireHeader, WorldEvent, FLAG_STOP, KIND_COMMAND, KIND_JOIN, KIND_PERCEPTION, PROTOCOL_VERSION,
 };
-use proto::{Command, PeerPose, Perception};
+use proto::{ClockMode, ClockParams, Command, PeerPose, Perception};
 use std::rc::Rc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -199,6 +201,11 @@ pub struct HubOptions {
     pub needs_supervisor: bool,
     /// Set by a signal handler: every wait ends with [`HubError::Stopped`].
     pub stop: Arc<AtomicBool>,
+    /// Robots whose bodies come through bridges (`bridge.robots`): their bridges join before
+    /// tick 0 like the agents.
+    pub bridged: Vec<u32>,
+    /// The lockstep, or the real-time clock (`[clock]`).
+    pub clock: ClockParams,
 }
 
 /// The world's side of a run's services.
@@ -217,6 +224,17 @@ pub struct WorldHub {
     control_out: BytesPublisher,
     events: Rc<EventsOut>,
     supervisor_in: BytesSubscriber,
+    /// The bridges, in a run with bridged robots.
+    bodies: Option<BodyHub>,
+    /// Poses the bridges reported before the first tick asked for them.
+    pending_poses: Vec<(u32, BodyPose)>,
+    body_joins: Vec<BodyJoinDecision>,
+    /// The real-time clock, in a real-time run.
+    pacer: Option<Pacer>,
+    /// Real-time runs: each robot's last command and pose (a late robot keeps them), and since
+    /// when it has been late.
+    held: Vec<Option<(Command, PeerPose)>>,
+    late_since: Vec<Option<Instant>>,
     // Last: the node outlives every port and service of it.
     node: Node<ipc::Service>,
 }
@@ -228,7 +246,7 @@ impl WorldHub {
         let run_id = options.run_id.clone();
         let config = run::run_config(&run_id)?;
         let node = run::create_node(&config, "world")?;
-        let limits = ServiceLimits::for_robots(options.robots);
+        let limits = ServiceLimits::for_robots(options.robots).with_bridges(options.bridged.len());
         let perception = ports::create_perception(&node, &run_id, &limits)?;
         // Once the run's first service is ours: a second world of this run id failed above and
         // cannot take the doorbell of this one.
@@ -275,9 +293,21 @@ impl WorldHub {
             options.external_secret,
             options.external.clone(),
         );
+        let bodies = if options.bridged.is_empty() {
+            None
+        } else {
+            Some(BodyHub::create(
+                &node,
+                &run_id,
+                &limits,
+                &options.bridged,
+                options.secret,
+                options.external_secret,
+            )?)
+        };
+        let pacer = (options.clock.mode == ClockMode::Realtime).then(|| Pacer::new(&options.clock));
         Ok(WorldHub {
             tag: run::run_tag(&run_id),
-            options,
             services,
             doorbell,
             admission,
@@ -290,6 +320,13 @@ impl WorldHub {
             control_out,
             events,
             supervisor_in,
+            bodies,
+            pending_poses: Vec::new(),
+            body_joins: Vec::new(),
+            pacer,
+            held: vec![None; options.robots],
+            late_since: vec![None; options.robots],
+            options,
             node,
         })
     }
@@ -345,6 +382,66 @@ impl WorldHub {
         }
     }
 
+    /// Takes the bridges' messages: answers their joins, keeps their poses in `poses`.
+    fn poll_bodies(&mut self, poses: &mut Vec<(u32, BodyPose)>) -> Result<(), TransportError> {
+        let Some(bodies) = self.bodies.as_mut() else {
+            return Ok(());
+        };
+        bodies.receive(
+            self.node.config(),
+            poses,
+            &mut self.body_joins,
+            &mut self.drops,
+        )?;
+        for join in std::mem::take(&mut self.body_joins) {
+            match join.decision {
+                Ok(()) => self.publish_control(Control::BodyAccepted {
+                    robot: join.robot,
+                    node: join.node,
+                    tick: self.join_tick,
+                    scenario_toml: self.options.scenario_toml.clone(),
+                })?,
+                Err(reason) => {
+                    self.publish_control(Control::JoinRefused {
+                        robot: join.robot,
+                        node: join.node,
+                        reason: reason.clone(),
+                    })?;
+                    self.events.publish(WorldEvent::Refused {
+                        robot: join.robot,
+                        reason,
+                    })?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The start of `tick`: in a real-time run, waits for its slot (an overrun is counted).
+    pub fn begin_tick(&mut self, tick: u64) {
+        if let Some(pacer) = self.pacer.as_mut() {
+            pacer.begin(tick);
+        }
+    }
+
+    /// The poses the bridges reported since the last call (the oldest first), their joins
+    /// answered on the way.
+    pub fn receive_bodies(
+        &mut self,
+        poses: &mut Vec<(u32, BodyPose)>,
+    ) -> Result<(), TransportError> {
+        poses.append(&mut self.pending_poses);
+        self.poll_bodies(poses)
+    }
+
+    /// Sends an external body's command of a tick to its bridge.
+    pub fn send_body_command(&self, command: BodyCommand) -> Result<(), TransportError> {
+        match &self.bodies {
+            Some(bodies) => bodies.send(command),
+            None => Ok(()),
+        }
+    }
+
     /// Receives pending joins (anything else is dropped and counted).
     fn receive_joins(&mut self) -> Result<(), TransportError> {
         while let Some(sample) = self.command_in.receive().map_err(iox("receive a join"))? {
@@ -374,6 +471,15 @@ impl WorldHub {
                 return Err(HubError::Stopped);
             }
             self.receive_joins()?;
+            let mut poses = std::mem::take(&mut self.pending_poses);
+            self.poll_bodies(&mut poses)?;
+            // Before tick 0 only the newest poses matter.
+            let keep = 4 * self.options.bridged.len();
+            if poses.len() > keep {
+                poses.drain(..poses.len() - keep);
+            }
+            self.pending_poses = poses;
+            let bridges = self.bodies.as_ref().is_none_or(BodyHub::all_joined);
             let joined = self.admission.joined();
             let connected = self
                 .services
@@ -397,14 +503,24 @@ impl WorldHub {
                     .dynamic_config()
                     .number_of_publishers()
                     >= 1;
-            if joined == n && connected && recorder && supervisor_ready {
+            if joined == n && connected && recorder && supervisor_ready && bridges {
                 break;
             }
             if started.elapsed() > self.options.connect_timeout {
+                let missing_bridges = self
+                    .bodies
+                    .as_ref()
+                    .map(BodyHub::missing)
+                    .unwrap_or_default();
                 let reason = format!(
                     "after {} s only {joined} of {n} agents joined (recorder connected: \
-                     {recorder}, supervisor connected: {supervisor_ready})",
-                    self.options.connect_timeout.as_secs()
+                     {recorder}, supervisor connected: {supervisor_ready}{})",
+                    self.options.connect_timeout.as_secs(),
+                    if missing_bridges.is_empty() {
+                        String::new()
+                    } else {
+                        format!(", no bridge yet for robots {missing_bridges:?}")
+                    }
                 );
                 let _ = self.events.publish(WorldEvent::Failed {
                     reason: reason.clone(),
@@ -582,6 +698,7 @@ impl WorldHub {
         let deadline = self.options.deadline;
         let hang = self.options.hang;
         let tick_started = Instant::now();
+        let window_end = self.pacer.as_ref().map(|p| p.window_end(tick));
         let mut next_check = deadline;
         let mut poll = Duration::from_micros(50);
         while missing > 0 {
@@ -621,9 +738,17 @@ impl WorldHub {
                     commands[robot] = Some(message.command);
                     poses[robot] = message.pose;
                     missing -= 1;
+                    if self.pacer.is_some() {
+                        self.held[robot] = Some((message.command, message.pose));
+                        self.late_since[robot] = None;
+                    }
                 }
             }
             if missing == 0 {
+                break;
+            }
+            if window_end.is_some_and(|end| Instant::now() >= end) {
+                self.close_window(tick, tick_started, expected, commands, poses, lost)?;
                 break;
             }
             let waited = tick_started.elapsed();
@@ -634,60 +759,136 @@ impl WorldHub {
                     if !expected[robot] || commands[robot].is_some() {
                         continue;
                     }
-                    let dead = match (self.admission.owner(robot), &alive) {
-                        (None, _) => true,
-                        (Some(agent), Some(alive)) => !alive.contains(&agent.node),
-                        (Some(_), None) => false,
-                    };
+                    let dead = self.agent_dead(robot, alive.as_deref());
                     let stalled = !dead && waited >= hang;
                     if !dead && !stalled {
                         continue;
                     }
-                    tracing::warn!(
-                        robot,
-                        tick,
-                        dead,
-                        waited_ms = waited.as_secs_f64() * 1e3,
-                        "agent lost"
-                    );
-                    if stalled && self.options.supervised {
-                        let reply = self.ask(
-                            tick,
-                            FaultAction::KillAgent {
-                                robot: robot as u32,
-                            },
-                        )?;
-                        if let Some(e) = reply.error {
-                            tracing::warn!(robot, %e, "the supervisor could not kill the hung agent");
-                        }
-                        self.confirm_gone(robot, deadline);
-                    }
-                    self.admission.forget(robot);
-                    expected[robot] = false;
+                    self.give_up(robot, tick, dead, stalled, tick_started, expected, lost)?;
                     missing -= 1;
-                    // Its answer will not come: the others' last one wakes the world.
-                    self.doorbell.answer(tick);
-                    lost.push(LostAgent {
-                        robot: robot as u32,
-                        stalled,
-                        detection_ms: tick_started.elapsed().as_secs_f64() * 1e3,
-                    });
                 }
                 next_check = tick_started.elapsed() + deadline;
                 continue;
             }
+            let to_window = window_end.map_or(Duration::MAX, |end| {
+                end.saturating_duration_since(Instant::now())
+            });
             if self.doorbell.awaited(tick) == 0 {
                 // Every awaited agent said it answered, yet a command is missing (it was dropped
                 // as invalid, or someone else answered): poll, backing off, until the deadline's
                 // check.
-                std::thread::sleep(poll);
+                std::thread::sleep(poll.min(to_window));
                 poll = (poll * 2).min(Duration::from_millis(2));
             } else {
                 self.doorbell
-                    .wait_answers(tick, (next_check - waited).min(deadline));
+                    .wait_answers(tick, (next_check - waited).min(deadline).min(to_window));
             }
         }
         Ok(())
+    }
+
+    /// Gives up the agent of `robot` at `tick`: dead, or alive but silent past the hang bound
+    /// (`stalled`: then killed through the supervisor when there is one). Its robot is no longer
+    /// expected and goes into `lost`.
+    #[allow(clippy::too_many_arguments)]
+    fn give_up(
+        &mut self,
+        robot: usize,
+        tick: u64,
+        dead: bool,
+        stalled: bool,
+        tick_started: Instant,
+        expected: &mut [bool],
+        lost: &mut Vec<LostAgent>,
+    ) -> Result<(), HubError> {
+        tracing::warn!(
+            robot,
+            tick,
+            dead,
+            waited_ms = tick_started.elapsed().as_secs_f64() * 1e3,
+            "agent lost"
+        );
+        if stalled && self.options.supervised {
+            let reply = self.ask(
+                tick,
+                FaultAction::KillAgent {
+                    robot: robot as u32,
+                },
+            )?;
+            if let Some(e) = reply.error {
+                tracing::warn!(robot, %e, "the supervisor could not kill the hung agent");
+            }
+            self.confirm_gone(robot, self.options.deadline);
+        }
+        self.admission.forget(robot);
+        self.held[robot] = None;
+        self.late_since[robot] = None;
+        expected[robot] = false;
+        // Its answer will not come: the others' last one wakes the world.
+        self.doorbell.answer(tick);
+        lost.push(LostAgent {
+            robot: robot as u32,
+            stalled,
+            detection_ms: tick_started.elapsed().as_secs_f64() * 1e3,
+        });
+        Ok(())
+    }
+
+    /// Whether the agent of `robot` is gone: none drives it, or its node is not among the
+    /// `alive` (unknown when the nodes could not be listed: then not dead).
+    fn agent_dead(&self, robot: usize, alive: Option<&[u128]>) -> bool {
+        match (self.admission.owner(robot), alive) {
+            (None, _) => true,
+            (Some(agent), Some(alive)) => !alive.contains(&agent.node),
+            (Some(_), None) => false,
+        }
+    }
+
+    /// The end of a real-time tick's window: each robot still without a command is dead (given
+    /// up), late past the hang bound (given up as stalled), or late: it keeps its previous
+    /// command and pose, counted.
+    fn close_window(
+        &mut self,
+        tick: u64,
+        tick_started: Instant,
+        expected: &mut [bool],
+        commands: &mut [Option<Command>],
+        poses: &mut [PeerPose],
+        lost: &mut Vec<LostAgent>,
+    ) -> Result<(), HubError> {
+        let alive = run::live_nodes(self.node.config());
+        for robot in 0..self.options.robots {
+            if !expected[robot] || commands[robot].is_some() {
+                continue;
+            }
+            let dead = self.agent_dead(robot, alive.as_deref());
+            let since = *self.late_since[robot].get_or_insert(tick_started);
+            let stalled = !dead && since.elapsed() >= self.options.hang;
+            if dead || stalled {
+                self.give_up(robot, tick, dead, stalled, tick_started, expected, lost)?;
+                continue;
+            }
+            if let Some(pacer) = self.pacer.as_mut() {
+                pacer.late(robot);
+            }
+            if let Some((command, pose)) = self.held[robot] {
+                commands[robot] = Some(command);
+                poses[robot] = pose;
+            }
+        }
+        Ok(())
+    }
+
+    /// How the clock kept time so far.
+    pub fn clock_report(&self) -> ClockReport {
+        match &self.pacer {
+            Some(pacer) => pacer.report().clone(),
+            None => ClockReport {
+                mode: ClockMode::Lockstep.name().to_string(),
+                tick_ms: self.options.clock.tick_ms,
+                ..ClockReport::default()
+            },
+        }
     }
 
     /// Tells every agent the run is over (a batch flagged STOP, after `ticks_done` ticks).
@@ -707,12 +908,20 @@ impl WorldHub {
         });
         batch.send().map_err(iox("send the stop message"))?;
         self.doorbell.ring();
+        if let Some(bodies) = &self.bodies {
+            bodies.stop(ticks_done)?;
+        }
         Ok(())
     }
 
     /// Tells the recorder how the run ended, then stays until it has read everything (it lets
     /// go of its subscription then), or it could find the memory gone with the world.
-    pub fn finish(&mut self, ticks: u64, complete: bool) -> Result<(), TransportError> {
+    pub fn finish(
+        &mut self,
+        ticks: u64,
+        complete: bool,
+        bodies: Vec<BodyReport>,
+    ) -> Result<(), TransportError> {
         if self.drops.total() > 0 {
             tracing::warn!(drops = ?self.drops, "messages dropped");
         }
@@ -720,6 +929,8 @@ impl WorldHub {
             ticks,
             complete,
             dropped: self.drops.clone(),
+            clock: self.clock_report(),
+            bodies,
         })?;
         tracing::info!(ticks, complete, "run finished");
         let until = Instant::now() + RECORDER_LINGER;

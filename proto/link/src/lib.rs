@@ -8,14 +8,20 @@
 //! - [`agent`]: [`AgentLink`], what an agent process (or a bridge) calls to join and step;
 //! - [`hub`]: [`WorldHub`], its world-side twin: admission, the tick's exchange with deadlines,
 //!   fault requests to the supervisor, the event stream;
+//! - [`body`]: [`body::BodyLink`], what a bridge calls to carry a robot's body (its measured pose
+//!   in, the world's command out); [`body_hub`]: the world's side of the bridges;
+//! - [`pace`]: the real-time clock (`clock.mode = "realtime"`);
 //! - [`supervisor`]: [`SupervisorLink`], the recorder's and supervisor's side;
 //! - [`secret`]: the run's secret; [`process`]: start-up and logging of every run process.
 //!
 //! Messages themselves (their layout, the codec) are the contract and live in `proto`.
 
 pub mod agent;
+pub mod body;
+pub mod body_hub;
 pub mod doorbell;
 pub mod hub;
+pub mod pace;
 pub mod ports;
 pub mod process;
 pub mod run;

@@ -10,6 +10,8 @@
 //! | `control` | pub/sub bytes (bincode) | world -> agents | join accepted (with the scenario) or refused |
 //! | `events` | pub/sub bytes, no overflow | world -> recorder | started, refused, tick records, fault requests, finished, failed |
 //! | `supervisor` | pub/sub bytes | `cogswarm` -> world | answers to the world's fault requests, with the run's secret |
+//! | `body` | pub/sub `BodyMessage` | bridges -> world | a bridge's join, then its robot's measured poses (runs with bridged robots only) |
+//! | `body-command` | pub/sub `BodyCommand` | world -> bridges | per tick, each external body's command (runs with bridged robots only) |
 
 use crate::run::{iox, service_name};
 use crate::TransportError;
@@ -19,7 +21,10 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
-use proto::wire::{AgentMessage, PoseMessage, TickSlot, WireHeader};
+use proto::wire::{
+    codec, AgentMessage, BodyCommand, BodyMessage, Control, ControlEnvelope, DropCounts,
+    PoseMessage, TickSlot, WireHeader, PROTOCOL_VERSION,
+};
 use std::time::{Duration, Instant};
 
 /// The names of a run's services (under `cogswarm/<run id>/`).
@@ -38,6 +43,10 @@ pub mod services {
     pub const EVENTS: &str = "events";
     /// The supervisor's answers to the world's fault requests (orchestrator -> world).
     pub const SUPERVISOR: &str = "supervisor";
+    /// Bridges' joins and measured poses (bridges -> world).
+    pub const BODY: &str = "body";
+    /// The external bodies' commands (world -> bridges).
+    pub const BODY_COMMAND: &str = "body-command";
 }
 
 /// Every size of a run's services, derived from the number of robots in one place.
@@ -64,6 +73,11 @@ pub struct ServiceLimits {
     pub event_message_bytes: usize,
     /// Bytes a supervisor answer starts with.
     pub supervisor_message_bytes: usize,
+    /// Bridges that may connect (one per bridged robot, and spares for restarts).
+    pub bridges: usize,
+    /// Poses a bridge may queue at the world between two ticks (older ones are overwritten: only
+    /// the newest matters).
+    pub body_buffer: usize,
 }
 
 impl ServiceLimits {
@@ -82,7 +96,16 @@ impl ServiceLimits {
             control_message_bytes: 4096,
             event_message_bytes: 16 * 1024,
             supervisor_message_bytes: 1024,
+            bridges: 0,
+            body_buffer: 16,
         }
+    }
+
+    /// The limits of a run with `bridged` robots whose bodies come through bridges.
+    pub fn with_bridges(mut self, bridged: usize) -> ServiceLimits {
+        self.bridges = if bridged == 0 { 0 } else { bridged + 2 };
+        self.nodes += self.bridges;
+        self
     }
 }
 
@@ -99,6 +122,12 @@ pub type CommandPublisher = Publisher<ipc::Service, AgentMessage, ()>;
 pub type CommandSubscriber = Subscriber<ipc::Service, AgentMessage, ()>;
 pub type PosePublisher = Publisher<ipc::Service, PoseMessage, ()>;
 pub type CommandListener = Listener<ipc::Service>;
+pub type BodyService = publish_subscribe::PortFactory<ipc::Service, BodyMessage, ()>;
+pub type BodyCommandService = publish_subscribe::PortFactory<ipc::Service, BodyCommand, ()>;
+pub type BodyPublisher = Publisher<ipc::Service, BodyMessage, ()>;
+pub type BodySubscriber = Subscriber<ipc::Service, BodyMessage, ()>;
+pub type BodyCommandPublisher = Publisher<ipc::Service, BodyCommand, ()>;
+pub type BodyCommandSubscriber = Subscriber<ipc::Service, BodyCommand, ()>;
 pub type CommandNotifier = Notifier<ipc::Service>;
 
 /// Every service of a run, as the world creates them.
@@ -198,7 +227,7 @@ pub fn create_rest(
     };
     let control = bytes(
         services::CONTROL,
-        limits.robots + ServiceLimits::SPARE,
+        limits.robots + ServiceLimits::SPARE + limits.bridges,
         16,
         true,
     )?;
@@ -217,6 +246,45 @@ pub fn create_rest(
         events,
         supervisor,
     })
+}
+
+/// The services of a run's external bodies (created by the world when it has bridged robots).
+pub struct BodyServices {
+    pub body: BodyService,
+    pub body_command: BodyCommandService,
+}
+
+/// Creates `body` and `body-command` for `limits.bridges` bridges.
+pub fn create_bodies(
+    node: &Node<ipc::Service>,
+    run_id: &str,
+    limits: &ServiceLimits,
+) -> Result<BodyServices, TransportError> {
+    let body = node
+        .service_builder(&service_name(run_id, services::BODY)?)
+        .publish_subscribe::<BodyMessage>()
+        .max_publishers(limits.bridges)
+        // The world is its only reader.
+        .max_subscribers(1)
+        .max_nodes(limits.nodes)
+        .subscriber_max_buffer_size(limits.body_buffer)
+        .enable_safe_overflow(true)
+        .history_size(0)
+        .create()
+        .map_err(iox("create the body service"))?;
+    let body_command = node
+        .service_builder(&service_name(run_id, services::BODY_COMMAND)?)
+        .publish_subscribe::<BodyCommand>()
+        // The world is its only publisher.
+        .max_publishers(1)
+        .max_subscribers(limits.bridges)
+        .max_nodes(limits.nodes)
+        .subscriber_max_buffer_size(4)
+        .enable_safe_overflow(true)
+        .history_size(0)
+        .create()
+        .map_err(iox("create the body-command service"))?;
+    Ok(BodyServices { body, body_command })
 }
 
 /// A publisher of variable-size messages that grow by powers of two from `initial_bytes`.
@@ -243,6 +311,30 @@ pub fn send_bytes(publisher: &BytesPublisher, bytes: &[u8]) -> Result<(), Transp
         .send()
         .map_err(iox("send a message"))?;
     Ok(())
+}
+
+/// The next control message of the run tagged `tag` on `control_in`, if any (those of another
+/// protocol or run, and undecodable ones, are dropped and counted in `drops`).
+pub fn receive_control(
+    control_in: &BytesSubscriber,
+    tag: u64,
+    drops: &mut DropCounts,
+) -> Result<Option<Control>, TransportError> {
+    while let Some(sample) = control_in
+        .receive()
+        .map_err(iox("receive control messages"))?
+    {
+        match codec::decode::<ControlEnvelope>(sample.payload()) {
+            Ok(envelope) if envelope.protocol != PROTOCOL_VERSION => drops.wrong_protocol += 1,
+            Ok(envelope) if envelope.run_tag != tag => drops.wrong_run += 1,
+            Ok(envelope) => return Ok(Some(envelope.control)),
+            Err(e) => {
+                tracing::warn!(%e, "undecodable control message dropped");
+                drops.malformed += 1;
+            }
+        }
+    }
+    Ok(None)
 }
 
 /// Opens a service the world creates, retrying until it exists, `deadline` passes, or

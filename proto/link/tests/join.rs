@@ -39,6 +39,8 @@ fn an_agent_joins_with_the_secret_steps_one_tick_and_sees_the_end() {
                 supervised: false,
                 needs_supervisor: false,
                 stop: Arc::new(AtomicBool::new(false)),
+                bridged: Vec::new(),
+                clock: proto::ClockParams::default(),
             })
             .expect("the world's services");
             hub.admit().expect("the agent joins");
@@ -68,7 +70,7 @@ fn an_agent_joins_with_the_secret_steps_one_tick_and_sees_the_end() {
             )
             .expect("one tick");
             hub.stop_agents(1, goal_types).expect("the end");
-            hub.finish(1, true).expect("finished");
+            hub.finish(1, true, Vec::new()).expect("finished");
             (commands, poses, lost, hub.drops().total())
         })
     };
