@@ -50,6 +50,8 @@ pub const KIND_BODY_JOIN: u32 = 5;
 pub const KIND_BODY_POSE: u32 = 6;
 /// The world's command for an external body (world -> bridge).
 pub const KIND_BODY_COMMAND: u32 = 7;
+/// A bridge reports robot K's measured proximity rays (bridge -> world).
+pub const KIND_BODY_SCAN: u32 = 8;
 
 /// On a perception batch or a body command: the run is over, agents and bridges exit.
 pub const FLAG_STOP: u32 = 1;
@@ -141,7 +143,8 @@ pub struct BodyPose {
     pub heading: f64,
 }
 
-/// A bridge's message to the world: a join (with the secret) or a measured pose.
+/// A bridge's message to the world: a join (with the secret), a measured pose, or measured
+/// proximity rays (a laser scan, in the world's ray layout).
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 #[cfg_attr(
     feature = "zero-copy",
@@ -156,7 +159,13 @@ pub struct BodyMessage {
     pub secret: u64,
     /// On a join: the bridge's iceoryx2 node, as (high, low).
     pub node_id: [u64; 2],
+    /// On a pose (and on a scan: when it was measured, in `stamp_ns`).
     pub pose: BodyPose,
+    /// On a scan: the distance along each proximity ray from the body's surface to the nearest
+    /// obstacle (m), ray `i` at `heading + 2*pi*i/ray_count`, as the world's own rays.
+    pub ray_count: u32,
+    pub _pad: u32,
+    pub rays: [f64; crate::messages::MAX_RAYS],
 }
 
 /// What the world asks of an external body for one tick (world -> its bridge).
@@ -317,6 +326,9 @@ pub struct BodyReport {
     pub held_ticks: u64,
     /// Times it went from moving to held.
     pub holds: u64,
+    /// Measured proximity scans taken in place of the simulated rays, and refused.
+    pub scans_accepted: u64,
+    pub scans_refused: u64,
 }
 
 /// The world's messages to the orchestrator (or whoever records the run).

@@ -123,6 +123,10 @@ fn a_bridged_body_follows_its_reported_poses_is_held_when_they_stop_and_refuses_
                 heading: 0.0,
             })
             .unwrap();
+            // A laser scan in the world's ray layout: a wall 0.15 m ahead.
+            let mut rays = vec![0.4; joined.scenario.perception.n_proximity];
+            rays[0] = 0.15;
+            link.report_scan(stamp(t), &rays).unwrap();
             last_report = Instant::now();
         }
         match link.next_command(Duration::from_millis(5)).unwrap() {
@@ -164,6 +168,8 @@ fn a_bridged_body_follows_its_reported_poses_is_held_when_they_stop_and_refuses_
     assert!(refused["out_of_order"].as_u64().unwrap() >= 1, "{body}");
     assert!(body["holds"].as_u64().unwrap() >= 1, "{body}");
     assert!(body["held_ticks"].as_u64().unwrap() >= 10, "{body}");
+    assert!(body["scans_accepted"].as_u64().unwrap() > 40, "{body}");
+    assert_eq!(body["scans_refused"], 0, "{body}");
     assert_eq!(transport["clock"]["mode"], "realtime");
     let summary = read_json(&out.join("summary.json"));
     assert_eq!(summary["complete"], true);

@@ -24,6 +24,10 @@ pub enum PoseRefusal {
     OutOfOrder,
     #[error("the pose implies {speed:.2} m/s, above the plausible {limit:.2} m/s")]
     ImplausibleSpeed { speed: f64, limit: f64 },
+    #[error(
+        "the scan has {got} rays where the body has {want}, or a ray is negative or not finite"
+    )]
+    BadScan { got: usize, want: usize },
 }
 
 /// One external body.
@@ -33,6 +37,8 @@ struct Tracked {
     /// The last accepted pose and when it was accepted (world clock, ns).
     last: Option<(BodyPose, u64)>,
     held: bool,
+    /// The last measured proximity rays and when they came (world clock, ns).
+    scan: Option<(Vec<f64>, u64)>,
     report: BodyReport,
 }
 
@@ -47,6 +53,9 @@ pub struct ExternalBodies {
     /// Slack for tracking noise (m): one body radius.
     slack: f64,
     timeout_ns: u64,
+    /// The body's proximity rays: their number and range (a measured ray is capped at it).
+    rays: usize,
+    ray_range: f64,
 }
 
 impl ExternalBodies {
@@ -61,6 +70,7 @@ impl ExternalBodies {
                     robot,
                     last: None,
                     held: true,
+                    scan: None,
                     report: BodyReport {
                         robot,
                         ..BodyReport::default()
@@ -72,6 +82,8 @@ impl ExternalBodies {
             max_speed: scenario.bridge.max_speed_factor * scenario.body.speed / tick_s,
             slack: scenario.body.radius,
             timeout_ns: scenario.bridge.pose_timeout_ms.saturating_mul(1_000_000),
+            rays: scenario.perception.n_proximity,
+            ray_range: scenario.perception.proximity_range,
         }
     }
 
@@ -134,8 +146,38 @@ impl ExternalBodies {
             Err(PoseRefusal::OutsideArena { .. }) => refused.outside_arena += 1,
             Err(PoseRefusal::OutOfOrder) => refused.out_of_order += 1,
             Err(PoseRefusal::ImplausibleSpeed { .. }) => refused.implausible_speed += 1,
+            Err(PoseRefusal::BadScan { .. }) => body.report.scans_refused += 1,
         }
         verdict
+    }
+
+    /// Takes measured proximity rays of `robot` (a laser scan in the world's ray layout),
+    /// received at `now_ns`: they replace the simulated rays in its perception while fresh.
+    /// Refused (and counted as malformed) unless there is one finite, non-negative distance per
+    /// ray; each is capped at the rays' range.
+    pub fn offer_scan(&mut self, robot: u32, rays: &[f64], now_ns: u64) -> Result<(), PoseRefusal> {
+        let (want, range) = (self.rays, self.ray_range);
+        let Some(body) = self.tracked(robot) else {
+            return Ok(());
+        };
+        if rays.len() != want || rays.iter().any(|r| !r.is_finite() || *r < 0.0) {
+            body.report.scans_refused += 1;
+            return Err(PoseRefusal::BadScan {
+                got: rays.len(),
+                want,
+            });
+        }
+        let capped = rays.iter().map(|r| r.min(range)).collect();
+        body.scan = Some((capped, now_ns));
+        body.report.scans_accepted += 1;
+        Ok(())
+    }
+
+    /// The measured rays of `robot` if fresh at `now_ns`.
+    pub fn fresh_scan(&self, robot: u32, now_ns: u64) -> Option<&[f64]> {
+        let body = self.bodies.iter().find(|b| b.robot == robot)?;
+        let (rays, at) = body.scan.as_ref()?;
+        (now_ns.saturating_sub(*at) <= self.timeout_ns).then_some(rays.as_slice())
     }
 
     /// The start of a tick at `now_ns`: every body with a fresh accepted pose stands there in
@@ -300,6 +342,28 @@ mod tests {
             (1, 1, 1, 1)
         );
         assert_eq!(ext.reports()[0].poses_accepted, 2);
+    }
+
+    #[test]
+    fn a_measured_scan_replaces_the_rays_while_fresh_and_a_bad_one_is_refused() {
+        let s = scenario();
+        let mut ext = ExternalBodies::new(&s);
+        let n = s.perception.n_proximity;
+        let mut rays = vec![0.1; n];
+        rays[0] = 9.0;
+        assert!(ext.offer_scan(1, &rays, 0).is_ok());
+        let fresh = ext.fresh_scan(1, 100 * MS).unwrap();
+        assert_eq!(
+            fresh[0], s.perception.proximity_range,
+            "capped at the range"
+        );
+        assert_eq!(fresh[1], 0.1);
+        assert!(ext.fresh_scan(1, 301 * MS).is_none(), "stale");
+        assert!(ext.offer_scan(1, &rays[..n - 1], 0).is_err());
+        rays[2] = f64::NAN;
+        assert!(ext.offer_scan(1, &rays, 0).is_err());
+        let r = &ext.reports()[0];
+        assert_eq!((r.scans_accepted, r.scans_refused), (1, 2));
     }
 
     #[test]

@@ -7,12 +7,13 @@
 use crate::external::ExternalBodies;
 use crate::lockstep::{self, Agents, Interrupt, LockstepError, Lost, TickSink};
 use crate::World;
+use link::body_hub::BodyReading;
 use link::hub::{EventsOut, HubError, HubOptions, LostAgent, WorldHub};
 use link::secret::{secret_from_env, EXTERNAL_SECRET_ENV, SECRET_ENV};
 use link::TransportError;
 use proto::events::TickEvents;
 use proto::faults::{FaultAction, FaultRecord, FaultState, FaultWallClock, RestartPolicy};
-use proto::wire::{BodyPose, TickRecord, WorldEvent};
+use proto::wire::{TickRecord, WorldEvent};
 use proto::{Command, PeerPose, Scenario};
 use std::path::PathBuf;
 use std::rc::Rc;
@@ -147,12 +148,17 @@ pub struct HubAgents {
     lost: Vec<LostAgent>,
     /// The bodies whose poses come through bridges, and the poses received in a tick.
     external: ExternalBodies,
-    body_poses: Vec<(u32, BodyPose)>,
+    body_readings: Vec<BodyReading>,
     /// The origin of the world's clock for external poses.
     epoch: Instant,
 }
 
 impl HubAgents {
+    /// The world's clock for external readings (ns since the world started ticking).
+    fn now_ns(&self) -> u64 {
+        self.epoch.elapsed().as_nanos() as u64
+    }
+
     fn ask(
         &mut self,
         tick: u64,
@@ -255,11 +261,19 @@ impl Agents for HubAgents {
         lost: &mut Vec<Lost>,
     ) -> Result<(), Interrupt> {
         self.lost.clear();
+        let now = self.now_ns();
+        let external = &self.external;
         self.hub
             .exchange(
                 tick,
                 expected,
-                |i, perception| world.perceive(i as u32, perception),
+                |i, perception| {
+                    world.perceive(i as u32, perception);
+                    if let Some(rays) = external.fresh_scan(i as u32, now) {
+                        let n = rays.len().min(perception.rays.len());
+                        perception.rays[..n].copy_from_slice(&rays[..n]);
+                    }
+                },
                 self.goal_types,
                 published,
                 commands,
@@ -285,11 +299,19 @@ impl Agents for HubAgents {
         if self.external.is_empty() {
             return Ok(());
         }
-        self.hub.receive_bodies(&mut self.body_poses)?;
-        let now = self.epoch.elapsed().as_nanos() as u64;
-        for (robot, pose) in self.body_poses.drain(..) {
-            if let Err(refusal) = self.external.offer(robot, pose, now) {
-                tracing::debug!(robot, tick, %refusal, "pose refused");
+        self.hub.receive_bodies(&mut self.body_readings)?;
+        let now = self.now_ns();
+        for reading in self.body_readings.drain(..) {
+            let (robot, verdict) = match reading {
+                BodyReading::Pose { robot, pose } => (robot, self.external.offer(robot, pose, now)),
+                BodyReading::Scan { robot, rays, count } => (
+                    robot,
+                    self.external
+                        .offer_scan(robot, &rays[..count.min(rays.len())], now),
+                ),
+            };
+            if let Err(refusal) = verdict {
+                tracing::debug!(robot, tick, %refusal, "reading refused");
             }
         }
         self.external.apply(world, now);
@@ -402,7 +424,7 @@ pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeE
         stopped_at: vec![None; n],
         lost: Vec::new(),
         external: ExternalBodies::new(&scenario),
-        body_poses: Vec::new(),
+        body_readings: Vec::new(),
         epoch: Instant::now(),
         hub,
     };

@@ -27,7 +27,7 @@ use crate::TransportError;
 use iceoryx2::prelude::*;
 use proto::wire::{
     split_id, BodyCommand, BodyMessage, BodyPose, Control, DropCounts, WireHeader, FLAG_STOP,
-    KIND_BODY_COMMAND, KIND_BODY_JOIN, KIND_BODY_POSE,
+    KIND_BODY_COMMAND, KIND_BODY_JOIN, KIND_BODY_POSE, KIND_BODY_SCAN,
 };
 use proto::Scenario;
 use std::time::{Duration, Instant};
@@ -162,7 +162,7 @@ impl BodyLink {
             header: WireHeader::new(KIND_BODY_JOIN, tag, 0, robot),
             secret,
             node_id,
-            pose: BodyPose::default(),
+            ..BodyMessage::default()
         };
         let mut last_join = None::<Instant>;
         loop {
@@ -235,6 +235,25 @@ impl BodyLink {
                 ..BodyMessage::default()
             })
             .map_err(iox("send the pose"))?;
+        Ok(())
+    }
+
+    /// Reports the robot's measured proximity rays (a laser scan converted to the world's ray
+    /// layout: ray `i` at `heading + 2*pi*i/n`, distance from the body's surface), measured at
+    /// `stamp_ns`; the world uses them in place of its simulated rays while they are fresh. At
+    /// most `proto::messages::MAX_RAYS` rays are sent.
+    pub fn report_scan(&mut self, stamp_ns: u64, rays: &[f64]) -> Result<(), TransportError> {
+        let mut message = BodyMessage {
+            header: WireHeader::new(KIND_BODY_SCAN, self.tag, 0, self.robot),
+            ..BodyMessage::default()
+        };
+        message.pose.stamp_ns = stamp_ns;
+        let n = rays.len().min(message.rays.len());
+        message.rays[..n].copy_from_slice(&rays[..n]);
+        message.ray_count = rays.len() as u32;
+        self.body_out
+            .send_copy(message)
+            .map_err(iox("send the scan"))?;
         Ok(())
     }
 

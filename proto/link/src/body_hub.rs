@@ -9,10 +9,26 @@ use crate::ports::{self, BodyCommandPublisher, BodyServices, BodySubscriber, Ser
 use crate::run::{self, iox};
 use crate::TransportError;
 use iceoryx2::prelude::*;
+use proto::messages::MAX_RAYS;
 use proto::wire::{
     join_id, BodyCommand, BodyMessage, BodyPose, DropCounts, WireHeader, FLAG_STOP,
-    KIND_BODY_COMMAND, KIND_BODY_JOIN, KIND_BODY_POSE, PROTOCOL_VERSION,
+    KIND_BODY_COMMAND, KIND_BODY_JOIN, KIND_BODY_POSE, KIND_BODY_SCAN, PROTOCOL_VERSION,
 };
+
+/// What a bridge measured of its robot.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum BodyReading {
+    Pose {
+        robot: u32,
+        pose: BodyPose,
+    },
+    /// Proximity rays in the world's layout (`count` of `rays` used; the world checks it).
+    Scan {
+        robot: u32,
+        rays: [f64; MAX_RAYS],
+        count: usize,
+    },
+}
 
 /// A bridge's join, decided: the hub answers it on `control`.
 #[derive(Clone, Debug, PartialEq)]
@@ -115,13 +131,13 @@ impl BodyHub {
         }
     }
 
-    /// Drains the body service: joins are decided (their answers go to `answers`), poses from
-    /// the bridge of their robot go to `poses` in the order they came; everything else is
-    /// dropped and counted.
+    /// Drains the body service: joins are decided (their answers go to `answers`), poses and
+    /// scans from the bridge of their robot go to `readings` in the order they came;
+    /// everything else is dropped and counted.
     pub fn receive(
         &mut self,
         config: &iceoryx2::config::Config,
-        poses: &mut Vec<(u32, BodyPose)>,
+        readings: &mut Vec<BodyReading>,
         answers: &mut Vec<BodyJoinDecision>,
         drops: &mut DropCounts,
     ) -> Result<(), TransportError> {
@@ -155,14 +171,23 @@ impl BodyHub {
                         decision,
                     });
                 }
-                KIND_BODY_POSE => {
+                KIND_BODY_POSE | KIND_BODY_SCAN => {
                     let owned = self.owners.iter().any(|(r, o)| {
                         *r == robot && o.is_some_and(|o| o.command_publisher == origin)
                     });
-                    if owned {
-                        poses.push((robot, message.pose));
-                    } else {
+                    if !owned {
                         drops.wrong_robot += 1;
+                    } else if header.kind == KIND_BODY_POSE {
+                        readings.push(BodyReading::Pose {
+                            robot,
+                            pose: message.pose,
+                        });
+                    } else {
+                        readings.push(BodyReading::Scan {
+                            robot,
+                            rays: message.rays,
+                            count: message.ray_count as usize,
+                        });
                     }
                 }
                 _ => drops.malformed += 1,

@@ -6,7 +6,7 @@
 //! It knows nothing of the world's physics: the caller fills each robot's perception through a
 //! closure, and decides what a lost agent means (the lockstep in `world-server` does).
 
-use crate::body_hub::{BodyHub, BodyJoinDecision};
+use crate::body_hub::{BodyHub, BodyJoinDecision, BodyReading};
 use crate::doorbell::Doorbell;
 use crate::pace::Pacer;
 use crate::ports::{
@@ -18,9 +18,9 @@ use crate::TransportError;
 use iceoryx2::prelude::*;
 use proto::faults::FaultAction;
 use proto::wire::{
-    codec, join_id, AgentMessage, BodyCommand, BodyPose, BodyReport, ClockReport, Control,
-    ControlEnvelope, DropCounts, EventEnvelope, FaultReply, SupervisorEnvelope, TickSlot,
-    WireHeader, WorldEvent, FLAG_STOP, KIND_COMMAND, KIND_JOIN, KIND_PERCEPTION, PROTOCOL_VERSION,
+    codec, join_id, AgentMessage, BodyCommand, BodyReport, ClockReport, Control, ControlEnvelope,
+    DropCounts, EventEnvelope, FaultReply, SupervisorEnvelope, TickSlot, WireHeader, WorldEvent,
+    FLAG_STOP, KIND_COMMAND, KIND_JOIN, KIND_PERCEPTION, PROTOCOL_VERSION,
 };
 use proto::{ClockMode, ClockParams, Command, PeerPose, Perception};
 use std::rc::Rc;
@@ -227,7 +227,7 @@ pub struct WorldHub {
     /// The bridges, in a run with bridged robots.
     bodies: Option<BodyHub>,
     /// Poses the bridges reported before the first tick asked for them.
-    pending_poses: Vec<(u32, BodyPose)>,
+    pending_poses: Vec<BodyReading>,
     body_joins: Vec<BodyJoinDecision>,
     /// The real-time clock, in a real-time run.
     pacer: Option<Pacer>,
@@ -383,7 +383,7 @@ impl WorldHub {
     }
 
     /// Takes the bridges' messages: answers their joins, keeps their poses in `poses`.
-    fn poll_bodies(&mut self, poses: &mut Vec<(u32, BodyPose)>) -> Result<(), TransportError> {
+    fn poll_bodies(&mut self, poses: &mut Vec<BodyReading>) -> Result<(), TransportError> {
         let Some(bodies) = self.bodies.as_mut() else {
             return Ok(());
         };
@@ -424,12 +424,9 @@ impl WorldHub {
         }
     }
 
-    /// The poses the bridges reported since the last call (the oldest first), their joins
-    /// answered on the way.
-    pub fn receive_bodies(
-        &mut self,
-        poses: &mut Vec<(u32, BodyPose)>,
-    ) -> Result<(), TransportError> {
+    /// What the bridges reported since the last call (the oldest first), their joins answered
+    /// on the way.
+    pub fn receive_bodies(&mut self, poses: &mut Vec<BodyReading>) -> Result<(), TransportError> {
         poses.append(&mut self.pending_poses);
         self.poll_bodies(poses)
     }
