@@ -15,7 +15,7 @@ use proto::{Command, PeerPose, Perception, Scenario};
 use rayon::prelude::*;
 use robot_agent::{checkpoint, Brain, BrainConfig};
 use std::time::Instant;
-use world_server::lockstep::{self, Agents, Interrupt, LockstepError, Lost, TickSink};
+use world_server::lockstep::{self, Agents, Interrupt, LockstepError, LostAgent, TickSink};
 use world_server::World;
 
 /// The brains of a trial, in this process.
@@ -95,7 +95,7 @@ impl Agents for Brains<'_> {
         published: &[PeerPose],
         commands: &mut [Option<Command>],
         poses: &mut [PeerPose],
-        _lost: &mut Vec<Lost>,
+        _lost: &mut Vec<LostAgent>,
     ) -> Result<(), Interrupt> {
         let checkpoint_label = self
             .checkpoint_every

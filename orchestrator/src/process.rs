@@ -644,20 +644,14 @@ fn run_in(
         checkpoint_dir: checkpoint_dir.clone(),
     };
     // The recorder connects before the world starts its clock: the world waits for it.
-    let mut world_death: Option<ProcessError> = None;
+    let mut world_exit: Option<String> = None;
     let connected = SupervisorLink::connect(
         run_id,
         secret,
         Instant::now() + CONNECT_TIMEOUT,
         || match swarm.world.try_wait() {
             Ok(Some(status)) => {
-                world_death = Some(ProcessError::WorldDied {
-                    status: status.to_string(),
-                    log: world_log.display().to_string(),
-                    tick: 0,
-                    agents: Box::default(),
-                    gathered: None,
-                });
+                world_exit = Some(status.to_string());
                 Some(transport::TransportError::Protocol("the world died".into()))
             }
             _ => None,
@@ -666,17 +660,15 @@ fn run_in(
     let mut link = match connected {
         Ok(link) => link,
         Err(e) => {
-            return Err(match world_death {
-                Some(ProcessError::WorldDied {
-                    status, log, tick, ..
-                }) => ProcessError::WorldDied {
+            return Err(match world_exit {
+                Some(status) => ProcessError::WorldDied {
                     status,
-                    log,
-                    tick,
+                    log: world_log.display().to_string(),
+                    tick: 0,
                     agents: Box::new(swarm.watch_agents_exit(EXIT_GRACE)),
                     gathered: None,
                 },
-                _ => ProcessError::from(e),
+                None => ProcessError::from(e),
             }
             .into())
         }

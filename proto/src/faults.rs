@@ -756,6 +756,17 @@ pub fn checkpoint_after(tick: u64, every: u64) -> Option<u64> {
     (every > 0 && next.is_multiple_of(every)).then_some(next)
 }
 
+/// A robot whose agent was given up during a tick's exchange (by the world process's hub or an
+/// engine's exchange), for the fault state to decide what it means.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LostAgent {
+    pub robot: u32,
+    /// Alive but silent past the hang bound (then already killed); otherwise its agent died.
+    pub stalled: bool,
+    /// When, after the tick's perceptions went out, it was given up (ms of wall-clock time).
+    pub detection_ms: f64,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

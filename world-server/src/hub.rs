@@ -5,13 +5,14 @@
 //! thin commands over [`serve`].
 
 use crate::external::ExternalBodies;
-use crate::lockstep::{self, Agents, Interrupt, LockstepError, Lost, TickSink};
+use crate::lockstep::{self, Agents, Interrupt, LockstepError, TickSink};
 use crate::World;
 use link::body_hub::BodyReading;
-use link::hub::{EventsOut, HubError, HubOptions, LostAgent, WorldHub};
+use link::hub::{EventsOut, HubError, HubOptions, WorldHub};
 use link::secret::{secret_from_env, EXTERNAL_SECRET_ENV, SECRET_ENV};
 use link::TransportError;
 use proto::events::TickEvents;
+use proto::faults::LostAgent;
 use proto::faults::{FaultAction, FaultRecord, FaultState, FaultWallClock, RestartPolicy};
 use proto::wire::{TickRecord, WorldEvent};
 use proto::{Command, PeerPose, Scenario};
@@ -145,7 +146,6 @@ pub struct HubAgents {
     goal_types: u32,
     /// When each stopped (hung) agent was stopped: a later kill's fault began then.
     stopped_at: Vec<Option<Instant>>,
-    lost: Vec<LostAgent>,
     /// The bodies whose poses come through bridges, and the poses received in a tick.
     external: ExternalBodies,
     body_readings: Vec<BodyReading>,
@@ -258,9 +258,8 @@ impl Agents for HubAgents {
         published: &[PeerPose],
         commands: &mut [Option<Command>],
         poses: &mut [PeerPose],
-        lost: &mut Vec<Lost>,
+        lost: &mut Vec<LostAgent>,
     ) -> Result<(), Interrupt> {
-        self.lost.clear();
         let now = self.now_ns();
         let external = &self.external;
         self.hub
@@ -278,14 +277,9 @@ impl Agents for HubAgents {
                 published,
                 commands,
                 poses,
-                &mut self.lost,
+                lost,
             )
             .map_err(hub_interrupt)?;
-        lost.extend(self.lost.iter().map(|l| Lost {
-            robot: l.robot,
-            stalled: l.stalled,
-            detection_ms: l.detection_ms,
-        }));
         Ok(())
     }
 
@@ -422,7 +416,6 @@ pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeE
     let mut agents = HubAgents {
         goal_types: world.goal_types(),
         stopped_at: vec![None; n],
-        lost: Vec::new(),
         external: ExternalBodies::new(&scenario),
         body_readings: Vec::new(),
         epoch: Instant::now(),

@@ -59,15 +59,7 @@ pub struct Ended {
     pub complete: bool,
 }
 
-/// A robot whose agent was given up during a tick's exchange.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Lost {
-    pub robot: u32,
-    /// Alive but silent past the hang bound (then already killed); otherwise its agent died.
-    pub stalled: bool,
-    /// When, after the tick's perceptions went out, it was given up (ms of wall-clock time).
-    pub detection_ms: f64,
-}
+pub use proto::faults::LostAgent;
 
 /// Where the brains are: the engine's side of the lockstep.
 pub trait Agents {
@@ -103,7 +95,7 @@ pub trait Agents {
         published: &[PeerPose],
         commands: &mut [Option<Command>],
         poses: &mut [PeerPose],
-        lost: &mut Vec<Lost>,
+        lost: &mut Vec<LostAgent>,
     ) -> Result<(), Interrupt>;
     /// The run is over after `ticks` ticks: the agents are told.
     fn end(&mut self, ticks: u64, world: &World) -> Result<(), Interrupt>;
@@ -202,7 +194,7 @@ struct Clock {
     published: Vec<PeerPose>,
     expected: Vec<bool>,
     crash_deaths: Vec<Death>,
-    lost: Vec<Lost>,
+    lost: Vec<LostAgent>,
 }
 
 impl Clock {
@@ -414,7 +406,7 @@ mod tests {
             _published: &[PeerPose],
             commands: &mut [Option<Command>],
             poses: &mut [PeerPose],
-            lost: &mut Vec<Lost>,
+            lost: &mut Vec<LostAgent>,
         ) -> Result<(), Interrupt> {
             if let Some((at, stop)) = &self.stop_at {
                 if *at == tick {
@@ -430,7 +422,7 @@ mod tests {
                 }
                 if self.lose_at.contains(&(tick, i as u32)) {
                     *e = false;
-                    lost.push(Lost {
+                    lost.push(LostAgent {
                         robot: i as u32,
                         stalled: false,
                         detection_ms: 2.0,
@@ -561,7 +553,7 @@ mod tests {
         };
         let (ended, records, world) = run_scripted(&s, &mut agents, &AtomicBool::new(false));
         assert!(ended.unwrap().complete);
-        // Lost at 4: down for the back-off, then a restart that never joins: the body crashes.
+        // LostAgent at 4: down for the back-off, then a restart that never joins: the body crashes.
         assert_eq!(records.ticks[4].1, 2);
         assert_eq!(agents.calls[0], "restart 1#1@9");
         assert_eq!(world.bodies()[1].fate, Fate::Crashed);

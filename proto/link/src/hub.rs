@@ -16,7 +16,7 @@ use crate::ports::{
 use crate::run::{self, iox};
 use crate::TransportError;
 use iceoryx2::prelude::*;
-use proto::faults::FaultAction;
+use proto::faults::{FaultAction, LostAgent};
 use proto::wire::{
     codec, join_id, AgentMessage, BodyCommand, BodyReport, ClockReport, Control, ControlEnvelope,
     DropCounts, EventEnvelope, FaultReply, SupervisorEnvelope, TickSlot, WireHeader, WorldEvent,
@@ -167,17 +167,6 @@ impl EventsOut {
         };
         ports::send_bytes(&self.publisher, &codec::encode(&envelope))
     }
-}
-
-/// A robot whose agent the hub gave up on during a tick's exchange.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct LostAgent {
-    pub robot: u32,
-    /// Alive but silent past the hang bound (and killed through the supervisor when there is
-    /// one); otherwise its node died.
-    pub stalled: bool,
-    /// When, after the tick's batch went out, it was given up (ms).
-    pub detection_ms: f64,
 }
 
 /// How a world hub is set up.

@@ -29,6 +29,6 @@ pub mod secret;
 pub mod supervisor;
 
 pub use agent::{AgentLink, JoinError, JoinOptions, Joined, Next, TickView};
-pub use hub::{Admission, HubError, HubOptions, LostAgent, WorldHub};
+pub use hub::{Admission, HubError, HubOptions, WorldHub};
 pub use run::TransportError;
 pub use supervisor::SupervisorLink;
