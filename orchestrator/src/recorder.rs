@@ -24,6 +24,8 @@ pub struct Recorder {
     fates: Vec<(Fate, Option<u64>)>,
     discovered_at: Vec<Vec<Option<u64>>>,
     imitation_ticks: Vec<u64>,
+    /// By robot: robot-ticks others spent imitating it.
+    imitated_ticks: Vec<u64>,
     place_cells: Vec<u32>,
     transition_cells: Vec<u32>,
     modes: Vec<ModeCounts>,
@@ -56,6 +58,7 @@ impl Recorder {
             fates: vec![(Fate::Alive, None); n],
             discovered_at: vec![vec![None; k]; n],
             imitation_ticks: vec![0; n],
+            imitated_ticks: vec![0; n],
             place_cells: vec![0; n],
             transition_cells: vec![0; n],
             // Reserved for at most 2^16 ticks: it grows as the run goes.
@@ -124,6 +127,14 @@ impl Recorder {
             if pose.tick == tick && pose.alive != 0 && id < self.place_cells.len() {
                 self.place_cells[id] = pose.place_cells;
                 self.transition_cells[id] = pose.transition_cells;
+                if Mode::from_byte(pose.mode) == Some(Mode::Imitating) {
+                    if let Some(n) = usize::try_from(pose.imitation_target)
+                        .ok()
+                        .and_then(|target| self.imitated_ticks.get_mut(target))
+                    {
+                        *n += 1;
+                    }
+                }
                 if keep_trajectory {
                     self.trajectories.push(TrajectoryPoint {
                         tick,
@@ -267,6 +278,7 @@ impl Recorder {
                     place_cells: self.place_cells[id],
                     transition_cells: self.transition_cells[id],
                     imitation_ticks: self.imitation_ticks[id],
+                    imitated_ticks: self.imitated_ticks[id],
                     restarts: self.restarts[id],
                 }
             })

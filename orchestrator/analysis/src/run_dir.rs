@@ -32,6 +32,9 @@ pub struct RobotDetail {
     pub place_cells: u32,
     pub transition_cells: u32,
     pub imitation_ticks: u64,
+    /// Robot-ticks other robots spent imitating this one.
+    #[serde(default)]
+    pub imitated_ticks: u64,
     /// How many times a new agent took this robot's body over after a fault.
     #[serde(default)]
     pub restarts: u32,
