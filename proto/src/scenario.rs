@@ -262,6 +262,19 @@ pub enum TargetRule {
     Nearest,
 }
 
+/// Which visible robots an imitator prefers as a target, read from what they publish; the target
+/// rule then chooses among the preferred ones, or among all visible robots when none is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PreferRule {
+    /// No preference: every visible robot (the paper).
+    Any,
+    /// Robots that published the planning mode (on their way to a goal they know).
+    Planning,
+    /// Robots that published more discovered goal types than the imitator has.
+    Knowing,
+}
+
 /// Imitation (eq. 4).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -277,6 +290,7 @@ pub struct ImitationParams {
     pub who: ImitatorRule,
     pub follow: FollowRule,
     pub target: TargetRule,
+    pub prefer: PreferRule,
 }
 
 mod defaults {

@@ -6,7 +6,7 @@
 
 use crate::angles::{heading_of, unit};
 use crate::imitation::{
-    choose_target, follow_heading, imitation_probability, Imitation, StopReason,
+    choose_target, follow_heading, imitation_probability, preferred_targets, Imitation, StopReason,
 };
 use crate::place_cells::{LandmarkPattern, PlaceCell, PlaceCellMap};
 use crate::propagation::{dijkstra, flood, DijkstraScratch};
@@ -599,7 +599,10 @@ impl Brain {
         if self.rng.random::<f64>() >= probability {
             return None;
         }
-        let target = choose_target(p.robots(), p.compass, params.target)?;
+        let candidates = preferred_targets(p.robots(), params.prefer, self.discovered_count(), |id| {
+            published(id)
+        });
+        let target = choose_target(&candidates, p.compass, params.target)?;
         let sighting = p.robots().iter().find(|r| r.id == target)?;
         let pose = published(target)?;
         self.stats.imitation_episodes += 1;

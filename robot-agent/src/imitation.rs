@@ -1,8 +1,9 @@
 //! Imitation (eq. 4): when to start, whom to follow, how to steer, when to stop.
 
 use crate::angles::{difference, heading_of, unit};
-use proto::{FollowRule, RobotSighting, TargetRule};
+use proto::{FollowRule, PeerPose, PreferRule, RobotSighting, TargetRule};
 use serde::{Deserialize, Serialize};
+use std::borrow::Cow;
 
 /// Probability per tick of starting to imitate: `eta * exp(-rho * N_D)`.
 pub fn imitation_probability(eta: f64, rho: f64, discovered: u32) -> f64 {
@@ -20,6 +21,35 @@ pub fn choose_target(visible: &[RobotSighting], heading: f64, rule: TargetRule) 
         .iter()
         .min_by(|a, b| key(a).total_cmp(&key(b)).then(a.id.cmp(&b.id)))
         .map(|r| r.id)
+}
+
+/// The visible robots an imitator that has discovered `own_discovered` goal types prefers by
+/// `rule`, judged by what each published (`pose_of`); all of `visible` when none is preferred
+/// (or with [`PreferRule::Any`]).
+pub fn preferred_targets(
+    visible: &[RobotSighting],
+    rule: PreferRule,
+    own_discovered: u32,
+    pose_of: impl Fn(u32) -> Option<PeerPose>,
+) -> Cow<'_, [RobotSighting]> {
+    if rule == PreferRule::Any {
+        return Cow::Borrowed(visible);
+    }
+    let prefers = |pose: &PeerPose| match rule {
+        PreferRule::Any => true,
+        PreferRule::Planning => pose.mode == proto::Mode::Planning.to_byte(),
+        PreferRule::Knowing => pose.discovered > own_discovered,
+    };
+    let chosen: Vec<RobotSighting> = visible
+        .iter()
+        .filter(|r| pose_of(r.id).is_some_and(|pose| prefers(&pose)))
+        .copied()
+        .collect();
+    if chosen.is_empty() {
+        Cow::Borrowed(visible)
+    } else {
+        Cow::Owned(chosen)
+    }
 }
 
 /// The heading an imitator steers to: the sum of a unit vector towards the target and a unit
@@ -103,6 +133,54 @@ mod tests {
             Some(3)
         );
         assert_eq!(choose_target(&many, 0.0, TargetRule::Nearest), Some(1));
+    }
+
+    fn published(id: u32, mode: proto::Mode, discovered: u32) -> PeerPose {
+        PeerPose {
+            robot_id: id,
+            mode: mode.to_byte(),
+            discovered,
+            ..PeerPose::default()
+        }
+    }
+
+    #[test]
+    fn a_preference_narrows_the_targets_and_falls_back_to_every_visible_robot() {
+        use proto::Mode;
+        let visible = [seen(1, 0.0, 1.0), seen(2, 1.0, 1.0), seen(3, 2.0, 1.0)];
+        let poses = [
+            published(1, Mode::Exploring, 0),
+            published(2, Mode::Planning, 1),
+            published(3, Mode::Imitating, 2),
+        ];
+        let pose_of = |id: u32| poses.iter().find(|p| p.robot_id == id).copied();
+        let ids = |rule, own| -> Vec<u32> {
+            preferred_targets(&visible, rule, own, pose_of)
+                .iter()
+                .map(|r| r.id)
+                .collect()
+        };
+        assert_eq!(ids(PreferRule::Any, 0), vec![1, 2, 3]);
+        assert_eq!(ids(PreferRule::Planning, 0), vec![2]);
+        assert_eq!(ids(PreferRule::Knowing, 0), vec![2, 3]);
+        assert_eq!(ids(PreferRule::Knowing, 1), vec![3]);
+        // Nobody preferred: every visible robot stays a candidate.
+        assert_eq!(ids(PreferRule::Knowing, 2), vec![1, 2, 3]);
+        let no_planner = |id: u32| Some(published(id, Mode::Exploring, 3));
+        assert_eq!(
+            preferred_targets(&visible, PreferRule::Planning, 0, no_planner).len(),
+            3
+        );
+        // With a preference, the target rule chooses among the preferred robots only.
+        let knowing = preferred_targets(&visible, PreferRule::Knowing, 1, pose_of);
+        assert_eq!(
+            choose_target(&knowing, 0.0, TargetRule::ClosestAzimuth),
+            Some(3)
+        );
+        assert_eq!(
+            choose_target(&visible, 0.0, TargetRule::ClosestAzimuth),
+            Some(1)
+        );
     }
 
     #[test]

@@ -9,16 +9,30 @@ use tests::{
 };
 
 fn assert_engines_agree(robots: &str, steps: &str, seed: &str) {
+    assert_engines_agree_with(robots, steps, seed, &[]);
+}
+
+/// Both engines give the same summary, modes, robots and maps, with `extra` flags on both.
+fn assert_engines_agree_with(
+    robots: &str,
+    steps: &str,
+    seed: &str,
+    extra: &[&str],
+) -> serde_json::Value {
     let dir = temp_dir();
     let args = [
-        "--robots",
-        robots,
-        "--steps",
-        steps,
-        "--seed",
-        seed,
-        "--dump-maps",
-    ];
+        &[
+            "--robots",
+            robots,
+            "--steps",
+            steps,
+            "--seed",
+            seed,
+            "--dump-maps",
+        ][..],
+        extra,
+    ]
+    .concat();
     let process = run_ok(
         &dir.path().join("process"),
         &[&args[..], &["--engine", "process"]].concat(),
@@ -29,7 +43,7 @@ fn assert_engines_agree(robots: &str, steps: &str, seed: &str) {
     );
     assert_eq!(process["engine"], "process");
     assert_eq!(process["complete"], true);
-    assert_eq!(comparable(process), comparable(inproc));
+    assert_eq!(comparable(process.clone()), comparable(inproc));
     for file in ["modes.csv", "robots.csv", "maps/robot-0.json"] {
         let a = std::fs::read(dir.path().join("process").join(file)).unwrap();
         let b = std::fs::read(dir.path().join("inproc").join(file)).unwrap();
@@ -41,6 +55,7 @@ fn assert_engines_agree(robots: &str, steps: &str, seed: &str) {
     }
     assert!(dir.path().join("process/logs/world.log").exists());
     assert!(dir.path().join("process/logs/robot-0.log").exists());
+    process
 }
 
 #[test]
@@ -51,6 +66,26 @@ fn both_engines_agree_at_20_robots_and_2000_ticks() {
 #[test]
 fn both_engines_agree_at_60_robots_and_1000_ticks() {
     assert_engines_agree("60", "1000", "8");
+}
+
+#[test]
+fn both_engines_agree_when_imitators_prefer_planning_robots() {
+    // A threshold of 0.9 lets robots plan from about tick 220, so the preference, which reads
+    // the modes the peers published (in shared memory on the process engine), has planners to
+    // choose; the run must differ from the same run without the preference.
+    let early = ["--set", "brain.motivation_threshold=0.9"];
+    let preferring = assert_engines_agree_with(
+        "20",
+        "2000",
+        "3",
+        &[&early[..], &["--set", "imitation.prefer=planning"]].concat(),
+    );
+    let plain = assert_engines_agree_with("20", "2000", "3", &early);
+    assert_ne!(
+        comparable(preferring),
+        comparable(plain),
+        "imitation.prefer changed nothing"
+    );
 }
 
 #[test]
