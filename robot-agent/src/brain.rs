@@ -599,9 +599,10 @@ impl Brain {
         if self.rng.random::<f64>() >= probability {
             return None;
         }
-        let candidates = preferred_targets(p.robots(), params.prefer, self.discovered_count(), |id| {
-            published(id)
-        });
+        let candidates =
+            preferred_targets(p.robots(), params.prefer, self.discovered_count(), |id| {
+                published(id)
+            });
         let target = choose_target(&candidates, p.compass, params.target)?;
         let sighting = p.robots().iter().find(|r| r.id == target)?;
         let pose = published(target)?;
