@@ -589,6 +589,7 @@ mod tests {
             place_cells: 10 * (id + 1),
             transition_cells: 20,
             imitation_ticks: u64::from(id) * 100,
+            imitated_ticks: 0,
             restarts: 0,
         }
     }
