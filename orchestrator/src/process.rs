@@ -144,9 +144,10 @@ pub fn executable() -> Result<PathBuf, ProcessError> {
     }
 }
 
-/// The directory of the orchestrators' scratch directories (one per run).
-fn scratch_base() -> PathBuf {
-    std::env::temp_dir().join("cogswarm-runs")
+/// The directory of the orchestrators' scratch directories (one per run), in this user's
+/// private directory of runs.
+fn scratch_base() -> Result<PathBuf, ProcessError> {
+    Ok(transport::scratch_base()?)
 }
 
 /// The processes of one run, killed and reaped when dropped.
@@ -285,25 +286,13 @@ fn log_file(path: &Path, append: bool) -> Result<std::fs::File, ProcessError> {
         })
 }
 
-/// Creates `dir` readable and writable by this user only, and names this process its owner.
+/// Creates `dir` readable and writable by this user only, and names this process its owner (its
+/// parent, [`scratch_base`], is this user's and private already).
 fn private_dir(dir: &Path, run_id: &str) -> Result<(), ProcessError> {
     let io = |source| ProcessError::Io {
         path: dir.display().to_string(),
         source,
     };
-    if let Some(parent) = dir.parent() {
-        if !parent.exists() {
-            // Shared by every user's runs, like /tmp.
-            match std::fs::DirBuilder::new().mode(0o1777).create(parent) {
-                Ok(()) => {
-                    let _ =
-                        std::fs::set_permissions(parent, std::fs::Permissions::from_mode(0o1777));
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
-                Err(e) => return Err(io(e)),
-            }
-        }
-    }
     std::fs::DirBuilder::new()
         .mode(0o700)
         .create(dir)
@@ -315,7 +304,8 @@ fn private_dir(dir: &Path, run_id: &str) -> Result<(), ProcessError> {
 /// Removes what crashed runs left: their iceoryx2 resources and scratch directories.
 fn clean_stale() {
     let cleaned = transport::clean_stale_runs();
-    if let Ok(entries) = std::fs::read_dir(scratch_base()) {
+    let Ok(base) = scratch_base() else { return };
+    if let Ok(entries) = std::fs::read_dir(base) {
         for entry in entries.flatten() {
             let id = entry.file_name().to_string_lossy().into_owned();
             let dead = match transport::owner_alive(&entry.path()) {
@@ -356,7 +346,7 @@ pub fn run_attempt(
     let secret = fresh_secret();
     let user_secret = secret_from_env(SECRET_ENV).map_err(ProcessError::from)?;
     transport::claim_run_root(&run_id).map_err(ProcessError::from)?;
-    let scratch = scratch_base().join(&run_id);
+    let scratch = scratch_base()?.join(&run_id);
     // From here on the run's resources go whatever ends the attempt, a panic included (the
     // swarm's own guard, `Swarm`'s drop, has reaped the children by then).
     let _cleanup = RunCleanup {
@@ -902,7 +892,7 @@ mod tests {
     fn a_panic_during_a_run_still_removes_its_resources() {
         let run_id = format!("t-guard-{}", std::process::id());
         transport::claim_run_root(&run_id).unwrap();
-        let scratch = scratch_base().join(&run_id);
+        let scratch = scratch_base().unwrap().join(&run_id);
         private_dir(&scratch, &run_id).unwrap();
         std::fs::write(scratch.join("scenario.toml"), "x").unwrap();
         let shm =

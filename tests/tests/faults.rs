@@ -246,7 +246,7 @@ fn random_kills_with_restarts_recover_from_checkpoints_and_leave_nothing() {
         || children_of_orchestrator(pid).len() == 21
     ));
     use std::os::unix::fs::PermissionsExt;
-    let root = link::run::run_root(&run_id);
+    let root = link::run::run_root(&run_id).unwrap();
     let mode = std::fs::metadata(&root).unwrap().permissions().mode();
     assert_eq!(mode & 0o777, 0o700, "{}", root.display());
     let writable_by_others = || {
@@ -398,8 +398,8 @@ fn an_agent_that_stops_on_its_own_is_declared_hung_killed_and_replaced() {
     let mut child = Guard(child);
     let pid = child.id();
     // The clock runs once robot 2 wrote its first checkpoint (tick 500).
-    let first_checkpoint = std::env::temp_dir()
-        .join("cogswarm-runs")
+    let first_checkpoint = link::run::scratch_base()
+        .unwrap()
         .join(&run_id)
         .join("checkpoints/robot-2.ckpt");
     assert!(eventually(Duration::from_secs(30), || first_checkpoint.exists()));
@@ -486,8 +486,8 @@ fn an_agent_killed_outside_the_plan_is_counted_as_an_unplanned_loss() {
     let mut child = Guard(child);
     let pid = child.id();
     // The clock runs once robot 1 wrote its first checkpoint (tick 500).
-    let first_checkpoint = std::env::temp_dir()
-        .join("cogswarm-runs")
+    let first_checkpoint = link::run::scratch_base()
+        .unwrap()
         .join(&run_id)
         .join("checkpoints/robot-1.ckpt");
     assert!(eventually(Duration::from_secs(30), || first_checkpoint.exists()));
@@ -642,10 +642,7 @@ fn a_killed_cogswarm_leaves_nothing_running_and_the_next_run_cleans_its_leftover
         "{:?}",
         link::run::run_leftovers(&run_id)
     );
-    assert!(!std::env::temp_dir()
-        .join("cogswarm-runs")
-        .join(&run_id)
-        .exists());
+    assert!(!link::run::scratch_base().unwrap().join(&run_id).exists());
 }
 
 const ONE_ROBOT: &str = r#"

@@ -94,6 +94,21 @@ pub enum DoorbellError {
     File { path: String, reason: String },
     #[error("{path}: not a cogswarm doorbell (or not finished by its world yet)")]
     NotADoorbell { path: String },
+    #[error("{path}: bears this run's doorbell name but belongs to uid {owner}, not to this user (uid {me}): another user planted it; cogswarm never uses a file it does not own (remove it as its owner or root)")]
+    Foreign { path: String, owner: u32, me: u32 },
+}
+
+/// Refuses a doorbell file (of `meta`) that another user owns.
+fn refuse_foreign(path: &std::path::Path, meta: &std::fs::Metadata) -> Result<(), DoorbellError> {
+    let me = crate::run::current_uid();
+    if meta.uid() != me {
+        return Err(DoorbellError::Foreign {
+            path: path.display().to_string(),
+            owner: meta.uid(),
+            me,
+        });
+    }
+    Ok(())
 }
 
 /// One run's doorbell, mapped into this process.
@@ -135,6 +150,9 @@ impl Doorbell {
             path: path.display().to_string(),
             reason,
         };
+        if let Ok(meta) = path.symlink_metadata() {
+            refuse_foreign(&path, &meta)?;
+        }
         match std::fs::remove_file(&path) {
             Ok(()) => tracing::warn!(path = %path.display(), "replaced a stale doorbell"),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
@@ -170,10 +188,11 @@ impl Doorbell {
             .write(true)
             .open(&path)
             .map_err(|e| fail(format!("cannot open: {e}")))?;
-        let len = file
+        let meta = file
             .metadata()
-            .map_err(|e| fail(format!("cannot inspect: {e}")))?
-            .len();
+            .map_err(|e| fail(format!("cannot inspect: {e}")))?;
+        refuse_foreign(&path, &meta)?;
+        let len = meta.len();
         if len != PAGE_BYTES as u64 {
             return Err(DoorbellError::NotADoorbell {
                 path: path.display().to_string(),
@@ -431,5 +450,32 @@ mod tests {
         std::fs::remove_file(Doorbell::path(&id)).unwrap();
         let e = Doorbell::open(&id).unwrap_err();
         assert!(e.to_string().contains("cannot open"), "{e}");
+    }
+
+    /// A doorbell file of the run's name that another user made (root stands in for us here:
+    /// it can chown a file to uid 65534) is refused by the world and by the agents, naming its
+    /// owner, not replaced and not mapped.
+    #[test]
+    fn a_doorbell_planted_by_another_user_is_refused_naming_its_owner() {
+        if crate::run::current_uid() != 0 {
+            eprintln!("skipped: only root can give a file to another uid");
+            return;
+        }
+        let id = run_id("planted");
+        let path = Doorbell::path(&id);
+        std::fs::write(&path, vec![0u8; PAGE_BYTES]).unwrap();
+        std::os::unix::fs::chown(&path, Some(65534), Some(65534)).unwrap();
+        for e in [
+            Doorbell::create(&id).unwrap_err(),
+            Doorbell::open(&id).unwrap_err(),
+        ] {
+            let text = e.to_string();
+            assert!(
+                text.contains("belongs to uid 65534") && text.contains("planted"),
+                "{text}"
+            );
+        }
+        assert!(path.exists());
+        std::fs::remove_file(&path).unwrap();
     }
 }

@@ -69,17 +69,175 @@ pub fn run_key(run_id: &str) -> String {
     format!("{:012x}", run_tag(run_id) >> 16)
 }
 
-/// The directory holding a run's iceoryx2 node and service files (`$TMPDIR/cogswarm-iceoryx2/
-/// <run key>/`; its owner file names the run id).
-pub fn run_root(run_id: &str) -> PathBuf {
-    std::env::temp_dir()
-        .join("cogswarm-iceoryx2")
-        .join(run_key(run_id))
+/// Environment variable of the user's runtime directory (freedesktop): when it is set to a
+/// directory of this user's that only they may enter, the runs live in `$XDG_RUNTIME_DIR/cogswarm`.
+pub const RUNTIME_DIR_ENV: &str = "XDG_RUNTIME_DIR";
+
+/// The effective uid of this process.
+pub fn current_uid() -> u32 {
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    unsafe { libc::geteuid() }
 }
 
-/// The prefix of a run's shared-memory files in /dev/shm (`csw<run key>_`).
+/// Whether `path` is a directory (not a symlink) owned by `uid` that group and others cannot
+/// enter: `Err` says what is wrong with it.
+fn check_private_dir(path: &std::path::Path, uid: u32) -> Result<(), String> {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let meta = std::fs::symlink_metadata(path).map_err(|e| format!("cannot inspect: {e}"))?;
+    if meta.file_type().is_symlink() {
+        return Err("is a symbolic link: cogswarm never follows one to its runs".into());
+    }
+    if !meta.is_dir() {
+        return Err("is not a directory".into());
+    }
+    if meta.uid() != uid {
+        return Err(format!(
+            "belongs to uid {}, not to this user (uid {uid}): another user made it",
+            meta.uid()
+        ));
+    }
+    let mode = meta.permissions().mode() & 0o777;
+    if mode & 0o077 != 0 {
+        return Err(format!(
+            "has mode {mode:04o}: group or others may enter it (it must be 0700)"
+        ));
+    }
+    Ok(())
+}
+
+/// Creates `path` readable and writable by its owner only (0700, with no wider window), or, when
+/// it exists, checks that it is such a directory of this user's.
+fn ensure_private_dir(path: &std::path::Path, uid: u32) -> Result<(), TransportError> {
+    use std::os::unix::fs::DirBuilderExt;
+    let fail = |reason: String| TransportError::RunRoot {
+        path: path.display().to_string(),
+        reason,
+    };
+    match std::fs::DirBuilder::new().mode(0o700).create(path) {
+        Ok(()) => {
+            // The umask may have taken the owner's own bits away (never added any).
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o700))
+                .map_err(|e| fail(format!("cannot restrict to its owner: {e}")))?;
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+        Err(e) => return Err(fail(format!("cannot create: {e}"))),
+    }
+    check_private_dir(path, uid).map_err(|reason| {
+        fail(format!(
+            "{reason}; cogswarm keeps its runs there and refuses to use it (remove it, or set \
+             TMPDIR or {RUNTIME_DIR_ENV} to a directory of your own)"
+        ))
+    })
+}
+
+/// Where this user's runs live, given the runtime directory (`$XDG_RUNTIME_DIR`), the temporary
+/// directory and the uid: `<runtime dir>/cogswarm` when the runtime directory is an absolute
+/// path to this user's directory that only they may enter, else `<tmp>/cogswarm-<uid>`. Created
+/// 0700 if missing, checked if present (owned by `uid`, not a symlink, no group or other bits).
+pub fn private_runs_dir(
+    runtime_dir: Option<&std::ffi::OsStr>,
+    tmp: &std::path::Path,
+    uid: u32,
+) -> Result<PathBuf, TransportError> {
+    let runtime = runtime_dir
+        .map(PathBuf::from)
+        .filter(|dir| dir.is_absolute())
+        .filter(|dir| {
+            use std::os::unix::fs::{MetadataExt, PermissionsExt};
+            std::fs::metadata(dir)
+                .is_ok_and(|m| m.is_dir() && m.uid() == uid && m.permissions().mode() & 0o077 == 0)
+        });
+    let dir = match runtime {
+        Some(runtime) => runtime.join("cogswarm"),
+        None => tmp.join(format!("cogswarm-{uid}")),
+    };
+    ensure_private_dir(&dir, uid)?;
+    Ok(dir)
+}
+
+/// This user's directory of runs (see [`private_runs_dir`]): every process of a run, started by
+/// `cogswarm` or by hand, resolves the same one from the same environment.
+pub fn user_dir() -> Result<PathBuf, TransportError> {
+    private_runs_dir(
+        std::env::var_os(RUNTIME_DIR_ENV).as_deref(),
+        &std::env::temp_dir(),
+        current_uid(),
+    )
+}
+
+/// The directory holding a run's iceoryx2 node and service files (`<user dir>/<run key>/`, see
+/// [`user_dir`]; its owner file names the run id).
+pub fn run_root(run_id: &str) -> Result<PathBuf, TransportError> {
+    Ok(user_dir()?.join(run_key(run_id)))
+}
+
+/// The directory of the orchestrators' scratch directories (`<user dir>/runs/`), private.
+pub fn scratch_base() -> Result<PathBuf, TransportError> {
+    let base = user_dir()?.join("runs");
+    ensure_private_dir(&base, current_uid())?;
+    Ok(base)
+}
+
+/// The prefix of a run's shared-memory files in /dev/shm (`csw<uid>-<run key>_`): the uid keeps
+/// another user's files from ever bearing one of our names.
 pub fn shm_prefix(run_id: &str) -> String {
-    format!("csw{}_", run_key(run_id))
+    format!("csw{}-{}_", current_uid(), run_key(run_id))
+}
+
+/// The longest unix socket path (`sun_path` holds 108 bytes, the last a NUL).
+const MAX_SOCKET_PATH: usize = 107;
+
+/// Refuses a run root so long that iceoryx2's event sockets in it (prefix + a listener id of up
+/// to 39 digits + `.event`) would not fit a unix socket path.
+fn check_root_length(root: &std::path::Path, run_id: &str) -> Result<(), TransportError> {
+    let longest = root.as_os_str().len() + 1 + shm_prefix(run_id).len() + 39 + ".event".len();
+    if longest > MAX_SOCKET_PATH {
+        return Err(TransportError::RunRoot {
+            path: root.display().to_string(),
+            reason: format!(
+                "too long: iceoryx2's sockets in it would need {longest} bytes, a unix socket \
+                 path holds {MAX_SOCKET_PATH}; set TMPDIR (or {RUNTIME_DIR_ENV}) to a shorter \
+                 directory"
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// The files in /dev/shm bearing the run's prefix that belong to another user, with their owner:
+/// planted there, since this user's processes made every file of ours.
+pub fn foreign_shm_files(run_id: &str) -> Vec<(PathBuf, u32)> {
+    use std::os::unix::fs::MetadataExt;
+    let prefix = shm_prefix(run_id);
+    let me = current_uid();
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
+        return Vec::new();
+    };
+    entries
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .filter_map(|e| {
+            let owner = e.path().symlink_metadata().ok()?.uid();
+            (owner != me).then(|| (e.path(), owner))
+        })
+        .collect()
+}
+
+/// Refuses a run whose shared-memory names were taken by another user's files.
+fn refuse_foreign_shm(run_id: &str) -> Result<(), TransportError> {
+    match foreign_shm_files(run_id).first() {
+        None => Ok(()),
+        Some((path, owner)) => Err(TransportError::RunRoot {
+            path: path.display().to_string(),
+            reason: format!(
+                "bears this run's name but belongs to uid {owner}, not to this user (uid {}): \
+                 another user planted it; cogswarm never uses a file it does not own (remove it \
+                 as its owner or root, or use another run id)",
+                current_uid()
+            ),
+        }),
+    }
 }
 
 /// The iceoryx2 configuration of a run: its own prefix and root, no config file looked up.
@@ -96,7 +254,10 @@ pub fn run_config(run_id: &str) -> Result<Config, TransportError> {
     config.global.node.cleanup_dead_nodes_on_creation = false;
     config.global.node.cleanup_dead_nodes_on_destruction = false;
     config.global.service.cleanup_dead_nodes_on_open = false;
-    let root = format!("{}/", run_root(run_id).display());
+    let root = run_root(run_id)?;
+    check_root_length(&root, run_id)?;
+    refuse_foreign_shm(run_id)?;
+    let root = format!("{}/", root.display());
     config.global.set_root_path(
         &iceoryx2::prelude::Path::new(root.as_bytes())
             .map_err(|e| TransportError::iceoryx("run root", e))?,
@@ -191,7 +352,9 @@ pub fn remove_run_resources(run_id: &str) {
             }
         }
     }
-    let _ = std::fs::remove_dir_all(run_root(run_id));
+    if let Ok(root) = run_root(run_id) {
+        let _ = std::fs::remove_dir_all(root);
+    }
 }
 
 /// Takes write access to the run's shared-memory files away from group and others (iceoryx2
@@ -233,9 +396,10 @@ pub fn run_leftovers(run_id: &str) -> Vec<PathBuf> {
                 .collect()
         })
         .unwrap_or_default();
-    let root = run_root(run_id);
-    if root.exists() {
-        out.push(root);
+    if let Ok(root) = run_root(run_id) {
+        if root.exists() {
+            out.push(root);
+        }
     }
     out
 }
@@ -288,50 +452,31 @@ pub fn run_id_pid(run_id: &str) -> Option<u32> {
     u32::from_str_radix(hex, 16).ok()
 }
 
-/// Creates the run's root directory, readable and writable by this user only (0700), with the
-/// owner file in it, before any iceoryx2 resource of the run exists. The parent directory, shared
-/// by every user's runs, is created sticky and world-writable like /tmp (01777) if missing.
-/// Refuses a root that already exists: run ids are never reused.
+/// Creates the run's root directory in this user's private directory ([`user_dir`]), readable
+/// and writable by this user only (0700), with the owner file in it, before any iceoryx2 resource
+/// of the run exists. Refuses a root that a live run owns (run ids are never reused), a root too
+/// long for iceoryx2's sockets, and shared memory of the run's name that another user planted.
 pub fn claim_run_root(run_id: &str) -> Result<PathBuf, TransportError> {
     use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
     check_run_id(run_id)?;
-    let root = run_root(run_id);
-    let parent = root
-        .parent()
-        .expect("a run root has a parent")
-        .to_path_buf();
+    let root = run_root(run_id)?;
+    check_root_length(&root, run_id)?;
+    refuse_foreign_shm(run_id)?;
     let fail = |path: &std::path::Path, reason: String| TransportError::RunRoot {
         path: path.display().to_string(),
         reason,
     };
-    if !parent.exists() {
-        match std::fs::DirBuilder::new().mode(0o1777).create(&parent) {
-            Ok(()) => {
-                // The umask may have taken bits away.
-                let _ = std::fs::set_permissions(&parent, std::fs::Permissions::from_mode(0o1777));
-            }
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
-            Err(e) => return Err(fail(&parent, format!("cannot create: {e}"))),
-        }
-    }
     match std::fs::DirBuilder::new().mode(0o700).create(&root) {
         Ok(()) => {}
         Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
             // A process of the run may have come first (an agent or a bridge started by hand
             // creates the root when it makes its node): take the root over if it is this user's
             // directory and no live run owns it.
-            use std::os::unix::fs::MetadataExt;
+            // (Its mode is iceoryx2's: restricted below; the user's directory above is private.)
             let meta = std::fs::symlink_metadata(&root)
                 .map_err(|e| fail(&root, format!("cannot inspect: {e}")))?;
-            // SAFETY: geteuid has no preconditions.
-            let me = unsafe { libc::geteuid() };
-            if !meta.is_dir() || meta.uid() != me {
-                return Err(fail(
-                    &root,
-                    "already exists and is not this user's directory: another user's run uses \
-                     this run id"
-                        .into(),
-                ));
+            if meta.file_type().is_symlink() || !meta.is_dir() {
+                return Err(fail(&root, "already exists and is not a directory".into()));
             }
             if owner_alive(&root) == Some(true) {
                 return Err(fail(
@@ -350,17 +495,19 @@ pub fn claim_run_root(run_id: &str) -> Result<PathBuf, TransportError> {
 }
 
 /// Removes what earlier runs left behind when their owner is gone: their iceoryx2 root under
-/// `$TMPDIR/cogswarm-iceoryx2/` and their shared memory in /dev/shm. A run is known by the owner
+/// this user's directory ([`user_dir`]) and their shared memory in /dev/shm. A run is known by the owner
 /// file `cogswarm` writes in its root (pid, start time, run id); a run whose owner lives, whose
 /// owner is unknown (a world started by hand) or which still has a live node is left alone.
 /// Returns the run ids cleaned.
 pub fn clean_stale_runs() -> Vec<String> {
     let mut stale: Vec<String> = Vec::new();
-    let base = std::env::temp_dir().join("cogswarm-iceoryx2");
+    let Ok(base) = user_dir() else {
+        return stale;
+    };
     if let Ok(entries) = std::fs::read_dir(&base) {
         for entry in entries.flatten() {
             if let Some((false, id)) = read_owner(&entry.path()) {
-                if check_run_id(&id).is_ok() && run_root(&id) == entry.path() {
+                if check_run_id(&id).is_ok() && base.join(run_key(&id)) == entry.path() {
                     stale.push(id);
                 }
             }
@@ -391,6 +538,7 @@ pub fn iox<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> TransportError +
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::path::Path;
 
     #[test]
     fn run_ids_are_checked_and_tags_differ() {
@@ -406,14 +554,146 @@ mod tests {
     fn event_socket_paths_fit_whatever_the_run_id() {
         // Root + prefix + the longest listener id (39 digits) + ".event", within 107 bytes.
         let id = "x".repeat(MAX_RUN_ID_LEN);
-        let path = format!(
-            "{}/{}{}.event",
-            run_root(&id).display(),
-            shm_prefix(&id),
-            u128::MAX
+        let root = run_root(&id).unwrap();
+        let path = format!("{}/{}{}.event", root.display(), shm_prefix(&id), u128::MAX);
+        assert!(
+            path.len() <= MAX_SOCKET_PATH,
+            "{} bytes: {path}",
+            path.len()
         );
-        assert!(path.len() <= 107, "{} bytes: {path}", path.len());
+        assert!(check_root_length(&root, &id).is_ok());
+        let deep = Path::new("/tmp").join("d".repeat(60)).join(run_key(&id));
+        let e = check_root_length(&deep, &id).unwrap_err().to_string();
+        assert!(e.contains("too long") && e.contains("TMPDIR"), "{e}");
         assert_ne!(run_key("run-a"), run_key("run-b"));
+    }
+
+    /// A scratch directory of this test, removed when dropped.
+    struct Scratch(PathBuf);
+    impl Scratch {
+        fn new(name: &str) -> Scratch {
+            let dir =
+                std::env::temp_dir().join(format!("cogswarm-{name}-test-{}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&dir);
+            std::fs::create_dir_all(&dir).unwrap();
+            Scratch(dir)
+        }
+    }
+    impl Drop for Scratch {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    fn mode_of(path: &Path) -> u32 {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::symlink_metadata(path)
+            .unwrap()
+            .permissions()
+            .mode()
+            & 0o777
+    }
+
+    /// The per-user directory is made 0700, re-used when it is ours, and refused (never followed)
+    /// when it is a symlink, another user's or open to group or others.
+    #[test]
+    fn the_users_directory_of_runs_is_private_and_a_planted_one_is_refused() {
+        use std::os::unix::fs::PermissionsExt;
+        let tmp = Scratch::new("userdir");
+        let me = current_uid();
+        let dir = private_runs_dir(None, &tmp.0, me).unwrap();
+        assert_eq!(dir, tmp.0.join(format!("cogswarm-{me}")));
+        assert_eq!(mode_of(&dir), 0o700);
+        assert_eq!(private_runs_dir(None, &tmp.0, me).unwrap(), dir);
+
+        // A runtime directory of ours, 0700: the runs go there; one open to others is passed over.
+        let runtime = tmp.0.join("runtime");
+        std::fs::create_dir(&runtime).unwrap();
+        std::fs::set_permissions(&runtime, std::fs::Permissions::from_mode(0o700)).unwrap();
+        let got = private_runs_dir(Some(runtime.as_os_str()), &tmp.0, me).unwrap();
+        assert_eq!(got, runtime.join("cogswarm"));
+        assert_eq!(mode_of(&got), 0o700);
+        std::fs::set_permissions(&runtime, std::fs::Permissions::from_mode(0o755)).unwrap();
+        assert_eq!(
+            private_runs_dir(Some(runtime.as_os_str()), &tmp.0, me).unwrap(),
+            dir
+        );
+        assert_eq!(
+            private_runs_dir(Some(std::ffi::OsStr::new("relative")), &tmp.0, me).unwrap(),
+            dir
+        );
+
+        // Open to others: refused, naming the mode, not loosened or used.
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o755)).unwrap();
+        let e = private_runs_dir(None, &tmp.0, me).unwrap_err().to_string();
+        assert!(
+            e.contains("0755") && e.contains(&dir.display().to_string()),
+            "{e}"
+        );
+        assert_eq!(mode_of(&dir), 0o755);
+        std::fs::remove_dir(&dir).unwrap();
+
+        // A symlink to a directory of ours, 0700: refused, not followed.
+        let target = tmp.0.join("elsewhere");
+        std::fs::create_dir(&target).unwrap();
+        std::fs::set_permissions(&target, std::fs::Permissions::from_mode(0o700)).unwrap();
+        std::os::unix::fs::symlink(&target, &dir).unwrap();
+        let e = private_runs_dir(None, &tmp.0, me).unwrap_err().to_string();
+        assert!(e.contains("symbolic link"), "{e}");
+        std::fs::remove_file(&dir).unwrap();
+
+        // Another user's (we stand for another uid by asking for a uid we are not).
+        std::fs::create_dir(&dir).unwrap();
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).unwrap();
+        let e = private_runs_dir(None, &tmp.0, me + 1)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(&format!("belongs to uid {me}")), "{e}");
+
+        // A plain file in its place.
+        std::fs::remove_dir(&dir).unwrap();
+        std::fs::write(&dir, "x").unwrap();
+        let e = private_runs_dir(None, &tmp.0, me).unwrap_err().to_string();
+        assert!(e.contains("not a directory"), "{e}");
+    }
+
+    /// Shared memory of the run's name that another user made is refused by every process of
+    /// the run (its configuration) and by `cogswarm` claiming the root, naming file and owner.
+    #[test]
+    fn shared_memory_planted_by_another_user_is_refused_naming_it() {
+        if current_uid() != 0 {
+            eprintln!("skipped: only root can give a file to another uid");
+            return;
+        }
+        let id = format!("t-planted-{}", std::process::id());
+        let planted = Path::new("/dev/shm").join(format!("{}management", shm_prefix(&id)));
+        std::fs::write(&planted, "x").unwrap();
+        std::os::unix::fs::chown(&planted, Some(65534), Some(65534)).unwrap();
+        let errors = [
+            run_config(&id).map(|_| ()).unwrap_err(),
+            claim_run_root(&id).map(|_| ()).unwrap_err(),
+        ];
+        for e in errors {
+            let text = e.to_string();
+            assert!(
+                text.contains(&planted.display().to_string())
+                    && text.contains("belongs to uid 65534"),
+                "{text}"
+            );
+        }
+        assert_eq!(foreign_shm_files(&id), vec![(planted.clone(), 65534)]);
+        std::fs::remove_file(&planted).unwrap();
+        assert!(run_root(&id).is_ok_and(|root| !root.exists()));
+    }
+
+    #[test]
+    fn the_shared_memory_names_carry_the_uid() {
+        let prefix = shm_prefix("r-1");
+        assert!(
+            prefix.starts_with(&format!("csw{}-", current_uid())),
+            "{prefix}"
+        );
+        assert!(FileName::new(prefix.as_bytes()).is_ok());
     }
 
     #[test]
