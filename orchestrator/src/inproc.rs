@@ -25,6 +25,8 @@ struct Brains<'a> {
     perceptions: Vec<Perception>,
     /// Every robot's last checkpoint, as its agent would have written it.
     saved: Vec<Option<Vec<u8>>>,
+    /// The key of this trial's checkpoints (a fresh secret's, as a process run has).
+    key: checkpoint::CheckpointKey,
     checkpoint_every: Option<u64>,
 }
 
@@ -63,7 +65,7 @@ impl Agents for Brains<'_> {
         let r = robot as usize;
         self.brains[r] = match self.saved[r]
             .as_deref()
-            .map(|b| checkpoint::decode(b, robot))
+            .map(|b| checkpoint::decode(b, robot, &self.key))
         {
             Some(Ok((header, brain))) => {
                 record.checkpoint = Some(CheckpointRecord {
@@ -101,6 +103,7 @@ impl Agents for Brains<'_> {
             .checkpoint_every
             .and_then(|every| checkpoint_after(tick, every));
         let expected = &*expected;
+        let key = &self.key;
         self.perceptions
             .par_iter_mut()
             .zip(self.brains.par_iter_mut())
@@ -119,7 +122,7 @@ impl Agents for Brains<'_> {
                 *command = Some(out.command);
                 *pose = out.pose;
                 if let Some(label) = checkpoint_label {
-                    *saved = Some(checkpoint::encode(brain, label));
+                    *saved = Some(checkpoint::encode(brain, label, key));
                 }
             });
         Ok(())
@@ -186,6 +189,7 @@ pub fn run_attempt(
             .faults
             .checkpoints()
             .then_some(scenario.faults.checkpoint_every),
+        key: checkpoint::CheckpointKey::from_secret(link::secret::fresh_secret()),
     };
     brains.brains = (0..n as u32).map(|id| brains.fresh(id)).collect();
     let mut recording = Recording {

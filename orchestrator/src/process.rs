@@ -494,7 +494,8 @@ impl Supervision<'_> {
                 }
                 if let Some(dir) = &self.checkpoint_dir {
                     // The very check the agent makes: the same verdict.
-                    match checkpoint::read(dir, robot) {
+                    let key = checkpoint::CheckpointKey::from_secret(self.secret);
+                    match checkpoint::read(dir, robot, &key) {
                         Ok(Some((header, _))) => {
                             reply.checkpoint = Some(CheckpointRecord {
                                 tick: header.tick,

@@ -88,8 +88,13 @@ pub fn run(args: &AgentArgs) -> Result<(), AgentError> {
             scenario.trial,
         )
     };
+    // The run's checkpoints are keyed by its secret (a hand-started agent without one keys its
+    // own by secret 0: no run's supervisor will take them).
+    let key = checkpoint::CheckpointKey::from_secret(
+        link::secret::secret_from_env(link::secret::SECRET_ENV)?.unwrap_or(0),
+    );
     let mut brain = match (&args.checkpoint_dir, args.resume) {
-        (Some(dir), true) => resume(dir, id).unwrap_or_else(fresh),
+        (Some(dir), true) => resume(dir, id, &key).unwrap_or_else(fresh),
         _ => fresh(),
     };
     let checkpoints = args
@@ -110,7 +115,7 @@ pub fn run(args: &AgentArgs) -> Result<(), AgentError> {
         };
         if let Some((dir, every)) = &checkpoints {
             if let Some(label) = proto::faults::checkpoint_after(tick, *every) {
-                if let Err(e) = checkpoint::write(dir, &brain, label) {
+                if let Err(e) = checkpoint::write(dir, &brain, label, &key) {
                     tracing::warn!(robot = id, tick, "cannot write a checkpoint: {e}");
                 }
             }
@@ -127,8 +132,8 @@ pub fn run(args: &AgentArgs) -> Result<(), AgentError> {
 }
 
 /// The brain of the checkpoint in `dir`, if there is a sound one.
-fn resume(dir: &Path, id: u32) -> Option<Brain> {
-    match checkpoint::read(dir, id) {
+fn resume(dir: &Path, id: u32, key: &checkpoint::CheckpointKey) -> Option<Brain> {
+    match checkpoint::read(dir, id, key) {
         Ok(Some((header, brain))) => {
             tracing::info!(
                 robot = id,

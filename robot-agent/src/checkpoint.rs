@@ -2,22 +2,62 @@
 //! serialised with proto's bincode codec behind a small header, written atomically, so that a
 //! restarted agent goes on exactly as the brain was at the checkpoint.
 //!
-//! Layout (little-endian), 56 bytes of header then the payload:
-//! `magic "CSWMCKPT"`, `format u32`, `protocol u32`, `robot u32`, `reserved u32`, `tick u64`,
-//! `place_cells u32`, `transition_cells u32`, `payload_len u64`, `checksum u64` (FNV-1a 64 of the
-//! header's first 48 bytes and the payload). A file that is short, of another format or robot,
-//! of another length or checksum, or whose payload does not decode, is refused with the reason.
+//! Layout (little-endian), 80 bytes of header then the payload:
+//! `magic "CSWMCKPT"`, `format u32` (2), `protocol u32`, `robot u32`, `reserved u32`, `tick u64`,
+//! `place_cells u32`, `transition_cells u32`, `payload_len u64`, `mac [u8; 32]`: HMAC-SHA-256 of
+//! the header's first 48 bytes and the payload, keyed by the run's [`CheckpointKey`] (derived from
+//! the run's secret by the caller, which passes it in: this module knows no transport). A file
+//! that is short, of another format or robot, of another length, whose MAC does not match (made
+//! by another run, planted, or corrupt), or whose payload does not decode or is not a sound brain,
+//! is refused with the reason.
 
 use crate::Brain;
+use hmac::{Hmac, Mac};
 use proto::wire::{codec, PROTOCOL_VERSION};
+use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
 /// The first bytes of every checkpoint file.
 pub const MAGIC: &[u8; 8] = b"CSWMCKPT";
 /// Version of the checkpoint layout.
-pub const FORMAT: u32 = 1;
+pub const FORMAT: u32 = 2;
+/// Bytes of the header that the MAC covers (everything before the MAC).
+const SIGNED_LEN: usize = 48;
+/// Bytes of the MAC (HMAC-SHA-256).
+const MAC_LEN: usize = 32;
 /// Bytes before the payload.
-pub const HEADER_LEN: usize = 56;
+pub const HEADER_LEN: usize = SIGNED_LEN + MAC_LEN;
+
+/// The key of a run's checkpoints: only a process that holds it can make a checkpoint the run's
+/// agents and supervisor accept.
+#[derive(Clone)]
+pub struct CheckpointKey([u8; 32]);
+
+impl std::fmt::Debug for CheckpointKey {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("CheckpointKey(..)")
+    }
+}
+
+impl CheckpointKey {
+    /// The key of a run whose secret is `secret` (SHA-256 of a label and the secret): every
+    /// process holding the secret derives the same key.
+    pub fn from_secret(secret: u64) -> CheckpointKey {
+        let mut hash = Sha256::new();
+        hash.update(b"cogswarm checkpoint key v1\0");
+        hash.update(secret.to_le_bytes());
+        CheckpointKey(hash.finalize().into())
+    }
+
+    /// The MAC of a checkpoint's signed header and payload.
+    fn mac(&self, header: &[u8], payload: &[u8]) -> Hmac<Sha256> {
+        let mut mac =
+            <Hmac<Sha256> as Mac>::new_from_slice(&self.0).expect("HMAC takes a key of any length");
+        mac.update(header);
+        mac.update(payload);
+        mac
+    }
+}
 
 /// What a checkpoint's header says.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -48,27 +88,16 @@ pub enum CheckpointError {
     WrongRobot { found: u32, expected: u32 },
     #[error("truncated or padded: the header announces {declared} payload bytes, the file holds {actual}")]
     Length { declared: u64, actual: u64 },
-    #[error("corrupt: the checksum does not match")]
-    Checksum,
+    #[error("refused: its keyed checksum (HMAC-SHA-256 with the run's secret) does not match: written by another run, planted, or corrupt")]
+    Mac,
     #[error("corrupt: the brain does not decode: {0}")]
     Decode(String),
     #[error("corrupt: the brain decodes but is not sound: {0}")]
     Content(String),
 }
 
-/// FNV-1a, 64 bits: any change of one byte changes it.
-fn fnv1a(parts: &[&[u8]]) -> u64 {
-    let mut h = 0xcbf2_9ce4_8422_2325u64;
-    for part in parts {
-        for &b in *part {
-            h = (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3);
-        }
-    }
-    h
-}
-
-/// The checkpoint of `brain`, about to step `tick`.
-pub fn encode(brain: &Brain, tick: u64) -> Vec<u8> {
+/// The checkpoint of `brain`, about to step `tick`, signed with `key`.
+pub fn encode(brain: &Brain, tick: u64, key: &CheckpointKey) -> Vec<u8> {
     let payload = codec::encode(brain);
     let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
     out.extend_from_slice(MAGIC);
@@ -80,8 +109,8 @@ pub fn encode(brain: &Brain, tick: u64) -> Vec<u8> {
     out.extend_from_slice(&(brain.place_cells().len() as u32).to_le_bytes());
     out.extend_from_slice(&(brain.transitions().len() as u32).to_le_bytes());
     out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-    let checksum = fnv1a(&[&out, &payload]);
-    out.extend_from_slice(&checksum.to_le_bytes());
+    let mac = key.mac(&out, &payload).finalize().into_bytes();
+    out.extend_from_slice(&mac);
     out.extend_from_slice(&payload);
     out
 }
@@ -94,8 +123,12 @@ fn u64_at(bytes: &[u8], at: usize) -> u64 {
     u64::from_le_bytes(bytes[at..at + 8].try_into().expect("8 bytes"))
 }
 
-/// Checks a checkpoint's header, length and checksum, without decoding the brain.
-pub fn verify(bytes: &[u8], robot: u32) -> Result<CheckpointHeader, CheckpointError> {
+/// Checks a checkpoint's header, length and MAC (with `key`), without decoding the brain.
+pub fn verify(
+    bytes: &[u8],
+    robot: u32,
+    key: &CheckpointKey,
+) -> Result<CheckpointHeader, CheckpointError> {
     if bytes.len() < HEADER_LEN {
         return Err(CheckpointError::TooShort { len: bytes.len() });
     }
@@ -118,8 +151,13 @@ pub fn verify(bytes: &[u8], robot: u32) -> Result<CheckpointHeader, CheckpointEr
     if declared != actual {
         return Err(CheckpointError::Length { declared, actual });
     }
-    if fnv1a(&[&bytes[..48], &bytes[HEADER_LEN..]]) != u64_at(bytes, 48) {
-        return Err(CheckpointError::Checksum);
+    // Compared in constant time.
+    if key
+        .mac(&bytes[..SIGNED_LEN], &bytes[HEADER_LEN..])
+        .verify_slice(&bytes[SIGNED_LEN..HEADER_LEN])
+        .is_err()
+    {
+        return Err(CheckpointError::Mac);
     }
     Ok(CheckpointHeader {
         robot: found,
@@ -129,9 +167,13 @@ pub fn verify(bytes: &[u8], robot: u32) -> Result<CheckpointHeader, CheckpointEr
     })
 }
 
-/// Decodes the checkpoint of robot `robot`.
-pub fn decode(bytes: &[u8], robot: u32) -> Result<(CheckpointHeader, Brain), CheckpointError> {
-    let header = verify(bytes, robot)?;
+/// Decodes the checkpoint of robot `robot`, checked with `key`.
+pub fn decode(
+    bytes: &[u8],
+    robot: u32,
+    key: &CheckpointKey,
+) -> Result<(CheckpointHeader, Brain), CheckpointError> {
+    let header = verify(bytes, robot, key)?;
     let brain: Brain =
         codec::decode(&bytes[HEADER_LEN..]).map_err(|e| CheckpointError::Decode(e.0))?;
     if brain.id() != robot {
@@ -167,13 +209,18 @@ pub fn path(dir: &Path, robot: u32) -> PathBuf {
 /// run, which the page cache survives, while the run's scratch directory does not outlive a crash
 /// of the machine; and the write happens inside the agent's tick, under the world's command
 /// deadline, which an fsync (milliseconds, more on a busy disk) would eat into.
-pub fn write(dir: &Path, brain: &Brain, tick: u64) -> Result<(), CheckpointError> {
+pub fn write(
+    dir: &Path,
+    brain: &Brain,
+    tick: u64,
+    key: &CheckpointKey,
+) -> Result<(), CheckpointError> {
     let target = path(dir, brain.id());
     let options = proto::files::WriteOptions {
         mode: 0o600,
         durable: false,
     };
-    proto::files::write_atomic_with(&target, &encode(brain, tick), options).map_err(|source| {
+    proto::files::write_atomic_with(&target, &encode(brain, tick, key), options).map_err(|source| {
         CheckpointError::Io {
             path: target.display().to_string(),
             source,
@@ -181,12 +228,16 @@ pub fn write(dir: &Path, brain: &Brain, tick: u64) -> Result<(), CheckpointError
     })
 }
 
-/// Reads the header of robot `robot`'s checkpoint in `dir`, checked whole (length, checksum);
-/// `Ok(None)` when there is none.
-pub fn read_header(dir: &Path, robot: u32) -> Result<Option<CheckpointHeader>, CheckpointError> {
+/// Reads the header of robot `robot`'s checkpoint in `dir`, checked whole (length, MAC with
+/// `key`); `Ok(None)` when there is none.
+pub fn read_header(
+    dir: &Path,
+    robot: u32,
+    key: &CheckpointKey,
+) -> Result<Option<CheckpointHeader>, CheckpointError> {
     let file = path(dir, robot);
     match std::fs::read(&file) {
-        Ok(bytes) => verify(&bytes, robot).map(Some),
+        Ok(bytes) => verify(&bytes, robot, key).map(Some),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
         Err(source) => Err(CheckpointError::Io {
             path: file.display().to_string(),
@@ -195,11 +246,15 @@ pub fn read_header(dir: &Path, robot: u32) -> Result<Option<CheckpointHeader>, C
     }
 }
 
-/// Reads robot `robot`'s checkpoint in `dir`; `Ok(None)` when there is none.
-pub fn read(dir: &Path, robot: u32) -> Result<Option<(CheckpointHeader, Brain)>, CheckpointError> {
+/// Reads robot `robot`'s checkpoint in `dir`, checked with `key`; `Ok(None)` when there is none.
+pub fn read(
+    dir: &Path,
+    robot: u32,
+    key: &CheckpointKey,
+) -> Result<Option<(CheckpointHeader, Brain)>, CheckpointError> {
     let file = path(dir, robot);
     match std::fs::read(&file) {
-        Ok(bytes) => decode(&bytes, robot).map(Some),
+        Ok(bytes) => decode(&bytes, robot, key).map(Some),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
         Err(source) => Err(CheckpointError::Io {
             path: file.display().to_string(),
@@ -214,6 +269,10 @@ mod tests {
     use crate::BrainConfig;
     use proptest::prelude::*;
     use proto::{PeerPose, Perception, Scenario};
+
+    fn key() -> CheckpointKey {
+        CheckpointKey::from_secret(0x5eed)
+    }
 
     /// A brain that has walked a little and learned some places.
     fn trained(id: u32, ticks: u64) -> (Brain, Scenario) {
@@ -243,8 +302,8 @@ mod tests {
     fn a_checkpoint_round_trips_and_goes_on_identically() {
         let (mut brain, scenario) = trained(2, 300);
         assert!(brain.place_cells().len() > 1, "the brain learned places");
-        let bytes = encode(&brain, 300);
-        let (header, mut copy) = decode(&bytes, 2).unwrap();
+        let bytes = encode(&brain, 300, &key());
+        let (header, mut copy) = decode(&bytes, 2, &key()).unwrap();
         assert_eq!(header.tick, 300);
         assert_eq!(header.place_cells as usize, brain.place_cells().len());
         let mut p = world_server_free_perception(&scenario);
@@ -259,46 +318,62 @@ mod tests {
     #[test]
     fn corrupt_truncated_and_foreign_checkpoints_are_refused_with_the_reason() {
         let (brain, _) = trained(1, 100);
-        let bytes = encode(&brain, 100);
+        let bytes = encode(&brain, 100, &key());
         let msg = |r: Result<(CheckpointHeader, Brain), CheckpointError>| {
             r.map(|_| ()).unwrap_err().to_string()
         };
-        assert!(msg(decode(&bytes[..10], 1)).contains("truncated"));
-        assert!(msg(decode(&bytes[..bytes.len() - 1], 1)).contains("truncated"));
+        assert!(msg(decode(&bytes[..10], 1, &key())).contains("truncated"));
+        assert!(msg(decode(&bytes[..bytes.len() - 1], 1, &key())).contains("truncated"));
         let mut padded = bytes.clone();
         padded.push(0);
-        assert!(msg(decode(&padded, 1)).contains("padded"));
-        assert!(msg(decode(&bytes, 2)).contains("robot 1's"));
+        assert!(msg(decode(&padded, 1, &key())).contains("padded"));
+        assert!(msg(decode(&bytes, 2, &key())).contains("robot 1's"));
         let mut flipped = bytes.clone();
         let at = HEADER_LEN + (bytes.len() - HEADER_LEN) / 2;
         flipped[at] ^= 0x40;
-        assert!(msg(decode(&flipped, 1)).contains("checksum"));
+        assert!(msg(decode(&flipped, 1, &key())).contains("keyed checksum"));
         let mut magic = bytes.clone();
         magic[0] = b'X';
-        assert!(msg(decode(&magic, 1)).contains("magic"));
+        assert!(msg(decode(&magic, 1, &key())).contains("magic"));
         let mut version = bytes.clone();
         version[8] = 9;
-        assert!(msg(decode(&version, 1)).contains("format 9"));
+        assert!(msg(decode(&version, 1, &key())).contains("format 9"));
+    }
+
+    /// A checkpoint made without the run's key (by another run, or planted by a process that
+    /// lacks the secret, even one that re-computes every other field right) is refused.
+    #[test]
+    fn a_checkpoint_signed_with_another_key_is_refused() {
+        let (brain, _) = trained(1, 100);
+        let bytes = encode(&brain, 100, &CheckpointKey::from_secret(0x5eee));
+        let e = decode(&bytes, 1, &key()).map(|_| ()).unwrap_err();
+        assert!(matches!(e, CheckpointError::Mac), "{e}");
+        assert!(e.to_string().contains("another run, planted"), "{e}");
+        assert!(verify(&bytes, 1, &CheckpointKey::from_secret(0x5eee)).is_ok());
+        assert!(
+            format!("{:?}", key()).ends_with("(..)"),
+            "the key is never printed"
+        );
     }
 
     #[test]
     fn writing_is_atomic_and_reading_an_absent_checkpoint_is_none() {
         let dir = std::env::temp_dir().join(format!("cogswarm-ckpt-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        assert!(read(&dir, 0).unwrap().is_none());
+        assert!(read(&dir, 0, &key()).unwrap().is_none());
         let (brain, _) = trained(0, 50);
-        write(&dir, &brain, 50).unwrap();
-        write(&dir, &brain, 50).unwrap();
-        let (header, _) = read(&dir, 0).unwrap().unwrap();
+        write(&dir, &brain, 50, &key()).unwrap();
+        write(&dir, &brain, 50, &key()).unwrap();
+        let (header, _) = read(&dir, 0, &key()).unwrap().unwrap();
         assert_eq!(header.tick, 50);
-        assert_eq!(read_header(&dir, 0).unwrap(), Some(header));
+        assert_eq!(read_header(&dir, 0, &key()).unwrap(), Some(header));
         let names: Vec<_> = std::fs::read_dir(&dir)
             .unwrap()
             .map(|e| e.unwrap().file_name().into_string().unwrap())
             .collect();
         assert_eq!(names, vec!["robot-0.ckpt".to_string()]);
         std::fs::write(path(&dir, 0), b"garbage").unwrap();
-        assert!(read(&dir, 0).is_err());
+        assert!(read(&dir, 0, &key()).is_err());
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
@@ -308,7 +383,7 @@ mod tests {
         /// No byte string makes the checkpoint reader panic.
         #[test]
         fn decoding_garbage_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..600)) {
-            let _ = decode(&bytes, 0);
+            let _ = decode(&bytes, 0, &key());
         }
 
         /// A checkpoint whose checksum is valid but whose brain is unsound (an index past its
@@ -323,9 +398,9 @@ mod tests {
             let (brain, _) = trained(0, ticks);
             prop_assert!(brain.place_cells().len() > 1);
             let forged = brain.forged(case, value);
-            let bytes = encode(&forged, ticks);
-            prop_assert!(verify(&bytes, 0).is_ok(), "the checksum is valid");
-            match decode(&bytes, 0) {
+            let bytes = encode(&forged, ticks, &key());
+            prop_assert!(verify(&bytes, 0, &key()).is_ok(), "the checksum is valid");
+            match decode(&bytes, 0, &key()) {
                 Err(CheckpointError::Content(reason)) => prop_assert!(!reason.is_empty()),
                 Err(other) => prop_assert!(false, "case {}: refused for another reason: {}", case, other),
                 Ok(_) => prop_assert!(false, "case {}: an unsound brain was accepted", case),
@@ -336,13 +411,13 @@ mod tests {
         #[test]
         fn any_cut_or_changed_byte_is_refused(cut in 0usize..100_000, at in 0usize..100_000, delta in 1u8..=255) {
             let (brain, _) = trained(0, 60);
-            let bytes = encode(&brain, 60);
+            let bytes = encode(&brain, 60, &key());
             let cut = cut % bytes.len();
-            prop_assert!(decode(&bytes[..cut], 0).is_err());
+            prop_assert!(decode(&bytes[..cut], 0, &key()).is_err());
             let mut changed = bytes.clone();
             let at = at % bytes.len();
             changed[at] = changed[at].wrapping_add(delta);
-            prop_assert!(decode(&changed, 0).is_err());
+            prop_assert!(decode(&changed, 0, &key()).is_err());
         }
     }
 }

@@ -660,55 +660,87 @@ y = 1.0
 count = 1
 "#;
 
-#[test]
-fn a_corrupt_checkpoint_is_refused_and_the_agent_starts_with_an_empty_map() {
-    let dir = temp_dir();
-    let scenario = dir.path().join("one.toml");
+/// Runs a hand-started world and robot 0's agent (`--resume` from `checkpoints`) of the one-robot
+/// scenario, both with `secret` (none when `None`); returns the agent's stderr once both ended
+/// successfully.
+fn resume_one_robot(dir: &Path, checkpoints: &Path, run_id: &str, secret: Option<u64>) -> String {
+    let scenario = dir.join("one.toml");
     std::fs::write(&scenario, ONE_ROBOT).unwrap();
-    let checkpoints: PathBuf = dir.path().join("checkpoints");
-    std::fs::create_dir_all(&checkpoints).unwrap();
-    // A checkpoint cut short after its magic bytes.
-    let file = checkpoints.join("robot-0.ckpt");
-    std::fs::write(&file, b"CSWMCKPT\x01\x00\x00\x00garbage").unwrap();
-    let run_id = format!("t-fault-ckpt-{}", std::process::id());
-    let mut world = Command::new(binary("world-server"))
-        .args(["--no-recorder", "--run-id", &run_id, "--scenario"])
+    let with_secret = |command: &mut Command| {
+        if let Some(secret) = secret {
+            command.env(link::secret::SECRET_ENV, secret.to_string());
+        } else {
+            command.env_remove(link::secret::SECRET_ENV);
+        }
+        command.env("COGSWARM_LOG", "warn");
+    };
+    let mut world = Command::new(binary("world-server"));
+    world
+        .args(["--no-recorder", "--run-id", run_id, "--scenario"])
         .arg(&scenario)
-        .env("COGSWARM_LOG", "warn")
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let agent = Command::new(binary("robot-agent"))
+        .stderr(Stdio::null());
+    with_secret(&mut world);
+    let mut world = world.spawn().unwrap();
+    let mut agent = Command::new(binary("robot-agent"));
+    agent
         .args([
             "--run-id",
-            &run_id,
+            run_id,
             "--id",
             "0",
             "--resume",
             "--checkpoint-dir",
         ])
-        .arg(&checkpoints)
-        .env("COGSWARM_LOG", "warn")
+        .arg(checkpoints)
         .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let agent = agent.wait_with_output().unwrap();
+        .stderr(Stdio::piped());
+    with_secret(&mut agent);
+    let agent = agent.spawn().unwrap().wait_with_output().unwrap();
     let world_status = wait_bounded(&mut world, Duration::from_secs(30));
-    link::run::remove_run_resources(&run_id);
-    let stderr = String::from_utf8_lossy(&agent.stderr);
+    link::run::remove_run_resources(run_id);
+    let stderr = String::from_utf8_lossy(&agent.stderr).into_owned();
     assert!(agent.status.success(), "the agent goes on: {stderr}");
     assert!(world_status.success());
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    stderr
+}
+
+#[test]
+fn a_corrupt_checkpoint_is_refused_and_the_agent_starts_with_an_empty_map() {
+    let dir = temp_dir();
+    let checkpoints: PathBuf = dir.path().join("checkpoints");
+    std::fs::create_dir_all(&checkpoints).unwrap();
+    // A checkpoint cut short after its magic bytes.
+    let file = checkpoints.join("robot-0.ckpt");
+    std::fs::write(&file, b"CSWMCKPT\x02\x00\x00\x00garbage").unwrap();
+    let run_id = format!("t-fault-ckpt-{}", std::process::id());
+    let stderr = resume_one_robot(dir.path(), &checkpoints, &run_id, Some(41));
     assert!(stderr.contains("refused the checkpoint"), "{stderr}");
     assert!(
         stderr.contains("truncated"),
         "the reason is given: {stderr}"
     );
     assert!(stderr.contains("empty map"), "{stderr}");
-    assert!(!stderr.contains("panicked"), "{stderr}");
     // It went on, and checkpointed again at tick 500: a whole checkpoint replaced the bad one.
     let bytes = std::fs::read(&file).unwrap();
     assert!(bytes.starts_with(b"CSWMCKPT") && bytes.len() > 100);
+
+    // That whole, sound checkpoint, keyed by secret 41, planted into a run of another secret:
+    // refused for its keyed checksum, and the agent starts afresh.
+    let run_id = format!("t-fault-ckpt2-{}", std::process::id());
+    let stderr = resume_one_robot(dir.path(), &checkpoints, &run_id, Some(42));
+    assert!(
+        stderr.contains("refused the checkpoint") && stderr.contains("keyed checksum"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("empty map"), "{stderr}");
+    // With the secret it was made with, it loads.
+    let kept = dir.path().join("kept");
+    std::fs::create_dir_all(&kept).unwrap();
+    let run_id = format!("t-fault-ckpt3-{}", std::process::id());
+    std::fs::copy(&file, kept.join("robot-0.ckpt")).unwrap();
+    let stderr = resume_one_robot(dir.path(), &kept, &run_id, Some(42));
+    assert!(!stderr.contains("refused the checkpoint"), "{stderr}");
 }
 
 #[test]
