@@ -276,12 +276,15 @@ pub fn service_name(run_id: &str, service: &str) -> Result<ServiceName, Transpor
 pub fn create_node(config: &Config, name: &str) -> Result<Node<ipc::Service>, TransportError> {
     let node_name =
         NodeName::new(name).map_err(|e| TransportError::iceoryx(format!("node name {name}"), e))?;
-    NodeBuilder::new()
+    let node = NodeBuilder::new()
         .name(&node_name)
         .config(config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
-        .map_err(|e| TransportError::iceoryx(format!("create node {name}"), e))
+        .map_err(|e| TransportError::iceoryx(format!("create node {name}"), e))?;
+    // The node's management file is made open to all: close it to this user at once.
+    restrict_shm_prefix(&String::from_utf8_lossy(config.global.prefix.as_bytes()));
+    Ok(node)
 }
 
 /// Whether a node of the run named `name` is alive (`None` when the listing failed).
@@ -357,23 +360,33 @@ pub fn remove_run_resources(run_id: &str) {
     }
 }
 
-/// Takes write access to the run's shared-memory files away from group and others (iceoryx2
-/// creates one small management file writable by all); returns how many files it changed.
+/// Takes every access to the run's shared-memory files away from group and others (iceoryx2
+/// creates each node's management file readable and writable by all); returns how many files it
+/// changed.
 pub fn restrict_shm(run_id: &str) -> usize {
-    use std::os::unix::fs::PermissionsExt;
-    let prefix = shm_prefix(run_id);
+    restrict_shm_prefix(&shm_prefix(run_id))
+}
+
+/// [`restrict_shm`] for the files of `prefix`, this user's only.
+fn restrict_shm_prefix(prefix: &str) -> usize {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let me = current_uid();
     let mut changed = 0;
     if let Ok(entries) = std::fs::read_dir("/dev/shm") {
         for entry in entries.flatten() {
-            if !entry.file_name().to_string_lossy().starts_with(&prefix) {
+            if !entry.file_name().to_string_lossy().starts_with(prefix) {
                 continue;
             }
-            let Ok(meta) = entry.metadata() else { continue };
+            let Ok(meta) = entry.path().symlink_metadata() else {
+                continue;
+            };
             let mode = meta.permissions().mode();
-            if mode & 0o022 != 0
+            if meta.is_file()
+                && meta.uid() == me
+                && mode & 0o077 != 0
                 && std::fs::set_permissions(
                     entry.path(),
-                    std::fs::Permissions::from_mode(mode & !0o022),
+                    std::fs::Permissions::from_mode(mode & !0o077),
                 )
                 .is_ok()
             {
