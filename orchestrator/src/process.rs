@@ -5,8 +5,9 @@
 //! the tick it asks), stops and reaps them, and removes what the run left in shared memory.
 //!
 //! At start it removes what earlier runs left when their `cogswarm` died (see
-//! [`transport::clean_stale_runs`]). A run's iceoryx2 root and scratch directory are readable and
-//! writable by the user only (0700); iceoryx2 creates its shared memory owner-only (0600).
+//! [`transport::clean_stale_runs`]). A run's iceoryx2 root and scratch directory live in the
+//! user's private directory of runs ([`transport::user_dir`], 0700, checked); the run's shared
+//! memory is owner-only (0600) and carries the uid in its name.
 
 use crate::recorder::Recorder;
 use crate::trial::{AgentExits, EngineKind, TrialError, TrialOptions, TrialOutput};

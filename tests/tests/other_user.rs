@@ -145,7 +145,7 @@ fn another_user_can_neither_block_nor_read_nor_steer_a_run() {
     // 4. A running run: the other user can list, read and write none of it.
     let run_id = format!("t-other-d-{}", std::process::id());
     let out = dir.path().join("d");
-    let mut child = run(tmp, &out, &run_id, "3000").spawn().unwrap();
+    let child = run(tmp, &out, &run_id, "3000").spawn().unwrap();
     let doorbell = link::doorbell::Doorbell::path(&run_id);
     let until = Instant::now() + Duration::from_secs(30);
     while !doorbell.exists() {

@@ -5,7 +5,7 @@
 //! side to read them do not. An iceoryx2 0.10 event wakes its listeners one unix datagram each (a
 //! `sendto` per listener, about 4.4 us of the world's time per robot here, the largest serial cost
 //! of a tick at 60 robots), and the world, woken by the first commands, woke about ten times a
-//! tick. The doorbell is one shared page of the run (`/dev/shm/csw<run key>_doorbell`, 0600,
+//! tick. The doorbell is one shared page of the run (`/dev/shm/csw<uid>-<run key>_doorbell`, 0600,
 //! removed with the run's other shared memory) holding two futex words:
 //! - `rings`, bumped by the world after it publishes a batch; one `FUTEX_WAKE` wakes every agent
 //!   sleeping in `FUTEX_WAIT` until the word moves past the value it last saw;
