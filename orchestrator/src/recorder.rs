@@ -24,6 +24,10 @@ pub struct Recorder {
     fates: Vec<(Fate, Option<u64>)>,
     discovered_at: Vec<Vec<Option<u64>>>,
     imitation_ticks: Vec<u64>,
+    /// Moves the world refused (a wall or a body in the way), per robot.
+    collisions: Vec<u64>,
+    /// Ticks obstacle avoidance turned the heading away, per robot.
+    avoidance_turns: Vec<u64>,
     place_cells: Vec<u32>,
     transition_cells: Vec<u32>,
     modes: Vec<ModeCounts>,
@@ -56,6 +60,8 @@ impl Recorder {
             fates: vec![(Fate::Alive, None); n],
             discovered_at: vec![vec![None; k]; n],
             imitation_ticks: vec![0; n],
+            collisions: vec![0; n],
+            avoidance_turns: vec![0; n],
             place_cells: vec![0; n],
             transition_cells: vec![0; n],
             // Reserved for at most 2^16 ticks: it grows as the run goes.
@@ -108,6 +114,7 @@ impl Recorder {
             if self.fates[id].0 != Fate::Alive {
                 continue;
             }
+            self.avoidance_turns[id] += u64::from(command.avoiding != 0);
             match Mode::from_byte(command.mode) {
                 Some(Mode::Exploring) | None => counts.exploring += 1,
                 Some(Mode::Planning) => counts.planning += 1,
@@ -152,6 +159,11 @@ impl Recorder {
         for d in &events.discoveries {
             let slot = &mut self.discovered_at[d.robot as usize][d.goal_type as usize - 1];
             slot.get_or_insert(d.tick);
+        }
+        for &robot in &events.collisions {
+            if let Some(c) = self.collisions.get_mut(robot as usize) {
+                *c += 1;
+            }
         }
         for death in &events.deaths {
             self.record_death(death.robot, death.fate, death.tick);
@@ -265,6 +277,8 @@ impl Recorder {
                     place_cells: self.place_cells[id],
                     transition_cells: self.transition_cells[id],
                     imitation_ticks: self.imitation_ticks[id],
+                    collisions: self.collisions[id],
+                    avoidance_turns: self.avoidance_turns[id],
                     restarts: self.restarts[id],
                 }
             })

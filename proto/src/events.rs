@@ -47,15 +47,19 @@ pub struct Death {
 pub struct TickEvents {
     pub discoveries: Vec<Discovery>,
     pub deaths: Vec<Death>,
+    /// Robots whose move the world refused this tick (a wall or another body in the way): the
+    /// world's half of the crowding count.
+    pub collisions: Vec<u32>,
 }
 
 impl TickEvents {
     pub fn is_empty(&self) -> bool {
-        self.discoveries.is_empty() && self.deaths.is_empty()
+        self.discoveries.is_empty() && self.deaths.is_empty() && self.collisions.is_empty()
     }
 
     pub fn clear(&mut self) {
         self.discoveries.clear();
         self.deaths.clear();
+        self.collisions.clear();
     }
 }

@@ -201,7 +201,10 @@ pub struct Command {
     pub robot_id: u32,
     /// [`Mode`] as a byte.
     pub mode: u8,
-    pub _pad: [u8; 3],
+    /// 1 when obstacle avoidance turned the heading away this tick (a proximity ray read closer
+    /// than `brain.avoid_distance`): the brain's half of the crowding count.
+    pub avoiding: u8,
+    pub _pad: [u8; 2],
     /// Desired absolute heading (radians); the body turns towards it by at most `max_turn`.
     pub heading: f64,
     /// Fraction of the top speed, in [0, 1].

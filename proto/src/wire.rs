@@ -13,7 +13,9 @@ use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
 /// Version of the wire protocol; bumped on any change of a message's layout or meaning.
-pub const PROTOCOL_VERSION: u32 = 2;
+///
+/// 3: `Command.avoiding` (a byte of the former padding) and `TickEvents.collisions`.
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// The header of every fixed-size message (and the user header of the perception batch).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]

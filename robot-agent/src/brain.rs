@@ -398,7 +398,9 @@ impl Brain {
         if mode != Mode::Planning {
             self.following = None;
         }
-        let heading = self.avoid_obstacles(perception, heading);
+        let avoided = self.avoid_obstacles(perception, heading);
+        let avoiding = avoided != heading;
+        let heading = avoided;
         if mode == Mode::Exploring {
             self.wander_heading = Some(heading);
         } else {
@@ -409,7 +411,9 @@ impl Brain {
             Mode::Planning => self.stats.planning_ticks += 1,
             Mode::Exploring => {}
         }
-        self.output(perception, mode, heading, 1.0)
+        let mut out = self.output(perception, mode, heading, 1.0);
+        out.command.avoiding = u8::from(avoiding);
+        out
     }
 
     fn output(&self, p: &Perception, mode: Mode, heading: f64, speed: f64) -> StepOutput {
@@ -417,7 +421,8 @@ impl Brain {
             tick: p.tick,
             robot_id: self.id,
             mode: mode.to_byte(),
-            _pad: [0; 3],
+            avoiding: 0,
+            _pad: [0; 2],
             heading: wrap_angle(heading),
             speed,
         };
@@ -663,7 +668,8 @@ impl Brain {
         wrap_angle(base + turn)
     }
 
-    /// Obstacle avoidance: close proximity rays push the heading away from what they hit.
+    /// Obstacle avoidance: close proximity rays push the heading away from what they hit. A
+    /// heading returned changed is an avoidance turn (`Command.avoiding`).
     fn avoid_obstacles(&self, p: &Perception, heading: f64) -> f64 {
         let rays = p.rays();
         let range = self.config.brain.avoid_distance;

@@ -58,11 +58,17 @@ fn a_run_writes_the_whole_output_contract() {
             "all_goals_at",
             "transition_cells",
             "imitation_ticks",
+            "collisions",
+            "avoidance_turns",
         ] {
             assert!(r.get(key).is_some(), "robots_detail lacks {key}");
         }
     }
     assert!(s["timing"]["wall_seconds"].as_f64().unwrap() > 0.0);
+    // Crowding is counted: 20 robots in a 10 m box with walls block and avoid one another.
+    let total = |key: &str| detail.iter().map(|r| r[key].as_u64().unwrap()).sum::<u64>();
+    assert!(total("collisions") > 0, "no move was ever refused");
+    assert!(total("avoidance_turns") > total("collisions"));
 
     let modes = std::fs::read_to_string(out.join("modes.csv")).unwrap();
     let lines: Vec<&str> = modes.lines().collect();
@@ -81,7 +87,7 @@ fn a_run_writes_the_whole_output_contract() {
     let robots = std::fs::read_to_string(out.join("robots.csv")).unwrap();
     assert_eq!(robots.lines().count(), 21);
     assert!(robots.starts_with(
-        "id,kind,fate,died_at,discovered_at_1,discovered_at_2,discovered_at_3,all_goals_at,place_cells,transition_cells,imitation_ticks,restarts\n"
+        "id,kind,fate,died_at,discovered_at_1,discovered_at_2,discovered_at_3,all_goals_at,place_cells,transition_cells,imitation_ticks,restarts,collisions,avoidance_turns\n"
     ));
     for (id, robot) in detail.iter().enumerate() {
         let map = read_json(&out.join(format!("maps/robot-{id}.json")));

@@ -258,10 +258,13 @@ fn a_fast_body_cannot_tunnel_through_a_thin_wall() {
     s.body.speed = 0.7;
     let mut w = World::new(&s).unwrap();
     put(&mut w, 0, 0.5, 0.0, 0.0);
+    let mut refused = 0;
     for _ in 0..20 {
-        w.step(&[go(0.0, 1.0)]);
+        let events = w.step(&[go(0.0, 1.0)]);
         assert!(w.bodies()[0].x <= 1.0 - s.body.radius);
+        refused += events.collisions.len();
     }
+    assert_eq!(refused, 20, "every move into the wall is a collision");
 }
 
 #[test]
@@ -335,13 +338,15 @@ fn bodies_block_each_other_in_id_order() {
     // after its move is still legal (>= 2r), so it moves; robot 1 then moves away too.
     put(&mut w, 0, 0.0, 3.0, 0.0);
     put(&mut w, 1, 0.26, 3.0, 0.0);
-    w.step(&[go(0.0, 1.0), go(0.0, 1.0)]);
+    let events = w.step(&[go(0.0, 1.0), go(0.0, 1.0)]);
     assert!((w.bodies()[0].x - 0.05).abs() < 1e-15);
     assert!((w.bodies()[1].x - 0.31).abs() < 1e-15);
+    assert!(events.collisions.is_empty(), "no move was refused");
     // Head-on: only one of them can close the last gap.
     put(&mut w, 0, 0.0, 3.0, 0.0);
     put(&mut w, 1, 0.28, 3.0, PI);
-    w.step(&[go(0.0, 1.0), go(PI, 1.0)]);
+    let events = w.step(&[go(0.0, 1.0), go(PI, 1.0)]);
+    assert_eq!(events.collisions, vec![1], "robot 1's move was refused");
     assert!((w.bodies()[0].x - 0.05).abs() < 1e-15);
     assert_eq!(
         w.bodies()[1].x,

@@ -257,7 +257,7 @@ impl World {
     /// `max_turn` the shortest way round, then moves `speed * clamp(command.speed, 0, 1)` along
     /// the new heading, unless the move would bring it within `radius` of a wall or within
     /// `2 * radius` of an obstacle body (robots of lower id have already moved); a blocked move is
-    /// not made but the turn is kept. The whole path is checked, so no speed tunnels through a
+    /// not made but the turn is kept (and the robot is listed in `events.collisions`). The whole path is checked, so no speed tunnels through a
     /// wall. A non-finite heading keeps the current one; a non-finite speed is 0. Then every live
     /// body decays, refuels on the goal discs it touches (discovering their type the first time)
     /// and starves if any e_k is below `death_threshold`.
@@ -292,6 +292,8 @@ impl World {
                 let target = [p[0] + dist * c, p[1] + dist * s];
                 if self.move_is_free(i, p, target, dist) {
                     q = target;
+                } else {
+                    events.collisions.push(b.id);
                 }
             }
             let b = &mut self.bodies[i];

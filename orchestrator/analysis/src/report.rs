@@ -114,7 +114,7 @@ pub fn trials_csv(data: &SweepData) -> String {
     out.push_str(
         ",robots,survivors,starved,crashed,survival_rate,all_goals_found,mean_all_goals_at,\
          all_goals_km_median,all_goals_rmst,mean_imitation_ticks,mean_place_cells,\
-         mean_transition_cells\n",
+         mean_transition_cells,mean_collisions,mean_avoidance_turns,mean_alive_ticks\n",
     );
     for t in &data.trials {
         let c = &plan.conditions[t.condition];
@@ -141,7 +141,7 @@ pub fn trials_csv(data: &SweepData) -> String {
         }
         let _ = writeln!(
             out,
-            ",{},{},{},{},{},{},{},{},{},{},{},{}",
+            ",{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             s.robots,
             s.survivors,
             s.starved,
@@ -153,7 +153,10 @@ pub fn trials_csv(data: &SweepData) -> String {
             m.all_goals_rmst,
             m.mean_imitation_ticks,
             m.mean_place_cells,
-            m.mean_transition_cells
+            m.mean_transition_cells,
+            m.mean_collisions,
+            m.mean_avoidance_turns,
+            m.mean_alive_ticks
         );
     }
     out
@@ -173,8 +176,8 @@ pub fn robots_csv(data: &SweepData) -> String {
         let _ = write!(out, ",discovered_at_{g}");
     }
     out.push_str(
-        ",all_goals_at,place_cells,transition_cells,imitation_ticks,lifetime,lifetime_event,\
-         all_goals_time,all_goals_event\n",
+        ",all_goals_at,place_cells,transition_cells,imitation_ticks,collisions,avoidance_turns,\
+         lifetime,lifetime_event,all_goals_time,all_goals_event\n",
     );
     for t in &data.trials {
         let id = &data.plan.conditions[t.condition].id;
@@ -204,11 +207,13 @@ pub fn robots_csv(data: &SweepData) -> String {
             }
             let _ = writeln!(
                 out,
-                ",{},{},{},{},{},{},{},{}",
+                ",{},{},{},{},{},{},{},{},{},{}",
                 opt(r.all_goals_at),
                 r.place_cells,
                 r.transition_cells,
                 r.imitation_ticks,
+                r.collisions,
+                r.avoidance_turns,
                 life.time,
                 u8::from(life.event),
                 goals.time,
@@ -378,6 +383,94 @@ fn discovery_md(md: &mut String, a: &Analysis) {
     }
 }
 
+/// Crowding per arm: moves the world refused (a wall or a body in the way) and avoidance turns,
+/// per robot and per 1000 ticks lived, and whether imitation's arm was the less crowded one.
+fn crowding_md(md: &mut String, a: &Analysis) {
+    let mut arms: Vec<(String, &ArmStats)> = Vec::new();
+    if let Some(h) = &a.headline {
+        arms.extend(
+            h.arms
+                .iter()
+                .map(|x| (format!("pooled, imitation {}", x.label), x)),
+        );
+    }
+    arms.extend(a.conditions.iter().map(|c| (c.label.clone(), c)));
+    if arms.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        md,
+        "## Crowding
+"
+    );
+    let _ = writeln!(
+        md,
+        "Blocked moves per robot: *collisions* are moves the world refused because a wall or \
+         another body was in the way; *avoidance turns* are ticks the brain turned its heading \
+         away from a proximity ray shorter than `brain.avoid_distance`. Per 1000 ticks lived \
+         (robots pooled), so that a longer life is not read as more crowding.\n"
+    );
+    let _ = writeln!(
+        md,
+        "| arm | robots | collisions per robot | per 1000 ticks lived | avoidance turns per robot | per 1000 ticks lived |"
+    );
+    let _ = writeln!(md, "| --- | --- | --- | --- | --- | --- |");
+    for (label, x) in &arms {
+        let _ = writeln!(
+            md,
+            "| {label} | {} | {:.1} | {:.2} | {:.1} | {:.2} |",
+            x.robots,
+            x.mean_collisions,
+            x.collisions_per_kilotick,
+            x.mean_avoidance_turns,
+            x.avoidance_turns_per_kilotick
+        );
+    }
+    md.push('\n');
+    if let Some(sentence) = a.headline.as_ref().and_then(|h| crowding_sentence(&h.arms)) {
+        let _ = writeln!(md, "{sentence}\n");
+    }
+}
+
+/// Does imitation's gain come partly from less crowding? The first arm is the control, the last
+/// the treatment; `None` without two arms.
+fn crowding_sentence(arms: &[ArmStats]) -> Option<String> {
+    let (off, on) = (arms.first()?, arms.last()?);
+    if arms.len() < 2 || off.robots == 0 || on.robots == 0 {
+        return None;
+    }
+    let change = |a: f64, b: f64| if a > 0.0 { 100.0 * (b - a) / a } else { 0.0 };
+    let dc = change(off.collisions_per_kilotick, on.collisions_per_kilotick);
+    let da = change(
+        off.avoidance_turns_per_kilotick,
+        on.avoidance_turns_per_kilotick,
+    );
+    let numbers = format!(
+        "per 1000 ticks lived, imitation {} had {:.2} collisions and {:.2} avoidance turns, \
+         imitation {} {:.2} and {:.2} ({dc:+.0} % and {da:+.0} %)",
+        off.label,
+        off.collisions_per_kilotick,
+        off.avoidance_turns_per_kilotick,
+        on.label,
+        on.collisions_per_kilotick,
+        on.avoidance_turns_per_kilotick
+    );
+    Some(if dc < 0.0 && da < 0.0 {
+        format!(
+            "Imitation's arm was the less crowded: {numbers}. Part of imitation's gain may come \
+             from less crowding (robots that follow one another block one another less often); \
+             these are pooled counts, not a test."
+        )
+    } else if dc > 0.0 && da > 0.0 {
+        format!(
+            "Imitation's arm was the more crowded: {numbers}. Its gain does not come from less \
+             crowding."
+        )
+    } else {
+        format!("Crowding does not move one way: {numbers}. It does not explain imitation's gain.")
+    })
+}
+
 /// The markdown report.
 pub fn report_md(data: &SweepData, a: &Analysis, figures: &[FigureFile]) -> String {
     let mut md = String::new();
@@ -544,6 +637,7 @@ pub fn report_md(data: &SweepData, a: &Analysis, figures: &[FigureFile]) -> Stri
     }
 
     discovery_md(&mut md, a);
+    crowding_md(&mut md, a);
 
     if plan.contrast.is_some() {
         let _ = writeln!(md, "## Comparisons by cell\n");

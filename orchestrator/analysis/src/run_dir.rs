@@ -32,6 +32,12 @@ pub struct RobotDetail {
     pub place_cells: u32,
     pub transition_cells: u32,
     pub imitation_ticks: u64,
+    /// Crowding: moves the world refused because a wall or another body was in the way.
+    #[serde(default)]
+    pub collisions: u64,
+    /// Crowding: ticks the brain's obstacle avoidance turned the heading away from a close ray.
+    #[serde(default)]
+    pub avoidance_turns: u64,
     /// How many times a new agent took this robot's body over after a fault.
     #[serde(default)]
     pub restarts: u32,
@@ -161,7 +167,9 @@ pub fn robots_csv(summary: &Summary) -> String {
     for k in 1..=summary.goal_types {
         let _ = write!(out, ",discovered_at_{k}");
     }
-    out.push_str(",all_goals_at,place_cells,transition_cells,imitation_ticks,restarts\n");
+    out.push_str(
+        ",all_goals_at,place_cells,transition_cells,imitation_ticks,restarts,collisions,avoidance_turns\n",
+    );
     let opt = |v: Option<u64>| v.map(|t| t.to_string()).unwrap_or_default();
     for r in &summary.robots_detail {
         let _ = write!(out, "{},{},{},{}", r.id, r.kind, r.fate, opt(r.died_at));
@@ -170,12 +178,14 @@ pub fn robots_csv(summary: &Summary) -> String {
         }
         let _ = writeln!(
             out,
-            ",{},{},{},{},{}",
+            ",{},{},{},{},{},{},{}",
             opt(r.all_goals_at),
             r.place_cells,
             r.transition_cells,
             r.imitation_ticks,
-            r.restarts
+            r.restarts,
+            r.collisions,
+            r.avoidance_turns
         );
     }
     out

@@ -85,7 +85,16 @@ impl TrialData {
             mean_imitation_ticks: mean(&|r| r.imitation_ticks as f64),
             mean_place_cells: mean(&|r| f64::from(r.place_cells)),
             mean_transition_cells: mean(&|r| f64::from(r.transition_cells)),
+            mean_collisions: mean(&|r| r.collisions as f64),
+            mean_avoidance_turns: mean(&|r| r.avoidance_turns as f64),
+            mean_alive_ticks: mean(&|r| self.alive_ticks(r) as f64),
         }
+    }
+
+    /// Ticks robot `r` lived in this trial (to its death, else to the end).
+    pub fn alive_ticks(&self, r: &RobotDetail) -> u64 {
+        r.died_at
+            .map_or(self.summary.steps, |d| d.min(self.summary.steps))
     }
 }
 
@@ -239,6 +248,10 @@ pub struct TrialMetrics {
     pub mean_imitation_ticks: f64,
     pub mean_place_cells: f64,
     pub mean_transition_cells: f64,
+    /// Crowding: refused moves and avoidance turns per robot, and the ticks a robot lived.
+    pub mean_collisions: f64,
+    pub mean_avoidance_turns: f64,
+    pub mean_alive_ticks: f64,
 }
 
 /// The summary of one arm: a condition, or several pooled.
@@ -265,6 +278,12 @@ pub struct ArmStats {
     pub mean_imitation_ticks: f64,
     pub mean_place_cells: f64,
     pub mean_transition_cells: f64,
+    /// Crowding, per robot: moves the world refused and avoidance turns, over the whole trial.
+    pub mean_collisions: f64,
+    pub mean_avoidance_turns: f64,
+    /// Crowding per 1000 ticks lived (robots pooled): a longer life is not counted as crowding.
+    pub collisions_per_kilotick: f64,
+    pub avoidance_turns_per_kilotick: f64,
     /// Quantiles and shares of the discovery times, over every robot and over those that found
     /// every goal type.
     pub discovery: Discovery,
@@ -326,12 +345,32 @@ impl ArmStats {
             mean_imitation_ticks: per_robot(&|m| m.mean_imitation_ticks),
             mean_place_cells: per_robot(&|m| m.mean_place_cells),
             mean_transition_cells: per_robot(&|m| m.mean_transition_cells),
+            mean_collisions: per_robot(&|m| m.mean_collisions),
+            mean_avoidance_turns: per_robot(&|m| m.mean_avoidance_turns),
+            collisions_per_kilotick: per_kilotick(&trials, &|r| r.collisions),
+            avoidance_turns_per_kilotick: per_kilotick(&trials, &|r| r.avoidance_turns),
             discovery: Discovery::of(trials.iter().copied()),
             survival_rates,
             trial_rmst,
             all_goals_km,
             lifetime_km,
         }
+    }
+}
+
+/// A per-robot count summed over `trials`, per 1000 ticks lived by their robots (0 if none lived).
+fn per_kilotick(trials: &[&TrialData], count: &dyn Fn(&RobotDetail) -> u64) -> f64 {
+    let (mut total, mut lived) = (0u64, 0u64);
+    for t in trials {
+        for r in &t.summary.robots_detail {
+            total += count(r);
+            lived += t.alive_ticks(r);
+        }
+    }
+    if lived == 0 {
+        0.0
+    } else {
+        1000.0 * total as f64 / lived as f64
     }
 }
 
@@ -589,6 +628,8 @@ mod tests {
             place_cells: 10 * (id + 1),
             transition_cells: 20,
             imitation_ticks: u64::from(id) * 100,
+            collisions: u64::from(id),
+            avoidance_turns: 2 * u64::from(id),
             restarts: 0,
         }
     }
@@ -667,6 +708,13 @@ mod tests {
         assert!((m.all_goals_rmst - 700.0).abs() < 1e-9);
         assert!((m.survival_rate - 0.4).abs() < 1e-12);
         assert!((m.mean_imitation_ticks - 200.0).abs() < 1e-12);
+        // Crowding: robot i has i collisions and 2i avoidance turns; the five lived
+        // 1000 + 600 + 1000 + 200 + 800 = 3600 ticks.
+        assert!((m.mean_collisions - 2.0).abs() < 1e-12);
+        assert!((m.mean_alive_ticks - 720.0).abs() < 1e-12);
+        let arm = ArmStats::of("one".into(), vec![], std::iter::once(&t));
+        assert!((arm.collisions_per_kilotick - 10_000.0 / 3600.0).abs() < 1e-9);
+        assert!((arm.avoidance_turns_per_kilotick - 20_000.0 / 3600.0).abs() < 1e-9);
     }
 
     #[test]
