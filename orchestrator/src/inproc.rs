@@ -13,33 +13,30 @@ use proto::events::TickEvents;
 use proto::faults::{checkpoint_after, AgentStatus, CheckpointRecord, FaultRecord, FaultState};
 use proto::{Command, PeerPose, Perception, Scenario};
 use rayon::prelude::*;
-use robot_agent::{checkpoint, Brain, BrainConfig};
+use robot_agent::{checkpoint, maps, Brain};
 use std::time::Instant;
 use world_server::lockstep::{self, Agents, Interrupt, LockstepError, Lost, TickSink};
 use world_server::World;
 
 /// The brains of a trial, in this process.
-struct Brains<'a> {
-    scenario: &'a Scenario,
+struct Brains {
     brains: Vec<Brain>,
+    /// Every robot's brain at birth (a leader's with its map): what a restart without a
+    /// checkpoint starts from.
+    newborn: Vec<Brain>,
     perceptions: Vec<Perception>,
     /// Every robot's last checkpoint, as its agent would have written it.
     saved: Vec<Option<Vec<u8>>>,
     checkpoint_every: Option<u64>,
 }
 
-impl Brains<'_> {
+impl Brains {
     fn fresh(&self, robot: u32) -> Brain {
-        Brain::new(
-            robot,
-            BrainConfig::for_robot(self.scenario, robot),
-            self.scenario.seed,
-            self.scenario.trial,
-        )
+        self.newborn[robot as usize].clone()
     }
 }
 
-impl Agents for Brains<'_> {
+impl Agents for Brains {
     // A killed or stopped brain is simply not stepped (the lockstep expects no command from it).
     fn kill(&mut self, _tick: u64, _robot: u32) -> Result<Option<f64>, Interrupt> {
         Ok(None)
@@ -175,9 +172,12 @@ pub fn run_attempt(
         scenario.steps,
         attempt,
     );
+    let newborn = (0..n as u32)
+        .map(|id| maps::brain_for_robot(scenario, id))
+        .collect::<Result<Vec<Brain>, _>>()?;
     let mut brains = Brains {
-        scenario,
-        brains: Vec::with_capacity(n),
+        brains: newborn.clone(),
+        newborn,
         perceptions: (0..n as u32)
             .map(|id| Perception::empty(id, goal_types))
             .collect(),
@@ -187,7 +187,6 @@ pub fn run_attempt(
             .checkpoints()
             .then_some(scenario.faults.checkpoint_every),
     };
-    brains.brains = (0..n as u32).map(|id| brains.fresh(id)).collect();
     let mut recording = Recording {
         recorder: Recorder::new(scenario, options.trajectory_every),
         progress: options.progress.as_ref(),
@@ -217,15 +216,23 @@ pub fn run_attempt(
         Err(LockstepError::Failed(e)) => return Err(TrialError::Engine(e.to_string())),
     }
     let recorder = recording.recorder;
-    // Only agents still running at the end write their map (a killed one cannot).
-    let maps = options.dump_maps.then(|| {
+    // Only agents still running at the end write their map (a killed one cannot); a dead
+    // robot's brain has not stepped since its death, as its agent stopped then.
+    let running = || {
         brains
             .brains
             .iter()
             .enumerate()
             .filter(|&(id, _)| faults.status(id) == AgentStatus::Running)
-            .map(|(_, brain)| brain.dump())
-            .collect()
-    });
+            .map(|(_, brain)| brain)
+    };
+    if let Some(dir) = &options.save_maps {
+        for brain in running() {
+            maps::write(dir, brain)?;
+        }
+    }
+    let maps = options
+        .dump_maps
+        .then(|| running().map(|brain| brain.dump()).collect());
     Ok(recorder.into_output(EngineKind::Inproc, started, maps, None, attempt))
 }

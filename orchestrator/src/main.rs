@@ -7,7 +7,7 @@ use orchestrator::{run_trial, EngineKind, TrialOptions};
 use proto::overrides::{Override, OverrideError, ROBOTS_KEY};
 use proto::Scenario;
 use std::io::{IsTerminal, Write};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
@@ -82,6 +82,10 @@ struct RunArgs {
     /// Write every robot's cognitive map to DIR/maps/robot-<id>.json.
     #[arg(long)]
     dump_maps: bool,
+    /// Write every robot's learned map to DIR/robot-<id>.map (versioned binary, checksummed) at
+    /// the end of the run, or at its death: the files a `leader` robot starts from.
+    #[arg(long, value_name = "DIR")]
+    save_maps: Option<PathBuf>,
     /// Keep every robot's pose every N ticks in DIR/trajectories.csv (0: none).
     #[arg(long, default_value_t = 0, value_name = "N")]
     trajectory_every: u64,
@@ -274,6 +278,11 @@ fn load_scenario(args: &RunArgs) -> Result<Scenario> {
             .context("invalid run settings")?;
     }
     scenario.validate(&label).context("invalid run settings")?;
+    // A map named by `--set` is relative to the working directory; the file's were resolved.
+    scenario
+        .resolve_maps(Path::new("."), &label)
+        .context("invalid run settings")?;
+    robot_agent::maps::check_scenario(&scenario).context("a leader's map cannot be used")?;
     Ok(scenario)
 }
 
@@ -335,8 +344,15 @@ fn run(args: RunArgs) -> Result<()> {
             }
         })),
     };
+    let save_maps = match &args.save_maps {
+        Some(dir) => Some(
+            std::path::absolute(dir).with_context(|| format!("--save-maps {}", dir.display()))?,
+        ),
+        None => None,
+    };
     let options = TrialOptions {
         dump_maps: args.dump_maps,
+        save_maps,
         trajectory_every: args.trajectory_every,
         log_dir: (args.engine == EngineKind::Process).then(|| out.join("logs")),
         run_id: args.run_id.clone(),

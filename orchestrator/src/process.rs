@@ -338,6 +338,8 @@ pub fn run_attempt(
     attempt: u32,
 ) -> Result<TrialOutput, TrialError> {
     let started = Instant::now();
+    // A leader's missing or corrupt map is an error here, before any process starts.
+    robot_agent::maps::check_scenario(scenario)?;
     clean_stale();
     let run_id = match &options.run_id {
         Some(id) => {
@@ -399,6 +401,7 @@ struct Supervision<'a> {
     run_id: &'a str,
     secret: u64,
     maps_dir: Option<PathBuf>,
+    save_maps: Option<PathBuf>,
     checkpoint_dir: Option<PathBuf>,
 }
 
@@ -412,6 +415,10 @@ impl Supervision<'_> {
         ];
         if let Some(dir) = &self.maps_dir {
             args.push("--maps-dir".into());
+            args.push(dir.display().to_string());
+        }
+        if let Some(dir) = &self.save_maps {
+            args.push("--save-maps".into());
             args.push(dir.display().to_string());
         }
         if let Some(dir) = &self.checkpoint_dir {
@@ -641,6 +648,7 @@ fn run_in(
         run_id,
         secret,
         maps_dir: options.dump_maps.then(|| maps_dir.clone()),
+        save_maps: options.save_maps.clone(),
         checkpoint_dir: checkpoint_dir.clone(),
     };
     // The recorder connects before the world starts its clock: the world waits for it.

@@ -40,6 +40,9 @@ pub type Progress = Box<dyn Fn(u64) + Send + Sync>;
 /// How to run a trial.
 pub struct TrialOptions {
     pub dump_maps: bool,
+    /// Write every robot's learned map to DIR/robot-<id>.map (`robot_agent::maps`) at the end
+    /// of the run, or at its death: the files a leader starts from. An absolute path.
+    pub save_maps: Option<std::path::PathBuf>,
     /// Keep every live robot's pose every this many ticks in `trajectories.csv` (0: none).
     pub trajectory_every: u64,
     /// Where the process engine writes the per-process logs (default: a scratch directory).
@@ -62,6 +65,7 @@ impl Default for TrialOptions {
     fn default() -> Self {
         TrialOptions {
             dump_maps: false,
+            save_maps: None,
             trajectory_every: 0,
             log_dir: None,
             run_id: None,
@@ -132,6 +136,9 @@ pub enum TrialError {
         dir: String,
         failed: Vec<WriteFailure>,
     },
+    /// A leader's map could not be read, or a saved map could not be written.
+    #[error(transparent)]
+    Map(#[from] robot_agent::maps::MapError),
     /// The engine failed under the trial.
     #[error("the engine failed: {0}")]
     Engine(String),

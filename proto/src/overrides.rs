@@ -262,8 +262,11 @@ impl fmt::Display for Override {
 /// The population `robots = n` makes of `groups`: one group of `n` robots of the first group's
 /// kind (cognitive when there is no group).
 pub fn population(n: usize, groups: &[RobotGroup]) -> Vec<RobotGroup> {
-    let kind = groups.first().map(|g| g.kind).unwrap_or_default();
-    vec![RobotGroup { count: n, kind }]
+    let (kind, map) = groups
+        .first()
+        .map(|g| (g.kind, g.map.clone()))
+        .unwrap_or_default();
+    vec![RobotGroup { count: n, kind, map }]
 }
 
 /// One step of a key: a field of a table, or an entry of a list in a field.
@@ -551,10 +554,12 @@ mod tests {
             crate::RobotGroup {
                 count: 2,
                 kind: RobotKind::Reactive,
+                map: None,
             },
             crate::RobotGroup {
                 count: 3,
                 kind: RobotKind::Cognitive,
+                map: None,
             },
         ];
         let n = apply(&s, &[Override::set("robots", 11)]).unwrap();

@@ -117,6 +117,9 @@ pub enum RobotKind {
     Cognitive,
     /// No map: exploration, obstacle avoidance and imitation only.
     Reactive,
+    /// A cognitive robot that starts with a learned map (its group's `map` file) and keeps
+    /// learning: the paper's leader robots of section VI.
+    Leader,
 }
 
 impl RobotKind {
@@ -124,9 +127,18 @@ impl RobotKind {
         match self {
             RobotKind::Cognitive => "cognitive",
             RobotKind::Reactive => "reactive",
+            RobotKind::Leader => "leader",
         }
     }
+
+    /// Whether this kind learns and plans with a cognitive map (cognitive robots and leaders).
+    pub fn has_map(self) -> bool {
+        matches!(self, RobotKind::Cognitive | RobotKind::Leader)
+    }
 }
+
+/// Largest map file a leader may start from (bytes), checked before it is read.
+pub const MAX_MAP_FILE_BYTES: u64 = 256 << 20;
 
 /// `count` robots of one kind.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -135,6 +147,11 @@ pub struct RobotGroup {
     pub count: usize,
     #[serde(default)]
     pub kind: RobotKind,
+    /// For `kind = "leader"`: the map file (`cogswarm run --save-maps`) every robot of the group
+    /// starts with, relative to the scenario file; [`Scenario::from_file`] makes it absolute, so
+    /// that the run directory's `scenario.toml` and an agent started elsewhere find it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub map: Option<std::path::PathBuf>,
 }
 
 /// What happens to the body of a dead robot.
@@ -322,14 +339,56 @@ impl Scenario {
             .expect("the embedded paper scenario is valid")
     }
 
-    /// Reads and validates a scenario file.
+    /// Reads and validates a scenario file, leaders' map paths made absolute and checked
+    /// ([`Scenario::resolve_maps`]).
     pub fn from_file(path: &Path) -> Result<Scenario, ScenarioError> {
+        let mut scenario = Scenario::from_file_as_written(path)?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        scenario.resolve_maps(base, &path.display().to_string())?;
+        Ok(scenario)
+    }
+
+    /// Reads and validates a scenario file, leaving leaders' map paths as written and unchecked:
+    /// what a reader of a finished run's `scenario.toml` needs (the maps may be gone by then).
+    pub fn from_file_as_written(path: &Path) -> Result<Scenario, ScenarioError> {
         let file = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
             file: file.clone(),
             source,
         })?;
         Scenario::from_toml_str(&text, &file)
+    }
+
+    /// Makes every leader's map path absolute (a relative one is relative to `base`, the
+    /// scenario file's directory) and checks the file is there, readable and at most
+    /// [`MAX_MAP_FILE_BYTES`]; its content is checked by the brain's map reader
+    /// (`robot_agent::maps`) before the run starts.
+    pub fn resolve_maps(&mut self, base: &Path, file: &str) -> Result<(), ScenarioError> {
+        for (i, g) in self.robot_groups.iter_mut().enumerate() {
+            let Some(map) = &g.map else { continue };
+            let bad = |reason: String| ScenarioError::Invalid {
+                file: file.to_string(),
+                key: format!("robots[{i}].map"),
+                reason,
+            };
+            let joined = base.join(map);
+            let absolute = std::fs::canonicalize(&joined)
+                .map_err(|e| bad(format!("{}: {e}", joined.display())))?;
+            let meta = std::fs::metadata(&absolute)
+                .map_err(|e| bad(format!("{}: {e}", absolute.display())))?;
+            if !meta.is_file() {
+                return Err(bad(format!("{}: not a file", absolute.display())));
+            }
+            if meta.len() > MAX_MAP_FILE_BYTES {
+                return Err(bad(format!(
+                    "{}: {} bytes, more than a map may hold ({MAX_MAP_FILE_BYTES})",
+                    absolute.display(),
+                    meta.len()
+                )));
+            }
+            g.map = Some(absolute);
+        }
+        Ok(())
     }
 
     /// Parses and validates scenario text; `file` names it in error messages. The text is laid
@@ -568,6 +627,25 @@ impl Scenario {
                 "robots",
                 "the population needs at least one robot".into(),
             ));
+        }
+        for (i, g) in self.robot_groups.iter().enumerate() {
+            match (g.kind, &g.map) {
+                (RobotKind::Leader, None) => {
+                    return Err(bad(
+                        &format!("robots[{i}].map"),
+                        "a leader starts with a map: name its file (`cogswarm run --save-maps` \
+                         writes them)"
+                            .into(),
+                    ))
+                }
+                (RobotKind::Leader, Some(_)) | (_, None) => {}
+                (kind, Some(_)) => {
+                    return Err(bad(
+                        &format!("robots[{i}].map"),
+                        format!("only a leader starts with a map, not a {} robot", kind.name()),
+                    ))
+                }
+            }
         }
         // Body.
         let b = &self.body;

@@ -8,7 +8,7 @@
 //! (a corrupt or foreign one is refused with the reason, and the brain starts with an empty map).
 //! The `robot-agent` binary and `cogswarm agent` are thin commands over [`run`].
 
-use crate::{checkpoint, Brain, BrainConfig};
+use crate::{checkpoint, maps, Brain};
 use link::{AgentLink, JoinError, JoinOptions, Next, TransportError};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -26,6 +26,10 @@ pub struct AgentArgs {
     /// Write the cognitive map to DIR/robot-<id>.json when the robot dies or the run ends.
     #[arg(long, value_name = "DIR")]
     pub maps_dir: Option<PathBuf>,
+    /// Write the learned map to DIR/robot-<id>.map (`maps`, the file a leader starts from) when
+    /// the robot dies or the run ends.
+    #[arg(long, value_name = "DIR")]
+    pub save_maps: Option<PathBuf>,
     /// Give up joining after this long (s).
     #[arg(long, default_value_t = 60)]
     pub connect_timeout_s: u64,
@@ -51,6 +55,8 @@ pub enum AgentError {
     Join(#[from] JoinError),
     #[error(transparent)]
     Transport(#[from] TransportError),
+    #[error(transparent)]
+    LearnedMap(#[from] maps::MapError),
     #[error("{path}: cannot write the cognitive map: {source}")]
     Map {
         path: String,
@@ -80,17 +86,14 @@ pub fn run(args: &AgentArgs) -> Result<(), AgentError> {
     options.world_timeout = Duration::from_millis(args.world_timeout_ms);
     let (mut link, joined) = AgentLink::join(options)?;
     let scenario = joined.scenario;
-    let fresh = || {
-        Brain::new(
-            id,
-            BrainConfig::for_robot(&scenario, id),
-            scenario.seed,
-            scenario.trial,
-        )
-    };
+    // A leader reads its map from the absolute path the scenario names (made absolute where
+    // the scenario file was read), so an agent started in any directory finds it.
     let mut brain = match (&args.checkpoint_dir, args.resume) {
-        (Some(dir), true) => resume(dir, id).unwrap_or_else(fresh),
-        _ => fresh(),
+        (Some(dir), true) => match resume(dir, id) {
+            Some(brain) => brain,
+            None => maps::brain_for_robot(&scenario, id)?,
+        },
+        _ => maps::brain_for_robot(&scenario, id)?,
     };
     let checkpoints = args
         .checkpoint_dir
@@ -122,6 +125,9 @@ pub fn run(args: &AgentArgs) -> Result<(), AgentError> {
     }
     if let Some(dir) = &args.maps_dir {
         write_map(dir, &brain)?;
+    }
+    if let Some(dir) = &args.save_maps {
+        maps::write(dir, &brain)?;
     }
     Ok(())
 }

@@ -137,6 +137,55 @@ impl CognitiveMapDump {
     }
 }
 
+/// What a robot learned, as saved to and read from a map file ([`crate::maps`]).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct LearnedMap {
+    pub(crate) goal_types: u32,
+    /// Bit k-1 set once goal type k was discovered.
+    pub(crate) discovered: u32,
+    pub(crate) places: PlaceCellMap,
+    pub(crate) graph: TransitionGraph,
+}
+
+/// The mask of goal types 1..=k.
+fn goal_mask(k: u32) -> u32 {
+    1u32.checked_shl(k).map_or(u32::MAX, |b| b - 1)
+}
+
+impl LearnedMap {
+    pub fn goal_types(&self) -> u32 {
+        self.goal_types
+    }
+
+    pub fn place_cells(&self) -> &PlaceCellMap {
+        &self.places
+    }
+
+    pub fn transitions(&self) -> &TransitionGraph {
+        &self.graph
+    }
+
+    /// Checks a decoded map before it is used: every index points into it, every number that
+    /// steers is finite, the goal types are bounded. The reason names what is wrong.
+    pub fn check(&self) -> Result<(), String> {
+        if self.goal_types as usize > proto::MAX_GOAL_TYPES {
+            return Err(format!(
+                "{} goal types (at most {})",
+                self.goal_types,
+                proto::MAX_GOAL_TYPES
+            ));
+        }
+        if self.discovered & !goal_mask(self.goal_types) != 0 {
+            return Err(format!(
+                "discovered goal types {:#b} beyond its {} goal types",
+                self.discovered, self.goal_types
+            ));
+        }
+        self.places.check()?;
+        self.graph.check(self.places.len())
+    }
+}
+
 /// The brain of one robot: its private cognitive map and its behaviour state.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Brain {
@@ -195,6 +244,43 @@ impl Brain {
             last_tick: 0,
             config,
         }
+    }
+
+    /// What this brain has learned, as saved to a map file ([`crate::maps`]): the place cells,
+    /// the transitions as they stand at its last tick, the goal types it has discovered.
+    pub fn learned_map(&self) -> LearnedMap {
+        LearnedMap {
+            goal_types: self.config.goal_types,
+            discovered: self.discovered,
+            places: self.places.clone(),
+            graph: self.graph.clone(),
+        }
+    }
+
+    /// The tick this brain last stepped.
+    pub fn last_tick(&self) -> u64 {
+        self.last_tick
+    }
+
+    /// A brain that starts with `map` (saved at tick `saved_at`) and goes on learning: a leader.
+    /// The transitions keep their weights of `saved_at`, now set at tick 0 under this
+    /// scenario's rates; the goal types the map's robot had discovered count as discovered.
+    /// The map must have been checked ([`LearnedMap::check`]).
+    pub fn with_map(
+        id: u32,
+        config: BrainConfig,
+        seed: u64,
+        trial: u64,
+        map: LearnedMap,
+        saved_at: u64,
+    ) -> Brain {
+        let mut brain = Brain::new(id, config, seed, trial);
+        let rates = brain.graph.rates();
+        brain.graph = map.graph.rebased(saved_at, rates);
+        brain.places = map.places;
+        brain.graph.ensure_nodes(brain.places.len());
+        brain.discovered = map.discovered & goal_mask(brain.config.goal_types);
+        brain
     }
 
     /// Number of the structured corruptions [`Brain::forged`] knows.
@@ -375,7 +461,7 @@ impl Brain {
             return self.output(perception, Mode::Exploring, perception.compass, 0.0);
         }
         self.discovered |= perception.satisfied_mask;
-        if self.config.kind == RobotKind::Cognitive {
+        if self.config.kind.has_map() {
             self.learn(perception);
         }
         let active = self.active_drives(perception);
@@ -506,7 +592,7 @@ impl Brain {
             .goals()
             .iter()
             .find(|g| g.goal_type >= 1 && active & (1 << (g.goal_type - 1)) != 0);
-        if self.config.kind != RobotKind::Cognitive {
+        if !self.config.kind.has_map() {
             return None;
         }
         if let Some(goal) = sensed {

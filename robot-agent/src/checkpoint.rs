@@ -7,6 +7,7 @@
 //! `place_cells u32`, `transition_cells u32`, `payload_len u64`, `checksum u64` (FNV-1a 64 of the
 //! header's first 48 bytes and the payload). A file that is short, of another format or robot,
 //! of another length or checksum, or whose payload does not decode, is refused with the reason.
+//! Saved maps (`crate::maps`) are framed the same way, with their own magic and format.
 
 use crate::Brain;
 use proto::wire::{codec, PROTOCOL_VERSION};
@@ -67,23 +68,82 @@ fn fnv1a(parts: &[&[u8]]) -> u64 {
     h
 }
 
+/// The layout of a framed file (a checkpoint, or a saved map: `crate::maps`): its magic bytes,
+/// its format and the protocol it is tied to, with the header layout of the module doc.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Framing {
+    pub magic: &'static [u8; 8],
+    pub format: u32,
+    pub protocol: u32,
+}
+
+/// The framing of checkpoints.
+const CHECKPOINT: Framing = Framing {
+    magic: MAGIC,
+    format: FORMAT,
+    protocol: PROTOCOL_VERSION,
+};
+
+/// `payload` behind a header of `framing` naming robot `robot`, `tick` and the map's size.
+pub(crate) fn frame(
+    framing: &Framing,
+    header: &CheckpointHeader,
+    payload: &[u8],
+) -> Vec<u8> {
+    let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
+    out.extend_from_slice(framing.magic);
+    out.extend_from_slice(&framing.format.to_le_bytes());
+    out.extend_from_slice(&framing.protocol.to_le_bytes());
+    out.extend_from_slice(&header.robot.to_le_bytes());
+    out.extend_from_slice(&0u32.to_le_bytes());
+    out.extend_from_slice(&header.tick.to_le_bytes());
+    out.extend_from_slice(&header.place_cells.to_le_bytes());
+    out.extend_from_slice(&header.transition_cells.to_le_bytes());
+    out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+    let checksum = fnv1a(&[&out, payload]);
+    out.extend_from_slice(&checksum.to_le_bytes());
+    out.extend_from_slice(payload);
+    out
+}
+
+/// Checks a framed file's magic, format, length and checksum; its header (the payload starts
+/// at [`HEADER_LEN`]).
+pub(crate) fn unframe(framing: &Framing, bytes: &[u8]) -> Result<CheckpointHeader, CheckpointError> {
+    if bytes.len() < HEADER_LEN {
+        return Err(CheckpointError::TooShort { len: bytes.len() });
+    }
+    if &bytes[..8] != framing.magic {
+        return Err(CheckpointError::BadMagic);
+    }
+    let (format, protocol) = (u32_at(bytes, 8), u32_at(bytes, 12));
+    if format != framing.format || protocol != framing.protocol {
+        return Err(CheckpointError::Version { format, protocol });
+    }
+    let declared = u64_at(bytes, 40);
+    let actual = (bytes.len() - HEADER_LEN) as u64;
+    if declared != actual {
+        return Err(CheckpointError::Length { declared, actual });
+    }
+    if fnv1a(&[&bytes[..48], &bytes[HEADER_LEN..]]) != u64_at(bytes, 48) {
+        return Err(CheckpointError::Checksum);
+    }
+    Ok(CheckpointHeader {
+        robot: u32_at(bytes, 16),
+        tick: u64_at(bytes, 24),
+        place_cells: u32_at(bytes, 32),
+        transition_cells: u32_at(bytes, 36),
+    })
+}
+
 /// The checkpoint of `brain`, about to step `tick`.
 pub fn encode(brain: &Brain, tick: u64) -> Vec<u8> {
-    let payload = codec::encode(brain);
-    let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
-    out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&FORMAT.to_le_bytes());
-    out.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
-    out.extend_from_slice(&brain.id().to_le_bytes());
-    out.extend_from_slice(&0u32.to_le_bytes());
-    out.extend_from_slice(&tick.to_le_bytes());
-    out.extend_from_slice(&(brain.place_cells().len() as u32).to_le_bytes());
-    out.extend_from_slice(&(brain.transitions().len() as u32).to_le_bytes());
-    out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-    let checksum = fnv1a(&[&out, &payload]);
-    out.extend_from_slice(&checksum.to_le_bytes());
-    out.extend_from_slice(&payload);
-    out
+    let header = CheckpointHeader {
+        robot: brain.id(),
+        tick,
+        place_cells: brain.place_cells().len() as u32,
+        transition_cells: brain.transitions().len() as u32,
+    };
+    frame(&CHECKPOINT, &header, &codec::encode(brain))
 }
 
 fn u32_at(bytes: &[u8], at: usize) -> u32 {
@@ -96,37 +156,14 @@ fn u64_at(bytes: &[u8], at: usize) -> u64 {
 
 /// Checks a checkpoint's header, length and checksum, without decoding the brain.
 pub fn verify(bytes: &[u8], robot: u32) -> Result<CheckpointHeader, CheckpointError> {
-    if bytes.len() < HEADER_LEN {
-        return Err(CheckpointError::TooShort { len: bytes.len() });
-    }
-    if &bytes[..8] != MAGIC {
-        return Err(CheckpointError::BadMagic);
-    }
-    let (format, protocol) = (u32_at(bytes, 8), u32_at(bytes, 12));
-    if format != FORMAT || protocol != PROTOCOL_VERSION {
-        return Err(CheckpointError::Version { format, protocol });
-    }
-    let found = u32_at(bytes, 16);
-    if found != robot {
+    let header = unframe(&CHECKPOINT, bytes)?;
+    if header.robot != robot {
         return Err(CheckpointError::WrongRobot {
-            found,
+            found: header.robot,
             expected: robot,
         });
     }
-    let declared = u64_at(bytes, 40);
-    let actual = (bytes.len() - HEADER_LEN) as u64;
-    if declared != actual {
-        return Err(CheckpointError::Length { declared, actual });
-    }
-    if fnv1a(&[&bytes[..48], &bytes[HEADER_LEN..]]) != u64_at(bytes, 48) {
-        return Err(CheckpointError::Checksum);
-    }
-    Ok(CheckpointHeader {
-        robot: found,
-        tick: u64_at(bytes, 24),
-        place_cells: u32_at(bytes, 32),
-        transition_cells: u32_at(bytes, 36),
-    })
+    Ok(header)
 }
 
 /// Decodes the checkpoint of robot `robot`.

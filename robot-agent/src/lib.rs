@@ -15,9 +15,12 @@ pub mod angles;
 pub mod brain;
 pub mod checkpoint;
 pub mod imitation;
+pub mod maps;
 pub mod place_cells;
 pub mod propagation;
 pub mod synthetic;
 pub mod transitions;
 
-pub use brain::{Brain, BrainConfig, BrainStats, CognitiveMapDump, PlaceCellRecord, StepOutput};
+pub use brain::{
+    Brain, BrainConfig, BrainStats, CognitiveMapDump, LearnedMap, PlaceCellRecord, StepOutput,
+};

@@ -280,6 +280,29 @@ impl TransitionGraph {
             .collect()
     }
 
+    /// The graph as it stood at `tick`, moved to start at tick 0 under `rates`: every edge keeps
+    /// its weight at `tick`, now set at tick 0, and its action. What a leader starts a new run
+    /// with from a map saved at `tick`.
+    pub fn rebased(&self, tick: u64, rates: TransitionRates) -> TransitionGraph {
+        let mut graph = TransitionGraph::new(rates);
+        graph.out = self
+            .out
+            .iter()
+            .map(|edges| {
+                edges
+                    .iter()
+                    .map(|e| TransitionCell {
+                        weight_at_set: self.weight_of(e, tick),
+                        set_at: 0,
+                        ..e.clone()
+                    })
+                    .collect()
+            })
+            .collect();
+        graph.edges = self.edges;
+        graph
+    }
+
     /// Rebuilds a graph from dumped records, each weight taken as set at `tick`.
     pub fn from_records(
         rates: TransitionRates,

@@ -45,6 +45,7 @@ fn open_box(n: usize) -> Scenario {
     s.robot_groups = vec![RobotGroup {
         count: n,
         kind: Default::default(),
+        map: None,
     }];
     s
 }

@@ -130,7 +130,9 @@ impl RunDir {
 
     /// `scenario.toml`: the scenario the run ran.
     pub fn scenario(&self) -> Result<Scenario, ReadError> {
-        Ok(Scenario::from_file(&self.path.join(SCENARIO_FILE))?)
+        Ok(Scenario::from_file_as_written(
+            &self.path.join(SCENARIO_FILE),
+        )?)
     }
 
     /// `modes.csv`: robots in each mode at every tick.
