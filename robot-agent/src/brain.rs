@@ -479,7 +479,7 @@ impl Brain {
         } else if let Some(heading) = self.imitate(perception, peers, active) {
             (Mode::Imitating, heading)
         } else {
-            (Mode::Exploring, self.explore(perception, active))
+            (Mode::Exploring, self.random_walk(perception))
         };
         if mode != Mode::Planning {
             self.following = None;
@@ -592,14 +592,15 @@ impl Brain {
             .goals()
             .iter()
             .find(|g| g.goal_type >= 1 && active & (1 << (g.goal_type - 1)) != 0);
-        if !self.config.kind.has_map() {
-            return None;
-        }
         if let Some(goal) = sensed {
-            // The goal sensor takes over: the transition being followed (if any) is abandoned,
-            // not failed, so it must not be punished at the next change of place.
+            // The goal sensor takes over, for every kind (it is not the map): the transition
+            // being followed (if any) is abandoned, not failed, so it must not be punished at
+            // the next change of place.
             self.following = None;
             return Some(goal.azimuth);
+        }
+        if !self.config.kind.has_map() {
+            return None;
         }
         if self.unknown_goal_sensed(p).is_some() {
             // A goal of a type never found is in sense: it is approached first (in every mode).
@@ -728,19 +729,8 @@ impl Brain {
         Some(azimuth)
     }
 
-    /// Exploration: a sensed goal a reactive robot needs draws it in; otherwise a correlated
-    /// random walk.
-    fn explore(&mut self, p: &Perception, active: u32) -> f64 {
-        let wanted = |goal_type: u32| {
-            let bit = 1u32 << (goal_type.max(1) - 1);
-            self.config.kind == RobotKind::Reactive && active & bit != 0
-        };
-        if let Some(goal) = p.goals().iter().find(|g| wanted(g.goal_type)) {
-            return goal.azimuth;
-        }
-        self.random_walk(p)
-    }
-
+    /// Exploration, and the walk around a tagged place: a correlated random walk (a sensed goal
+    /// that is needed was taken by planning, for every kind).
     fn random_walk(&mut self, p: &Perception) -> f64 {
         let base = self.wander_heading.unwrap_or(p.compass);
         let sigma = self.config.brain.exploration_turn;

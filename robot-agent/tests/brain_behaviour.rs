@@ -347,3 +347,26 @@ fn a_reactive_robot_keeps_no_map_and_never_plans() {
     assert_eq!(brain.transitions().len(), 0);
     assert_eq!(brain.discovered_count(), 1, "it still knows what it found");
 }
+
+#[test]
+fn an_imitating_robot_of_either_kind_leaves_its_target_for_a_needed_goal_in_sense() {
+    // The goal sensor is not the map: a reactive robot, like a cognitive one, steers to a goal
+    // it needs as soon as it senses it, even in the middle of an imitation episode.
+    for kind in [proto::RobotKind::Cognitive, proto::RobotKind::Reactive] {
+        let mut scenario = Scenario::paper();
+        scenario.robot_groups[0].kind = kind;
+        let mut cfg = BrainConfig::for_robot(&scenario, 0);
+        cfg.imitation.eta = 1.0;
+        let mut brain = Brain::new(0, cfg, 3, 0);
+        let peers = vec![PeerPose::default(), peer(1, 0, PI / 2.0)];
+        let needy = [0.3, 1.0, 1.0];
+        let out = brain.step(&with_robot(perceive(1, 0.0, 0.0, 0.0, needy, 0), 1, 0.0), &peers);
+        assert_eq!(Mode::from_byte(out.command.mode), Some(Mode::Imitating), "{kind:?}");
+        let peers = vec![PeerPose::default(), peer(1, 1, PI / 2.0)];
+        let p = with_goal(with_robot(perceive(2, 0.0, 0.0, 0.0, needy, 0), 1, 0.0), 1, -2.0);
+        let out = brain.step(&p, &peers);
+        assert_eq!(Mode::from_byte(out.command.mode), Some(Mode::Planning), "{kind:?}");
+        assert_eq!(brain.imitation_target(), None, "{kind:?}: imitation stops");
+        assert!((out.command.heading + 2.0).abs() < 1e-9, "{kind:?}: towards the goal");
+    }
+}

@@ -324,6 +324,41 @@ pub fn draw_all(
         }
     }
 
+    // Section VI: the reactive robot's time to both goals beside leaders, per arm.
+    if let Some(h) = &analysis.headline {
+        let curves: Vec<KmCurve> = h
+            .arms
+            .iter()
+            .enumerate()
+            .filter_map(|(i, arm)| {
+                arm.reactive_beside_leaders.as_ref().map(|r| KmCurve {
+                    label: format!("imitation {}", arm.label),
+                    km: r.all_goals_km.clone(),
+                    colour: SERIES[i % SERIES.len()],
+                    dashed: i == 0 && h.arms.len() > 1,
+                })
+            })
+            .collect();
+        if !curves.is_empty() {
+            let fig = KmFigure {
+                title: "Reactive robot beside leaders: time to find both goals".into(),
+                y_label: "reactive robots still missing a goal".into(),
+                tau: plan.steps as f64,
+                curves,
+            };
+            out.push(render(
+                &fig,
+                dir,
+                "km-reactive-leaders",
+                "Section VI: the reactive robot's time to find every goal type",
+                "Share of the reactive robots (one per trial) that have not yet found every goal \
+                 type, Kaplan-Meier; a robot that died or reached the end first is censored there. \
+                 Dashed: imitation off (the leaders are obstacles only); solid: imitation on."
+                    .into(),
+            )?);
+        }
+    }
+
     // Cognitive maps, gradient and trajectories of the showcase cell.
     if let Some(cell) = data.showcase_cell() {
         let names: Vec<String> = cell.arms.iter().map(|a| data.arm_label(a)).collect();

@@ -17,8 +17,8 @@ use crate::run_dir::{write_file, WriteError};
 use crate::stats::{Difference, MannWhitney, MeanCi, PMethod};
 use crate::sweep_dir::show_value;
 use crate::sweep_stats::{
-    Analysis, ArmStats, Comparison, DiscoveryFigures, QuantileTicks, ALPHA, LEVEL, PAPER_DISCOVERY,
-    PAPER_SURVIVAL,
+    Analysis, ArmStats, Comparison, DiscoveryFigures, QuantileTicks, ReactiveDiscovery, ALPHA,
+    LEVEL, PAPER_DISCOVERY, PAPER_LEADERS_MINUTES, PAPER_SURVIVAL,
 };
 use std::fmt::Write as _;
 use std::path::Path;
@@ -383,6 +383,95 @@ fn discovery_md(md: &mut String, a: &Analysis) {
     }
 }
 
+/// Section VI in simulation: the reactive robot's time to find every goal type beside leaders,
+/// per arm, and the ratio of the two arms against the paper's.
+fn leaders_md(md: &mut String, a: &Analysis) {
+    let Some(h) = &a.headline else { return };
+    let arms: Vec<(&ArmStats, &ReactiveDiscovery)> = h
+        .arms
+        .iter()
+        .filter_map(|x| x.reactive_beside_leaders.as_ref().map(|r| (x, r)))
+        .collect();
+    if arms.is_empty() {
+        return;
+    }
+    let _ = writeln!(md, "## Section VI: a reactive robot beside leaders\n");
+    let _ = writeln!(
+        md,
+        "The paper's real-robot experiment: a reactive robot (no map) found both goals in about \
+         {:.0} minutes alone and about {:.0} minutes beside two leaders that knew them (ratio \
+         {:.1}). Here: the reactive robots of trials with leaders; their time to find every goal \
+         type is censored at death or at the end (Kaplan-Meier, robots pooled; 95 % interval of \
+         the median by Brookmeyer-Crowley with Greenwood's standard error). With imitation off \
+         the leaders still move in the arena, as obstacles only.\n",
+        PAPER_LEADERS_MINUTES.0,
+        PAPER_LEADERS_MINUTES.1,
+        PAPER_LEADERS_MINUTES.0 / PAPER_LEADERS_MINUTES.1
+    );
+    let _ = writeln!(
+        md,
+        "| arm | reactive robots | found both | KM median to all goals, ticks (95 % CI) | quartiles 25 / 75 % | KM median to the first goal | mean among those that found all (95 % CI) |"
+    );
+    let _ = writeln!(md, "| --- | --- | --- | --- | --- | --- | --- |");
+    let end = |t: Option<f64>| fmt_ticks(t);
+    for (x, r) in &arms {
+        let _ = writeln!(
+            md,
+            "| imitation {} | {} | {} | {} [{}, {}] | {} / {} | {} | {} |",
+            x.label,
+            r.robots,
+            r.found_all,
+            end(r.all_goals_median),
+            end(r.all_goals_median_ci.0),
+            end(r.all_goals_median_ci.1),
+            end(r.all_goals_quartiles.0),
+            end(r.all_goals_quartiles.1),
+            end(r.first_goal_median),
+            r.found_all_mean.map_or("n/a".into(), |m| match (m.lo, m.hi) {
+                (Some(lo), Some(hi)) => format!("{:.0} [{lo:.0}, {hi:.0}]", m.mean),
+                _ => format!("{:.0}", m.mean),
+            })
+        );
+    }
+    md.push('\n');
+    if let (Some((off, roff)), Some((on, ron))) = (arms.first(), arms.last()) {
+        if arms.len() >= 2 {
+            let _ = writeln!(md, "{}\n", leaders_sentence(&off.label, roff, &on.label, ron));
+        }
+    }
+}
+
+/// The ratio of the two arms' median times to all goals, against the paper's.
+fn leaders_sentence(
+    off: &str,
+    roff: &ReactiveDiscovery,
+    on: &str,
+    ron: &ReactiveDiscovery,
+) -> String {
+    let paper = PAPER_LEADERS_MINUTES.0 / PAPER_LEADERS_MINUTES.1;
+    match (roff.all_goals_median, ron.all_goals_median) {
+        (Some(a), Some(b)) if b > 0.0 => format!(
+            "Median time to both goals: {a:.0} ticks with imitation {off}, {b:.0} with imitation \
+             {on}: a ratio of {:.2} (the paper's {paper:.1}).",
+            a / b
+        ),
+        (None, Some(b)) => format!(
+            "With imitation {off} fewer than half the reactive robots found both goals (the \
+             median is not reached); with imitation {on} the median is {b:.0} ticks: the ratio is \
+             above {:.2}, against the paper's {paper:.1}.",
+            roff.all_goals_km
+                .steps
+                .last()
+                .map_or(0.0, |s| s.time)
+                / b
+        ),
+        _ => format!(
+            "The median time to both goals is not reached with imitation {on}: no ratio (the \
+             paper's {paper:.1})."
+        ),
+    }
+}
+
 /// Crowding per arm: moves the world refused (a wall or a body in the way) and avoidance turns,
 /// per robot and per 1000 ticks lived, and whether imitation's arm was the less crowded one.
 fn crowding_md(md: &mut String, a: &Analysis) {
@@ -636,6 +725,7 @@ pub fn report_md(data: &SweepData, a: &Analysis, figures: &[FigureFile]) -> Stri
         }
     }
 
+    leaders_md(&mut md, a);
     discovery_md(&mut md, a);
     crowding_md(&mut md, a);
 

@@ -370,6 +370,27 @@ impl KaplanMeier {
             .map(|s| s.time)
     }
 
+    /// A confidence interval for the median (Brookmeyer and Crowley, with Greenwood's standard
+    /// error): the event times whose S(t) lies within z standard errors of 0.5. The lower end is
+    /// the first event time with S <= 0.5 + z se, the upper the first with S <= 0.5 - z se;
+    /// `None` for an end that is not reached within the follow-up.
+    pub fn median_ci(&self, level: f64) -> (Option<f64>, Option<f64>) {
+        let z = Normal::new(0.0, 1.0)
+            .expect("the standard normal")
+            .inverse_cdf(0.5 + level / 2.0);
+        let first = |pass: &dyn Fn(&KmStep) -> bool| {
+            self.steps
+                .iter()
+                .find(|s| s.events > 0 && pass(s))
+                .map(|s| s.time)
+        };
+        let se = |s: &KmStep| if s.std_err.is_finite() { s.std_err } else { 0.0 };
+        (
+            first(&|s| s.survival <= 0.5 + z * se(s) + 1e-12),
+            first(&|s| s.survival <= 0.5 - z * se(s) + 1e-12),
+        )
+    }
+
     /// The restricted mean up to `tau`: the area under S from 0 to tau.
     pub fn restricted_mean(&self, tau: f64) -> f64 {
         let mut area = 0.0;
@@ -615,6 +636,8 @@ mod tests {
         }
         assert!(close(km.survival_at(5.9), 1.0, 0.0));
         assert_eq!(km.median(), Some(23.0));
+        // Brookmeyer-Crowley with Greenwood's se (R: survfit(conf.type = "plain")): [13, NA].
+        assert_eq!(km.median_ci(0.95), (Some(13.0), None));
         // Greenwood at t = 6: S * sqrt(3 / (21 * 18)) = 0.0764.
         assert!(close(km.steps[0].std_err, 0.0764, 5e-5));
         // Restricted mean to 35: sum of S times the widths of its steps.

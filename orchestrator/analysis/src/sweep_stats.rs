@@ -28,6 +28,9 @@ pub const PAPER_SURVIVAL: (f64, f64) = (45.66, 60.64);
 /// The paper's time to discover all goals without and with imitation (section V.B, one example
 /// robot each), ticks.
 pub const PAPER_DISCOVERY: (f64, f64) = (1683.0, 505.0);
+/// The paper's real-robot experiment (section VI.A): the reactive robot's accumulated time to find
+/// both goals alone and beside the leaders, minutes (22 = 6 + 16, 5 = 2 + 3).
+pub const PAPER_LEADERS_MINUTES: (f64, f64) = (22.0, 5.0);
 /// Confidence level of every interval.
 pub const LEVEL: f64 = 0.95;
 /// Significance level of the verdicts.
@@ -287,6 +290,8 @@ pub struct ArmStats {
     /// Quantiles and shares of the discovery times, over every robot and over those that found
     /// every goal type.
     pub discovery: Discovery,
+    /// Section VI: the reactive robots of trials that have leaders (`None` without any).
+    pub reactive_beside_leaders: Option<ReactiveDiscovery>,
     #[serde(skip)]
     pub survival_rates: Vec<f64>,
     #[serde(skip)]
@@ -350,11 +355,78 @@ impl ArmStats {
             collisions_per_kilotick: per_kilotick(&trials, &|r| r.collisions),
             avoidance_turns_per_kilotick: per_kilotick(&trials, &|r| r.avoidance_turns),
             discovery: Discovery::of(trials.iter().copied()),
+            reactive_beside_leaders: ReactiveDiscovery::of(&trials),
             survival_rates,
             trial_rmst,
             all_goals_km,
             lifetime_km,
         }
+    }
+}
+
+/// Section VI in simulation: the reactive robots' times to find their first goal and every goal
+/// type, in trials with leaders. A robot that died or reached the end first is censored there
+/// (Kaplan-Meier, robots pooled: one reactive robot per trial in `scenarios/leaders.toml`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ReactiveDiscovery {
+    pub robots: usize,
+    pub found_all: usize,
+    /// Kaplan-Meier median time to every goal type, and its 95 % interval (Brookmeyer-Crowley).
+    pub all_goals_median: Option<f64>,
+    pub all_goals_median_ci: (Option<f64>, Option<f64>),
+    /// Kaplan-Meier quartiles (25 %, 75 %) of the time to every goal type.
+    pub all_goals_quartiles: (Option<f64>, Option<f64>),
+    /// Kaplan-Meier median time to the first goal found (any type).
+    pub first_goal_median: Option<f64>,
+    /// Mean time to every goal type over the robots that found them all (uncensored, selected
+    /// by the outcome), with its t-interval.
+    pub found_all_mean: Option<MeanCi>,
+    #[serde(skip)]
+    pub all_goals_km: KaplanMeier,
+}
+
+impl ReactiveDiscovery {
+    fn of(trials: &[&TrialData]) -> Option<ReactiveDiscovery> {
+        let has_leaders = |t: &TrialData| t.summary.robots_detail.iter().any(|r| r.kind == "leader");
+        let mut all = Vec::new();
+        let mut first = Vec::new();
+        let mut found = Vec::new();
+        for t in trials.iter().filter(|t| has_leaders(t)) {
+            let end = t.summary.steps;
+            for r in t.summary.robots_detail.iter().filter(|r| r.kind == "reactive") {
+                let censor = r.died_at.unwrap_or(end) as f64;
+                let at = |time: Option<u64>| match time {
+                    Some(t) => Observation {
+                        time: t as f64,
+                        event: true,
+                    },
+                    None => Observation {
+                        time: censor,
+                        event: false,
+                    },
+                };
+                all.push(at(r.all_goals_at));
+                first.push(at(r.discovered_at.iter().flatten().min().copied()));
+                found.extend(r.all_goals_at.map(|t| t as f64));
+            }
+        }
+        if all.is_empty() {
+            return None;
+        }
+        let all_goals_km = KaplanMeier::estimate(&all);
+        Some(ReactiveDiscovery {
+            robots: all.len(),
+            found_all: found.len(),
+            all_goals_median: all_goals_km.median(),
+            all_goals_median_ci: all_goals_km.median_ci(LEVEL),
+            all_goals_quartiles: (
+                all_goals_km.quantile_time(0.25),
+                all_goals_km.quantile_time(0.75),
+            ),
+            first_goal_median: KaplanMeier::estimate(&first).median(),
+            found_all_mean: mean_ci(&found, LEVEL),
+            all_goals_km,
+        })
     }
 }
 
