@@ -368,3 +368,86 @@ fn sigterm_and_sighup_stop_a_run_like_ctrl_c() {
         );
     }
 }
+
+/// Section VI's scenario: a reactive robot and two leaders that start with the shipped maps. Both
+/// engines agree field for field and write the same maps with `--save-maps`; the summary keeps
+/// each robot's kind; a leader whose map is missing or corrupt is refused before anything runs,
+/// naming the file.
+#[test]
+fn leaders_start_with_their_maps_alike_on_both_engines_and_a_bad_map_is_refused() {
+    let dir = temp_dir();
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/leaders.toml");
+    let mut summaries = Vec::new();
+    for engine in ["process", "inproc"] {
+        let maps = dir.path().join(format!("maps-{engine}"));
+        summaries.push(run_ok(
+            &dir.path().join(engine),
+            &[
+                scenario,
+                "--steps",
+                "1500",
+                "--engine",
+                engine,
+                "--save-maps",
+                maps.to_str().unwrap(),
+            ],
+        ));
+    }
+    let kinds: Vec<&str> = summaries[0]["robots_detail"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["kind"].as_str().unwrap())
+        .collect();
+    assert_eq!(kinds, ["reactive", "leader", "leader"]);
+    // The leaders know the arena from the start: each holds at least its shipped map's cells.
+    for r in &summaries[0]["robots_detail"].as_array().unwrap()[1..] {
+        assert!(r["place_cells"].as_u64().unwrap() >= 60, "{r}");
+    }
+    let [process, inproc] = <[serde_json::Value; 2]>::try_from(summaries).unwrap();
+    assert_eq!(comparable(process), comparable(inproc));
+    for id in 0..3 {
+        let name = format!("robot-{id}.map");
+        let a = std::fs::read(dir.path().join("maps-process").join(&name)).unwrap();
+        let b = std::fs::read(dir.path().join("maps-inproc").join(&name)).unwrap();
+        assert!(a == b, "{name} differs between the engines");
+    }
+
+    // The same scenario beside a corrupt first map, then without its second map.
+    let copy = dir.path().join("copy");
+    std::fs::create_dir_all(copy.join("maps")).unwrap();
+    std::fs::copy(scenario, copy.join("leaders.toml")).unwrap();
+    let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/maps/leader-1.map");
+    let mut bytes = std::fs::read(shipped).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 0x5a;
+    std::fs::write(copy.join("maps/leader-1.map"), &bytes).unwrap();
+    let second = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/maps/leader-2.map");
+    std::fs::copy(second, copy.join("maps/leader-2.map")).unwrap();
+    for (engine, expected) in [("inproc", "leader-1.map"), ("process", "leader-1.map")] {
+        let out = tests::cogswarm(&[
+            "run",
+            copy.join("leaders.toml").to_str().unwrap(),
+            "--engine",
+            engine,
+            "--out",
+            dir.path().join(format!("bad-{engine}")).to_str().unwrap(),
+        ]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success());
+        assert!(
+            stderr.contains(expected) && stderr.contains("checksum"),
+            "{stderr}"
+        );
+        assert!(!dir.path().join(format!("bad-{engine}")).exists());
+    }
+    std::fs::copy(shipped, copy.join("maps/leader-1.map")).unwrap();
+    std::fs::remove_file(copy.join("maps/leader-2.map")).unwrap();
+    let out = tests::cogswarm(&["run", copy.join("leaders.toml").to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("robots[2].map") && stderr.contains("leader-2.map"),
+        "{stderr}"
+    );
+}
