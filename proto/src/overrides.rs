@@ -266,7 +266,11 @@ pub fn population(n: usize, groups: &[RobotGroup]) -> Vec<RobotGroup> {
         .first()
         .map(|g| (g.kind, g.map.clone()))
         .unwrap_or_default();
-    vec![RobotGroup { count: n, kind, map }]
+    vec![RobotGroup {
+        count: n,
+        kind,
+        map,
+    }]
 }
 
 /// One step of a key: a field of a table, or an entry of a list in a field.

@@ -642,7 +642,10 @@ impl Scenario {
                 (kind, Some(_)) => {
                     return Err(bad(
                         &format!("robots[{i}].map"),
-                        format!("only a leader starts with a map, not a {} robot", kind.name()),
+                        format!(
+                            "only a leader starts with a map, not a {} robot",
+                            kind.name()
+                        ),
                     ))
                 }
             }

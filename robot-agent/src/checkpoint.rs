@@ -85,11 +85,7 @@ const CHECKPOINT: Framing = Framing {
 };
 
 /// `payload` behind a header of `framing` naming robot `robot`, `tick` and the map's size.
-pub(crate) fn frame(
-    framing: &Framing,
-    header: &CheckpointHeader,
-    payload: &[u8],
-) -> Vec<u8> {
+pub(crate) fn frame(framing: &Framing, header: &CheckpointHeader, payload: &[u8]) -> Vec<u8> {
     let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
     out.extend_from_slice(framing.magic);
     out.extend_from_slice(&framing.format.to_le_bytes());
@@ -108,7 +104,10 @@ pub(crate) fn frame(
 
 /// Checks a framed file's magic, format, length and checksum; its header (the payload starts
 /// at [`HEADER_LEN`]).
-pub(crate) fn unframe(framing: &Framing, bytes: &[u8]) -> Result<CheckpointHeader, CheckpointError> {
+pub(crate) fn unframe(
+    framing: &Framing,
+    bytes: &[u8],
+) -> Result<CheckpointHeader, CheckpointError> {
     if bytes.len() < HEADER_LEN {
         return Err(CheckpointError::TooShort { len: bytes.len() });
     }

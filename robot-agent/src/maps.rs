@@ -154,7 +154,10 @@ pub fn map_file(scenario: &Scenario, id: u32) -> Option<&Path> {
 }
 
 /// A leader's map, read and checked against `scenario` (its goal types).
-fn leader_map(scenario: &Scenario, file: &Path) -> Result<(CheckpointHeader, LearnedMap), MapError> {
+fn leader_map(
+    scenario: &Scenario,
+    file: &Path,
+) -> Result<(CheckpointHeader, LearnedMap), MapError> {
     let (header, map) = read(file)?;
     if map.goal_types() != scenario.goal_types() {
         return Err(MapError::GoalTypes {
@@ -174,7 +177,10 @@ pub fn check_scenario(scenario: &Scenario) -> Result<(), MapError> {
         if g.kind != RobotKind::Leader {
             continue;
         }
-        let file = g.map.as_deref().ok_or(MapError::NoMap { robot: i as u32 })?;
+        let file = g
+            .map
+            .as_deref()
+            .ok_or(MapError::NoMap { robot: i as u32 })?;
         if !seen.contains(&file) {
             leader_map(scenario, file)?;
             seen.push(file);
@@ -233,7 +239,10 @@ mod tests {
     #[test]
     fn a_saved_map_loads_back_equal_and_a_leader_starts_with_it() {
         let (brain, scenario) = trained(4, 300);
-        assert!(brain.transitions().len() > 1, "the brain learned transitions");
+        assert!(
+            brain.transitions().len() > 1,
+            "the brain learned transitions"
+        );
         let bytes = encode(&brain);
         let (header, map) = decode(&bytes, "m.map").unwrap();
         assert_eq!(

@@ -360,13 +360,31 @@ fn an_imitating_robot_of_either_kind_leaves_its_target_for_a_needed_goal_in_sens
         let mut brain = Brain::new(0, cfg, 3, 0);
         let peers = vec![PeerPose::default(), peer(1, 0, PI / 2.0)];
         let needy = [0.3, 1.0, 1.0];
-        let out = brain.step(&with_robot(perceive(1, 0.0, 0.0, 0.0, needy, 0), 1, 0.0), &peers);
-        assert_eq!(Mode::from_byte(out.command.mode), Some(Mode::Imitating), "{kind:?}");
+        let out = brain.step(
+            &with_robot(perceive(1, 0.0, 0.0, 0.0, needy, 0), 1, 0.0),
+            &peers,
+        );
+        assert_eq!(
+            Mode::from_byte(out.command.mode),
+            Some(Mode::Imitating),
+            "{kind:?}"
+        );
         let peers = vec![PeerPose::default(), peer(1, 1, PI / 2.0)];
-        let p = with_goal(with_robot(perceive(2, 0.0, 0.0, 0.0, needy, 0), 1, 0.0), 1, -2.0);
+        let p = with_goal(
+            with_robot(perceive(2, 0.0, 0.0, 0.0, needy, 0), 1, 0.0),
+            1,
+            -2.0,
+        );
         let out = brain.step(&p, &peers);
-        assert_eq!(Mode::from_byte(out.command.mode), Some(Mode::Planning), "{kind:?}");
+        assert_eq!(
+            Mode::from_byte(out.command.mode),
+            Some(Mode::Planning),
+            "{kind:?}"
+        );
         assert_eq!(brain.imitation_target(), None, "{kind:?}: imitation stops");
-        assert!((out.command.heading + 2.0).abs() < 1e-9, "{kind:?}: towards the goal");
+        assert!(
+            (out.command.heading + 2.0).abs() < 1e-9,
+            "{kind:?}: towards the goal"
+        );
     }
 }

@@ -417,12 +417,18 @@ fn leaders_start_with_their_maps_alike_on_both_engines_and_a_bad_map_is_refused(
     let copy = dir.path().join("copy");
     std::fs::create_dir_all(copy.join("maps")).unwrap();
     std::fs::copy(scenario, copy.join("leaders.toml")).unwrap();
-    let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/maps/leader-1.map");
+    let shipped = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/maps/leader-1.map"
+    );
     let mut bytes = std::fs::read(shipped).unwrap();
     let last = bytes.len() - 1;
     bytes[last] ^= 0x5a;
     std::fs::write(copy.join("maps/leader-1.map"), &bytes).unwrap();
-    let second = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/maps/leader-2.map");
+    let second = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/maps/leader-2.map"
+    );
     std::fs::copy(second, copy.join("maps/leader-2.map")).unwrap();
     for (engine, expected) in [("inproc", "leader-1.map"), ("process", "leader-1.map")] {
         let out = tests::cogswarm(&[

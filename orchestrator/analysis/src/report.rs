@@ -427,16 +427,21 @@ fn leaders_md(md: &mut String, a: &Analysis) {
             end(r.all_goals_quartiles.0),
             end(r.all_goals_quartiles.1),
             end(r.first_goal_median),
-            r.found_all_mean.map_or("n/a".into(), |m| match (m.lo, m.hi) {
-                (Some(lo), Some(hi)) => format!("{:.0} [{lo:.0}, {hi:.0}]", m.mean),
-                _ => format!("{:.0}", m.mean),
-            })
+            r.found_all_mean
+                .map_or("n/a".into(), |m| match (m.lo, m.hi) {
+                    (Some(lo), Some(hi)) => format!("{:.0} [{lo:.0}, {hi:.0}]", m.mean),
+                    _ => format!("{:.0}", m.mean),
+                })
         );
     }
     md.push('\n');
     if let (Some((off, roff)), Some((on, ron))) = (arms.first(), arms.last()) {
         if arms.len() >= 2 {
-            let _ = writeln!(md, "{}\n", leaders_sentence(&off.label, roff, &on.label, ron));
+            let _ = writeln!(
+                md,
+                "{}\n",
+                leaders_sentence(&off.label, roff, &on.label, ron)
+            );
         }
     }
 }
@@ -459,11 +464,7 @@ fn leaders_sentence(
             "With imitation {off} fewer than half the reactive robots found both goals (the \
              median is not reached); with imitation {on} the median is {b:.0} ticks: the ratio is \
              above {:.2}, against the paper's {paper:.1}.",
-            roff.all_goals_km
-                .steps
-                .last()
-                .map_or(0.0, |s| s.time)
-                / b
+            roff.all_goals_km.steps.last().map_or(0.0, |s| s.time) / b
         ),
         _ => format!(
             "The median time to both goals is not reached with imitation {on}: no ratio (the \

@@ -384,7 +384,13 @@ impl KaplanMeier {
                 .find(|s| s.events > 0 && pass(s))
                 .map(|s| s.time)
         };
-        let se = |s: &KmStep| if s.std_err.is_finite() { s.std_err } else { 0.0 };
+        let se = |s: &KmStep| {
+            if s.std_err.is_finite() {
+                s.std_err
+            } else {
+                0.0
+            }
+        };
         (
             first(&|s| s.survival <= 0.5 + z * se(s) + 1e-12),
             first(&|s| s.survival <= 0.5 - z * se(s) + 1e-12),

@@ -387,13 +387,19 @@ pub struct ReactiveDiscovery {
 
 impl ReactiveDiscovery {
     fn of(trials: &[&TrialData]) -> Option<ReactiveDiscovery> {
-        let has_leaders = |t: &TrialData| t.summary.robots_detail.iter().any(|r| r.kind == "leader");
+        let has_leaders =
+            |t: &TrialData| t.summary.robots_detail.iter().any(|r| r.kind == "leader");
         let mut all = Vec::new();
         let mut first = Vec::new();
         let mut found = Vec::new();
         for t in trials.iter().filter(|t| has_leaders(t)) {
             let end = t.summary.steps;
-            for r in t.summary.robots_detail.iter().filter(|r| r.kind == "reactive") {
+            for r in t
+                .summary
+                .robots_detail
+                .iter()
+                .filter(|r| r.kind == "reactive")
+            {
                 let censor = r.died_at.unwrap_or(end) as f64;
                 let at = |time: Option<u64>| match time {
                     Some(t) => Observation {
