@@ -30,6 +30,27 @@ pub struct CheckpointHeader {
     pub transition_cells: u32,
 }
 
+impl CheckpointHeader {
+    /// Checks that the header announces the place cells and transitions the decoded `what`
+    /// holds.
+    pub(crate) fn check_counts(
+        &self,
+        what: &str,
+        place_cells: usize,
+        transitions: usize,
+    ) -> Result<(), String> {
+        if self.place_cells as usize != place_cells || self.transition_cells as usize != transitions
+        {
+            return Err(format!(
+                "the header announces {} place cells and {} transitions, the {what} holds \
+                 {place_cells} and {transitions}",
+                self.place_cells, self.transition_cells
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// A checkpoint that cannot be written or used.
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
@@ -177,17 +198,13 @@ pub fn decode(bytes: &[u8], robot: u32) -> Result<(CheckpointHeader, Brain), Che
         });
     }
     brain.check().map_err(CheckpointError::Content)?;
-    if header.place_cells as usize != brain.place_cells().len()
-        || header.transition_cells as usize != brain.transitions().len()
-    {
-        return Err(CheckpointError::Content(format!(
-            "the header announces {} place cells and {} transitions, the brain holds {} and {}",
-            header.place_cells,
-            header.transition_cells,
+    header
+        .check_counts(
+            "brain",
             brain.place_cells().len(),
-            brain.transitions().len()
-        )));
-    }
+            brain.transitions().len(),
+        )
+        .map_err(CheckpointError::Content)?;
     Ok((header, brain))
 }
 

@@ -94,17 +94,9 @@ pub fn decode(bytes: &[u8], path: &str) -> Result<(CheckpointHeader, LearnedMap)
         .map_err(|e| corrupt(format!("corrupt: the map does not decode: {}", e.0)))?;
     map.check()
         .map_err(|e| corrupt(format!("corrupt: the map decodes but is not sound: {e}")))?;
-    if header.place_cells as usize != map.place_cells().len()
-        || header.transition_cells as usize != map.transitions().len()
-    {
-        return Err(corrupt(format!(
-            "corrupt: the header announces {} place cells and {} transitions, the map holds {} and {}",
-            header.place_cells,
-            header.transition_cells,
-            map.place_cells().len(),
-            map.transitions().len()
-        )));
-    }
+    header
+        .check_counts("map", map.place_cells().len(), map.transitions().len())
+        .map_err(|e| corrupt(format!("corrupt: {e}")))?;
     Ok((header, map))
 }
 

@@ -354,9 +354,19 @@ fn an_injected_hang_is_detected_killed_and_recovered_and_a_short_one_goes_on() {
     assert_eq!(restart["outcome"], "restarted");
     let summary = read_json(&d.join("process/summary.json"));
     assert_eq!(summary["robots_detail"][2]["restarts"], 1);
-    // robots.csv says the same in its last column.
+    // robots.csv says the same in its `restarts` column.
     let csv = std::fs::read_to_string(d.join("process/robots.csv")).unwrap();
-    let restarts: Vec<&str> = csv.lines().map(|l| l.rsplit(',').next().unwrap()).collect();
+    let column = csv
+        .lines()
+        .next()
+        .unwrap()
+        .split(',')
+        .position(|c| c == "restarts")
+        .expect("robots.csv has a restarts column");
+    let restarts: Vec<&str> = csv
+        .lines()
+        .map(|l| l.split(',').nth(column).unwrap())
+        .collect();
     assert_eq!(restarts[0], "restarts");
     assert_eq!(restarts[3], "1", "{csv}");
     assert_eq!(

@@ -295,10 +295,8 @@ fn fmt_quantiles(qs: &[QuantileTicks]) -> String {
         .join(" / ")
 }
 
-/// The discovery figures that do not restate survival: quantiles, shares by the paper's two
-/// example ticks, first discovery of each goal type; over every robot and over the robots that
-/// found every type; for the pooled arms and every condition.
-fn discovery_md(md: &mut String, a: &Analysis) {
+/// The pooled arms of the headline, then every condition, each with its row label.
+fn labelled_arms(a: &Analysis) -> Vec<(String, &ArmStats)> {
     let mut arms: Vec<(String, &ArmStats)> = Vec::new();
     if let Some(h) = &a.headline {
         arms.extend(
@@ -308,6 +306,14 @@ fn discovery_md(md: &mut String, a: &Analysis) {
         );
     }
     arms.extend(a.conditions.iter().map(|c| (c.label.clone(), c)));
+    arms
+}
+
+/// The discovery figures that do not restate survival: quantiles, shares by the paper's two
+/// example ticks, first discovery of each goal type; over every robot and over the robots that
+/// found every type; for the pooled arms and every condition.
+fn discovery_md(md: &mut String, a: &Analysis) {
+    let arms = labelled_arms(a);
     let types = arms
         .iter()
         .map(|(_, x)| x.discovery.all_robots.first_discovery.len())
@@ -476,15 +482,7 @@ fn leaders_sentence(
 /// Crowding per arm: moves the world refused (a wall or a body in the way) and avoidance turns,
 /// per robot and per 1000 ticks lived, and whether imitation's arm was the less crowded one.
 fn crowding_md(md: &mut String, a: &Analysis) {
-    let mut arms: Vec<(String, &ArmStats)> = Vec::new();
-    if let Some(h) = &a.headline {
-        arms.extend(
-            h.arms
-                .iter()
-                .map(|x| (format!("pooled, imitation {}", x.label), x)),
-        );
-    }
-    arms.extend(a.conditions.iter().map(|c| (c.label.clone(), c)));
+    let arms = labelled_arms(a);
     if arms.is_empty() {
         return;
     }
