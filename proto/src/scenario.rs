@@ -741,6 +741,40 @@ mod tests {
     use proptest::prelude::*;
 
     #[test]
+    fn a_leader_needs_a_map_only_a_leader_has_one_and_it_is_resolved_beside_the_scenario() {
+        let group = |kind: &str, map: &str| {
+            format!("name = \"t\"\n[[robots]]\ncount = 1\nkind = \"{kind}\"\n{map}")
+        };
+        let err = |text: String| {
+            Scenario::from_toml_str(&text, "t.toml")
+                .unwrap_err()
+                .to_string()
+        };
+        assert!(err(group("leader", "")).contains("`robots[0].map`: a leader starts with a map"));
+        assert!(err(group("reactive", "map = \"m.map\"\n"))
+            .contains("only a leader starts with a map, not a reactive robot"));
+        let dir = std::env::temp_dir().join(format!("cogswarm-scn-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("maps")).unwrap();
+        let file = dir.join("s.toml");
+        std::fs::write(&file, group("leader", "map = \"maps/l.map\"\n")).unwrap();
+        let missing = Scenario::from_file(&file).unwrap_err().to_string();
+        assert!(
+            missing.contains("`robots[0].map`") && missing.contains("maps/l.map"),
+            "{missing}"
+        );
+        std::fs::write(dir.join("maps/l.map"), b"x").unwrap();
+        let s = Scenario::from_file(&file).unwrap();
+        let map = s.robot_groups[0].map.as_ref().unwrap();
+        assert!(
+            map.is_absolute() && map.ends_with("maps/l.map"),
+            "{}",
+            map.display()
+        );
+        assert_eq!(s.robot_kinds(), vec![RobotKind::Leader]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn a_file_holding_only_the_name_is_the_paper_scenario() {
         let only_name = Scenario::from_toml_str("name = \"paper\"\n", "n.toml").unwrap();
         assert_eq!(only_name, Scenario::paper());
