@@ -13,6 +13,10 @@ use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
 /// Version of the wire protocol; bumped on any change of a message's layout or meaning.
+///
+/// 3: `Command.avoiding` (a byte of the former padding) and `TickEvents.collisions`; the body
+/// messages of bridges (`BodyMessage`, `BodyCommand`), `Control::BodyAccepted`, and the clock and
+/// bodies of `WorldEvent::Finished`.
 pub const PROTOCOL_VERSION: u32 = 3;
 
 /// The header of every fixed-size message (and the user header of the perception batch).

@@ -10,6 +10,10 @@
 //! that is short, of another format or robot, of another length, whose MAC does not match (made
 //! by another run, planted, or corrupt), or whose payload does not decode or is not a sound brain,
 //! is refused with the reason.
+//! Saved maps (`crate::maps`) are framed the same way, with their own magic and format, and
+//! sealed by an unkeyed checksum (FNV-1a 64, 8 bytes: a 56-byte header) instead of the MAC: a
+//! map is shipped with a scenario and read by any run, so it guards against corruption, not
+//! forgery.
 
 use crate::Brain;
 use hmac::{Hmac, Mac};
@@ -69,6 +73,27 @@ pub struct CheckpointHeader {
     pub transition_cells: u32,
 }
 
+impl CheckpointHeader {
+    /// Checks that the header announces the place cells and transitions the decoded `what`
+    /// holds.
+    pub(crate) fn check_counts(
+        &self,
+        what: &str,
+        place_cells: usize,
+        transitions: usize,
+    ) -> Result<(), String> {
+        if self.place_cells as usize != place_cells || self.transition_cells as usize != transitions
+        {
+            return Err(format!(
+                "the header announces {} place cells and {} transitions, the {what} holds \
+                 {place_cells} and {transitions}",
+                self.place_cells, self.transition_cells
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// A checkpoint that cannot be written or used.
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
@@ -78,8 +103,8 @@ pub enum CheckpointError {
         #[source]
         source: std::io::Error,
     },
-    #[error("truncated: {len} bytes, shorter than the {HEADER_LEN}-byte header")]
-    TooShort { len: usize },
+    #[error("truncated: {len} bytes, shorter than the {header}-byte header")]
+    TooShort { len: usize, header: usize },
     #[error("not a cogswarm checkpoint (bad magic bytes)")]
     BadMagic,
     #[error("checkpoint format {format}, protocol {protocol}: this agent reads format {FORMAT}, protocol {PROTOCOL_VERSION}")]
@@ -90,29 +115,159 @@ pub enum CheckpointError {
     Length { declared: u64, actual: u64 },
     #[error("refused: its keyed checksum (HMAC-SHA-256 with the run's secret) does not match: written by another run, planted, or corrupt")]
     Mac,
+    #[error("corrupt: the checksum does not match")]
+    Checksum,
     #[error("corrupt: the brain does not decode: {0}")]
     Decode(String),
     #[error("corrupt: the brain decodes but is not sound: {0}")]
     Content(String),
 }
 
+/// FNV-1a, 64 bits: any change of one byte changes it.
+fn fnv1a(parts: &[&[u8]]) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for part in parts {
+        for &b in *part {
+            h = (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    h
+}
+
+/// The layout of a framed file (a checkpoint, or a saved map: `crate::maps`): its magic bytes,
+/// its format and the protocol it is tied to, with the header layout of the module doc.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Framing {
+    pub magic: &'static [u8; 8],
+    pub format: u32,
+    pub protocol: u32,
+}
+
+/// What seals a framed file after its first 48 header bytes.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Seal<'a> {
+    /// An unkeyed checksum (FNV-1a 64): corruption only (saved maps).
+    Checksum,
+    /// HMAC-SHA-256 with the run's key: only the run can make one (checkpoints).
+    Keyed(&'a CheckpointKey),
+}
+
+impl Seal<'_> {
+    /// Bytes before the payload.
+    pub(crate) fn header_len(&self) -> usize {
+        SIGNED_LEN
+            + match self {
+                Seal::Checksum => 8,
+                Seal::Keyed(_) => MAC_LEN,
+            }
+    }
+}
+
+/// The framing of checkpoints.
+const CHECKPOINT: Framing = Framing {
+    magic: MAGIC,
+    format: FORMAT,
+    protocol: PROTOCOL_VERSION,
+};
+
+/// `payload` behind a header of `framing` naming robot `robot`, `tick` and the map's size,
+/// sealed by `seal`.
+pub(crate) fn frame(
+    framing: &Framing,
+    header: &CheckpointHeader,
+    payload: &[u8],
+    seal: Seal,
+) -> Vec<u8> {
+    let mut out = Vec::with_capacity(seal.header_len() + payload.len());
+    out.extend_from_slice(framing.magic);
+    out.extend_from_slice(&framing.format.to_le_bytes());
+    out.extend_from_slice(&framing.protocol.to_le_bytes());
+    out.extend_from_slice(&header.robot.to_le_bytes());
+    out.extend_from_slice(&0u32.to_le_bytes());
+    out.extend_from_slice(&header.tick.to_le_bytes());
+    out.extend_from_slice(&header.place_cells.to_le_bytes());
+    out.extend_from_slice(&header.transition_cells.to_le_bytes());
+    out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+    match seal {
+        Seal::Checksum => {
+            let checksum = fnv1a(&[&out, payload]);
+            out.extend_from_slice(&checksum.to_le_bytes());
+        }
+        Seal::Keyed(key) => {
+            let mac = key.mac(&out, payload).finalize().into_bytes();
+            out.extend_from_slice(&mac);
+        }
+    }
+    out.extend_from_slice(payload);
+    out
+}
+
+/// Checks a framed file's magic, format, length and seal; its header and its payload.
+pub(crate) fn unframe<'b>(
+    framing: &Framing,
+    bytes: &'b [u8],
+    seal: Seal,
+) -> Result<(CheckpointHeader, &'b [u8]), CheckpointError> {
+    let header_len = seal.header_len();
+    if bytes.len() < header_len {
+        return Err(CheckpointError::TooShort {
+            len: bytes.len(),
+            header: header_len,
+        });
+    }
+    if &bytes[..8] != framing.magic {
+        return Err(CheckpointError::BadMagic);
+    }
+    let (format, protocol) = (u32_at(bytes, 8), u32_at(bytes, 12));
+    if format != framing.format || protocol != framing.protocol {
+        return Err(CheckpointError::Version { format, protocol });
+    }
+    let declared = u64_at(bytes, 40);
+    let actual = (bytes.len() - header_len) as u64;
+    if declared != actual {
+        return Err(CheckpointError::Length { declared, actual });
+    }
+    let payload = &bytes[header_len..];
+    match seal {
+        Seal::Checksum => {
+            if fnv1a(&[&bytes[..SIGNED_LEN], payload]) != u64_at(bytes, SIGNED_LEN) {
+                return Err(CheckpointError::Checksum);
+            }
+        }
+        Seal::Keyed(key) => {
+            // Compared in constant time.
+            if key
+                .mac(&bytes[..SIGNED_LEN], payload)
+                .verify_slice(&bytes[SIGNED_LEN..header_len])
+                .is_err()
+            {
+                return Err(CheckpointError::Mac);
+            }
+        }
+    }
+    let header = CheckpointHeader {
+        robot: u32_at(bytes, 16),
+        tick: u64_at(bytes, 24),
+        place_cells: u32_at(bytes, 32),
+        transition_cells: u32_at(bytes, 36),
+    };
+    Ok((header, payload))
+}
+
 /// The checkpoint of `brain`, about to step `tick`, signed with `key`.
 pub fn encode(brain: &Brain, tick: u64, key: &CheckpointKey) -> Vec<u8> {
-    let payload = codec::encode(brain);
-    let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
-    out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&FORMAT.to_le_bytes());
-    out.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
-    out.extend_from_slice(&brain.id().to_le_bytes());
-    out.extend_from_slice(&0u32.to_le_bytes());
-    out.extend_from_slice(&tick.to_le_bytes());
-    out.extend_from_slice(&(brain.place_cells().len() as u32).to_le_bytes());
-    out.extend_from_slice(&(brain.transitions().len() as u32).to_le_bytes());
-    out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-    let mac = key.mac(&out, &payload).finalize().into_bytes();
-    out.extend_from_slice(&mac);
-    out.extend_from_slice(&payload);
-    out
+    let header = CheckpointHeader {
+        robot: brain.id(),
+        tick,
+        place_cells: brain.place_cells().len() as u32,
+        transition_cells: brain.transitions().len() as u32,
+    };
+    frame(
+        &CHECKPOINT,
+        &header,
+        &codec::encode(brain),
+        Seal::Keyed(key),
+    )
 }
 
 fn u32_at(bytes: &[u8], at: usize) -> u32 {
@@ -129,42 +284,14 @@ pub fn verify(
     robot: u32,
     key: &CheckpointKey,
 ) -> Result<CheckpointHeader, CheckpointError> {
-    if bytes.len() < HEADER_LEN {
-        return Err(CheckpointError::TooShort { len: bytes.len() });
-    }
-    if &bytes[..8] != MAGIC {
-        return Err(CheckpointError::BadMagic);
-    }
-    let (format, protocol) = (u32_at(bytes, 8), u32_at(bytes, 12));
-    if format != FORMAT || protocol != PROTOCOL_VERSION {
-        return Err(CheckpointError::Version { format, protocol });
-    }
-    let found = u32_at(bytes, 16);
-    if found != robot {
+    let (header, _) = unframe(&CHECKPOINT, bytes, Seal::Keyed(key))?;
+    if header.robot != robot {
         return Err(CheckpointError::WrongRobot {
-            found,
+            found: header.robot,
             expected: robot,
         });
     }
-    let declared = u64_at(bytes, 40);
-    let actual = (bytes.len() - HEADER_LEN) as u64;
-    if declared != actual {
-        return Err(CheckpointError::Length { declared, actual });
-    }
-    // Compared in constant time.
-    if key
-        .mac(&bytes[..SIGNED_LEN], &bytes[HEADER_LEN..])
-        .verify_slice(&bytes[SIGNED_LEN..HEADER_LEN])
-        .is_err()
-    {
-        return Err(CheckpointError::Mac);
-    }
-    Ok(CheckpointHeader {
-        robot: found,
-        tick: u64_at(bytes, 24),
-        place_cells: u32_at(bytes, 32),
-        transition_cells: u32_at(bytes, 36),
-    })
+    Ok(header)
 }
 
 /// Decodes the checkpoint of robot `robot`, checked with `key`.
@@ -183,17 +310,13 @@ pub fn decode(
         });
     }
     brain.check().map_err(CheckpointError::Content)?;
-    if header.place_cells as usize != brain.place_cells().len()
-        || header.transition_cells as usize != brain.transitions().len()
-    {
-        return Err(CheckpointError::Content(format!(
-            "the header announces {} place cells and {} transitions, the brain holds {} and {}",
-            header.place_cells,
-            header.transition_cells,
+    header
+        .check_counts(
+            "brain",
             brain.place_cells().len(),
-            brain.transitions().len()
-        )));
-    }
+            brain.transitions().len(),
+        )
+        .map_err(CheckpointError::Content)?;
     Ok((header, brain))
 }
 

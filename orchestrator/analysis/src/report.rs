@@ -17,8 +17,8 @@ use crate::run_dir::{write_file, WriteError};
 use crate::stats::{Difference, MannWhitney, MeanCi, PMethod};
 use crate::sweep_dir::show_value;
 use crate::sweep_stats::{
-    Analysis, ArmStats, Comparison, DiscoveryFigures, QuantileTicks, ALPHA, LEVEL, PAPER_DISCOVERY,
-    PAPER_SURVIVAL,
+    Analysis, ArmStats, Comparison, DiscoveryFigures, QuantileTicks, ReactiveDiscovery, ALPHA,
+    LEVEL, PAPER_DISCOVERY, PAPER_LEADERS_MINUTES, PAPER_SURVIVAL,
 };
 use std::fmt::Write as _;
 use std::path::Path;
@@ -114,7 +114,7 @@ pub fn trials_csv(data: &SweepData) -> String {
     out.push_str(
         ",robots,survivors,starved,crashed,survival_rate,all_goals_found,mean_all_goals_at,\
          all_goals_km_median,all_goals_rmst,mean_imitation_ticks,mean_place_cells,\
-         mean_transition_cells\n",
+         mean_transition_cells,mean_collisions,mean_avoidance_turns,mean_alive_ticks\n",
     );
     for t in &data.trials {
         let c = &plan.conditions[t.condition];
@@ -141,7 +141,7 @@ pub fn trials_csv(data: &SweepData) -> String {
         }
         let _ = writeln!(
             out,
-            ",{},{},{},{},{},{},{},{},{},{},{},{}",
+            ",{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             s.robots,
             s.survivors,
             s.starved,
@@ -153,7 +153,10 @@ pub fn trials_csv(data: &SweepData) -> String {
             m.all_goals_rmst,
             m.mean_imitation_ticks,
             m.mean_place_cells,
-            m.mean_transition_cells
+            m.mean_transition_cells,
+            m.mean_collisions,
+            m.mean_avoidance_turns,
+            m.mean_alive_ticks
         );
     }
     out
@@ -173,8 +176,8 @@ pub fn robots_csv(data: &SweepData) -> String {
         let _ = write!(out, ",discovered_at_{g}");
     }
     out.push_str(
-        ",all_goals_at,place_cells,transition_cells,imitation_ticks,lifetime,lifetime_event,\
-         all_goals_time,all_goals_event\n",
+        ",all_goals_at,place_cells,transition_cells,imitation_ticks,collisions,avoidance_turns,\
+         lifetime,lifetime_event,all_goals_time,all_goals_event\n",
     );
     for t in &data.trials {
         let id = &data.plan.conditions[t.condition].id;
@@ -204,11 +207,13 @@ pub fn robots_csv(data: &SweepData) -> String {
             }
             let _ = writeln!(
                 out,
-                ",{},{},{},{},{},{},{},{}",
+                ",{},{},{},{},{},{},{},{},{},{}",
                 opt(r.all_goals_at),
                 r.place_cells,
                 r.transition_cells,
                 r.imitation_ticks,
+                r.collisions,
+                r.avoidance_turns,
                 life.time,
                 u8::from(life.event),
                 goals.time,
@@ -290,10 +295,8 @@ fn fmt_quantiles(qs: &[QuantileTicks]) -> String {
         .join(" / ")
 }
 
-/// The discovery figures that do not restate survival: quantiles, shares by the paper's two
-/// example ticks, first discovery of each goal type; over every robot and over the robots that
-/// found every type; for the pooled arms and every condition.
-fn discovery_md(md: &mut String, a: &Analysis) {
+/// The pooled arms of the headline, then every condition, each with its row label.
+fn labelled_arms(a: &Analysis) -> Vec<(String, &ArmStats)> {
     let mut arms: Vec<(String, &ArmStats)> = Vec::new();
     if let Some(h) = &a.headline {
         arms.extend(
@@ -303,6 +306,14 @@ fn discovery_md(md: &mut String, a: &Analysis) {
         );
     }
     arms.extend(a.conditions.iter().map(|c| (c.label.clone(), c)));
+    arms
+}
+
+/// The discovery figures that do not restate survival: quantiles, shares by the paper's two
+/// example ticks, first discovery of each goal type; over every robot and over the robots that
+/// found every type; for the pooled arms and every condition.
+fn discovery_md(md: &mut String, a: &Analysis) {
+    let arms = labelled_arms(a);
     let types = arms
         .iter()
         .map(|(_, x)| x.discovery.all_robots.first_discovery.len())
@@ -376,6 +387,176 @@ fn discovery_md(md: &mut String, a: &Analysis) {
         }
         md.push('\n');
     }
+}
+
+/// Section VI in simulation: the reactive robot's time to find every goal type beside leaders,
+/// per arm, and the ratio of the two arms against the paper's.
+fn leaders_md(md: &mut String, a: &Analysis) {
+    let Some(h) = &a.headline else { return };
+    let arms: Vec<(&ArmStats, &ReactiveDiscovery)> = h
+        .arms
+        .iter()
+        .filter_map(|x| x.reactive_beside_leaders.as_ref().map(|r| (x, r)))
+        .collect();
+    if arms.is_empty() {
+        return;
+    }
+    let _ = writeln!(md, "## Section VI: a reactive robot beside leaders\n");
+    let _ = writeln!(
+        md,
+        "The paper's real-robot experiment: a reactive robot (no map) found both goals in about \
+         {:.0} minutes alone and about {:.0} minutes beside two leaders that knew them (ratio \
+         {:.1}). Here: the reactive robots of trials with leaders; their time to find every goal \
+         type is censored at death or at the end (Kaplan-Meier, robots pooled; 95 % interval of \
+         the median by Brookmeyer-Crowley with Greenwood's standard error). With imitation off \
+         the leaders still move in the arena, as obstacles only.\n",
+        PAPER_LEADERS_MINUTES.0,
+        PAPER_LEADERS_MINUTES.1,
+        PAPER_LEADERS_MINUTES.0 / PAPER_LEADERS_MINUTES.1
+    );
+    let _ = writeln!(
+        md,
+        "| arm | reactive robots | found both | KM median to all goals, ticks (95 % CI) | quartiles 25 / 75 % | KM median to the first goal | mean among those that found all (95 % CI) |"
+    );
+    let _ = writeln!(md, "| --- | --- | --- | --- | --- | --- | --- |");
+    let end = |t: Option<f64>| fmt_ticks(t);
+    for (x, r) in &arms {
+        let _ = writeln!(
+            md,
+            "| imitation {} | {} | {} | {} [{}, {}] | {} / {} | {} | {} |",
+            x.label,
+            r.robots,
+            r.found_all,
+            end(r.all_goals_median),
+            end(r.all_goals_median_ci.0),
+            end(r.all_goals_median_ci.1),
+            end(r.all_goals_quartiles.0),
+            end(r.all_goals_quartiles.1),
+            end(r.first_goal_median),
+            r.found_all_mean
+                .map_or("n/a".into(), |m| match (m.lo, m.hi) {
+                    (Some(lo), Some(hi)) => format!("{:.0} [{lo:.0}, {hi:.0}]", m.mean),
+                    _ => format!("{:.0}", m.mean),
+                })
+        );
+    }
+    md.push('\n');
+    if let (Some((off, roff)), Some((on, ron))) = (arms.first(), arms.last()) {
+        if arms.len() >= 2 {
+            let _ = writeln!(
+                md,
+                "{}\n",
+                leaders_sentence(&off.label, roff, &on.label, ron)
+            );
+        }
+    }
+}
+
+/// The ratio of the two arms' median times to all goals, against the paper's.
+fn leaders_sentence(
+    off: &str,
+    roff: &ReactiveDiscovery,
+    on: &str,
+    ron: &ReactiveDiscovery,
+) -> String {
+    let paper = PAPER_LEADERS_MINUTES.0 / PAPER_LEADERS_MINUTES.1;
+    match (roff.all_goals_median, ron.all_goals_median) {
+        (Some(a), Some(b)) if b > 0.0 => format!(
+            "Median time to both goals: {a:.0} ticks with imitation {off}, {b:.0} with imitation \
+             {on}: a ratio of {:.2} (the paper's {paper:.1}).",
+            a / b
+        ),
+        (None, Some(b)) => format!(
+            "With imitation {off} fewer than half the reactive robots found both goals (the \
+             median is not reached); with imitation {on} the median is {b:.0} ticks: the ratio is \
+             above {:.2}, against the paper's {paper:.1}.",
+            roff.all_goals_km.steps.last().map_or(0.0, |s| s.time) / b
+        ),
+        _ => format!(
+            "The median time to both goals is not reached with imitation {on}: no ratio (the \
+             paper's {paper:.1})."
+        ),
+    }
+}
+
+/// Crowding per arm: moves the world refused (a wall or a body in the way) and avoidance turns,
+/// per robot and per 1000 ticks lived, and whether imitation's arm was the less crowded one.
+fn crowding_md(md: &mut String, a: &Analysis) {
+    let arms = labelled_arms(a);
+    if arms.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        md,
+        "## Crowding
+"
+    );
+    let _ = writeln!(
+        md,
+        "Blocked moves per robot: *collisions* are moves the world refused because a wall or \
+         another body was in the way; *avoidance turns* are ticks the brain turned its heading \
+         away from a proximity ray shorter than `brain.avoid_distance`. Per 1000 ticks lived \
+         (robots pooled), so that a longer life is not read as more crowding.\n"
+    );
+    let _ = writeln!(
+        md,
+        "| arm | robots | collisions per robot | per 1000 ticks lived | avoidance turns per robot | per 1000 ticks lived |"
+    );
+    let _ = writeln!(md, "| --- | --- | --- | --- | --- | --- |");
+    for (label, x) in &arms {
+        let _ = writeln!(
+            md,
+            "| {label} | {} | {:.1} | {:.2} | {:.1} | {:.2} |",
+            x.robots,
+            x.mean_collisions,
+            x.collisions_per_kilotick,
+            x.mean_avoidance_turns,
+            x.avoidance_turns_per_kilotick
+        );
+    }
+    md.push('\n');
+    if let Some(sentence) = a.headline.as_ref().and_then(|h| crowding_sentence(&h.arms)) {
+        let _ = writeln!(md, "{sentence}\n");
+    }
+}
+
+/// Does imitation's gain come partly from less crowding? The first arm is the control, the last
+/// the treatment; `None` without two arms.
+fn crowding_sentence(arms: &[ArmStats]) -> Option<String> {
+    let (off, on) = (arms.first()?, arms.last()?);
+    if arms.len() < 2 || off.robots == 0 || on.robots == 0 {
+        return None;
+    }
+    let change = |a: f64, b: f64| if a > 0.0 { 100.0 * (b - a) / a } else { 0.0 };
+    let dc = change(off.collisions_per_kilotick, on.collisions_per_kilotick);
+    let da = change(
+        off.avoidance_turns_per_kilotick,
+        on.avoidance_turns_per_kilotick,
+    );
+    let numbers = format!(
+        "per 1000 ticks lived, imitation {} had {:.2} collisions and {:.2} avoidance turns, \
+         imitation {} {:.2} and {:.2} ({dc:+.0} % and {da:+.0} %)",
+        off.label,
+        off.collisions_per_kilotick,
+        off.avoidance_turns_per_kilotick,
+        on.label,
+        on.collisions_per_kilotick,
+        on.avoidance_turns_per_kilotick
+    );
+    Some(if dc < 0.0 && da < 0.0 {
+        format!(
+            "Imitation's arm was the less crowded: {numbers}. Part of imitation's gain may come \
+             from less crowding (robots that follow one another block one another less often); \
+             these are pooled counts, not a test."
+        )
+    } else if dc > 0.0 && da > 0.0 {
+        format!(
+            "Imitation's arm was the more crowded: {numbers}. Its gain does not come from less \
+             crowding."
+        )
+    } else {
+        format!("Crowding does not move one way: {numbers}. It does not explain imitation's gain.")
+    })
 }
 
 /// The markdown report.
@@ -543,7 +724,9 @@ pub fn report_md(data: &SweepData, a: &Analysis, figures: &[FigureFile]) -> Stri
         }
     }
 
+    leaders_md(&mut md, a);
     discovery_md(&mut md, a);
+    crowding_md(&mut md, a);
 
     if plan.contrast.is_some() {
         let _ = writeln!(md, "## Comparisons by cell\n");

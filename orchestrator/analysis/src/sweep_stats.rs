@@ -28,6 +28,9 @@ pub const PAPER_SURVIVAL: (f64, f64) = (45.66, 60.64);
 /// The paper's time to discover all goals without and with imitation (section V.B, one example
 /// robot each), ticks.
 pub const PAPER_DISCOVERY: (f64, f64) = (1683.0, 505.0);
+/// The paper's real-robot experiment (section VI.A): the reactive robot's accumulated time to find
+/// both goals alone and beside the leaders, minutes (22 = 6 + 16, 5 = 2 + 3).
+pub const PAPER_LEADERS_MINUTES: (f64, f64) = (22.0, 5.0);
 /// Confidence level of every interval.
 pub const LEVEL: f64 = 0.95;
 /// Significance level of the verdicts.
@@ -85,7 +88,16 @@ impl TrialData {
             mean_imitation_ticks: mean(&|r| r.imitation_ticks as f64),
             mean_place_cells: mean(&|r| f64::from(r.place_cells)),
             mean_transition_cells: mean(&|r| f64::from(r.transition_cells)),
+            mean_collisions: mean(&|r| r.collisions as f64),
+            mean_avoidance_turns: mean(&|r| r.avoidance_turns as f64),
+            mean_alive_ticks: mean(&|r| self.alive_ticks(r) as f64),
         }
+    }
+
+    /// Ticks robot `r` lived in this trial (to its death, else to the end).
+    pub fn alive_ticks(&self, r: &RobotDetail) -> u64 {
+        r.died_at
+            .map_or(self.summary.steps, |d| d.min(self.summary.steps))
     }
 }
 
@@ -239,6 +251,10 @@ pub struct TrialMetrics {
     pub mean_imitation_ticks: f64,
     pub mean_place_cells: f64,
     pub mean_transition_cells: f64,
+    /// Crowding: refused moves and avoidance turns per robot, and the ticks a robot lived.
+    pub mean_collisions: f64,
+    pub mean_avoidance_turns: f64,
+    pub mean_alive_ticks: f64,
 }
 
 /// The summary of one arm: a condition, or several pooled.
@@ -265,9 +281,17 @@ pub struct ArmStats {
     pub mean_imitation_ticks: f64,
     pub mean_place_cells: f64,
     pub mean_transition_cells: f64,
+    /// Crowding, per robot: moves the world refused and avoidance turns, over the whole trial.
+    pub mean_collisions: f64,
+    pub mean_avoidance_turns: f64,
+    /// Crowding per 1000 ticks lived (robots pooled): a longer life is not counted as crowding.
+    pub collisions_per_kilotick: f64,
+    pub avoidance_turns_per_kilotick: f64,
     /// Quantiles and shares of the discovery times, over every robot and over those that found
     /// every goal type.
     pub discovery: Discovery,
+    /// Section VI: the reactive robots of trials that have leaders (`None` without any).
+    pub reactive_beside_leaders: Option<ReactiveDiscovery>,
     #[serde(skip)]
     pub survival_rates: Vec<f64>,
     #[serde(skip)]
@@ -326,12 +350,105 @@ impl ArmStats {
             mean_imitation_ticks: per_robot(&|m| m.mean_imitation_ticks),
             mean_place_cells: per_robot(&|m| m.mean_place_cells),
             mean_transition_cells: per_robot(&|m| m.mean_transition_cells),
+            mean_collisions: per_robot(&|m| m.mean_collisions),
+            mean_avoidance_turns: per_robot(&|m| m.mean_avoidance_turns),
+            collisions_per_kilotick: per_kilotick(&trials, &|r| r.collisions),
+            avoidance_turns_per_kilotick: per_kilotick(&trials, &|r| r.avoidance_turns),
             discovery: Discovery::of(trials.iter().copied()),
+            reactive_beside_leaders: ReactiveDiscovery::of(&trials),
             survival_rates,
             trial_rmst,
             all_goals_km,
             lifetime_km,
         }
+    }
+}
+
+/// Section VI in simulation: the reactive robots' times to find their first goal and every goal
+/// type, in trials with leaders. A robot that died or reached the end first is censored there
+/// (Kaplan-Meier, robots pooled: one reactive robot per trial in `scenarios/leaders.toml`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ReactiveDiscovery {
+    pub robots: usize,
+    pub found_all: usize,
+    /// Kaplan-Meier median time to every goal type, and its 95 % interval (Brookmeyer-Crowley).
+    pub all_goals_median: Option<f64>,
+    pub all_goals_median_ci: (Option<f64>, Option<f64>),
+    /// Kaplan-Meier quartiles (25 %, 75 %) of the time to every goal type.
+    pub all_goals_quartiles: (Option<f64>, Option<f64>),
+    /// Kaplan-Meier median time to the first goal found (any type).
+    pub first_goal_median: Option<f64>,
+    /// Mean time to every goal type over the robots that found them all (uncensored, selected
+    /// by the outcome), with its t-interval.
+    pub found_all_mean: Option<MeanCi>,
+    #[serde(skip)]
+    pub all_goals_km: KaplanMeier,
+}
+
+impl ReactiveDiscovery {
+    fn of(trials: &[&TrialData]) -> Option<ReactiveDiscovery> {
+        let has_leaders =
+            |t: &TrialData| t.summary.robots_detail.iter().any(|r| r.kind == "leader");
+        let mut all = Vec::new();
+        let mut first = Vec::new();
+        let mut found = Vec::new();
+        for t in trials.iter().filter(|t| has_leaders(t)) {
+            let end = t.summary.steps;
+            for r in t
+                .summary
+                .robots_detail
+                .iter()
+                .filter(|r| r.kind == "reactive")
+            {
+                let censor = r.died_at.unwrap_or(end) as f64;
+                let at = |time: Option<u64>| match time {
+                    Some(t) => Observation {
+                        time: t as f64,
+                        event: true,
+                    },
+                    None => Observation {
+                        time: censor,
+                        event: false,
+                    },
+                };
+                all.push(at(r.all_goals_at));
+                first.push(at(r.discovered_at.iter().flatten().min().copied()));
+                found.extend(r.all_goals_at.map(|t| t as f64));
+            }
+        }
+        if all.is_empty() {
+            return None;
+        }
+        let all_goals_km = KaplanMeier::estimate(&all);
+        Some(ReactiveDiscovery {
+            robots: all.len(),
+            found_all: found.len(),
+            all_goals_median: all_goals_km.median(),
+            all_goals_median_ci: all_goals_km.median_ci(LEVEL),
+            all_goals_quartiles: (
+                all_goals_km.quantile_time(0.25),
+                all_goals_km.quantile_time(0.75),
+            ),
+            first_goal_median: KaplanMeier::estimate(&first).median(),
+            found_all_mean: mean_ci(&found, LEVEL),
+            all_goals_km,
+        })
+    }
+}
+
+/// A per-robot count summed over `trials`, per 1000 ticks lived by their robots (0 if none lived).
+fn per_kilotick(trials: &[&TrialData], count: &dyn Fn(&RobotDetail) -> u64) -> f64 {
+    let (mut total, mut lived) = (0u64, 0u64);
+    for t in trials {
+        for r in &t.summary.robots_detail {
+            total += count(r);
+            lived += t.alive_ticks(r);
+        }
+    }
+    if lived == 0 {
+        0.0
+    } else {
+        1000.0 * total as f64 / lived as f64
     }
 }
 
@@ -590,6 +707,8 @@ mod tests {
             transition_cells: 20,
             imitation_ticks: u64::from(id) * 100,
             imitated_ticks: 0,
+            collisions: u64::from(id),
+            avoidance_turns: 2 * u64::from(id),
             restarts: 0,
         }
     }
@@ -668,6 +787,13 @@ mod tests {
         assert!((m.all_goals_rmst - 700.0).abs() < 1e-9);
         assert!((m.survival_rate - 0.4).abs() < 1e-12);
         assert!((m.mean_imitation_ticks - 200.0).abs() < 1e-12);
+        // Crowding: robot i has i collisions and 2i avoidance turns; the five lived
+        // 1000 + 600 + 1000 + 200 + 800 = 3600 ticks.
+        assert!((m.mean_collisions - 2.0).abs() < 1e-12);
+        assert!((m.mean_alive_ticks - 720.0).abs() < 1e-12);
+        let arm = ArmStats::of("one".into(), vec![], std::iter::once(&t));
+        assert!((arm.collisions_per_kilotick - 10_000.0 / 3600.0).abs() < 1e-9);
+        assert!((arm.avoidance_turns_per_kilotick - 20_000.0 / 3600.0).abs() < 1e-9);
     }
 
     #[test]
