@@ -131,9 +131,9 @@ impl Agents for Brains<'_> {
 }
 
 /// The recorder of a trial in this process, with its progress callback.
-struct Recording<'a> {
-    recorder: Recorder,
-    progress: Option<&'a Progress>,
+pub(crate) struct Recording<'a> {
+    pub(crate) recorder: Recorder,
+    pub(crate) progress: Option<&'a Progress>,
 }
 
 impl TickSink for Recording<'_> {

@@ -338,7 +338,7 @@ fn run(args: RunArgs) -> Result<()> {
     let options = TrialOptions {
         dump_maps: args.dump_maps,
         trajectory_every: args.trajectory_every,
-        log_dir: (args.engine == EngineKind::Process).then(|| out.join("logs")),
+        log_dir: (args.engine != EngineKind::Inproc).then(|| out.join("logs")),
         run_id: args.run_id.clone(),
         external_agents: args.external.clone(),
         stop: stop.clone(),

@@ -26,7 +26,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 /// How long children get to exit after the run ends or is stopped, before they are killed.
-const EXIT_GRACE: Duration = Duration::from_secs(2);
+pub(crate) const EXIT_GRACE: Duration = Duration::from_secs(2);
 /// How long the recorder waits for the world to make its services.
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(30);
 /// How often exited agents are reaped during a run (an unreaped agent still looks alive).
@@ -145,7 +145,7 @@ pub fn executable() -> Result<PathBuf, ProcessError> {
 }
 
 /// The directory of the orchestrators' scratch directories (one per run).
-fn scratch_base() -> PathBuf {
+pub(crate) fn scratch_base() -> PathBuf {
     std::env::temp_dir().join("cogswarm-runs")
 }
 
@@ -248,7 +248,7 @@ impl Drop for Swarm {
 
 /// Starts one role of the run (`world` or `agent`) from the executable, in its own process group,
 /// its stderr to `log`, with the run's secret (and `env`) in its environment.
-fn spawn_role(
+pub(crate) fn spawn_role(
     program: &Path,
     role: &str,
     args: &[String],
@@ -272,7 +272,7 @@ fn spawn_role(
         .map_err(|source| ProcessError::Spawn { what, source })
 }
 
-fn log_file(path: &Path, append: bool) -> Result<std::fs::File, ProcessError> {
+pub(crate) fn log_file(path: &Path, append: bool) -> Result<std::fs::File, ProcessError> {
     std::fs::OpenOptions::new()
         .create(true)
         .write(true)
@@ -286,7 +286,7 @@ fn log_file(path: &Path, append: bool) -> Result<std::fs::File, ProcessError> {
 }
 
 /// Creates `dir` readable and writable by this user only, and names this process its owner.
-fn private_dir(dir: &Path, run_id: &str) -> Result<(), ProcessError> {
+pub(crate) fn private_dir(dir: &Path, run_id: &str) -> Result<(), ProcessError> {
     let io = |source| ProcessError::Io {
         path: dir.display().to_string(),
         source,
@@ -871,7 +871,7 @@ fn gathered(
 
 /// Reads the maps the agents wrote when they stopped. An agent killed by a fault (and not
 /// restarted) wrote none: its robot has no map.
-fn read_maps(dir: &Path, n: usize) -> Result<Vec<CognitiveMapDump>, ProcessError> {
+pub(crate) fn read_maps(dir: &Path, n: usize) -> Result<Vec<CognitiveMapDump>, ProcessError> {
     let mut maps = Vec::with_capacity(n);
     for id in 0..n {
         let path = robot_agent::agent::map_path(dir, id as u32);

@@ -16,10 +16,13 @@ pub enum EngineKind {
     Process,
     /// World and brains in one process.
     Inproc,
+    /// The socket peer: the world in this process, one robot-agent process per robot, over
+    /// Unix domain sockets (what iceoryx2 is measured against; no faults).
+    Sockets,
 }
 
 impl EngineKind {
-    pub const ALL: [EngineKind; 2] = [EngineKind::Process, EngineKind::Inproc];
+    pub const ALL: [EngineKind; 3] = [EngineKind::Process, EngineKind::Inproc, EngineKind::Sockets];
 
     /// The engine of a name (`process`, `inproc`).
     pub fn from_name(name: &str) -> Option<EngineKind> {
@@ -30,6 +33,7 @@ impl EngineKind {
         match self {
             EngineKind::Inproc => "inproc",
             EngineKind::Process => "process",
+            EngineKind::Sockets => "sockets",
         }
     }
 }
@@ -132,6 +136,9 @@ pub enum TrialError {
         dir: String,
         failed: Vec<WriteFailure>,
     },
+    /// The engine cannot run this trial (the socket peer and faults).
+    #[error("{0}")]
+    Unsupported(String),
     /// The engine failed under the trial.
     #[error("the engine failed: {0}")]
     Engine(String),
@@ -260,6 +267,7 @@ pub fn run_attempt(
     match engine {
         EngineKind::Inproc => crate::inproc::run_attempt(scenario, options, attempt),
         EngineKind::Process => crate::process::run_attempt(scenario, options, attempt),
+        EngineKind::Sockets => crate::sockets::run_attempt(scenario, options, attempt),
     }
 }
 

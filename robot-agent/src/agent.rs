@@ -6,10 +6,15 @@
 //! `faults.checkpoint_every` ticks, before it sends the command of that tick (so the world holds
 //! the command only once the checkpoint is whole); with `resume` it starts from that checkpoint
 //! (a corrupt or foreign one is refused with the reason, and the brain starts with an empty map).
+//! With `--socket` it joins over a Unix domain socket instead (the socket peer, `link::socket`):
+//! one loop, [`drive`], steps the brain over either link ([`TickLink`]).
+//!
 //! The `robot-agent` binary and `cogswarm agent` are thin commands over [`run`].
 
-use crate::{checkpoint, Brain, BrainConfig};
+use crate::{checkpoint, Brain, BrainConfig, StepOutput};
+use link::socket::{SocketAgent, SocketNext};
 use link::{AgentLink, JoinError, JoinOptions, Next, TransportError};
+use proto::{Command, PeerPose, Scenario};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -39,6 +44,66 @@ pub struct AgentArgs {
     /// Start from the checkpoint in --checkpoint-dir (a restart after a fault).
     #[arg(long, requires = "checkpoint_dir")]
     pub resume: bool,
+    /// Join over this Unix domain socket instead of iceoryx2 (the socket peer of `cogswarm
+    /// bench`; the run id still tags the messages).
+    #[arg(long, value_name = "PATH")]
+    pub socket: Option<PathBuf>,
+}
+
+/// What an agent's link gave for the next tick, the brain stepped on it.
+pub enum Stepped {
+    /// The brain stepped on tick `0`: send its output.
+    Tick(u64, StepOutput),
+    /// Nothing to do this time.
+    Skip,
+    /// The run is over, or this robot's body died.
+    End,
+}
+
+/// The link an agent's loop runs over: iceoryx2 ([`AgentLink`]) or a Unix socket
+/// ([`SocketAgent`]). One loop ([`drive`]) steps the brain over either.
+pub trait TickLink {
+    /// Waits for the next tick and steps `brain` on its perception and the peers' poses.
+    fn step_next(&mut self, brain: &mut Brain) -> Result<Stepped, TransportError>;
+    /// Sends the command and published pose of `tick`.
+    fn send(&mut self, tick: u64, command: Command, pose: PeerPose) -> Result<(), TransportError>;
+}
+
+impl TickLink for AgentLink {
+    fn step_next(&mut self, brain: &mut Brain) -> Result<Stepped, TransportError> {
+        Ok(match self.next_tick()? {
+            Next::Tick(view) => Stepped::Tick(
+                view.tick(),
+                brain.step_reading(view.perception(), view.peers()),
+            ),
+            Next::Skip => Stepped::Skip,
+            Next::End | Next::BodyDead { .. } => {
+                if self.drops().total() > 0 {
+                    tracing::warn!(robot = self.robot(), drops = ?self.drops(), "messages dropped");
+                }
+                Stepped::End
+            }
+        })
+    }
+
+    fn send(&mut self, tick: u64, command: Command, pose: PeerPose) -> Result<(), TransportError> {
+        AgentLink::send(self, tick, command, pose)
+    }
+}
+
+impl TickLink for SocketAgent {
+    fn step_next(&mut self, brain: &mut Brain) -> Result<Stepped, TransportError> {
+        Ok(match self.next_tick()? {
+            SocketNext::Tick(tick) => {
+                Stepped::Tick(tick, brain.step_reading(self.perception(), self.peers()))
+            }
+            SocketNext::End | SocketNext::BodyDead { .. } => Stepped::End,
+        })
+    }
+
+    fn send(&mut self, tick: u64, command: Command, pose: PeerPose) -> Result<(), TransportError> {
+        SocketAgent::send(self, tick, command, pose)
+    }
 }
 
 /// Exit code of an agent whose join was refused.
@@ -75,15 +140,31 @@ pub fn main_with(args: &AgentArgs) -> std::process::ExitCode {
 /// Drives robot `args.id` of run `args.run_id` until the run ends or its body dies.
 pub fn run(args: &AgentArgs) -> Result<(), AgentError> {
     let id = args.id;
+    let connect_timeout = Duration::from_secs(args.connect_timeout_s);
+    if let Some(path) = &args.socket {
+        let secret = link::secret::secret_from_env(link::secret::SECRET_ENV)?.unwrap_or(0);
+        let (link, joined) = SocketAgent::join(path, &args.run_id, id, secret, connect_timeout)?;
+        return drive(link, &joined.scenario, args);
+    }
     let mut options = JoinOptions::new(&args.run_id, id);
-    options.connect_timeout = Duration::from_secs(args.connect_timeout_s);
+    options.connect_timeout = connect_timeout;
     options.world_timeout = Duration::from_millis(args.world_timeout_ms);
-    let (mut link, joined) = AgentLink::join(options)?;
-    let scenario = joined.scenario;
+    let (link, joined) = AgentLink::join(options)?;
+    drive(link, &joined.scenario, args)
+}
+
+/// The agent's loop over any link: builds (or resumes) the brain, steps it on every tick,
+/// checkpoints it, sends its output, and writes its map at the end.
+pub fn drive(
+    mut link: impl TickLink,
+    scenario: &Scenario,
+    args: &AgentArgs,
+) -> Result<(), AgentError> {
+    let id = args.id;
     let fresh = || {
         Brain::new(
             id,
-            BrainConfig::for_robot(&scenario, id),
+            BrainConfig::for_robot(scenario, id),
             scenario.seed,
             scenario.trial,
         )
@@ -97,16 +178,13 @@ pub fn run(args: &AgentArgs) -> Result<(), AgentError> {
         .as_ref()
         .map(|dir| (dir.clone(), scenario.faults.checkpoint_every));
 
-    // The lockstep loop: the batch of tick t holds this robot's perception and the poses its
-    // peers published for tick t-1.
+    // The lockstep loop: each tick brings this robot's perception and the poses its peers
+    // published for tick t-1.
     loop {
-        let (tick, out) = match link.next_tick()? {
-            Next::Tick(view) => (
-                view.tick(),
-                brain.step_reading(view.perception(), view.peers()),
-            ),
-            Next::Skip => continue,
-            Next::End | Next::BodyDead { .. } => break,
+        let (tick, out) = match link.step_next(&mut brain)? {
+            Stepped::Tick(tick, out) => (tick, out),
+            Stepped::Skip => continue,
+            Stepped::End => break,
         };
         if let Some((dir, every)) = &checkpoints {
             if let Some(label) = proto::faults::checkpoint_after(tick, *every) {
@@ -116,9 +194,6 @@ pub fn run(args: &AgentArgs) -> Result<(), AgentError> {
             }
         }
         link.send(tick, out.command, out.pose)?;
-    }
-    if link.drops().total() > 0 {
-        tracing::warn!(robot = id, drops = ?link.drops(), "messages dropped");
     }
     if let Some(dir) = &args.maps_dir {
         write_map(dir, &brain)?;

@@ -9,6 +9,8 @@
 //! - [`hub`]: [`WorldHub`], its world-side twin: admission, the tick's exchange with deadlines,
 //!   fault requests to the supervisor, the event stream;
 //! - [`supervisor`]: [`SupervisorLink`], the recorder's and supervisor's side;
+//! - [`socket`]: the same lockstep over Unix domain sockets, the peer iceoryx2 is measured
+//!   against ([`socket::SocketAgent`], [`socket::SocketHub`]);
 //! - [`secret`]: the run's secret; [`process`]: start-up and logging of every run process.
 //!
 //! Messages themselves (their layout, the codec) are the contract and live in `proto`.
@@ -20,6 +22,7 @@ pub mod ports;
 pub mod process;
 pub mod run;
 pub mod secret;
+pub mod socket;
 pub mod supervisor;
 
 pub use agent::{AgentLink, JoinError, JoinOptions, Joined, Next, TickView};
