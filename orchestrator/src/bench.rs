@@ -7,7 +7,11 @@
 //! process trial runs (half-way and near the end, so that reading it does not slow the run down):
 //! the peak RSS of one agent and of the world (`VmHWM`), and the swarm's PSS (shared pages counted
 //! once, split between the processes that map them) and RSS (shared pages counted in every
-//! process).
+//! process), and the mean RSS of one agent (`VmRSS`, the swarm's agents' sum over their count).
+//!
+//! The socket peer (`sockets`) is measured the same way; its world runs in this process, which is
+//! counted as its world (with the recorder and this bench in it). With both `process` and
+//! `sockets` measured, [`peer_rows`] sets them side by side at each size (medians over rounds).
 
 use crate::trial::{run_trial, EngineKind, TrialError, TrialOptions};
 use proto::Scenario;
@@ -93,8 +97,13 @@ pub struct BenchRow {
     /// Ticks per second between the first and the last tick.
     pub ticks_per_second: f64,
     pub wall_seconds: f64,
-    /// Peak resident set of one robot-agent process (KiB), process engine only.
+    /// Which round of the bench this row is (0-based; `--rounds`).
+    pub round: usize,
+    /// Peak resident set of one robot-agent process (KiB), process engines only.
     pub agent_rss_kib: Option<u64>,
+    /// Mean resident set of the agent processes while the run ticks (KiB; the largest of the
+    /// samples), process engines only.
+    pub agent_rss_mean_kib: Option<u64>,
     /// Peak resident set of the world-server process (KiB), process engine only.
     pub world_rss_kib: Option<u64>,
     /// Peak proportional set size of the whole swarm (KiB), process engine only.
@@ -109,7 +118,10 @@ const MEMORY_SAMPLES_AT: [f64; 2] = [0.5, 0.9];
 /// Peak memory of the processes started by this process, sampled from /proc.
 #[derive(Default)]
 struct MemoryPeaks {
+    /// How many samples were taken (none when the run ended before the first).
+    samples: u32,
     agent_rss: u64,
+    agent_rss_mean: u64,
     world_rss: u64,
     swarm_pss: u64,
     swarm_rss: u64,
@@ -121,13 +133,22 @@ fn status_kib(pid: &str, file: &str, key: &str) -> Option<u64> {
     line.split_whitespace().nth(1)?.parse().ok()
 }
 
-fn sample_memory(peaks: &Mutex<MemoryPeaks>) {
+fn sample_memory(peaks: &Mutex<MemoryPeaks>, world_here: bool) {
     let me = std::process::id().to_string();
     let Ok(entries) = std::fs::read_dir("/proc") else {
         return;
     };
     let (mut pss, mut rss) = (0, 0);
+    let (mut agents, mut agents_rss) = (0u64, 0u64);
     let mut peaks = peaks.lock().expect("not poisoned");
+    peaks.samples += 1;
+    if world_here {
+        // The socket peer's world is this process.
+        rss += status_kib(&me, "status", "VmRSS:").unwrap_or(0);
+        pss += status_kib(&me, "smaps_rollup", "Pss:").unwrap_or(0);
+        let own = status_kib(&me, "status", "VmHWM:").unwrap_or(0);
+        peaks.world_rss = peaks.world_rss.max(own);
+    }
     for entry in entries.flatten() {
         let pid = entry.file_name().to_string_lossy().into_owned();
         if !pid.bytes().all(|b| b.is_ascii_digit()) {
@@ -145,14 +166,22 @@ fn sample_memory(peaks: &Mutex<MemoryPeaks>) {
             continue;
         }
         let comm = std::fs::read_to_string(entry.path().join("comm")).unwrap_or_default();
-        rss += status_kib(&pid, "status", "VmRSS:").unwrap_or(0);
+        let now_rss = status_kib(&pid, "status", "VmRSS:").unwrap_or(0);
+        rss += now_rss;
         let process_rss = status_kib(&pid, "status", "VmHWM:").unwrap_or(0);
         pss += status_kib(&pid, "smaps_rollup", "Pss:").unwrap_or(0);
         match comm.trim() {
-            "robot-agent" => peaks.agent_rss = peaks.agent_rss.max(process_rss),
+            "robot-agent" => {
+                peaks.agent_rss = peaks.agent_rss.max(process_rss);
+                agents += 1;
+                agents_rss += now_rss;
+            }
             "world-server" => peaks.world_rss = peaks.world_rss.max(process_rss),
             _ => {}
         }
+    }
+    if agents > 0 {
+        peaks.agent_rss_mean = peaks.agent_rss_mean.max(agents_rss / agents);
     }
     peaks.swarm_pss = peaks.swarm_pss.max(pss);
     peaks.swarm_rss = peaks.swarm_rss.max(rss);
@@ -165,6 +194,7 @@ pub fn measure(
     robots: usize,
     steps: u64,
     density: Density,
+    round: usize,
 ) -> Result<BenchRow, TrialError> {
     let mut scenario = scaled(scenario, robots, density);
     scenario.steps = steps;
@@ -188,7 +218,9 @@ pub fn measure(
         ..TrialOptions::default()
     };
     let peaks = Arc::new(Mutex::new(MemoryPeaks::default()));
-    let sampling = Arc::new(AtomicBool::new(engine == EngineKind::Process));
+    let process = engine != EngineKind::Inproc;
+    let world_here = engine == EngineKind::Sockets;
+    let sampling = Arc::new(AtomicBool::new(process));
     let sampler = {
         let peaks = peaks.clone();
         let sampling = sampling.clone();
@@ -206,7 +238,7 @@ pub fn measure(
                     break;
                 }
                 if done.load(Ordering::Relaxed) >= tick {
-                    sample_memory(&peaks);
+                    sample_memory(&peaks, world_here);
                     next = at.next();
                 }
                 std::thread::sleep(Duration::from_millis(20));
@@ -226,7 +258,8 @@ pub fn measure(
         _ => steps as f64 / wall,
     };
     let peaks = peaks.lock().expect("not poisoned");
-    let process = engine == EngineKind::Process;
+    // A run too short for the sampler to see it has no memory figures (rather than zeros).
+    let memory = process && peaks.samples > 0;
     let robot_ticks_per_second = ticks_per_second * robots as f64;
     Ok(BenchRow {
         engine: engine.name().to_string(),
@@ -242,10 +275,12 @@ pub fn measure(
         startup_seconds: startup,
         ticks_per_second,
         wall_seconds: wall,
-        agent_rss_kib: process.then_some(peaks.agent_rss),
-        world_rss_kib: process.then_some(peaks.world_rss),
-        swarm_pss_kib: process.then_some(peaks.swarm_pss),
-        swarm_rss_kib: process.then_some(peaks.swarm_rss),
+        round,
+        agent_rss_kib: memory.then_some(peaks.agent_rss),
+        agent_rss_mean_kib: memory.then_some(peaks.agent_rss_mean),
+        world_rss_kib: memory.then_some(peaks.world_rss),
+        swarm_pss_kib: memory.then_some(peaks.swarm_pss),
+        swarm_rss_kib: memory.then_some(peaks.swarm_rss),
     })
 }
 
@@ -262,11 +297,11 @@ fn cpu_model() -> Option<String> {
 pub fn markdown(rows: &[BenchRow]) -> String {
     let mib = |k: Option<u64>| k.map_or("-".to_string(), |k| format!("{:.1}", k as f64 / 1024.0));
     let mut out = String::from(
-        "| engine | robots | density | arena (m) | ticks | start-up (s) | ticks/s | robot-ticks/s | ns/robot-tick | agent RSS (MiB) | world RSS (MiB) | swarm PSS (MiB) | swarm RSS (MiB) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| engine | robots | density | arena (m) | ticks | start-up (s) | ticks/s | robot-ticks/s | ns/robot-tick | agent RSS peak (MiB) | agent RSS mean (MiB) | world RSS (MiB) | swarm PSS (MiB) | swarm RSS (MiB) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         out.push_str(&format!(
-            "| {} | {} | {} | {:.1} x {:.1} | {} | {} | {:.0} | {:.0} | {:.0} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {:.1} x {:.1} | {} | {} | {:.0} | {:.0} | {:.0} | {} | {} | {} | {} | {} |\n",
             r.engine,
             r.robots,
             r.density.name(),
@@ -283,9 +318,114 @@ pub fn markdown(rows: &[BenchRow]) -> String {
             r.robot_ticks_per_second,
             r.ns_per_robot_tick,
             mib(r.agent_rss_kib),
+            mib(r.agent_rss_mean_kib),
             mib(r.world_rss_kib),
             mib(r.swarm_pss_kib),
             mib(r.swarm_rss_kib),
+        ));
+    }
+    out
+}
+
+/// iceoryx2 (the process engine) and the socket peer at one size: medians over the rounds.
+#[derive(Clone, Debug, Serialize)]
+pub struct PeerRow {
+    pub robots: usize,
+    pub rounds: usize,
+    pub iceoryx2_ticks_per_second: f64,
+    pub sockets_ticks_per_second: f64,
+    /// iceoryx2's steady ticks/s over the sockets' (> 1: iceoryx2 is faster).
+    pub ratio: f64,
+    pub iceoryx2_startup_seconds: f64,
+    pub sockets_startup_seconds: f64,
+    /// Mean RSS of one agent (KiB).
+    pub iceoryx2_agent_rss_kib: Option<u64>,
+    pub sockets_agent_rss_kib: Option<u64>,
+    /// The swarm's RSS and PSS (KiB): world and agents.
+    pub iceoryx2_swarm_rss_kib: Option<u64>,
+    pub sockets_swarm_rss_kib: Option<u64>,
+    pub iceoryx2_swarm_pss_kib: Option<u64>,
+    pub sockets_swarm_pss_kib: Option<u64>,
+}
+
+fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    match n {
+        0 => f64::NAN,
+        _ if n % 2 == 1 => values[n / 2],
+        _ => (values[n / 2 - 1] + values[n / 2]) / 2.0,
+    }
+}
+
+/// The process engine beside the socket peer at every size both were measured at.
+pub fn peer_rows(rows: &[BenchRow]) -> Vec<PeerRow> {
+    let mut sizes: Vec<usize> = rows.iter().map(|r| r.robots).collect();
+    sizes.dedup();
+    sizes
+        .into_iter()
+        .filter_map(|robots| {
+            let of = |engine: EngineKind| -> Vec<&BenchRow> {
+                rows.iter()
+                    .filter(|r| r.robots == robots && r.engine == engine.name())
+                    .collect()
+            };
+            let (ice, sock) = (of(EngineKind::Process), of(EngineKind::Sockets));
+            if ice.is_empty() || sock.is_empty() {
+                return None;
+            }
+            let med = |rs: &[&BenchRow], f: &dyn Fn(&BenchRow) -> f64| {
+                median(rs.iter().map(|r| f(r)).collect())
+            };
+            let kib = |rs: &[&BenchRow], f: &dyn Fn(&BenchRow) -> Option<u64>| {
+                let v: Vec<f64> = rs.iter().filter_map(|r| f(r)).map(|k| k as f64).collect();
+                (!v.is_empty()).then(|| median(v) as u64)
+            };
+            let tps = |r: &BenchRow| r.ticks_per_second;
+            let up = |r: &BenchRow| r.startup_seconds;
+            let ice_tps = med(&ice, &tps);
+            let sock_tps = med(&sock, &tps);
+            Some(PeerRow {
+                robots,
+                rounds: ice.len().min(sock.len()),
+                iceoryx2_ticks_per_second: ice_tps,
+                sockets_ticks_per_second: sock_tps,
+                ratio: ice_tps / sock_tps,
+                iceoryx2_startup_seconds: med(&ice, &up),
+                sockets_startup_seconds: med(&sock, &up),
+                iceoryx2_agent_rss_kib: kib(&ice, &|r| r.agent_rss_mean_kib),
+                sockets_agent_rss_kib: kib(&sock, &|r| r.agent_rss_mean_kib),
+                iceoryx2_swarm_rss_kib: kib(&ice, &|r| r.swarm_rss_kib),
+                sockets_swarm_rss_kib: kib(&sock, &|r| r.swarm_rss_kib),
+                iceoryx2_swarm_pss_kib: kib(&ice, &|r| r.swarm_pss_kib),
+                sockets_swarm_pss_kib: kib(&sock, &|r| r.swarm_pss_kib),
+            })
+        })
+        .collect()
+}
+
+/// The peer rows as a Markdown table.
+pub fn peer_markdown(rows: &[PeerRow]) -> String {
+    let mib = |k: Option<u64>| k.map_or("-".to_string(), |k| format!("{:.1}", k as f64 / 1024.0));
+    let mut out = String::from(
+        "| robots | rounds | iceoryx2 ticks/s | sockets ticks/s | iceoryx2 : sockets | start-up iceoryx2 (s) | start-up sockets (s) | agent RSS iceoryx2 / sockets (MiB) | swarm RSS iceoryx2 / sockets (MiB) | swarm PSS iceoryx2 / sockets (MiB) |\n|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        out.push_str(&format!(
+            "| {} | {} | {:.0} | {:.0} | {:.2} | {:.2} | {:.2} | {} / {} | {} / {} | {} / {} |\n",
+            r.robots,
+            r.rounds,
+            r.iceoryx2_ticks_per_second,
+            r.sockets_ticks_per_second,
+            r.ratio,
+            r.iceoryx2_startup_seconds,
+            r.sockets_startup_seconds,
+            mib(r.iceoryx2_agent_rss_kib),
+            mib(r.sockets_agent_rss_kib),
+            mib(r.iceoryx2_swarm_rss_kib),
+            mib(r.sockets_swarm_rss_kib),
+            mib(r.iceoryx2_swarm_pss_kib),
+            mib(r.sockets_swarm_pss_kib),
         ));
     }
     out

@@ -200,6 +200,12 @@ struct BenchArgs {
     /// sqrt(N / the scenario's population).
     #[arg(long, default_value = "arena", value_parser = density_parser())]
     density: orchestrator::bench::Density,
+    /// Measure every size this many times, the engines alternating (medians in the peer table).
+    #[arg(long, default_value_t = 1)]
+    rounds: usize,
+    /// Set iceoryx2 beside the socket peer: the same as `--engines process,sockets`.
+    #[arg(long, conflicts_with = "engines")]
+    peer: bool,
 }
 
 fn density_parser() -> impl clap::builder::TypedValueParser<Value = orchestrator::bench::Density> {
@@ -222,25 +228,48 @@ fn bench(args: BenchArgs) -> Result<()> {
     if args.steps < 2 {
         bail!("--steps: a benchmark needs at least 2 ticks");
     }
+    if args.rounds == 0 {
+        bail!("--rounds: at least one round");
+    }
+    let engines = if args.peer {
+        vec![EngineKind::Process, EngineKind::Sockets]
+    } else {
+        args.engines.clone()
+    };
+    if engines.contains(&EngineKind::Sockets) {
+        if let Some(reason) =
+            orchestrator::sockets::refusal(&scenario, &orchestrator::TrialOptions::default())
+        {
+            bail!("--engines sockets: {reason}");
+        }
+    }
     let mut rows = Vec::new();
     for &robots in &args.robots {
         if robots == 0 {
             bail!("--robots: a population needs at least one robot");
         }
-        for &engine in &args.engines {
-            tracing::info!(robots, engine = engine.name(), "measuring");
-            rows.push(orchestrator::bench::measure(
-                &scenario,
-                engine,
-                robots,
-                args.steps,
-                args.density,
-            )?);
+        for round in 0..args.rounds {
+            for &engine in &engines {
+                tracing::info!(robots, round, engine = engine.name(), "measuring");
+                rows.push(orchestrator::bench::measure(
+                    &scenario,
+                    engine,
+                    robots,
+                    args.steps,
+                    args.density,
+                    round,
+                )?);
+            }
         }
     }
     print!("{}", orchestrator::bench::markdown(&rows));
+    let peer = orchestrator::bench::peer_rows(&rows);
+    if !peer.is_empty() {
+        println!();
+        print!("{}", orchestrator::bench::peer_markdown(&peer));
+    }
     if let Some(path) = &args.json {
-        let json = serde_json::to_vec_pretty(&rows)?;
+        let json = serde_json::to_vec_pretty(&serde_json::json!({ "rows": rows, "peer": peer }))?;
         cogswarm_analysis::run_dir::write_atomic(path, &json)
             .with_context(|| format!("{}: cannot write", path.display()))?;
     }

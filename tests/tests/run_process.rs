@@ -8,7 +8,8 @@ use tests::{
     temp_dir,
 };
 
-fn assert_engines_agree(robots: &str, steps: &str, seed: &str) {
+/// `engine` (process or sockets) gives the in-process engine's results, file for file.
+fn assert_engine_agrees(engine: &str, robots: &str, steps: &str, seed: &str) {
     let dir = temp_dir();
     let args = [
         "--robots",
@@ -21,13 +22,13 @@ fn assert_engines_agree(robots: &str, steps: &str, seed: &str) {
     ];
     let process = run_ok(
         &dir.path().join("process"),
-        &[&args[..], &["--engine", "process"]].concat(),
+        &[&args[..], &["--engine", engine]].concat(),
     );
     let inproc = run_ok(
         &dir.path().join("inproc"),
         &[&args[..], &["--engine", "inproc"]].concat(),
     );
-    assert_eq!(process["engine"], "process");
+    assert_eq!(process["engine"], engine);
     assert_eq!(process["complete"], true);
     assert_eq!(comparable(process), comparable(inproc));
     for file in ["modes.csv", "robots.csv", "maps/robot-0.json"] {
@@ -39,18 +40,90 @@ fn assert_engines_agree(robots: &str, steps: &str, seed: &str) {
     for (key, count) in transport["dropped"].as_object().unwrap() {
         assert_eq!(count, 0, "a clean run drops no message ({key})");
     }
-    assert!(dir.path().join("process/logs/world.log").exists());
+    if engine == "process" {
+        assert!(dir.path().join("process/logs/world.log").exists());
+    }
     assert!(dir.path().join("process/logs/robot-0.log").exists());
 }
 
 #[test]
 fn both_engines_agree_at_20_robots_and_2000_ticks() {
-    assert_engines_agree("20", "2000", "3");
+    assert_engine_agrees("process", "20", "2000", "3");
 }
 
 #[test]
 fn both_engines_agree_at_60_robots_and_1000_ticks() {
-    assert_engines_agree("60", "1000", "8");
+    assert_engine_agrees("process", "60", "1000", "8");
+}
+
+/// The socket peer (world in cogswarm, one robot-agent per robot over Unix sockets, only the
+/// peers' poses each needs) gives the same results as the other engines, imitation included.
+#[test]
+fn the_socket_peer_agrees_with_the_other_engines() {
+    assert_engine_agrees("sockets", "20", "2000", "3");
+    assert_engine_agrees("sockets", "60", "1000", "8");
+}
+
+#[test]
+fn the_socket_peer_refuses_faults_before_anything_starts() {
+    let dir = temp_dir();
+    for extra in [&["--kill", "1@10"][..], &["--restart", "on-failure"][..]] {
+        let out = dir.path().join("refused");
+        let output = cogswarm_run(
+            &out,
+            &[&["--robots", "3", "--steps", "20", "--engine", "sockets"], extra].concat(),
+        )
+        .output()
+        .unwrap();
+        assert!(!output.status.success());
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(stderr.contains("the socket peer"), "{stderr}");
+        assert!(!out.join("summary.json").exists());
+    }
+}
+
+/// `cogswarm bench --peer` measures both and sets them side by side (the figures themselves are
+/// the machine's: only their presence is checked).
+#[test]
+fn bench_peer_sets_iceoryx2_beside_the_sockets() {
+    let dir = temp_dir();
+    let json = dir.path().join("bench.json");
+    let output = tests::cogswarm(&[
+        "bench",
+        "--peer",
+        "--robots",
+        "3,5",
+        "--steps",
+        "2000",
+        "--rounds",
+        "2",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(stdout.contains("iceoryx2 : sockets"), "{stdout}");
+    let bench = read_json(&json);
+    let rows = bench["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 8);
+    let engines: Vec<&str> = rows.iter().map(|r| r["engine"].as_str().unwrap()).collect();
+    assert_eq!(engines[..4], ["process", "sockets", "process", "sockets"]);
+    for row in rows {
+        // Memory is sampled while the run ticks: a run too short for the sampler has none.
+        let rss = &row["agent_rss_mean_kib"];
+        assert!(rss.is_null() || rss.as_u64().unwrap() > 0, "{row}");
+    }
+    let peer = bench["peer"].as_array().unwrap();
+    assert_eq!(peer.len(), 2);
+    for row in peer {
+        assert_eq!(row["rounds"], 2);
+        assert!(row["ratio"].as_f64().unwrap() > 0.0, "{row}");
+        assert!(row["sockets_startup_seconds"].as_f64().unwrap() > 0.0, "{row}");
+    }
 }
 
 #[test]
