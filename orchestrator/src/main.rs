@@ -44,7 +44,8 @@ enum Command {
 }
 
 /// The `--engine` values: `process` (a world process and one agent process per robot, over
-/// iceoryx2) and `inproc` (world and brains in one process).
+/// iceoryx2), `inproc` (world and brains in one process) and `sockets` (the socket peer: the
+/// world here, one agent process per robot, over Unix domain sockets).
 fn engine_parser() -> impl clap::builder::TypedValueParser<Value = EngineKind> {
     use clap::builder::TypedValueParser;
     clap::builder::PossibleValuesParser::new(EngineKind::ALL.map(EngineKind::name))

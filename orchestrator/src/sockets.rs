@@ -304,11 +304,7 @@ pub fn run_attempt(
     } else {
         None
     };
-    Ok(recording.recorder.into_output(
-        EngineKind::Sockets,
-        started,
-        maps,
-        Some(dropped),
-        attempt,
-    ))
+    Ok(recording
+        .recorder
+        .into_output(EngineKind::Sockets, started, maps, Some(dropped), attempt))
 }

@@ -71,7 +71,11 @@ fn the_socket_peer_refuses_faults_before_anything_starts() {
         let out = dir.path().join("refused");
         let output = cogswarm_run(
             &out,
-            &[&["--robots", "3", "--steps", "20", "--engine", "sockets"], extra].concat(),
+            &[
+                &["--robots", "3", "--steps", "20", "--engine", "sockets"],
+                extra,
+            ]
+            .concat(),
         )
         .output()
         .unwrap();
@@ -122,7 +126,10 @@ fn bench_peer_sets_iceoryx2_beside_the_sockets() {
     for row in peer {
         assert_eq!(row["rounds"], 2);
         assert!(row["ratio"].as_f64().unwrap() > 0.0, "{row}");
-        assert!(row["sockets_startup_seconds"].as_f64().unwrap() > 0.0, "{row}");
+        assert!(
+            row["sockets_startup_seconds"].as_f64().unwrap() > 0.0,
+            "{row}"
+        );
     }
 }
 

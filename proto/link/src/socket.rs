@@ -196,9 +196,7 @@ impl SocketAgent {
         };
         let mut out = Vec::with_capacity(sized::<AgentMessage>());
         put(&mut out, &join);
-        stream
-            .write_all(&out)
-            .map_err(|e| io("send the join", e))?;
+        stream.write_all(&out).map_err(|e| io("send the join", e))?;
         let mut frame = Vec::new();
         let joined = match read_frame(&mut stream, &mut frame)? {
             Some(FRAME_JOINED) if frame.len() >= 9 => {
@@ -544,7 +542,9 @@ impl SocketHub {
             if !expected[i] {
                 continue;
             }
-            let stream = self.streams[i].as_mut().expect("expected robots have a stream");
+            let stream = self.streams[i]
+                .as_mut()
+                .expect("expected robots have a stream");
             loop {
                 match read_message(stream, &mut self.message) {
                     Ok(Got::Message) => {}
