@@ -180,8 +180,8 @@ fn sample_memory(peaks: &Mutex<MemoryPeaks>, world_here: bool) {
             _ => {}
         }
     }
-    if agents > 0 {
-        peaks.agent_rss_mean = peaks.agent_rss_mean.max(agents_rss / agents);
+    if let Some(mean) = agents_rss.checked_div(agents) {
+        peaks.agent_rss_mean = peaks.agent_rss_mean.max(mean);
     }
     peaks.swarm_pss = peaks.swarm_pss.max(pss);
     peaks.swarm_rss = peaks.swarm_rss.max(rss);
