@@ -44,7 +44,8 @@ enum Command {
 }
 
 /// The `--engine` values: `process` (a world process and one agent process per robot, over
-/// iceoryx2) and `inproc` (world and brains in one process).
+/// iceoryx2), `inproc` (world and brains in one process) and `sockets` (the socket peer: the
+/// world here, one agent process per robot, over Unix domain sockets).
 fn engine_parser() -> impl clap::builder::TypedValueParser<Value = EngineKind> {
     use clap::builder::TypedValueParser;
     clap::builder::PossibleValuesParser::new(EngineKind::ALL.map(EngineKind::name))
@@ -237,6 +238,12 @@ struct BenchArgs {
     /// sqrt(N / the scenario's population).
     #[arg(long, default_value = "arena", value_parser = density_parser())]
     density: orchestrator::bench::Density,
+    /// Measure every size this many times, the engines alternating (medians in the peer table).
+    #[arg(long, default_value_t = 1)]
+    rounds: usize,
+    /// Set iceoryx2 beside the socket peer: the same as `--engines process,sockets`.
+    #[arg(long, conflicts_with = "engines")]
+    peer: bool,
 }
 
 fn density_parser() -> impl clap::builder::TypedValueParser<Value = orchestrator::bench::Density> {
@@ -259,25 +266,48 @@ fn bench(args: BenchArgs) -> Result<()> {
     if args.steps < 2 {
         bail!("--steps: a benchmark needs at least 2 ticks");
     }
+    if args.rounds == 0 {
+        bail!("--rounds: at least one round");
+    }
+    let engines = if args.peer {
+        vec![EngineKind::Process, EngineKind::Sockets]
+    } else {
+        args.engines.clone()
+    };
+    if engines.contains(&EngineKind::Sockets) {
+        if let Some(reason) =
+            orchestrator::sockets::refusal(&scenario, &orchestrator::TrialOptions::default())
+        {
+            bail!("--engines sockets: {reason}");
+        }
+    }
     let mut rows = Vec::new();
     for &robots in &args.robots {
         if robots == 0 {
             bail!("--robots: a population needs at least one robot");
         }
-        for &engine in &args.engines {
-            tracing::info!(robots, engine = engine.name(), "measuring");
-            rows.push(orchestrator::bench::measure(
-                &scenario,
-                engine,
-                robots,
-                args.steps,
-                args.density,
-            )?);
+        for round in 0..args.rounds {
+            for &engine in &engines {
+                tracing::info!(robots, round, engine = engine.name(), "measuring");
+                rows.push(orchestrator::bench::measure(
+                    &scenario,
+                    engine,
+                    robots,
+                    args.steps,
+                    args.density,
+                    round,
+                )?);
+            }
         }
     }
     print!("{}", orchestrator::bench::markdown(&rows));
+    let peer = orchestrator::bench::peer_rows(&rows);
+    if !peer.is_empty() {
+        println!();
+        print!("{}", orchestrator::bench::peer_markdown(&peer));
+    }
     if let Some(path) = &args.json {
-        let json = serde_json::to_vec_pretty(&rows)?;
+        let json = serde_json::to_vec_pretty(&serde_json::json!({ "rows": rows, "peer": peer }))?;
         cogswarm_analysis::run_dir::write_atomic(path, &json)
             .with_context(|| format!("{}: cannot write", path.display()))?;
     }
@@ -338,7 +368,7 @@ fn run(args: RunArgs) -> Result<()> {
     if !args.external.is_empty() && args.engine != EngineKind::Process {
         bail!("--external needs the process engine (--engine process)");
     }
-    if args.engine != EngineKind::Process {
+    if args.engine == EngineKind::Inproc {
         if scenario.clock.mode == proto::ClockMode::Realtime {
             bail!("the real-time clock (`clock.mode = \"realtime\"`) needs the process engine (--engine process)");
         }
@@ -395,7 +425,7 @@ fn run(args: RunArgs) -> Result<()> {
         dump_maps: args.dump_maps,
         save_maps,
         trajectory_every: args.trajectory_every,
-        log_dir: (args.engine == EngineKind::Process).then(|| out.join("logs")),
+        log_dir: (args.engine != EngineKind::Inproc).then(|| out.join("logs")),
         run_id: args.run_id.clone(),
         external_agents: args.external.clone(),
         stop: stop.clone(),

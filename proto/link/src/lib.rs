@@ -12,6 +12,8 @@
 //!   in, the world's command out); [`body_hub`]: the world's side of the bridges;
 //! - [`pace`]: the real-time clock (`clock.mode = "realtime"`);
 //! - [`supervisor`]: [`SupervisorLink`], the recorder's and supervisor's side;
+//! - [`socket`]: the same lockstep over Unix domain sockets, the peer iceoryx2 is measured
+//!   against ([`socket::SocketAgent`], [`socket::SocketHub`]);
 //! - [`secret`]: the run's secret; [`process`]: start-up and logging of every run process.
 //!
 //! Messages themselves (their layout, the codec) are the contract and live in `proto`.
@@ -26,6 +28,7 @@ pub mod ports;
 pub mod process;
 pub mod run;
 pub mod secret;
+pub mod socket;
 pub mod supervisor;
 
 pub use agent::{AgentLink, JoinError, JoinOptions, Joined, Next, TickView};
