@@ -7,7 +7,7 @@ use orchestrator::{run_trial, EngineKind, TrialOptions};
 use proto::overrides::{Override, OverrideError, ROBOTS_KEY};
 use proto::Scenario;
 use std::io::{IsTerminal, Write};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
@@ -44,7 +44,8 @@ enum Command {
 }
 
 /// The `--engine` values: `process` (a world process and one agent process per robot, over
-/// iceoryx2) and `inproc` (world and brains in one process).
+/// iceoryx2), `inproc` (world and brains in one process) and `sockets` (the socket peer: the
+/// world here, one agent process per robot, over Unix domain sockets).
 fn engine_parser() -> impl clap::builder::TypedValueParser<Value = EngineKind> {
     use clap::builder::TypedValueParser;
     clap::builder::PossibleValuesParser::new(EngineKind::ALL.map(EngineKind::name))
@@ -55,6 +56,12 @@ fn engine_parser() -> impl clap::builder::TypedValueParser<Value = EngineKind> {
 enum OnOff {
     On,
     Off,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ClockFlag {
+    Lockstep,
+    Realtime,
 }
 
 #[derive(clap::Args)]
@@ -82,6 +89,10 @@ struct RunArgs {
     /// Write every robot's cognitive map to DIR/maps/robot-<id>.json.
     #[arg(long)]
     dump_maps: bool,
+    /// Write every robot's learned map to DIR/robot-<id>.map (versioned binary, checksummed) at
+    /// the end of the run, or at its death: the files a `leader` robot starts from.
+    #[arg(long, value_name = "DIR")]
+    save_maps: Option<PathBuf>,
     /// Keep every robot's pose every N ticks in DIR/trajectories.csv (0: none).
     #[arg(long, default_value_t = 0, value_name = "N")]
     trajectory_every: u64,
@@ -93,6 +104,18 @@ struct RunArgs {
     /// `robot-agent --run-id ID --id K` started by hand drives them. Repeatable.
     #[arg(long, value_name = "K")]
     external: Vec<u32>,
+    /// Robot ids whose body is external (`bridge.robots`, process engine, real-time clock): a
+    /// `robot-bridge` started by hand reports its measured pose and carries its commands out
+    /// (docs/bridge.md). Repeatable.
+    #[arg(long, value_name = "K")]
+    bridged: Vec<u32>,
+    /// The world's clock (`clock.mode`): `lockstep` waits for every command; `realtime` starts a
+    /// tick every `--tick-ms`, a late command keeping the previous one (process engine).
+    #[arg(long, value_enum)]
+    clock: Option<ClockFlag>,
+    /// Period of a real-time tick (`clock.tick_ms`, ms).
+    #[arg(long, value_name = "MS")]
+    tick_ms: Option<u64>,
     /// Output directory (default: runs/<scenario>-<seed>-<timestamp>/).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -136,6 +159,21 @@ impl RunArgs {
                 "imitation.enabled",
                 matches!(flag, OnOff::On),
             ));
+        }
+        if let Some(clock) = self.clock {
+            out.push(Override::set(
+                "clock.mode",
+                match clock {
+                    ClockFlag::Lockstep => "lockstep",
+                    ClockFlag::Realtime => "realtime",
+                },
+            ));
+        }
+        if let Some(ms) = self.tick_ms {
+            out.push(Override::set_whole("clock.tick_ms", ms)?);
+        }
+        for &k in &self.bridged {
+            out.push(Override::append("bridge.robots", i64::from(k)));
         }
         out.extend(self.faults.overrides()?);
         out.extend(self.set.iter().cloned());
@@ -200,6 +238,12 @@ struct BenchArgs {
     /// sqrt(N / the scenario's population).
     #[arg(long, default_value = "arena", value_parser = density_parser())]
     density: orchestrator::bench::Density,
+    /// Measure every size this many times, the engines alternating (medians in the peer table).
+    #[arg(long, default_value_t = 1)]
+    rounds: usize,
+    /// Set iceoryx2 beside the socket peer: the same as `--engines process,sockets`.
+    #[arg(long, conflicts_with = "engines")]
+    peer: bool,
 }
 
 fn density_parser() -> impl clap::builder::TypedValueParser<Value = orchestrator::bench::Density> {
@@ -222,25 +266,48 @@ fn bench(args: BenchArgs) -> Result<()> {
     if args.steps < 2 {
         bail!("--steps: a benchmark needs at least 2 ticks");
     }
+    if args.rounds == 0 {
+        bail!("--rounds: at least one round");
+    }
+    let engines = if args.peer {
+        vec![EngineKind::Process, EngineKind::Sockets]
+    } else {
+        args.engines.clone()
+    };
+    if engines.contains(&EngineKind::Sockets) {
+        if let Some(reason) =
+            orchestrator::sockets::refusal(&scenario, &orchestrator::TrialOptions::default())
+        {
+            bail!("--engines sockets: {reason}");
+        }
+    }
     let mut rows = Vec::new();
     for &robots in &args.robots {
         if robots == 0 {
             bail!("--robots: a population needs at least one robot");
         }
-        for &engine in &args.engines {
-            tracing::info!(robots, engine = engine.name(), "measuring");
-            rows.push(orchestrator::bench::measure(
-                &scenario,
-                engine,
-                robots,
-                args.steps,
-                args.density,
-            )?);
+        for round in 0..args.rounds {
+            for &engine in &engines {
+                tracing::info!(robots, round, engine = engine.name(), "measuring");
+                rows.push(orchestrator::bench::measure(
+                    &scenario,
+                    engine,
+                    robots,
+                    args.steps,
+                    args.density,
+                    round,
+                )?);
+            }
         }
     }
     print!("{}", orchestrator::bench::markdown(&rows));
+    let peer = orchestrator::bench::peer_rows(&rows);
+    if !peer.is_empty() {
+        println!();
+        print!("{}", orchestrator::bench::peer_markdown(&peer));
+    }
     if let Some(path) = &args.json {
-        let json = serde_json::to_vec_pretty(&rows)?;
+        let json = serde_json::to_vec_pretty(&serde_json::json!({ "rows": rows, "peer": peer }))?;
         cogswarm_analysis::run_dir::write_atomic(path, &json)
             .with_context(|| format!("{}: cannot write", path.display()))?;
     }
@@ -274,6 +341,11 @@ fn load_scenario(args: &RunArgs) -> Result<Scenario> {
             .context("invalid run settings")?;
     }
     scenario.validate(&label).context("invalid run settings")?;
+    // A map named by `--set` is relative to the working directory; the file's were resolved.
+    scenario
+        .resolve_maps(Path::new("."), &label)
+        .context("invalid run settings")?;
+    robot_agent::maps::check_scenario(&scenario).context("a leader's map cannot be used")?;
     Ok(scenario)
 }
 
@@ -295,6 +367,14 @@ fn run(args: RunArgs) -> Result<()> {
     }
     if !args.external.is_empty() && args.engine != EngineKind::Process {
         bail!("--external needs the process engine (--engine process)");
+    }
+    if args.engine == EngineKind::Inproc {
+        if scenario.clock.mode == proto::ClockMode::Realtime {
+            bail!("the real-time clock (`clock.mode = \"realtime\"`) needs the process engine (--engine process)");
+        }
+        if !scenario.bridge.robots.is_empty() {
+            bail!("bridged robots (`bridge.robots`) need the process engine (--engine process)");
+        }
     }
     if out.join("summary.json").exists() {
         bail!(
@@ -335,10 +415,17 @@ fn run(args: RunArgs) -> Result<()> {
             }
         })),
     };
+    let save_maps = match &args.save_maps {
+        Some(dir) => Some(
+            std::path::absolute(dir).with_context(|| format!("--save-maps {}", dir.display()))?,
+        ),
+        None => None,
+    };
     let options = TrialOptions {
         dump_maps: args.dump_maps,
+        save_maps,
         trajectory_every: args.trajectory_every,
-        log_dir: (args.engine == EngineKind::Process).then(|| out.join("logs")),
+        log_dir: (args.engine != EngineKind::Inproc).then(|| out.join("logs")),
         run_id: args.run_id.clone(),
         external_agents: args.external.clone(),
         stop: stop.clone(),

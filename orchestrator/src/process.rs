@@ -5,8 +5,9 @@
 //! the tick it asks), stops and reaps them, and removes what the run left in shared memory.
 //!
 //! At start it removes what earlier runs left when their `cogswarm` died (see
-//! [`transport::clean_stale_runs`]). A run's iceoryx2 root and scratch directory are readable and
-//! writable by the user only (0700); iceoryx2 creates its shared memory owner-only (0600).
+//! [`transport::clean_stale_runs`]). A run's iceoryx2 root and scratch directory live in the
+//! user's private directory of runs ([`transport::user_dir`], 0700, checked); the run's shared
+//! memory is owner-only (0600) and carries the uid in its name.
 
 use crate::recorder::Recorder;
 use crate::trial::{AgentExits, EngineKind, TrialError, TrialOptions, TrialOutput};
@@ -26,7 +27,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 /// How long children get to exit after the run ends or is stopped, before they are killed.
-const EXIT_GRACE: Duration = Duration::from_secs(2);
+pub(crate) const EXIT_GRACE: Duration = Duration::from_secs(2);
 /// How long the recorder waits for the world to make its services.
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(30);
 /// How often exited agents are reaped during a run (an unreaped agent still looks alive).
@@ -144,9 +145,10 @@ pub fn executable() -> Result<PathBuf, ProcessError> {
     }
 }
 
-/// The directory of the orchestrators' scratch directories (one per run).
-fn scratch_base() -> PathBuf {
-    std::env::temp_dir().join("cogswarm-runs")
+/// The directory of the orchestrators' scratch directories (one per run), in this user's
+/// private directory of runs.
+pub(crate) fn scratch_base() -> Result<PathBuf, ProcessError> {
+    Ok(transport::scratch_base()?)
 }
 
 /// The processes of one run, killed and reaped when dropped.
@@ -248,7 +250,7 @@ impl Drop for Swarm {
 
 /// Starts one role of the run (`world` or `agent`) from the executable, in its own process group,
 /// its stderr to `log`, with the run's secret (and `env`) in its environment.
-fn spawn_role(
+pub(crate) fn spawn_role(
     program: &Path,
     role: &str,
     args: &[String],
@@ -272,7 +274,7 @@ fn spawn_role(
         .map_err(|source| ProcessError::Spawn { what, source })
 }
 
-fn log_file(path: &Path, append: bool) -> Result<std::fs::File, ProcessError> {
+pub(crate) fn log_file(path: &Path, append: bool) -> Result<std::fs::File, ProcessError> {
     std::fs::OpenOptions::new()
         .create(true)
         .write(true)
@@ -285,25 +287,13 @@ fn log_file(path: &Path, append: bool) -> Result<std::fs::File, ProcessError> {
         })
 }
 
-/// Creates `dir` readable and writable by this user only, and names this process its owner.
-fn private_dir(dir: &Path, run_id: &str) -> Result<(), ProcessError> {
+/// Creates `dir` readable and writable by this user only, and names this process its owner (its
+/// parent, [`scratch_base`], is this user's and private already).
+pub(crate) fn private_dir(dir: &Path, run_id: &str) -> Result<(), ProcessError> {
     let io = |source| ProcessError::Io {
         path: dir.display().to_string(),
         source,
     };
-    if let Some(parent) = dir.parent() {
-        if !parent.exists() {
-            // Shared by every user's runs, like /tmp.
-            match std::fs::DirBuilder::new().mode(0o1777).create(parent) {
-                Ok(()) => {
-                    let _ =
-                        std::fs::set_permissions(parent, std::fs::Permissions::from_mode(0o1777));
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
-                Err(e) => return Err(io(e)),
-            }
-        }
-    }
     std::fs::DirBuilder::new()
         .mode(0o700)
         .create(dir)
@@ -315,7 +305,8 @@ fn private_dir(dir: &Path, run_id: &str) -> Result<(), ProcessError> {
 /// Removes what crashed runs left: their iceoryx2 resources and scratch directories.
 fn clean_stale() {
     let cleaned = transport::clean_stale_runs();
-    if let Ok(entries) = std::fs::read_dir(scratch_base()) {
+    let Ok(base) = scratch_base() else { return };
+    if let Ok(entries) = std::fs::read_dir(base) {
         for entry in entries.flatten() {
             let id = entry.file_name().to_string_lossy().into_owned();
             let dead = match transport::owner_alive(&entry.path()) {
@@ -338,6 +329,8 @@ pub fn run_attempt(
     attempt: u32,
 ) -> Result<TrialOutput, TrialError> {
     let started = Instant::now();
+    // A leader's missing or corrupt map is an error here, before any process starts.
+    robot_agent::maps::check_scenario(scenario)?;
     clean_stale();
     let run_id = match &options.run_id {
         Some(id) => {
@@ -356,7 +349,7 @@ pub fn run_attempt(
     let secret = fresh_secret();
     let user_secret = secret_from_env(SECRET_ENV).map_err(ProcessError::from)?;
     transport::claim_run_root(&run_id).map_err(ProcessError::from)?;
-    let scratch = scratch_base().join(&run_id);
+    let scratch = scratch_base()?.join(&run_id);
     // From here on the run's resources go whatever ends the attempt, a panic included (the
     // swarm's own guard, `Swarm`'s drop, has reaped the children by then).
     let _cleanup = RunCleanup {
@@ -399,6 +392,7 @@ struct Supervision<'a> {
     run_id: &'a str,
     secret: u64,
     maps_dir: Option<PathBuf>,
+    save_maps: Option<PathBuf>,
     checkpoint_dir: Option<PathBuf>,
 }
 
@@ -412,6 +406,10 @@ impl Supervision<'_> {
         ];
         if let Some(dir) = &self.maps_dir {
             args.push("--maps-dir".into());
+            args.push(dir.display().to_string());
+        }
+        if let Some(dir) = &self.save_maps {
+            args.push("--save-maps".into());
             args.push(dir.display().to_string());
         }
         if let Some(dir) = &self.checkpoint_dir {
@@ -504,7 +502,8 @@ impl Supervision<'_> {
                 }
                 if let Some(dir) = &self.checkpoint_dir {
                     // The very check the agent makes: the same verdict.
-                    match checkpoint::read(dir, robot) {
+                    let key = checkpoint::CheckpointKey::from_secret(self.secret);
+                    match checkpoint::read(dir, robot, &key) {
                         Ok(Some((header, _))) => {
                             reply.checkpoint = Some(CheckpointRecord {
                                 tick: header.tick,
@@ -641,23 +640,18 @@ fn run_in(
         run_id,
         secret,
         maps_dir: options.dump_maps.then(|| maps_dir.clone()),
+        save_maps: options.save_maps.clone(),
         checkpoint_dir: checkpoint_dir.clone(),
     };
     // The recorder connects before the world starts its clock: the world waits for it.
-    let mut world_death: Option<ProcessError> = None;
+    let mut world_exit: Option<String> = None;
     let connected = SupervisorLink::connect(
         run_id,
         secret,
         Instant::now() + CONNECT_TIMEOUT,
         || match swarm.world.try_wait() {
             Ok(Some(status)) => {
-                world_death = Some(ProcessError::WorldDied {
-                    status: status.to_string(),
-                    log: world_log.display().to_string(),
-                    tick: 0,
-                    agents: Box::default(),
-                    gathered: None,
-                });
+                world_exit = Some(status.to_string());
                 Some(transport::TransportError::Protocol("the world died".into()))
             }
             _ => None,
@@ -666,17 +660,15 @@ fn run_in(
     let mut link = match connected {
         Ok(link) => link,
         Err(e) => {
-            return Err(match world_death {
-                Some(ProcessError::WorldDied {
-                    status, log, tick, ..
-                }) => ProcessError::WorldDied {
+            return Err(match world_exit {
+                Some(status) => ProcessError::WorldDied {
                     status,
-                    log,
-                    tick,
+                    log: world_log.display().to_string(),
+                    tick: 0,
                     agents: Box::new(swarm.watch_agents_exit(EXIT_GRACE)),
                     gathered: None,
                 },
-                _ => ProcessError::from(e),
+                None => ProcessError::from(e),
             }
             .into())
         }
@@ -695,6 +687,8 @@ fn run_in(
 
     let mut recorder = Recorder::new(scenario, options.trajectory_every);
     let mut dropped = DropCounts::default();
+    let mut clock = None;
+    let mut bodies = Vec::new();
     let mut stop_sent = false;
     let mut stop_deadline = None;
     let mut finished = false;
@@ -763,8 +757,23 @@ fn run_in(
                     }
                     link.answer(reply).map_err(ProcessError::from)?;
                 }
-                WorldEvent::Finished { dropped: d, .. } => {
+                WorldEvent::Finished {
+                    dropped: d,
+                    clock: c,
+                    bodies: b,
+                    ..
+                } => {
                     dropped.add(&d);
+                    if c.overruns > 0 || c.late_commands > 0 {
+                        tracing::warn!(
+                            overruns = c.overruns,
+                            max_overrun_ms = c.max_overrun_ms,
+                            late_commands = c.late_commands,
+                            "the real-time clock did not keep every tick"
+                        );
+                    }
+                    clock = Some(c);
+                    bodies = b;
                     finished = true;
                     break;
                 }
@@ -850,7 +859,11 @@ fn run_in(
     } else {
         None
     };
-    Ok(recorder.into_output(EngineKind::Process, started, maps, Some(dropped), attempt))
+    let mut output =
+        recorder.into_output(EngineKind::Process, started, maps, Some(dropped), attempt);
+    output.clock = clock;
+    output.bodies = bodies;
+    Ok(output)
 }
 
 /// What a run that ends early gathered up to then (no maps: the agents did not write theirs).
@@ -871,7 +884,7 @@ fn gathered(
 
 /// Reads the maps the agents wrote when they stopped. An agent killed by a fault (and not
 /// restarted) wrote none: its robot has no map.
-fn read_maps(dir: &Path, n: usize) -> Result<Vec<CognitiveMapDump>, ProcessError> {
+pub(crate) fn read_maps(dir: &Path, n: usize) -> Result<Vec<CognitiveMapDump>, ProcessError> {
     let mut maps = Vec::with_capacity(n);
     for id in 0..n {
         let path = robot_agent::agent::map_path(dir, id as u32);
@@ -902,7 +915,7 @@ mod tests {
     fn a_panic_during_a_run_still_removes_its_resources() {
         let run_id = format!("t-guard-{}", std::process::id());
         transport::claim_run_root(&run_id).unwrap();
-        let scratch = scratch_base().join(&run_id);
+        let scratch = scratch_base().unwrap().join(&run_id);
         private_dir(&scratch, &run_id).unwrap();
         std::fs::write(scratch.join("scenario.toml"), "x").unwrap();
         let shm =

@@ -16,10 +16,13 @@ pub enum EngineKind {
     Process,
     /// World and brains in one process.
     Inproc,
+    /// The socket peer: the world in this process, one robot-agent process per robot, over
+    /// Unix domain sockets (what iceoryx2 is measured against; no faults).
+    Sockets,
 }
 
 impl EngineKind {
-    pub const ALL: [EngineKind; 2] = [EngineKind::Process, EngineKind::Inproc];
+    pub const ALL: [EngineKind; 3] = [EngineKind::Process, EngineKind::Inproc, EngineKind::Sockets];
 
     /// The engine of a name (`process`, `inproc`).
     pub fn from_name(name: &str) -> Option<EngineKind> {
@@ -30,6 +33,7 @@ impl EngineKind {
         match self {
             EngineKind::Inproc => "inproc",
             EngineKind::Process => "process",
+            EngineKind::Sockets => "sockets",
         }
     }
 }
@@ -40,6 +44,9 @@ pub type Progress = Box<dyn Fn(u64) + Send + Sync>;
 /// How to run a trial.
 pub struct TrialOptions {
     pub dump_maps: bool,
+    /// Write every robot's learned map to DIR/robot-<id>.map (`robot_agent::maps`) at the end
+    /// of the run, or at its death: the files a leader starts from. An absolute path.
+    pub save_maps: Option<std::path::PathBuf>,
     /// Keep every live robot's pose every this many ticks in `trajectories.csv` (0: none).
     pub trajectory_every: u64,
     /// Where the process engine writes the per-process logs (default: a scratch directory).
@@ -62,6 +69,7 @@ impl Default for TrialOptions {
     fn default() -> Self {
         TrialOptions {
             dump_maps: false,
+            save_maps: None,
             trajectory_every: 0,
             log_dir: None,
             run_id: None,
@@ -82,6 +90,10 @@ pub struct TrialOutput {
     pub trajectories: Vec<TrajectoryPoint>,
     /// Messages the transport dropped (process engine only), written to `transport.json`.
     pub dropped: Option<proto::wire::DropCounts>,
+    /// How the world's clock kept time (process engine only), in `transport.json`.
+    pub clock: Option<proto::wire::ClockReport>,
+    /// What each external body's bridge sent (runs with `bridge.robots`), in `transport.json`.
+    pub bodies: Vec<proto::wire::BodyReport>,
     /// Every fault and how it ended, written to `faults.json`.
     pub faults: Vec<proto::faults::FaultRecord>,
     /// Which attempt of the trial this is (1 after a retry).
@@ -132,6 +144,12 @@ pub enum TrialError {
         dir: String,
         failed: Vec<WriteFailure>,
     },
+    /// A leader's map could not be read, or a saved map could not be written.
+    #[error(transparent)]
+    Map(#[from] robot_agent::maps::MapError),
+    /// The engine cannot run this trial (the socket peer and faults).
+    #[error("{0}")]
+    Unsupported(String),
     /// The engine failed under the trial.
     #[error("the engine failed: {0}")]
     Engine(String),
@@ -260,6 +278,7 @@ pub fn run_attempt(
     match engine {
         EngineKind::Inproc => crate::inproc::run_attempt(scenario, options, attempt),
         EngineKind::Process => crate::process::run_attempt(scenario, options, attempt),
+        EngineKind::Sockets => crate::sockets::run_attempt(scenario, options, attempt),
     }
 }
 
@@ -303,8 +322,14 @@ impl TrialOutput {
             put("faults.json", &json);
         }
         if let Some(dropped) = &self.dropped {
-            let json = serde_json::to_vec_pretty(&serde_json::json!({ "dropped": dropped }))
-                .expect("counts serialise");
+            let mut report = serde_json::json!({ "dropped": dropped });
+            if let Some(clock) = &self.clock {
+                report["clock"] = serde_json::json!(clock);
+            }
+            if !self.bodies.is_empty() {
+                report["bodies"] = serde_json::json!(self.bodies);
+            }
+            let json = serde_json::to_vec_pretty(&report).expect("counts serialise");
             put("transport.json", &json);
         }
         if !self.trajectories.is_empty() {

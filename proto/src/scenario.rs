@@ -64,6 +64,100 @@ pub struct Scenario {
     /// Fault injection and recovery (left out of the TOML when it is the default: no fault).
     #[serde(default, skip_serializing_if = "FaultPlan::is_default")]
     pub faults: FaultPlan,
+    /// How ticks are paced (left out of the TOML when it is the default: the lockstep).
+    #[serde(default, skip_serializing_if = "ClockParams::is_default")]
+    pub clock: ClockParams,
+    /// Robots whose bodies are real, reached through a bridge (left out when there are none).
+    #[serde(default, skip_serializing_if = "BridgeParams::is_default")]
+    pub bridge: BridgeParams,
+}
+
+/// How the world paces its ticks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ClockMode {
+    /// Each tick waits for every expected agent's command (deadlines only find the dead and the
+    /// hung): the results do not depend on the machine's speed.
+    #[default]
+    Lockstep,
+    /// A tick starts every `tick_ms` of wall-clock time: an agent whose command is late keeps
+    /// its previous one, and a tick that starts late is counted as an overrun.
+    Realtime,
+}
+
+impl ClockMode {
+    pub fn name(self) -> &'static str {
+        match self {
+            ClockMode::Lockstep => "lockstep",
+            ClockMode::Realtime => "realtime",
+        }
+    }
+}
+
+/// The world's clock (`[clock]`).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClockParams {
+    #[serde(default)]
+    pub mode: ClockMode,
+    /// Period of a tick in real time (ms); also the period a bridge converts speeds with.
+    #[serde(default = "defaults::tick_ms")]
+    pub tick_ms: u64,
+}
+
+impl Default for ClockParams {
+    fn default() -> ClockParams {
+        ClockParams {
+            mode: ClockMode::Lockstep,
+            tick_ms: defaults::tick_ms(),
+        }
+    }
+}
+
+impl ClockParams {
+    pub fn is_default(&self) -> bool {
+        *self == ClockParams::default()
+    }
+}
+
+/// Robots whose bodies are external (`[bridge]`): a bridge process reports each one's real pose
+/// (a physical robot tracked from above, its odometry), the world computes its perception from
+/// that pose instead of integrating its motion, and the bridge carries its command out.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BridgeParams {
+    /// The bridged robots' ids.
+    #[serde(default)]
+    pub robots: Vec<u32>,
+    /// A bridged robot whose newest accepted pose is older than this is held: its command is
+    /// zero until a fresh pose comes (ms of the world's clock). It is counted, never killed.
+    #[serde(default = "defaults::pose_timeout_ms")]
+    pub pose_timeout_ms: u64,
+    /// A pose that implies a speed above this multiple of the top speed (`body.speed` per
+    /// `clock.tick_ms`) since the last accepted one is refused as implausible.
+    #[serde(default = "defaults::max_speed_factor")]
+    pub max_speed_factor: f64,
+}
+
+impl Default for BridgeParams {
+    fn default() -> BridgeParams {
+        BridgeParams {
+            robots: Vec::new(),
+            pose_timeout_ms: defaults::pose_timeout_ms(),
+            max_speed_factor: defaults::max_speed_factor(),
+        }
+    }
+}
+
+impl BridgeParams {
+    pub fn is_default(&self) -> bool {
+        *self == BridgeParams::default()
+    }
+
+    /// Whether robot `id`'s body is external.
+    pub fn is_bridged(&self, id: u32) -> bool {
+        self.robots.contains(&id)
+    }
 }
 
 /// The arena: an outer box centred on the origin, inner walls and landmarks.
@@ -117,6 +211,9 @@ pub enum RobotKind {
     Cognitive,
     /// No map: exploration, obstacle avoidance and imitation only.
     Reactive,
+    /// A cognitive robot that starts with a learned map (its group's `map` file) and keeps
+    /// learning: the paper's leader robots of section VI.
+    Leader,
 }
 
 impl RobotKind {
@@ -124,9 +221,18 @@ impl RobotKind {
         match self {
             RobotKind::Cognitive => "cognitive",
             RobotKind::Reactive => "reactive",
+            RobotKind::Leader => "leader",
         }
     }
+
+    /// Whether this kind learns and plans with a cognitive map (cognitive robots and leaders).
+    pub fn has_map(self) -> bool {
+        matches!(self, RobotKind::Cognitive | RobotKind::Leader)
+    }
 }
+
+/// Largest map file a leader may start from (bytes), checked before it is read.
+pub const MAX_MAP_FILE_BYTES: u64 = 256 << 20;
 
 /// `count` robots of one kind.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -135,6 +241,11 @@ pub struct RobotGroup {
     pub count: usize,
     #[serde(default)]
     pub kind: RobotKind,
+    /// For `kind = "leader"`: the map file (`cogswarm run --save-maps`) every robot of the group
+    /// starts with, relative to the scenario file; [`Scenario::from_file`] makes it absolute, so
+    /// that the run directory's `scenario.toml` and an agent started elsewhere find it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub map: Option<std::path::PathBuf>,
 }
 
 /// What happens to the body of a dead robot.
@@ -262,6 +373,19 @@ pub enum TargetRule {
     Nearest,
 }
 
+/// Which visible robots an imitator prefers as a target, read from what they publish; the target
+/// rule then chooses among the preferred ones, or among all visible robots when none is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PreferRule {
+    /// No preference: every visible robot (the paper).
+    Any,
+    /// Robots that published the planning mode (on their way to a goal they know).
+    Planning,
+    /// Robots that published more discovered goal types than the imitator has.
+    Knowing,
+}
+
 /// Imitation (eq. 4).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -277,6 +401,7 @@ pub struct ImitationParams {
     pub who: ImitatorRule,
     pub follow: FollowRule,
     pub target: TargetRule,
+    pub prefer: PreferRule,
 }
 
 mod defaults {
@@ -284,6 +409,21 @@ mod defaults {
     /// so an entry's keys cannot come from the paper's tree): the paper's goals' radius.
     pub fn goal_radius() -> f64 {
         0.5
+    }
+
+    /// A tick of real time: 10 Hz, a usual rate for a mobile robot's velocity commands.
+    pub fn tick_ms() -> u64 {
+        100
+    }
+
+    /// Three ticks without a fresh pose hold a bridged robot.
+    pub fn pose_timeout_ms() -> u64 {
+        300
+    }
+
+    /// Three times the top speed: room for tracking noise, none for a teleport.
+    pub fn max_speed_factor() -> f64 {
+        3.0
     }
 }
 
@@ -322,14 +462,56 @@ impl Scenario {
             .expect("the embedded paper scenario is valid")
     }
 
-    /// Reads and validates a scenario file.
+    /// Reads and validates a scenario file, leaders' map paths made absolute and checked
+    /// ([`Scenario::resolve_maps`]).
     pub fn from_file(path: &Path) -> Result<Scenario, ScenarioError> {
+        let mut scenario = Scenario::from_file_as_written(path)?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        scenario.resolve_maps(base, &path.display().to_string())?;
+        Ok(scenario)
+    }
+
+    /// Reads and validates a scenario file, leaving leaders' map paths as written and unchecked:
+    /// what a reader of a finished run's `scenario.toml` needs (the maps may be gone by then).
+    pub fn from_file_as_written(path: &Path) -> Result<Scenario, ScenarioError> {
         let file = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
             file: file.clone(),
             source,
         })?;
         Scenario::from_toml_str(&text, &file)
+    }
+
+    /// Makes every leader's map path absolute (a relative one is relative to `base`, the
+    /// scenario file's directory) and checks the file is there, readable and at most
+    /// [`MAX_MAP_FILE_BYTES`]; its content is checked by the brain's map reader
+    /// (`robot_agent::maps`) before the run starts.
+    pub fn resolve_maps(&mut self, base: &Path, file: &str) -> Result<(), ScenarioError> {
+        for (i, g) in self.robot_groups.iter_mut().enumerate() {
+            let Some(map) = &g.map else { continue };
+            let bad = |reason: String| ScenarioError::Invalid {
+                file: file.to_string(),
+                key: format!("robots[{i}].map"),
+                reason,
+            };
+            let joined = base.join(map);
+            let absolute = std::fs::canonicalize(&joined)
+                .map_err(|e| bad(format!("{}: {e}", joined.display())))?;
+            let meta = std::fs::metadata(&absolute)
+                .map_err(|e| bad(format!("{}: {e}", absolute.display())))?;
+            if !meta.is_file() {
+                return Err(bad(format!("{}: not a file", absolute.display())));
+            }
+            if meta.len() > MAX_MAP_FILE_BYTES {
+                return Err(bad(format!(
+                    "{}: {} bytes, more than a map may hold ({MAX_MAP_FILE_BYTES})",
+                    absolute.display(),
+                    meta.len()
+                )));
+            }
+            g.map = Some(absolute);
+        }
+        Ok(())
     }
 
     /// Parses and validates scenario text; `file` names it in error messages. The text is laid
@@ -402,6 +584,55 @@ impl Scenario {
         }
         out.extend(self.arena.landmarks.iter().copied());
         out
+    }
+
+    /// `[clock]` and `[bridge]`: a bridged body moves in real time, so it needs the real-time
+    /// clock; every bridged id names a robot, once.
+    fn validate_clock_and_bridge(
+        &self,
+        bad: &dyn Fn(&str, String) -> ScenarioError,
+    ) -> Result<(), ScenarioError> {
+        if !(1..=60_000).contains(&self.clock.tick_ms) {
+            return Err(bad(
+                "clock.tick_ms",
+                format!("must lie in 1..=60000, got {}", self.clock.tick_ms),
+            ));
+        }
+        let b = &self.bridge;
+        if !(1..=600_000).contains(&b.pose_timeout_ms) {
+            return Err(bad(
+                "bridge.pose_timeout_ms",
+                format!("must lie in 1..=600000, got {}", b.pose_timeout_ms),
+            ));
+        }
+        if !(b.max_speed_factor.is_finite() && (1.0..=1000.0).contains(&b.max_speed_factor)) {
+            return Err(bad(
+                "bridge.max_speed_factor",
+                format!("must lie in [1, 1000], got {}", b.max_speed_factor),
+            ));
+        }
+        let n = self.robot_count();
+        for (i, &id) in b.robots.iter().enumerate() {
+            if id as usize >= n {
+                return Err(bad(
+                    &format!("bridge.robots[{i}]"),
+                    format!("no robot {id} in a population of {n}"),
+                ));
+            }
+            if b.robots[..i].contains(&id) {
+                return Err(bad(
+                    &format!("bridge.robots[{i}]"),
+                    format!("robot {id} is listed twice"),
+                ));
+            }
+        }
+        if !b.robots.is_empty() && self.clock.mode != ClockMode::Realtime {
+            return Err(bad(
+                "bridge.robots",
+                "a bridged body moves in real time: it needs `clock.mode = \"realtime\"`".into(),
+            ));
+        }
+        Ok(())
     }
 
     /// Checks every value's range; the error names the file, the key and the reason.
@@ -569,6 +800,28 @@ impl Scenario {
                 "the population needs at least one robot".into(),
             ));
         }
+        for (i, g) in self.robot_groups.iter().enumerate() {
+            match (g.kind, &g.map) {
+                (RobotKind::Leader, None) => {
+                    return Err(bad(
+                        &format!("robots[{i}].map"),
+                        "a leader starts with a map: name its file (`cogswarm run --save-maps` \
+                         writes them)"
+                            .into(),
+                    ))
+                }
+                (RobotKind::Leader, Some(_)) | (_, None) => {}
+                (kind, Some(_)) => {
+                    return Err(bad(
+                        &format!("robots[{i}].map"),
+                        format!(
+                            "only a leader starts with a map, not a {} robot",
+                            kind.name()
+                        ),
+                    ))
+                }
+            }
+        }
         // Body.
         let b = &self.body;
         finite_pos("body.radius", b.radius)?;
@@ -646,6 +899,7 @@ impl Scenario {
         if im.max_ticks == 0 {
             return Err(bad("imitation.max_ticks", "must be at least 1".into()));
         }
+        self.validate_clock_and_bridge(&bad)?;
         // Faults.
         self.faults
             .validate(self.robot_count(), self.steps)
@@ -658,6 +912,40 @@ impl Scenario {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn a_leader_needs_a_map_only_a_leader_has_one_and_it_is_resolved_beside_the_scenario() {
+        let group = |kind: &str, map: &str| {
+            format!("name = \"t\"\n[[robots]]\ncount = 1\nkind = \"{kind}\"\n{map}")
+        };
+        let err = |text: String| {
+            Scenario::from_toml_str(&text, "t.toml")
+                .unwrap_err()
+                .to_string()
+        };
+        assert!(err(group("leader", "")).contains("`robots[0].map`: a leader starts with a map"));
+        assert!(err(group("reactive", "map = \"m.map\"\n"))
+            .contains("only a leader starts with a map, not a reactive robot"));
+        let dir = std::env::temp_dir().join(format!("cogswarm-scn-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("maps")).unwrap();
+        let file = dir.join("s.toml");
+        std::fs::write(&file, group("leader", "map = \"maps/l.map\"\n")).unwrap();
+        let missing = Scenario::from_file(&file).unwrap_err().to_string();
+        assert!(
+            missing.contains("`robots[0].map`") && missing.contains("maps/l.map"),
+            "{missing}"
+        );
+        std::fs::write(dir.join("maps/l.map"), b"x").unwrap();
+        let s = Scenario::from_file(&file).unwrap();
+        let map = s.robot_groups[0].map.as_ref().unwrap();
+        assert!(
+            map.is_absolute() && map.ends_with("maps/l.map"),
+            "{}",
+            map.display()
+        );
+        assert_eq!(s.robot_kinds(), vec![RobotKind::Leader]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn a_file_holding_only_the_name_is_the_paper_scenario() {
@@ -709,6 +997,47 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("w.toml"), "{e}");
+    }
+
+    #[test]
+    fn clock_and_bridge_default_to_the_lockstep_with_no_bridge_and_are_checked() {
+        let paper = Scenario::paper();
+        assert_eq!(paper.clock.mode, ClockMode::Lockstep);
+        assert!(paper.bridge.robots.is_empty());
+        let toml = paper.to_toml_string();
+        assert!(
+            !toml.contains("[clock]") && !toml.contains("[bridge]"),
+            "{toml}"
+        );
+        let ok = Scenario::from_toml_str(
+            "[clock]\nmode = \"realtime\"\ntick_ms = 50\n[bridge]\nrobots = [3]\n",
+            "t.toml",
+        )
+        .unwrap();
+        assert!(ok.bridge.is_bridged(3) && !ok.bridge.is_bridged(2));
+        assert_eq!(ok.clock.tick_ms, 50);
+        // A bridged body needs the real-time clock; ids must name robots, once.
+        for (text, key) in [
+            ("[bridge]\nrobots = [3]\n", "`bridge.robots`"),
+            (
+                "[clock]\nmode = \"realtime\"\n[bridge]\nrobots = [60]\n",
+                "`bridge.robots[0]`",
+            ),
+            (
+                "[clock]\nmode = \"realtime\"\n[bridge]\nrobots = [1, 1]\n",
+                "`bridge.robots[1]`",
+            ),
+            ("[clock]\ntick_ms = 0\n", "`clock.tick_ms`"),
+            (
+                "[bridge]\nmax_speed_factor = 0.5\n",
+                "`bridge.max_speed_factor`",
+            ),
+        ] {
+            let e = Scenario::from_toml_str(text, "t.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{text}: {e}");
+        }
     }
 
     #[test]

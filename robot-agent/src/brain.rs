@@ -6,7 +6,7 @@
 
 use crate::angles::{heading_of, unit};
 use crate::imitation::{
-    choose_target, follow_heading, imitation_probability, Imitation, StopReason,
+    choose_target, follow_heading, imitation_probability, preferred_targets, Imitation, StopReason,
 };
 use crate::place_cells::{LandmarkPattern, PlaceCell, PlaceCellMap};
 use crate::propagation::{dijkstra, flood, DijkstraScratch};
@@ -137,6 +137,55 @@ impl CognitiveMapDump {
     }
 }
 
+/// What a robot learned, as saved to and read from a map file ([`crate::maps`]).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct LearnedMap {
+    pub(crate) goal_types: u32,
+    /// Bit k-1 set once goal type k was discovered.
+    pub(crate) discovered: u32,
+    pub(crate) places: PlaceCellMap,
+    pub(crate) graph: TransitionGraph,
+}
+
+/// The mask of goal types 1..=k.
+fn goal_mask(k: u32) -> u32 {
+    1u32.checked_shl(k).map_or(u32::MAX, |b| b - 1)
+}
+
+impl LearnedMap {
+    pub fn goal_types(&self) -> u32 {
+        self.goal_types
+    }
+
+    pub fn place_cells(&self) -> &PlaceCellMap {
+        &self.places
+    }
+
+    pub fn transitions(&self) -> &TransitionGraph {
+        &self.graph
+    }
+
+    /// Checks a decoded map before it is used: every index points into it, every number that
+    /// steers is finite, the goal types are bounded. The reason names what is wrong.
+    pub fn check(&self) -> Result<(), String> {
+        if self.goal_types as usize > proto::MAX_GOAL_TYPES {
+            return Err(format!(
+                "{} goal types (at most {})",
+                self.goal_types,
+                proto::MAX_GOAL_TYPES
+            ));
+        }
+        if self.discovered & !goal_mask(self.goal_types) != 0 {
+            return Err(format!(
+                "discovered goal types {:#b} beyond its {} goal types",
+                self.discovered, self.goal_types
+            ));
+        }
+        self.places.check()?;
+        self.graph.check(self.places.len())
+    }
+}
+
 /// The brain of one robot: its private cognitive map and its behaviour state.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Brain {
@@ -195,6 +244,43 @@ impl Brain {
             last_tick: 0,
             config,
         }
+    }
+
+    /// What this brain has learned, as saved to a map file ([`crate::maps`]): the place cells,
+    /// the transitions as they stand at its last tick, the goal types it has discovered.
+    pub fn learned_map(&self) -> LearnedMap {
+        LearnedMap {
+            goal_types: self.config.goal_types,
+            discovered: self.discovered,
+            places: self.places.clone(),
+            graph: self.graph.clone(),
+        }
+    }
+
+    /// The tick this brain last stepped.
+    pub fn last_tick(&self) -> u64 {
+        self.last_tick
+    }
+
+    /// A brain that starts with `map` (saved at tick `saved_at`) and goes on learning: a leader.
+    /// The transitions keep their weights of `saved_at`, now set at tick 0 under this
+    /// scenario's rates; the goal types the map's robot had discovered count as discovered.
+    /// The map must have been checked ([`LearnedMap::check`]).
+    pub fn with_map(
+        id: u32,
+        config: BrainConfig,
+        seed: u64,
+        trial: u64,
+        map: LearnedMap,
+        saved_at: u64,
+    ) -> Brain {
+        let mut brain = Brain::new(id, config, seed, trial);
+        let rates = brain.graph.rates();
+        brain.graph = map.graph.rebased(saved_at, rates);
+        brain.places = map.places;
+        brain.graph.ensure_nodes(brain.places.len());
+        brain.discovered = map.discovered & goal_mask(brain.config.goal_types);
+        brain
     }
 
     /// Number of the structured corruptions [`Brain::forged`] knows.
@@ -375,7 +461,7 @@ impl Brain {
             return self.output(perception, Mode::Exploring, perception.compass, 0.0);
         }
         self.discovered |= perception.satisfied_mask;
-        if self.config.kind == RobotKind::Cognitive {
+        if self.config.kind.has_map() {
             self.learn(perception);
         }
         let active = self.active_drives(perception);
@@ -393,12 +479,14 @@ impl Brain {
         } else if let Some(heading) = self.imitate(perception, peers, active) {
             (Mode::Imitating, heading)
         } else {
-            (Mode::Exploring, self.explore(perception, active))
+            (Mode::Exploring, self.random_walk(perception))
         };
         if mode != Mode::Planning {
             self.following = None;
         }
-        let heading = self.avoid_obstacles(perception, heading);
+        let avoided = self.avoid_obstacles(perception, heading);
+        let avoiding = avoided != heading;
+        let heading = avoided;
         if mode == Mode::Exploring {
             self.wander_heading = Some(heading);
         } else {
@@ -409,7 +497,9 @@ impl Brain {
             Mode::Planning => self.stats.planning_ticks += 1,
             Mode::Exploring => {}
         }
-        self.output(perception, mode, heading, 1.0)
+        let mut out = self.output(perception, mode, heading, 1.0);
+        out.command.avoiding = u8::from(avoiding);
+        out
     }
 
     fn output(&self, p: &Perception, mode: Mode, heading: f64, speed: f64) -> StepOutput {
@@ -417,7 +507,8 @@ impl Brain {
             tick: p.tick,
             robot_id: self.id,
             mode: mode.to_byte(),
-            _pad: [0; 3],
+            avoiding: 0,
+            _pad: [0; 2],
             heading: wrap_angle(heading),
             speed,
         };
@@ -501,14 +592,15 @@ impl Brain {
             .goals()
             .iter()
             .find(|g| g.goal_type >= 1 && active & (1 << (g.goal_type - 1)) != 0);
-        if self.config.kind != RobotKind::Cognitive {
-            return None;
-        }
         if let Some(goal) = sensed {
-            // The goal sensor takes over: the transition being followed (if any) is abandoned,
-            // not failed, so it must not be punished at the next change of place.
+            // The goal sensor takes over, for every kind (it is not the map): the transition
+            // being followed (if any) is abandoned, not failed, so it must not be punished at
+            // the next change of place.
             self.following = None;
             return Some(goal.azimuth);
+        }
+        if !self.config.kind.has_map() {
+            return None;
         }
         if self.unknown_goal_sensed(p).is_some() {
             // A goal of a type never found is in sense: it is approached first (in every mode).
@@ -599,7 +691,11 @@ impl Brain {
         if self.rng.random::<f64>() >= probability {
             return None;
         }
-        let target = choose_target(p.robots(), p.compass, params.target)?;
+        let candidates =
+            preferred_targets(p.robots(), params.prefer, self.discovered_count(), |id| {
+                published(id)
+            });
+        let target = choose_target(&candidates, p.compass, params.target)?;
         let sighting = p.robots().iter().find(|r| r.id == target)?;
         let pose = published(target)?;
         self.stats.imitation_episodes += 1;
@@ -637,19 +733,8 @@ impl Brain {
         Some(azimuth)
     }
 
-    /// Exploration: a sensed goal a reactive robot needs draws it in; otherwise a correlated
-    /// random walk.
-    fn explore(&mut self, p: &Perception, active: u32) -> f64 {
-        let wanted = |goal_type: u32| {
-            let bit = 1u32 << (goal_type.max(1) - 1);
-            self.config.kind == RobotKind::Reactive && active & bit != 0
-        };
-        if let Some(goal) = p.goals().iter().find(|g| wanted(g.goal_type)) {
-            return goal.azimuth;
-        }
-        self.random_walk(p)
-    }
-
+    /// Exploration, and the walk around a tagged place: a correlated random walk (a sensed goal
+    /// that is needed was taken by planning, for every kind).
     fn random_walk(&mut self, p: &Perception) -> f64 {
         let base = self.wander_heading.unwrap_or(p.compass);
         let sigma = self.config.brain.exploration_turn;
@@ -663,7 +748,8 @@ impl Brain {
         wrap_angle(base + turn)
     }
 
-    /// Obstacle avoidance: close proximity rays push the heading away from what they hit.
+    /// Obstacle avoidance: close proximity rays push the heading away from what they hit. A
+    /// heading returned changed is an avoidance turn (`Command.avoiding`).
     fn avoid_obstacles(&self, p: &Perception, heading: f64) -> f64 {
         let rays = p.rays();
         let range = self.config.brain.avoid_distance;

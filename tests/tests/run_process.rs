@@ -8,28 +8,45 @@ use tests::{
     temp_dir,
 };
 
-fn assert_engines_agree(robots: &str, steps: &str, seed: &str) {
+/// `engine` (process or sockets) gives the in-process engine's results, file for file.
+fn assert_engine_agrees(engine: &str, robots: &str, steps: &str, seed: &str) {
+    assert_engine_agrees_with(engine, robots, steps, seed, &[]);
+}
+
+/// `engine` gives the same summary, modes, robots and maps as the in-process engine, with
+/// `extra` flags on both.
+fn assert_engine_agrees_with(
+    engine: &str,
+    robots: &str,
+    steps: &str,
+    seed: &str,
+    extra: &[&str],
+) -> serde_json::Value {
     let dir = temp_dir();
     let args = [
-        "--robots",
-        robots,
-        "--steps",
-        steps,
-        "--seed",
-        seed,
-        "--dump-maps",
-    ];
+        &[
+            "--robots",
+            robots,
+            "--steps",
+            steps,
+            "--seed",
+            seed,
+            "--dump-maps",
+        ][..],
+        extra,
+    ]
+    .concat();
     let process = run_ok(
         &dir.path().join("process"),
-        &[&args[..], &["--engine", "process"]].concat(),
+        &[&args[..], &["--engine", engine]].concat(),
     );
     let inproc = run_ok(
         &dir.path().join("inproc"),
         &[&args[..], &["--engine", "inproc"]].concat(),
     );
-    assert_eq!(process["engine"], "process");
+    assert_eq!(process["engine"], engine);
     assert_eq!(process["complete"], true);
-    assert_eq!(comparable(process), comparable(inproc));
+    assert_eq!(comparable(process.clone()), comparable(inproc));
     for file in ["modes.csv", "robots.csv", "maps/robot-0.json"] {
         let a = std::fs::read(dir.path().join("process").join(file)).unwrap();
         let b = std::fs::read(dir.path().join("inproc").join(file)).unwrap();
@@ -39,18 +56,119 @@ fn assert_engines_agree(robots: &str, steps: &str, seed: &str) {
     for (key, count) in transport["dropped"].as_object().unwrap() {
         assert_eq!(count, 0, "a clean run drops no message ({key})");
     }
-    assert!(dir.path().join("process/logs/world.log").exists());
+    if engine == "process" {
+        assert!(dir.path().join("process/logs/world.log").exists());
+    }
     assert!(dir.path().join("process/logs/robot-0.log").exists());
+    process
 }
 
 #[test]
 fn both_engines_agree_at_20_robots_and_2000_ticks() {
-    assert_engines_agree("20", "2000", "3");
+    assert_engine_agrees("process", "20", "2000", "3");
 }
 
 #[test]
 fn both_engines_agree_at_60_robots_and_1000_ticks() {
-    assert_engines_agree("60", "1000", "8");
+    assert_engine_agrees("process", "60", "1000", "8");
+}
+
+/// The socket peer (world in cogswarm, one robot-agent per robot over Unix sockets, only the
+/// peers' poses each needs) gives the same results as the other engines, imitation included.
+#[test]
+fn the_socket_peer_agrees_with_the_other_engines() {
+    assert_engine_agrees("sockets", "20", "2000", "3");
+    assert_engine_agrees("sockets", "60", "1000", "8");
+}
+
+#[test]
+fn the_socket_peer_refuses_faults_before_anything_starts() {
+    let dir = temp_dir();
+    for extra in [&["--kill", "1@10"][..], &["--restart", "on-failure"][..]] {
+        let out = dir.path().join("refused");
+        let output = cogswarm_run(
+            &out,
+            &[
+                &["--robots", "3", "--steps", "20", "--engine", "sockets"],
+                extra,
+            ]
+            .concat(),
+        )
+        .output()
+        .unwrap();
+        assert!(!output.status.success());
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(stderr.contains("the socket peer"), "{stderr}");
+        assert!(!out.join("summary.json").exists());
+    }
+}
+
+/// `cogswarm bench --peer` measures both and sets them side by side (the figures themselves are
+/// the machine's: only their presence is checked).
+#[test]
+fn bench_peer_sets_iceoryx2_beside_the_sockets() {
+    let dir = temp_dir();
+    let json = dir.path().join("bench.json");
+    let output = tests::cogswarm(&[
+        "bench",
+        "--peer",
+        "--robots",
+        "3,5",
+        "--steps",
+        "2000",
+        "--rounds",
+        "2",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(stdout.contains("iceoryx2 : sockets"), "{stdout}");
+    let bench = read_json(&json);
+    let rows = bench["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 8);
+    let engines: Vec<&str> = rows.iter().map(|r| r["engine"].as_str().unwrap()).collect();
+    assert_eq!(engines[..4], ["process", "sockets", "process", "sockets"]);
+    for row in rows {
+        // Memory is sampled while the run ticks: a run too short for the sampler has none.
+        let rss = &row["agent_rss_mean_kib"];
+        assert!(rss.is_null() || rss.as_u64().unwrap() > 0, "{row}");
+    }
+    let peer = bench["peer"].as_array().unwrap();
+    assert_eq!(peer.len(), 2);
+    for row in peer {
+        assert_eq!(row["rounds"], 2);
+        assert!(row["ratio"].as_f64().unwrap() > 0.0, "{row}");
+        assert!(
+            row["sockets_startup_seconds"].as_f64().unwrap() > 0.0,
+            "{row}"
+        );
+    }
+}
+
+#[test]
+fn both_engines_agree_when_imitators_prefer_planning_robots() {
+    // A threshold of 0.9 lets robots plan from about tick 220, so the preference, which reads
+    // the modes the peers published (in shared memory on the process engine), has planners to
+    // choose; the run must differ from the same run without the preference.
+    let early = ["--set", "brain.motivation_threshold=0.9"];
+    let preferring = assert_engine_agrees_with(
+        "process",
+        "20",
+        "2000",
+        "3",
+        &[&early[..], &["--set", "imitation.prefer=planning"]].concat(),
+    );
+    let plain = assert_engine_agrees_with("process", "20", "2000", "3", &early);
+    assert_ne!(
+        comparable(preferring),
+        comparable(plain),
+        "imitation.prefer changed nothing"
+    );
 }
 
 #[test]
@@ -367,4 +485,93 @@ fn sigterm_and_sighup_stop_a_run_like_ctrl_c() {
             "{name}"
         );
     }
+}
+
+/// Section VI's scenario: a reactive robot and two leaders that start with the shipped maps. Both
+/// engines agree field for field and write the same maps with `--save-maps`; the summary keeps
+/// each robot's kind; a leader whose map is missing or corrupt is refused before anything runs,
+/// naming the file.
+#[test]
+fn leaders_start_with_their_maps_alike_on_both_engines_and_a_bad_map_is_refused() {
+    let dir = temp_dir();
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/leaders.toml");
+    let mut summaries = Vec::new();
+    for engine in ["process", "inproc"] {
+        let maps = dir.path().join(format!("maps-{engine}"));
+        summaries.push(run_ok(
+            &dir.path().join(engine),
+            &[
+                scenario,
+                "--steps",
+                "1500",
+                "--engine",
+                engine,
+                "--save-maps",
+                maps.to_str().unwrap(),
+            ],
+        ));
+    }
+    let kinds: Vec<&str> = summaries[0]["robots_detail"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["kind"].as_str().unwrap())
+        .collect();
+    assert_eq!(kinds, ["reactive", "leader", "leader"]);
+    // The leaders know the arena from the start: each holds at least its shipped map's cells.
+    for r in &summaries[0]["robots_detail"].as_array().unwrap()[1..] {
+        assert!(r["place_cells"].as_u64().unwrap() >= 60, "{r}");
+    }
+    let [process, inproc] = <[serde_json::Value; 2]>::try_from(summaries).unwrap();
+    assert_eq!(comparable(process), comparable(inproc));
+    for id in 0..3 {
+        let name = format!("robot-{id}.map");
+        let a = std::fs::read(dir.path().join("maps-process").join(&name)).unwrap();
+        let b = std::fs::read(dir.path().join("maps-inproc").join(&name)).unwrap();
+        assert!(a == b, "{name} differs between the engines");
+    }
+
+    // The same scenario beside a corrupt first map, then without its second map.
+    let copy = dir.path().join("copy");
+    std::fs::create_dir_all(copy.join("maps")).unwrap();
+    std::fs::copy(scenario, copy.join("leaders.toml")).unwrap();
+    let shipped = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/maps/leader-1.map"
+    );
+    let mut bytes = std::fs::read(shipped).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 0x5a;
+    std::fs::write(copy.join("maps/leader-1.map"), &bytes).unwrap();
+    let second = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/maps/leader-2.map"
+    );
+    std::fs::copy(second, copy.join("maps/leader-2.map")).unwrap();
+    for (engine, expected) in [("inproc", "leader-1.map"), ("process", "leader-1.map")] {
+        let out = tests::cogswarm(&[
+            "run",
+            copy.join("leaders.toml").to_str().unwrap(),
+            "--engine",
+            engine,
+            "--out",
+            dir.path().join(format!("bad-{engine}")).to_str().unwrap(),
+        ]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success());
+        assert!(
+            stderr.contains(expected) && stderr.contains("checksum"),
+            "{stderr}"
+        );
+        assert!(!dir.path().join(format!("bad-{engine}")).exists());
+    }
+    std::fs::copy(shipped, copy.join("maps/leader-1.map")).unwrap();
+    std::fs::remove_file(copy.join("maps/leader-2.map")).unwrap();
+    let out = tests::cogswarm(&["run", copy.join("leaders.toml").to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("robots[2].map") && stderr.contains("leader-2.map"),
+        "{stderr}"
+    );
 }

@@ -4,12 +4,15 @@
 //! streamed to the recorder ([`EventSink`]). The `world-server` binary and `cogswarm world` are
 //! thin commands over [`serve`].
 
-use crate::lockstep::{self, Agents, Interrupt, LockstepError, Lost, TickSink};
+use crate::external::ExternalBodies;
+use crate::lockstep::{self, Agents, Interrupt, LockstepError, TickSink};
 use crate::World;
-use link::hub::{EventsOut, HubError, HubOptions, LostAgent, WorldHub};
+use link::body_hub::BodyReading;
+use link::hub::{EventsOut, HubError, HubOptions, WorldHub};
 use link::secret::{secret_from_env, EXTERNAL_SECRET_ENV, SECRET_ENV};
 use link::TransportError;
 use proto::events::TickEvents;
+use proto::faults::LostAgent;
 use proto::faults::{FaultAction, FaultRecord, FaultState, FaultWallClock, RestartPolicy};
 use proto::wire::{TickRecord, WorldEvent};
 use proto::{Command, PeerPose, Scenario};
@@ -143,10 +146,19 @@ pub struct HubAgents {
     goal_types: u32,
     /// When each stopped (hung) agent was stopped: a later kill's fault began then.
     stopped_at: Vec<Option<Instant>>,
-    lost: Vec<LostAgent>,
+    /// The bodies whose poses come through bridges, and the poses received in a tick.
+    external: ExternalBodies,
+    body_readings: Vec<BodyReading>,
+    /// The origin of the world's clock for external poses.
+    epoch: Instant,
 }
 
 impl HubAgents {
+    /// The world's clock for external readings (ns since the world started ticking).
+    fn now_ns(&self) -> u64 {
+        self.epoch.elapsed().as_nanos() as u64
+    }
+
     fn ask(
         &mut self,
         tick: u64,
@@ -246,31 +258,69 @@ impl Agents for HubAgents {
         published: &[PeerPose],
         commands: &mut [Option<Command>],
         poses: &mut [PeerPose],
-        lost: &mut Vec<Lost>,
+        lost: &mut Vec<LostAgent>,
     ) -> Result<(), Interrupt> {
-        self.lost.clear();
+        let now = self.now_ns();
+        let external = &self.external;
         self.hub
             .exchange(
                 tick,
                 expected,
-                |i, perception| world.perceive(i as u32, perception),
+                |i, perception| {
+                    world.perceive(i as u32, perception);
+                    if let Some(rays) = external.fresh_scan(i as u32, now) {
+                        let n = rays.len().min(perception.rays.len());
+                        perception.rays[..n].copy_from_slice(&rays[..n]);
+                    }
+                },
                 self.goal_types,
                 published,
                 commands,
                 poses,
-                &mut self.lost,
+                lost,
             )
             .map_err(hub_interrupt)?;
-        lost.extend(self.lost.iter().map(|l| Lost {
-            robot: l.robot,
-            stalled: l.stalled,
-            detection_ms: l.detection_ms,
-        }));
         Ok(())
     }
 
     fn end(&mut self, ticks: u64, _world: &World) -> Result<(), Interrupt> {
         self.hub.stop_agents(ticks, self.goal_types)?;
+        Ok(())
+    }
+
+    fn begin_tick(&mut self, tick: u64, world: &mut World) -> Result<(), Interrupt> {
+        self.hub.begin_tick(tick);
+        if self.external.is_empty() {
+            return Ok(());
+        }
+        self.hub.receive_bodies(&mut self.body_readings)?;
+        let now = self.now_ns();
+        for reading in self.body_readings.drain(..) {
+            let (robot, verdict) = match reading {
+                BodyReading::Pose { robot, pose } => (robot, self.external.offer(robot, pose, now)),
+                BodyReading::Scan { robot, rays, count } => (
+                    robot,
+                    self.external
+                        .offer_scan(robot, &rays[..count.min(rays.len())], now),
+                ),
+            };
+            if let Err(refusal) = verdict {
+                tracing::debug!(robot, tick, %refusal, "reading refused");
+            }
+        }
+        self.external.apply(world, now);
+        Ok(())
+    }
+
+    fn after_step(
+        &mut self,
+        tick: u64,
+        world: &World,
+        commands: &[Option<Command>],
+    ) -> Result<(), Interrupt> {
+        for command in self.external.commands(tick, world, commands) {
+            self.hub.send_body_command(command)?;
+        }
         Ok(())
     }
 }
@@ -349,6 +399,8 @@ pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeE
         supervised,
         needs_supervisor: faults.needs_supervisor(),
         stop: stop.clone(),
+        bridged: scenario.bridge.robots.clone(),
+        clock: scenario.clock.clone(),
     })?;
     match hub.admit() {
         Ok(()) => {}
@@ -364,7 +416,9 @@ pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeE
     let mut agents = HubAgents {
         goal_types: world.goal_types(),
         stopped_at: vec![None; n],
-        lost: Vec::new(),
+        external: ExternalBodies::new(&scenario),
+        body_readings: Vec::new(),
+        epoch: Instant::now(),
         hub,
     };
     let ended = match lockstep::run(
@@ -383,6 +437,19 @@ pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeE
             return Err(e.into());
         }
     };
-    agents.hub.finish(ended.ticks, ended.complete)?;
+    let bodies = agents.external.reports();
+    for body in &bodies {
+        let refused = body.poses_refused.total();
+        if refused > 0 || body.holds > 0 {
+            tracing::warn!(
+                robot = body.robot,
+                refused,
+                holds = body.holds,
+                held_ticks = body.held_ticks,
+                "external body: poses refused or held"
+            );
+        }
+    }
+    agents.hub.finish(ended.ticks, ended.complete, bodies)?;
     Ok(())
 }

@@ -1,6 +1,8 @@
 //! The lockstep: the one tick algorithm of every engine, generic over where the brains are.
 //!
 //! Each tick `t`:
+//! 0. the engine begins the tick ([`Agents::begin_tick`]): a real-time clock waits for the
+//!    tick's slot, and external bodies (a bridge's physical robot) take their measured poses;
 //! 1. the faults due at the start of `t` are decided ([`FaultState::begin_tick`]) and applied:
 //!    agent actions (kill, stop, resume, restart) through the [`Agents`] seam, body crashes on the
 //!    world, and every decision recorded;
@@ -10,6 +12,7 @@
 //!    fault state decides what that means);
 //! 3. the world steps on the commands in robot-id order; crash deaths come first among the
 //!    tick's deaths;
+//!    then the engine hands the external bodies their commands ([`Agents::after_step`]);
 //! 4. the [`TickSink`] records the tick.
 //!
 //! The in-process engine (brains in threads of one process) and the world-server (brains in
@@ -56,15 +59,7 @@ pub struct Ended {
     pub complete: bool,
 }
 
-/// A robot whose agent was given up during a tick's exchange.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Lost {
-    pub robot: u32,
-    /// Alive but silent past the hang bound (then already killed); otherwise its agent died.
-    pub stalled: bool,
-    /// When, after the tick's perceptions went out, it was given up (ms of wall-clock time).
-    pub detection_ms: f64,
-}
+pub use proto::faults::LostAgent;
 
 /// Where the brains are: the engine's side of the lockstep.
 pub trait Agents {
@@ -100,10 +95,26 @@ pub trait Agents {
         published: &[PeerPose],
         commands: &mut [Option<Command>],
         poses: &mut [PeerPose],
-        lost: &mut Vec<Lost>,
+        lost: &mut Vec<LostAgent>,
     ) -> Result<(), Interrupt>;
     /// The run is over after `ticks` ticks: the agents are told.
     fn end(&mut self, ticks: u64, world: &World) -> Result<(), Interrupt>;
+    /// The start of `tick`, before its faults and perceptions: a real-time engine waits for the
+    /// tick's slot, and brings external bodies' measured poses into `world`. Default: nothing
+    /// (the lockstep, every body simulated).
+    fn begin_tick(&mut self, _tick: u64, _world: &mut World) -> Result<(), Interrupt> {
+        Ok(())
+    }
+    /// After the step of `tick`: the external bodies' commands go to their bridges. Default:
+    /// nothing.
+    fn after_step(
+        &mut self,
+        _tick: u64,
+        _world: &World,
+        _commands: &[Option<Command>],
+    ) -> Result<(), Interrupt> {
+        Ok(())
+    }
 }
 
 /// Where the records go.
@@ -183,7 +194,7 @@ struct Clock {
     published: Vec<PeerPose>,
     expected: Vec<bool>,
     crash_deaths: Vec<Death>,
-    lost: Vec<Lost>,
+    lost: Vec<LostAgent>,
 }
 
 impl Clock {
@@ -207,6 +218,7 @@ impl Clock {
         sink: &mut impl TickSink,
     ) -> Result<(), Step> {
         self.crash_deaths.clear();
+        agents.begin_tick(tick, world)?;
         if faults.due(tick) {
             let due = faults.begin_tick(tick, |r| world.bodies()[r as usize].is_alive());
             apply(
@@ -251,6 +263,7 @@ impl Clock {
             )?;
         }
         let mut events = world.step(&self.commands);
+        agents.after_step(tick, world, &self.commands)?;
         if !self.crash_deaths.is_empty() {
             self.crash_deaths.append(&mut events.deaths);
             std::mem::swap(&mut events.deaths, &mut self.crash_deaths);
@@ -393,7 +406,7 @@ mod tests {
             _published: &[PeerPose],
             commands: &mut [Option<Command>],
             poses: &mut [PeerPose],
-            lost: &mut Vec<Lost>,
+            lost: &mut Vec<LostAgent>,
         ) -> Result<(), Interrupt> {
             if let Some((at, stop)) = &self.stop_at {
                 if *at == tick {
@@ -409,7 +422,7 @@ mod tests {
                 }
                 if self.lose_at.contains(&(tick, i as u32)) {
                     *e = false;
-                    lost.push(Lost {
+                    lost.push(LostAgent {
                         robot: i as u32,
                         stalled: false,
                         detection_ms: 2.0,
@@ -540,7 +553,7 @@ mod tests {
         };
         let (ended, records, world) = run_scripted(&s, &mut agents, &AtomicBool::new(false));
         assert!(ended.unwrap().complete);
-        // Lost at 4: down for the back-off, then a restart that never joins: the body crashes.
+        // LostAgent at 4: down for the back-off, then a restart that never joins: the body crashes.
         assert_eq!(records.ticks[4].1, 2);
         assert_eq!(agents.calls[0], "restart 1#1@9");
         assert_eq!(world.bodies()[1].fate, Fate::Crashed);
