@@ -117,7 +117,7 @@ pub struct Rejections {
 }
 
 /// A snapshot of [`Rejections`].
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct RejectionCounts {
     pub malformed: u64,
     pub oversized: u64,

@@ -94,6 +94,37 @@ pub fn m_per_tick_to_m_per_s(speed_m_per_tick: f64, dt_s: f64) -> f64 {
     speed_m_per_tick / dt_s
 }
 
+/// A laser scan as the world's proximity rays: ray `i` points at `2*pi*i/rays` from the
+/// robot's heading and reads the nearest return within half a ray's sector either side, less the
+/// body's `radius` (the world's rays measure from the body's surface), within `[0, range]`. A
+/// sector with no valid return reads `range` (nothing within reach).
+pub fn scan_to_rays(
+    angle_min: f64,
+    angle_increment: f64,
+    ranges: &[f64],
+    rays: usize,
+    radius: f64,
+    range: f64,
+) -> Vec<f64> {
+    let mut out = vec![range; rays];
+    if rays == 0 || !angle_min.is_finite() || !angle_increment.is_finite() {
+        return out;
+    }
+    let sector = std::f64::consts::TAU / rays as f64;
+    for (j, &r) in ranges.iter().enumerate() {
+        if !r.is_finite() || r <= 0.0 {
+            continue;
+        }
+        let angle = (angle_min + j as f64 * angle_increment).rem_euclid(std::f64::consts::TAU);
+        let i = ((angle / sector).round() as usize) % rays;
+        let d = (r - radius).clamp(0.0, range);
+        if d < out[i] {
+            out[i] = d;
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -162,5 +193,23 @@ mod tests {
         let v = m_per_tick_to_m_per_s(0.05, 0.1);
         assert!((v - 0.5).abs() < 1e-12);
         assert!((m_per_s_to_m_per_tick(v, 0.1) - 0.05).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_scan_becomes_the_worlds_rays_from_the_surface_capped_at_the_range() {
+        // 36 returns every 10 degrees from -180: a wall 0.5 m ahead, 0.2 m to the left.
+        let mut ranges = vec![5.0; 36];
+        ranges[18] = 0.5; // 0 rad
+        ranges[27] = 0.2; // +90 degrees
+        ranges[0] = f64::NAN;
+        let rays = scan_to_rays(-PI, 10f64.to_radians(), &ranges, 8, 0.1, 0.4);
+        assert_eq!(rays.len(), 8);
+        assert!(
+            (rays[0] - 0.4).abs() < 1e-12,
+            "0.5 - 0.1 capped at 0.4: {rays:?}"
+        );
+        assert!((rays[2] - 0.1).abs() < 1e-12, "{rays:?}");
+        assert!(rays[4] == 0.4 && rays[6] == 0.4, "{rays:?}");
+        assert_eq!(scan_to_rays(0.0, 0.1, &[], 4, 0.1, 0.4), vec![0.4; 4]);
     }
 }

@@ -49,7 +49,6 @@ fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
 }
 
 #[test]
-#[ignore = "KNOWN FAILURE, not yet debugged: the first pose from the raw zenoh peer never arrives (timed out)"]
 fn bad_input_is_counted_and_never_returned() {
     let port = free_port();
     let mut cfg = RosConfig::new("/robot1");
@@ -127,7 +126,8 @@ fn bad_input_is_counted_and_never_returned() {
     wait_until("a pose after the flood", Duration::from_secs(10), || {
         put(odom(5000, "robot1/base_link", 1.25, -0.5).to_cdr());
         std::thread::sleep(Duration::from_millis(50));
-        robot.latest_pose().unwrap().stamp_ns == 5_000_000_000
+        // Time { sec: 5000 }: 5000 s.
+        robot.latest_pose().unwrap().stamp_ns == 5_000_000_000_000
     });
     let p = robot.latest_pose().unwrap();
     assert!((p.yaw + 0.5).abs() < 1e-12 && p.x == 1.25);
