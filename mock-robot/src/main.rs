@@ -132,7 +132,7 @@ struct Args {
 }
 
 enum Outgoing {
-    Odom(Odometry),
+    Odom(Box<Odometry>),
     Tracker(PoseStamped),
     Scan(LaserScan),
 }
@@ -344,7 +344,7 @@ fn main() -> Result<()> {
         };
         let odom = Odometry {
             header: Header {
-                stamp: stamp.clone(),
+                stamp,
                 frame_id: odom_frame.clone(),
             },
             child_frame_id: base_frame.clone(),
@@ -368,13 +368,13 @@ fn main() -> Result<()> {
                 covariance: [0.0; 36],
             },
         };
-        outbox.push(t, Outgoing::Odom(odom));
+        outbox.push(t, Outgoing::Odom(Box::new(odom)));
         if tracker_pub.is_some() {
             outbox.push(
                 t,
                 Outgoing::Tracker(PoseStamped {
                     header: Header {
-                        stamp: stamp.clone(),
+                        stamp,
                         frame_id: args.tracker_frame.clone(),
                     },
                     pose,

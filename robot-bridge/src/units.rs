@@ -46,7 +46,7 @@ pub fn command_to_twist(
     limits: &BodyLimits,
     dt_s: f64,
 ) -> CmdVel {
-    if !(dt_s.is_finite() && dt_s > 0.0) || !current_yaw.is_finite() {
+    if !(dt_s.is_finite() && dt_s > 0.0 && current_yaw.is_finite()) {
         return CmdVel::STOP;
     }
     let max_turn = limits.max_turn_rad_per_tick.max(0.0);

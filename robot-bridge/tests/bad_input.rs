@@ -96,9 +96,9 @@ fn bad_input_is_counted_and_never_returned() {
         let s = robot.rejections().snapshot();
         s.malformed >= before.malformed + 2
             && s.non_finite >= before.non_finite + 2
-            && s.oversized >= before.oversized + 1
-            && s.wrong_frame >= before.wrong_frame + 1
-            && s.stale >= before.stale + 1
+            && s.oversized > before.oversized
+            && s.wrong_frame > before.wrong_frame
+            && s.stale > before.stale
     });
     // Nothing of it got through.
     assert_eq!(robot.latest_pose().unwrap().stamp_ns, good.stamp_ns);

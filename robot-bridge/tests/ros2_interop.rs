@@ -47,6 +47,7 @@ fn talks_to_a_live_ros2_graph() {
         std::thread::sleep(Duration::from_millis(50));
     };
     let _ = publisher.kill();
+    let _ = publisher.wait();
     assert_eq!((pose.x, pose.y, pose.yaw), (1.5, -0.5, 0.0));
 
     let echo = Command::new("ros2")
