@@ -12,6 +12,7 @@ pub mod bench;
 pub mod inproc;
 pub mod process;
 pub mod recorder;
+pub mod remote_agents;
 pub mod sockets;
 pub mod sweep;
 pub mod trial;

@@ -41,6 +41,158 @@ enum Command {
     World(world_server::hub::WorldArgs),
     /// Drive one robot of a run with its brain (what the process engine starts; also by hand).
     Agent(robot_agent::agent::AgentArgs),
+    /// Start and supervise the agents of a range of robots on this host, joined over Zenoh to a
+    /// world on another host (`cogswarm run --remote`).
+    Agents(RemoteAgentsArgs),
+}
+
+/// Zenoh endpoints with their certificates: where the world listens for remote agents, or
+/// where remote agents reach it.
+#[derive(clap::Args, Clone)]
+struct ZenohArgs {
+    /// TLS: the CA certificate (PEM) that signed the world's and the agents' certificates.
+    #[arg(long, value_name = "FILE")]
+    tls_ca: Option<PathBuf>,
+    /// TLS: this side's certificate (PEM).
+    #[arg(long, value_name = "FILE")]
+    tls_cert: Option<PathBuf>,
+    /// TLS: this side's private key (PEM).
+    #[arg(long, value_name = "FILE")]
+    tls_key: Option<PathBuf>,
+    /// The Zenoh lease (ms): a host that drops off the network is seen gone within it.
+    #[arg(long, value_name = "MS", default_value_t = link::remote::DEFAULT_LEASE_MS)]
+    lease_ms: u64,
+}
+
+impl ZenohArgs {
+    fn endpoints(&self, endpoints: &[String], flag: &str) -> Result<link::remote::RemoteEndpoints> {
+        let tls = link::remote::TlsFiles::from_flags(
+            self.tls_ca.clone(),
+            self.tls_cert.clone(),
+            self.tls_key.clone(),
+        )?;
+        let mut e = link::remote::RemoteEndpoints::new(endpoints.to_vec(), tls);
+        e.lease_ms = self.lease_ms;
+        e.check()
+            .with_context(|| format!("{flag} {}", endpoints.join(" ")))?;
+        Ok(e)
+    }
+}
+
+#[derive(clap::Args)]
+struct RemoteAgentsArgs {
+    /// Run id of the world to join (printed by `cogswarm run --run-id`).
+    #[arg(long)]
+    run_id: String,
+    /// The robots to drive here: ids and ranges (`30-59`, `0,4,7-9`).
+    #[arg(long, value_parser = robot_list)]
+    robots: RobotList,
+    /// The world's Zenoh endpoint (repeatable): `tls/HOST:PORT`, or `tcp/127.0.0.1:PORT` on
+    /// loopback. The agents show the secret in `COGSWARM_RUN_SECRET`.
+    #[arg(long, value_name = "ENDPOINT", required = true)]
+    connect: Vec<String>,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+    /// Each agent's log: DIR/robot-<K>.log (default: ./agents-<run id>/).
+    #[arg(long, value_name = "DIR")]
+    log_dir: Option<PathBuf>,
+    /// Checkpoints of the agents' brains (a restarted agent resumes from its own).
+    #[arg(long, value_name = "DIR")]
+    checkpoint_dir: Option<PathBuf>,
+    /// Restart a crashed agent at most this many times (0: never, as `faults.restart =
+    /// "never"`).
+    #[arg(long, default_value_t = 3)]
+    max_restarts: u32,
+    /// How long a restarted agent asks to join again (s).
+    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..=3600))]
+    rejoin_for_s: u64,
+    /// How long an agent tries to join at its start (s).
+    #[arg(long, default_value_t = 60, value_parser = clap::value_parser!(u64).range(1..=3600))]
+    connect_timeout_s: u64,
+}
+
+/// Robot ids and ranges, as one flag's value (`30-59`, `0,4,7-9`).
+#[derive(Clone, Debug)]
+struct RobotList(Vec<u32>);
+
+fn robot_list(text: &str) -> Result<RobotList, String> {
+    orchestrator::remote_agents::parse_robot_list(text).map(RobotList)
+}
+
+/// Robot ids written back as ranges (`3-5,9`).
+fn robot_ranges(robots: &[u32]) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    let mut i = 0;
+    while i < robots.len() {
+        let mut j = i;
+        while j + 1 < robots.len() && robots[j + 1] == robots[j] + 1 {
+            j += 1;
+        }
+        parts.push(if i == j {
+            robots[i].to_string()
+        } else {
+            format!("{}-{}", robots[i], robots[j])
+        });
+        i = j + 1;
+    }
+    parts.join(",")
+}
+
+fn agents(args: &RemoteAgentsArgs) -> Result<()> {
+    link::run::check_run_id(&args.run_id).context("--run-id")?;
+    let secret = link::secret::secret_from_env(link::secret::SECRET_ENV)?.ok_or_else(|| {
+        anyhow!(
+            "{} is unset: remote agents show the run's secret to join (the value given to \
+             `cogswarm run`)",
+            link::secret::SECRET_ENV
+        )
+    })?;
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst))
+            .context("cannot install the signal handler")?;
+    }
+    let options = orchestrator::remote_agents::RemoteAgentsOptions {
+        run_id: args.run_id.clone(),
+        robots: args.robots.0.clone(),
+        endpoints: args.zenoh.endpoints(&args.connect, "--connect")?,
+        secret,
+        log_dir: args
+            .log_dir
+            .clone()
+            .unwrap_or_else(|| PathBuf::from(format!("agents-{}", args.run_id))),
+        checkpoint_dir: args.checkpoint_dir.clone(),
+        max_restarts: args.max_restarts,
+        rejoin_for: std::time::Duration::from_secs(args.rejoin_for_s),
+        connect_timeout: std::time::Duration::from_secs(args.connect_timeout_s),
+        stop,
+    };
+    let outcomes = orchestrator::remote_agents::supervise(&options)?;
+    let failed: Vec<_> = outcomes.iter().filter(|o| o.failure.is_some()).collect();
+    let restarts: u32 = outcomes.iter().map(|o| o.restarts).sum();
+    println!(
+        "cogswarm agents: {} robots, {} ended, {} failed, {restarts} restarts; logs in {}",
+        outcomes.len(),
+        outcomes.len() - failed.len(),
+        failed.len(),
+        options.log_dir.display()
+    );
+    if failed.is_empty() {
+        return Ok(());
+    }
+    for o in &failed {
+        eprintln!(
+            "  robot {}: {}",
+            o.robot,
+            o.failure.as_deref().unwrap_or_default()
+        );
+    }
+    bail!(
+        "{} of {} remote agents failed",
+        failed.len(),
+        outcomes.len()
+    )
 }
 
 /// The `--engine` values: `process` (a world process and one agent process per robot, over
@@ -104,6 +256,17 @@ struct RunArgs {
     /// `robot-agent --run-id ID --id K` started by hand drives them. Repeatable.
     #[arg(long, value_name = "K")]
     external: Vec<u32>,
+    /// Robots whose agents run on other hosts (ids and ranges, `30-59`; process engine): the
+    /// world serves them over Zenoh on --listen, and `cogswarm agents` on each host starts
+    /// them. They join with the secret in `COGSWARM_RUN_SECRET`, which must be set.
+    #[arg(long, value_name = "ROBOTS", value_parser = robot_list, requires_all = ["listen", "run_id"])]
+    remote: Vec<RobotList>,
+    /// Where the world listens for remote agents (repeatable): `tls/ADDRESS:PORT` with the
+    /// certificates, or `tcp/127.0.0.1:PORT` on loopback.
+    #[arg(long, value_name = "ENDPOINT")]
+    listen: Vec<String>,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
     /// Robot ids whose body is external (`bridge.robots`, process engine, real-time clock): a
     /// `robot-bridge` started by hand reports its measured pose and carries its commands out
     /// (docs/bridge.md). Repeatable.
@@ -201,6 +364,7 @@ fn main() -> std::process::ExitCode {
         Command::Sweep(args) => commands::sweep(args),
         Command::Report(args) => commands::report(args),
         Command::Replay(args) => commands::replay(args),
+        Command::Agents(args) => agents(&args),
         Command::World(_) | Command::Agent(_) => unreachable!("handled above"),
     };
     match result {
@@ -368,6 +532,48 @@ fn run(args: RunArgs) -> Result<()> {
     if !args.external.is_empty() && args.engine != EngineKind::Process {
         bail!("--external needs the process engine (--engine process)");
     }
+    let remote_robots: Vec<u32> = args.remote.iter().flat_map(|l| l.0.clone()).collect();
+    let remote = if remote_robots.is_empty() {
+        None
+    } else {
+        if args.engine != EngineKind::Process {
+            bail!("--remote needs the process engine (--engine process)");
+        }
+        if let Some(&k) = remote_robots
+            .iter()
+            .find(|&&k| k as usize >= scenario.robot_count())
+        {
+            bail!(
+                "--remote: no robot {k} in a population of {}",
+                scenario.robot_count()
+            );
+        }
+        if let Some(k) = remote_robots.iter().find(|k| args.external.contains(k)) {
+            bail!("robot {k} is given to both --remote and --external");
+        }
+        if std::env::var_os(link::secret::SECRET_ENV).is_none() {
+            bail!(
+                "--remote needs {} set: the remote agents show that secret to join (give the \
+                 same value to `cogswarm agents` on their hosts)",
+                link::secret::SECRET_ENV
+            );
+        }
+        let endpoints = args.zenoh.endpoints(&args.listen, "--listen")?;
+        if !args.quiet {
+            eprintln!(
+                "cogswarm: waiting for the remote agents of robots {}; on their host: \
+                 COGSWARM_RUN_SECRET=... cogswarm agents --run-id {} --robots {} --connect {}",
+                robot_ranges(&remote_robots),
+                args.run_id.as_deref().unwrap_or_default(),
+                robot_ranges(&remote_robots),
+                endpoints.endpoints.join(" --connect ")
+            );
+        }
+        Some(link::hub::RemoteHubOptions {
+            robots: remote_robots,
+            endpoints,
+        })
+    };
     if args.engine == EngineKind::Inproc {
         if scenario.clock.mode == proto::ClockMode::Realtime {
             bail!("the real-time clock (`clock.mode = \"realtime\"`) needs the process engine (--engine process)");
@@ -428,6 +634,7 @@ fn run(args: RunArgs) -> Result<()> {
         log_dir: (args.engine != EngineKind::Inproc).then(|| out.join("logs")),
         run_id: args.run_id.clone(),
         external_agents: args.external.clone(),
+        remote,
         stop: stop.clone(),
         progress,
         watchdog: args.watchdog.map(std::time::Duration::from_secs),

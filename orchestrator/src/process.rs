@@ -385,8 +385,35 @@ impl Drop for RunCleanup {
     }
 }
 
+/// The world's command-line flags for the remote agents of a run.
+fn remote_world_args(remote: &link::hub::RemoteHubOptions) -> Vec<String> {
+    let mut args = Vec::new();
+    for k in &remote.robots {
+        args.extend(["--remote".to_string(), k.to_string()]);
+    }
+    for e in &remote.endpoints.endpoints {
+        args.extend(["--listen".to_string(), e.clone()]);
+    }
+    if let Some(tls) = &remote.endpoints.tls {
+        for (flag, path) in [
+            ("--tls-ca", &tls.ca),
+            ("--tls-cert", &tls.certificate),
+            ("--tls-key", &tls.key),
+        ] {
+            args.extend([flag.to_string(), path.display().to_string()]);
+        }
+    }
+    args.extend([
+        "--lease-ms".to_string(),
+        remote.endpoints.lease_ms.to_string(),
+    ]);
+    args
+}
+
 /// What the supervisor needs to act for the world.
 struct Supervision<'a> {
+    /// The robots whose agents run on other hosts: their own `cogswarm agents` restarts them.
+    remote: &'a [u32],
     exe: PathBuf,
     logs: &'a Path,
     run_id: &'a str,
@@ -460,6 +487,20 @@ impl Supervision<'_> {
         let external =
             |robot: u32| format!("robot {robot}'s agent is external: cogswarm did not start it");
         let robot = action_robot(action);
+        if self.remote.contains(&(robot as u32)) {
+            // Its host's `cogswarm agents` restarts a remote agent that died: the world waits
+            // for it to join again. Nothing else can be done to it from here.
+            reply.error = match action {
+                FaultAction::RestartAgent { .. } => {
+                    tracing::info!(robot, tick, "a remote agent: its host restarts it");
+                    None
+                }
+                _ => Some(format!(
+                    "robot {robot}'s agent is remote: cogswarm cannot signal it ({action:?})"
+                )),
+            };
+            return reply;
+        }
         if robot != usize::MAX
             && robot >= swarm.agents.len()
             && !matches!(action, FaultAction::CrashBody { .. })
@@ -617,6 +658,9 @@ fn run_in(
         world_args.push("--external".into());
         world_args.push(k.to_string());
     }
+    if let Some(remote) = &options.remote {
+        world_args.extend(remote_world_args(remote));
+    }
     let external_secret: Vec<(&str, String)> = user_secret
         .map(|s| (EXTERNAL_SECRET_ENV, s.to_string()))
         .into_iter()
@@ -634,7 +678,13 @@ fn run_in(
         world,
         agents: Vec::with_capacity(n),
     };
+    let remote_robots: Vec<u32> = options
+        .remote
+        .as_ref()
+        .map(|r| r.robots.clone())
+        .unwrap_or_default();
     let supervision = Supervision {
+        remote: &remote_robots,
         exe,
         logs: &logs,
         run_id,
@@ -676,6 +726,15 @@ fn run_in(
     // The agents start once the world's services exist: they join at once, in robot-id order of
     // their start, rather than racing each other (and any process started by hand) in retries.
     for id in 0..n {
+        if remote_robots.contains(&(id as u32)) {
+            tracing::info!(
+                robot = id,
+                run_id,
+                "waiting for a remote agent to join over Zenoh"
+            );
+            swarm.agents.push(None);
+            continue;
+        }
         if options.external_agents.contains(&(id as u32)) {
             tracing::info!(robot = id, run_id, "waiting for an external agent to join");
             swarm.agents.push(None);

@@ -56,6 +56,9 @@ pub struct TrialOptions {
     /// Robots whose agent the process engine does not start: a bridge or a hand-started
     /// `robot-agent` joins for them (the world waits for it).
     pub external_agents: Vec<u32>,
+    /// Robots whose agents run on other hosts and join over Zenoh (`--remote`), with the
+    /// endpoints the world listens on: the process engine starts no agent for them.
+    pub remote: Option<link::hub::RemoteHubOptions>,
     /// Set to stop the trial early (Ctrl-C); what was gathered is kept, marked incomplete.
     pub stop: Arc<AtomicBool>,
     pub progress: Option<Progress>,
@@ -74,6 +77,7 @@ impl Default for TrialOptions {
             log_dir: None,
             run_id: None,
             external_agents: Vec::new(),
+            remote: None,
             stop: Arc::new(AtomicBool::new(false)),
             progress: None,
             watchdog: None,

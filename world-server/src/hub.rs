@@ -8,7 +8,8 @@ use crate::external::ExternalBodies;
 use crate::lockstep::{self, Agents, Interrupt, LockstepError, TickSink};
 use crate::World;
 use link::body_hub::BodyReading;
-use link::hub::{EventsOut, HubError, HubOptions, WorldHub};
+use link::hub::{EventsOut, HubError, HubOptions, RemoteHubOptions, WorldHub};
+use link::remote::{RemoteEndpoints, TlsFiles};
 use link::secret::{secret_from_env, EXTERNAL_SECRET_ENV, SECRET_ENV};
 use link::TransportError;
 use proto::events::TickEvents;
@@ -54,11 +55,47 @@ pub struct WorldArgs {
     /// `COGSWARM_EXTERNAL_SECRET`, which admits no other robot.
     #[arg(long, value_name = "K")]
     pub external: Vec<u32>,
+    /// A robot whose agent runs on another host and joins over Zenoh (repeatable), with the
+    /// secret in `COGSWARM_EXTERNAL_SECRET`.
+    #[arg(long, value_name = "K", requires = "listen")]
+    pub remote: Vec<u32>,
+    /// A Zenoh endpoint to serve remote agents on (repeatable): `tcp/127.0.0.1:PORT` on
+    /// loopback, `tls/ADDRESS:PORT` with the certificates otherwise.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// TLS: the CA certificate (PEM) that signed the world's and every agent's certificate.
+    #[arg(long, value_name = "FILE")]
+    pub tls_ca: Option<PathBuf>,
+    /// TLS: the world's certificate (PEM).
+    #[arg(long, value_name = "FILE")]
+    pub tls_cert: Option<PathBuf>,
+    /// TLS: the world's private key (PEM).
+    #[arg(long, value_name = "FILE")]
+    pub tls_key: Option<PathBuf>,
+    /// The Zenoh lease (ms): a remote host that drops off the network is seen gone within it.
+    #[arg(long, value_name = "MS", default_value_t = link::remote::DEFAULT_LEASE_MS)]
+    pub lease_ms: u64,
 }
 
 impl WorldArgs {
-    pub fn options(&self) -> ServeOptions {
-        ServeOptions {
+    pub fn options(&self) -> Result<ServeOptions, TransportError> {
+        let remote = if self.remote.is_empty() {
+            None
+        } else {
+            let tls = TlsFiles::from_flags(
+                self.tls_ca.clone(),
+                self.tls_cert.clone(),
+                self.tls_key.clone(),
+            )?;
+            let mut endpoints = RemoteEndpoints::new(self.listen.clone(), tls);
+            endpoints.lease_ms = self.lease_ms;
+            endpoints.check()?;
+            Some(RemoteHubOptions {
+                robots: self.remote.clone(),
+                endpoints,
+            })
+        };
+        Ok(ServeOptions {
             scenario: self.scenario.clone(),
             run_id: self.run_id.clone(),
             deadline_ms: self.deadline_ms,
@@ -67,7 +104,8 @@ impl WorldArgs {
             no_recorder: self.no_recorder,
             attempt: self.attempt,
             external: self.external.clone(),
-        }
+            remote,
+        })
     }
 }
 
@@ -84,7 +122,14 @@ pub fn main_with(args: &WorldArgs) -> std::process::ExitCode {
         eprintln!("world: error: cannot install the signal handler: {e}");
         return std::process::ExitCode::FAILURE;
     }
-    match serve(&args.options(), stop) {
+    let options = match args.options() {
+        Ok(options) => options,
+        Err(e) => {
+            eprintln!("world-server: error: {e}");
+            return std::process::ExitCode::FAILURE;
+        }
+    };
+    match serve(&options, stop) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             tracing::error!("{e}");
@@ -116,6 +161,8 @@ pub struct ServeOptions {
     /// Robots whose agent is started by hand: they join with the secret in
     /// `COGSWARM_EXTERNAL_SECRET`, which admits no other robot.
     pub external: Vec<u32>,
+    /// Robots whose agents run on other hosts and join over Zenoh, with the same secret.
+    pub remote: Option<RemoteHubOptions>,
 }
 
 /// Why a world could not be served.
@@ -386,13 +433,34 @@ pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeE
     let hang = options
         .hang_ms
         .map_or(deadline * plan.hang_ticks_to_crash, Duration::from_millis);
+    let remote_robots = options.remote.as_ref().map_or(&[][..], |r| &r.robots[..]);
+    for &k in remote_robots {
+        if k as usize >= n {
+            return Err(ServeError::Refused(format!(
+                "remote robot {k}: no such robot (robots are 0..{n})"
+            )));
+        }
+        if options.external.contains(&k) || scenario.bridge.robots.contains(&k) {
+            return Err(ServeError::Refused(format!(
+                "robot {k} cannot be remote and also external or bridged"
+            )));
+        }
+    }
+    if !remote_robots.is_empty() && secret.is_some() && external_secret.is_none() {
+        return Err(ServeError::Refused(format!(
+            "remote robots need the secret they join with in {EXTERNAL_SECRET_ENV} (cogswarm \
+             passes the COGSWARM_RUN_SECRET it was given)"
+        )));
+    }
+    let mut admitted_by_hand = options.external.clone();
+    admitted_by_hand.extend_from_slice(remote_robots);
     let mut hub = WorldHub::create(HubOptions {
         run_id: options.run_id.clone(),
         robots: n,
         scenario_toml: scenario.to_toml_string(),
         secret,
         external_secret,
-        external: options.external.clone(),
+        external: admitted_by_hand,
         deadline,
         hang,
         connect_timeout: options.connect_timeout,
@@ -401,6 +469,7 @@ pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeE
         stop: stop.clone(),
         bridged: scenario.bridge.robots.clone(),
         clock: scenario.clock.clone(),
+        remote: options.remote.clone(),
     })?;
     match hub.admit() {
         Ok(()) => {}

@@ -13,6 +13,7 @@ use crate::ports::{
     self, BytesPublisher, BytesSubscriber, CommandListener, CommandSubscriber, PerceptionPublisher,
     ServiceLimits, WorldServices,
 };
+use crate::remote::{RemoteEndpoints, RemoteGate, RemoteMessage};
 use crate::run::{self, iox};
 use crate::TransportError;
 use iceoryx2::prelude::*;
@@ -195,6 +196,16 @@ pub struct HubOptions {
     pub bridged: Vec<u32>,
     /// The lockstep, or the real-time clock (`[clock]`).
     pub clock: ClockParams,
+    /// Robots whose agents run on other hosts and join over Zenoh ([`crate::remote`]), with
+    /// the endpoints the world listens on. They join with `external_secret`.
+    pub remote: Option<RemoteHubOptions>,
+}
+
+/// The remote agents of a run: which robots, and where the world listens for them.
+#[derive(Clone, Debug)]
+pub struct RemoteHubOptions {
+    pub robots: Vec<u32>,
+    pub endpoints: RemoteEndpoints,
 }
 
 /// The world's side of a run's services.
@@ -224,6 +235,10 @@ pub struct WorldHub {
     /// when it has been late.
     held: Vec<Option<(Command, PeerPose)>>,
     late_since: Vec<Option<Instant>>,
+    /// The remote agents' Zenoh gate, in a run with remote robots, and its buffers.
+    remote: Option<RemoteGate>,
+    remote_in: Vec<RemoteMessage>,
+    remote_perceptions: Vec<Perception>,
     // Last: the node outlives every port and service of it.
     node: Node<ipc::Service>,
 }
@@ -295,6 +310,15 @@ impl WorldHub {
             )?)
         };
         let pacer = (options.clock.mode == ClockMode::Realtime).then(|| Pacer::new(&options.clock));
+        let remote = match &options.remote {
+            Some(r) => Some(RemoteGate::open(
+                &run_id,
+                options.robots,
+                &r.robots,
+                &r.endpoints,
+            )?),
+            None => None,
+        };
         Ok(WorldHub {
             tag: run::run_tag(&run_id),
             services,
@@ -315,6 +339,9 @@ impl WorldHub {
             pacer,
             held: vec![None; options.robots],
             late_since: vec![None; options.robots],
+            remote,
+            remote_in: Vec::new(),
+            remote_perceptions: Vec::new(),
             options,
             node,
         })
@@ -352,6 +379,11 @@ impl WorldHub {
     fn answer_join(&mut self, message: &AgentMessage, origin: u128) -> Result<(), TransportError> {
         let robot = message.header.robot_id;
         let node = join_id(message.node_id);
+        // A remote robot joins over Zenoh only, a local one over iceoryx2 only.
+        if self.is_remote(robot as usize) {
+            self.drops.wrong_robot += 1;
+            return Ok(());
+        }
         match self.admission.decide(robot, message.secret, node, origin) {
             Err(reason) => {
                 tracing::warn!(robot, %reason, "join refused");
@@ -369,6 +401,110 @@ impl WorldHub {
                 scenario_toml: self.options.scenario_toml.clone(),
             }),
         }
+    }
+
+    /// Whether the agent of `robot` is remote (joins and steps over Zenoh).
+    fn is_remote(&self, robot: usize) -> bool {
+        self.remote.as_ref().is_some_and(|g| g.is_remote(robot))
+    }
+
+    /// Answers a remote agent's join over Zenoh, as [`WorldHub::answer_join`] does a local one's.
+    fn answer_remote_join(&mut self, m: &RemoteMessage) -> Result<(), TransportError> {
+        let robot = m.message.header.robot_id;
+        if !self.is_remote(robot as usize) {
+            self.drops.wrong_robot += 1;
+            return Ok(());
+        }
+        let decision = self
+            .admission
+            .decide(robot, m.message.secret, m.node, m.node);
+        let gate = self.remote.as_mut().expect("a remote robot has a gate");
+        match decision {
+            Ok(()) => gate.answer_join(
+                robot,
+                m.node,
+                Ok((self.join_tick, &self.options.scenario_toml)),
+            ),
+            Err(reason) => {
+                tracing::warn!(robot, %reason, "remote join refused");
+                gate.answer_join(robot, m.node, Err(&reason))?;
+                self.events.publish(WorldEvent::Refused { robot, reason })
+            }
+        }
+    }
+
+    /// Takes the remote agents' messages: joins are answered, commands of `tick` for expected
+    /// robots go into `commands` and `poses` (returns how many); anything else is dropped and
+    /// counted.
+    fn receive_remote(
+        &mut self,
+        tick: Option<u64>,
+        expected: &[bool],
+        commands: &mut [Option<Command>],
+        poses: &mut [PeerPose],
+    ) -> Result<usize, TransportError> {
+        let Some(gate) = self.remote.as_mut() else {
+            return Ok(0);
+        };
+        let mut messages = std::mem::take(&mut self.remote_in);
+        gate.receive(&mut messages, &mut self.drops);
+        let mut filled = 0;
+        for m in messages.drain(..) {
+            let header = m.message.header;
+            if header.kind == KIND_JOIN && header.protocol == PROTOCOL_VERSION {
+                if self.drops.admit(&header, self.tag, KIND_JOIN) {
+                    self.answer_remote_join(&m)?;
+                }
+                continue;
+            }
+            if !self.drops.admit(&header, self.tag, KIND_COMMAND) {
+                continue;
+            }
+            let Some(tick) = tick.filter(|&t| header.tick == t && m.message.command.tick == t)
+            else {
+                self.drops.wrong_tick += 1;
+                continue;
+            };
+            let _ = tick;
+            if self.accept_command(&m.message, m.node, expected, commands, poses) {
+                filled += 1;
+            }
+        }
+        self.remote_in = messages;
+        Ok(filled)
+    }
+
+    /// Takes a command of this tick from the agent `origin` if it drives the robot it names and
+    /// that robot's command is still awaited; returns whether it was taken.
+    fn accept_command(
+        &mut self,
+        message: &AgentMessage,
+        origin: u128,
+        expected: &[bool],
+        commands: &mut [Option<Command>],
+        poses: &mut [PeerPose],
+    ) -> bool {
+        let robot = message.header.robot_id as usize;
+        if self
+            .admission
+            .owner(robot)
+            .is_none_or(|a| a.command_publisher != origin)
+            || message.command.robot_id as usize != robot
+            || message.pose.robot_id as usize != robot
+        {
+            self.drops.wrong_robot += 1;
+            return false;
+        }
+        if commands[robot].is_some() || !expected[robot] {
+            return false;
+        }
+        commands[robot] = Some(message.command);
+        poses[robot] = message.pose;
+        if self.pacer.is_some() {
+            self.held[robot] = Some((message.command, message.pose));
+            self.late_since[robot] = None;
+        }
+        true
     }
 
     /// Takes the bridges' messages: answers their joins, keeps their poses in `poses`.
@@ -442,6 +578,7 @@ impl WorldHub {
                 self.answer_join(&message, origin)?;
             }
         }
+        self.receive_remote(None, &[], &mut [], &mut [])?;
         Ok(())
     }
 
@@ -467,12 +604,13 @@ impl WorldHub {
             self.pending_poses = poses;
             let bridges = self.bodies.as_ref().is_none_or(BodyHub::all_joined);
             let joined = self.admission.joined();
+            let local = n - self.remote.as_ref().map_or(0, |g| g.robots().len());
             let connected = self
                 .services
                 .perception
                 .dynamic_config()
                 .number_of_subscribers()
-                >= n;
+                >= local;
             let supervised = self.options.supervised;
             let recorder = !supervised
                 || self
@@ -576,7 +714,11 @@ impl WorldHub {
         };
         let until = Instant::now() + within;
         let gone = loop {
-            if let Some(alive) = run::live_nodes(self.node.config()) {
+            if let Some(gate) = self.remote.as_mut().filter(|g| g.is_remote(robot)) {
+                if !gate.alive(agent.node) {
+                    break true;
+                }
+            } else if let Some(alive) = run::live_nodes(self.node.config()) {
                 if !alive.contains(&agent.node) {
                     break true;
                 }
@@ -659,13 +801,22 @@ impl WorldHub {
     ) -> Result<(), HubError> {
         let n = self.options.robots;
         let mut missing = expected.iter().filter(|&&e| e).count();
+        let mut remote_missing = match &self.remote {
+            Some(gate) => gate
+                .robots()
+                .iter()
+                .filter(|&&k| expected[k as usize])
+                .count(),
+            None => 0,
+        };
         let mut batch = self
             .perception_out
             .loan_slice_uninit(n)
             .map_err(iox("loan a perception batch"))?;
         *batch.user_header_mut() = WireHeader::new(KIND_PERCEPTION, self.tag, tick, u32::MAX);
-        // Armed before the batch goes out: an agent may take it before the ring.
-        self.doorbell.arm(tick, missing);
+        // Armed before the batch goes out: an agent may take it before the ring. Remote agents
+        // answer over Zenoh, not on the doorbell.
+        self.doorbell.arm(tick, missing - remote_missing);
         let batch = batch.write_from_fn(|i| {
             let mut perception = Perception::empty(i as u32, goal_types);
             perceive(i, &mut perception);
@@ -676,8 +827,26 @@ impl WorldHub {
                 _pad: 0,
             }
         });
+        if let Some(gate) = &self.remote {
+            // The remote robots' perceptions, sent over Zenoh once the local batch is out: those
+            // expected, and a body's death once.
+            self.remote_perceptions.clear();
+            for &k in gate.robots() {
+                let slot = &batch.payload()[k as usize];
+                if expected[k as usize]
+                    || (slot.perception.alive == 0 && self.admission.owner(k as usize).is_some())
+                {
+                    self.remote_perceptions.push(slot.perception);
+                }
+            }
+        }
         batch.send().map_err(iox("send the perceptions"))?;
         self.doorbell.ring();
+        if let Some(gate) = self.remote.as_mut() {
+            for perception in &self.remote_perceptions {
+                gate.send_tick(perception, published)?;
+            }
+        }
 
         commands.iter_mut().for_each(|c| *c = None);
         poses.iter_mut().for_each(|p| *p = PeerPose::default());
@@ -709,26 +878,18 @@ impl WorldHub {
                     self.drops.wrong_tick += 1;
                     continue;
                 }
-                let robot = message.header.robot_id as usize;
-                if self
-                    .admission
-                    .owner(robot)
-                    .is_none_or(|a| a.command_publisher != origin)
-                    || message.command.robot_id as usize != robot
-                    || message.pose.robot_id as usize != robot
-                {
+                if self.is_remote(message.header.robot_id as usize) {
                     self.drops.wrong_robot += 1;
                     continue;
                 }
-                if commands[robot].is_none() && expected[robot] {
-                    commands[robot] = Some(message.command);
-                    poses[robot] = message.pose;
+                if self.accept_command(&message, origin, expected, commands, poses) {
                     missing -= 1;
-                    if self.pacer.is_some() {
-                        self.held[robot] = Some((message.command, message.pose));
-                        self.late_since[robot] = None;
-                    }
                 }
+            }
+            if remote_missing > 0 {
+                let got = self.receive_remote(Some(tick), expected, commands, poses)?;
+                missing -= got;
+                remote_missing -= got;
             }
             if missing == 0 {
                 break;
@@ -750,6 +911,9 @@ impl WorldHub {
                     if !dead && !stalled {
                         continue;
                     }
+                    if self.is_remote(robot) {
+                        remote_missing -= 1;
+                    }
                     self.give_up(robot, tick, dead, stalled, tick_started, expected, lost)?;
                     missing -= 1;
                 }
@@ -759,15 +923,20 @@ impl WorldHub {
             let to_window = window_end.map_or(Duration::MAX, |end| {
                 end.saturating_duration_since(Instant::now())
             });
-            if self.doorbell.awaited(tick) == 0 {
+            let wait = (next_check - waited).min(deadline).min(to_window);
+            if self.doorbell.awaited(tick) != 0 {
+                self.doorbell.wait_answers(tick, wait);
+            } else if remote_missing > 0 && missing == remote_missing {
+                // Only remote agents are still awaited: wait for their commands over Zenoh.
+                if let Some(gate) = self.remote.as_mut() {
+                    gate.wait(wait, &mut self.drops);
+                }
+            } else {
                 // Every awaited agent said it answered, yet a command is missing (it was dropped
                 // as invalid, or someone else answered): poll, backing off, until the deadline's
                 // check.
                 std::thread::sleep(poll.min(to_window));
                 poll = (poll * 2).min(Duration::from_millis(2));
-            } else {
-                self.doorbell
-                    .wait_answers(tick, (next_check - waited).min(deadline).min(to_window));
             }
         }
         Ok(())
@@ -811,7 +980,9 @@ impl WorldHub {
         self.late_since[robot] = None;
         expected[robot] = false;
         // Its answer will not come: the others' last one wakes the world.
-        self.doorbell.answer(tick);
+        if !self.is_remote(robot) {
+            self.doorbell.answer(tick);
+        }
         lost.push(LostAgent {
             robot: robot as u32,
             stalled,
@@ -822,7 +993,13 @@ impl WorldHub {
 
     /// Whether the agent of `robot` is gone: none drives it, or its node is not among the
     /// `alive` (unknown when the nodes could not be listed: then not dead).
-    fn agent_dead(&self, robot: usize, alive: Option<&[u128]>) -> bool {
+    fn agent_dead(&mut self, robot: usize, alive: Option<&[u128]>) -> bool {
+        if let Some(gate) = self.remote.as_mut().filter(|g| g.is_remote(robot)) {
+            return self
+                .admission
+                .owner(robot)
+                .is_none_or(|agent| !gate.alive(agent.node));
+        }
         match (self.admission.owner(robot), alive) {
             (None, _) => true,
             (Some(agent), Some(alive)) => !alive.contains(&agent.node),
@@ -894,6 +1071,9 @@ impl WorldHub {
         });
         batch.send().map_err(iox("send the stop message"))?;
         self.doorbell.ring();
+        if let Some(gate) = self.remote.as_mut() {
+            gate.send_end(ticks_done)?;
+        }
         if let Some(bodies) = &self.bodies {
             bodies.stop(ticks_done)?;
         }

@@ -16,16 +16,16 @@
 //! (dead); one silent past the hang bound is lost (stalled). There is no supervisor: the engine
 //! that hosts [`SocketHub`] owns the agent processes.
 
+use crate::frames::{
+    begin, put, read_tick, seal, sized, take, write_tick, FRAME_END, FRAME_JOINED, FRAME_REFUSED,
+    FRAME_TICK, MAX_FRAME,
+};
 use crate::hub::{Admission, HubError};
 use crate::run::run_tag;
 use crate::TransportError;
 use proto::faults::LostAgent;
-use proto::messages::{GoalSighting, LandmarkSighting, RobotSighting};
 use proto::wire::{AgentMessage, DropCounts, WireHeader, KIND_COMMAND, KIND_JOIN};
-use proto::{
-    Command, PeerBoard, PeerPose, Perception, Scenario, MAX_GOAL_TYPES, MAX_LANDMARKS, MAX_RAYS,
-    MAX_SENSED_GOALS, MAX_VISIBLE_ROBOTS,
-};
+use proto::{Command, PeerPose, Perception, Scenario};
 use std::io::{ErrorKind, Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
@@ -33,110 +33,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// A message sent as its bytes: `#[repr(C)]`, plain numbers and arrays of them (every bit pattern
-/// is a value), and no implicit padding (checked below: each size is the sum of its fields').
-///
-/// # Safety
-/// Implement only for such types.
-unsafe trait Plain: Copy {}
-// SAFETY: the layouts below are checked field by field at compile time.
-unsafe impl Plain for Perception {}
-unsafe impl Plain for PeerPose {}
-unsafe impl Plain for AgentMessage {}
-
-const fn sized<T>() -> usize {
-    std::mem::size_of::<T>()
-}
-// Each size is the sum of the declared fields (explicit `_pad` fields included): no hidden
-// padding, whose bytes would be undefined. A field added to a message must be added here too.
-const _: () = assert!(sized::<LandmarkSighting>() == 4 + 4 + 8);
-const _: () = assert!(sized::<RobotSighting>() == 4 + 4 + 8 + 8);
-const _: () = assert!(sized::<GoalSighting>() == 4 + 4 + 8 + 8);
-const _: () = assert!(
-    sized::<Perception>()
-        == 8 + 4
-            + 4
-            + 8
-            + 3 * 8
-            + 4
-            + 4
-            + MAX_LANDMARKS * sized::<LandmarkSighting>()
-            + MAX_RAYS * 8
-            + 4
-            + 4
-            + MAX_VISIBLE_ROBOTS * sized::<RobotSighting>()
-            + MAX_SENSED_GOALS * sized::<GoalSighting>()
-            + 4
-            + 4
-            + MAX_GOAL_TYPES * 8
-);
-const _: () = assert!(sized::<PeerPose>() == 8 + 4 + 1 + 1 + 2 + 4 * 8 + 4 * 4);
-const _: () = assert!(sized::<Command>() == 8 + 4 + 1 + 3 + 8 + 8);
-const _: () = assert!(sized::<WireHeader>() == 4 + 4 + 8 + 8 + 4 + 4);
-const _: () = assert!(
-    sized::<AgentMessage>()
-        == sized::<WireHeader>() + sized::<Command>() + sized::<PeerPose>() + 8 + 16 + 16
-);
-
-fn put<T: Plain>(out: &mut Vec<u8>, value: &T) {
-    // SAFETY: `T: Plain` has no padding: all its bytes are initialised.
-    let bytes =
-        unsafe { std::slice::from_raw_parts((value as *const T).cast::<u8>(), sized::<T>()) };
-    out.extend_from_slice(bytes);
-}
-
-/// The value in the first bytes of `bytes` (None when there are too few).
-fn take<T: Plain>(bytes: &[u8]) -> Option<T> {
-    if bytes.len() < sized::<T>() {
-        return None;
-    }
-    // SAFETY: enough bytes, any bit pattern is a `T: Plain`, and the read is unaligned.
-    Some(unsafe { std::ptr::read_unaligned(bytes.as_ptr().cast::<T>()) })
-}
-
-const FRAME_JOINED: u8 = 1;
-const FRAME_REFUSED: u8 = 2;
-const FRAME_TICK: u8 = 3;
-const FRAME_END: u8 = 4;
-/// The largest frame an agent accepts (a scenario's TOML is the largest).
-const MAX_FRAME: usize = 1 << 24;
-
 fn io(what: &str, e: std::io::Error) -> TransportError {
     TransportError::Protocol(format!("unix socket: {what}: {e}"))
 }
 
-/// Starts a frame of `kind` in `out` (its length is set by [`seal`]).
-fn begin(out: &mut Vec<u8>, kind: u8) {
-    out.clear();
-    out.extend_from_slice(&[0, 0, 0, 0, kind]);
-}
-
-fn seal(out: &mut [u8]) {
-    let len = (out.len() - 4) as u32;
-    out[..4].copy_from_slice(&len.to_le_bytes());
-}
-
-/// The poses an agent was sent with its perception: those of the robots in sight and of its
-/// imitation target, as they published them for the previous tick.
-#[derive(Clone, Debug, Default)]
-pub struct SentPoses(Vec<PeerPose>);
-
-impl PeerBoard for SentPoses {
-    fn published(&self, robot: u32) -> Option<PeerPose> {
-        self.0.iter().find(|p| p.robot_id == robot).copied()
-    }
-}
-
-/// What the next frame says.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum SocketNext {
-    /// A tick to step: [`SocketAgent::perception`] and [`SocketAgent::peers`] hold it.
-    Tick(u64),
-    /// The run is over.
-    End,
-    /// This robot's body died at `tick`.
-    BodyDead { tick: u64 },
-}
+pub use crate::frames::{FrameNext as SocketNext, SentPoses};
 
 /// One robot's agent over a Unix socket: joined, then stepping in lockstep.
 pub struct SocketAgent {
@@ -251,24 +152,14 @@ impl SocketAgent {
         })?;
         match kind {
             FRAME_TICK => {
-                let body = &self.frame[1..];
-                let perception: Perception = take(body).ok_or_else(|| {
-                    TransportError::Protocol("unix socket: a short perception".into())
-                })?;
-                let poses = &body[sized::<Perception>()..];
-                self.peers.0.clear();
-                self.peers.0.extend(
-                    poses
-                        .chunks_exact(sized::<PeerPose>())
-                        .filter_map(take::<PeerPose>),
-                );
-                self.perception = perception;
-                if perception.robot_id != self.robot {
-                    return Err(TransportError::Protocol(format!(
-                        "unix socket: robot {} got the perception of robot {}",
-                        self.robot, perception.robot_id
-                    )));
-                }
+                read_tick(
+                    &self.frame[1..],
+                    self.robot,
+                    &mut self.perception,
+                    &mut self.peers,
+                )
+                .map_err(|e| TransportError::Protocol(format!("unix socket: {e}")))?;
+                let perception = &self.perception;
                 if perception.alive == 0 {
                     return Ok(SocketNext::BodyDead {
                         tick: perception.tick,
@@ -511,21 +402,7 @@ impl SocketHub {
             if !expected[i] && perception.alive != 0 {
                 continue;
             }
-            begin(&mut self.frame, FRAME_TICK);
-            put(&mut self.frame, &perception);
-            let target = published[i].imitation_target;
-            let sighted = perception.robots().iter().map(|r| r.id);
-            let needed = sighted.chain(
-                u32::try_from(target)
-                    .ok()
-                    .filter(|&t| !perception.robots().iter().any(|r| r.id == t)),
-            );
-            for robot in needed {
-                if let Some(pose) = published.get(robot as usize) {
-                    put(&mut self.frame, pose);
-                }
-            }
-            seal(&mut self.frame);
+            write_tick(&mut self.frame, &perception, published);
             let sent = self.streams[i]
                 .as_mut()
                 .expect("checked")
@@ -620,36 +497,5 @@ impl SocketHub {
 impl Drop for SocketHub {
     fn drop(&mut self) {
         let _ = std::fs::remove_file(&self.options.path);
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_message_sent_as_its_bytes_reads_back_as_the_same_value() {
-        let mut p = Perception::empty(7, 3);
-        p.tick = 41;
-        p.compass = -1.25;
-        p.robot_count = 1;
-        p.robots[0].id = 3;
-        p.robots[0].distance = 0.5;
-        p.essential[2] = 0.75;
-        let pose = PeerPose {
-            robot_id: 3,
-            tick: 40,
-            alive: 1,
-            imitation_target: -1,
-            move_heading: 2.0,
-            ..PeerPose::default()
-        };
-        let mut out = Vec::new();
-        put(&mut out, &p);
-        put(&mut out, &pose);
-        assert_eq!(out.len(), sized::<Perception>() + sized::<PeerPose>());
-        assert_eq!(take::<Perception>(&out), Some(p));
-        assert_eq!(take::<PeerPose>(&out[sized::<Perception>()..]), Some(pose));
-        assert_eq!(take::<PeerPose>(&out[..10]), None);
     }
 }

@@ -1,0 +1,804 @@
+//! Agents on other hosts: the agent link over Zenoh, for robots whose brains run where the
+//! world's shared memory is not (`cogswarm run --remote 30-59`, `cogswarm agent --connect`).
+//!
+//! The world listens on Zenoh endpoints ([`RemoteGate`], inside `WorldHub`); a remote agent
+//! ([`RemoteAgent`]) connects to one as a Zenoh client (it talks to the world alone, never to the
+//! other agents). Both send the frames of [`crate::frames`], the socket peer's bytes, on these
+//! key expressions (`<run>` is the run id):
+//!
+//! | key | from | what |
+//! | --- | --- | --- |
+//! | `cogswarm/<run>/up/<K>` | agent of robot K | its join (with the secret), then one command and pose per tick |
+//! | `cogswarm/<run>/down/<K>` | world | the join's answer (addressed to the agent's node id), each tick's frame, the end |
+//! | `cogswarm/<run>/alive/<K>/<node>` | agent | liveliness token: the agent lives |
+//! | `cogswarm/<run>/world` | world | liveliness token: the world lives |
+//!
+//! The same checks as on iceoryx2 hold: the run tag and protocol of every message, the secret
+//! at the join, one agent per robot, and a command taken only from the node the robot's join
+//! admitted. A remote agent is *dead* once its liveliness token is gone: at once when its process
+//! dies (its session closes), within the Zenoh lease when its host drops off the network.
+//!
+//! Security: nothing crosses a network in clear. A `tcp/` endpoint is accepted on loopback
+//! only; any other must be `tls/` with a CA, a certificate and a key ([`TlsFiles`]): the world
+//! and every agent authenticate each other (mutual TLS), and the run's secret travels only
+//! inside that channel. Multicast scouting is always off: only the endpoints given are
+//! contacted.
+
+use crate::frames::{
+    agent_message, agent_message_bytes, begin, read_tick, seal, write_tick, FrameNext, SentPoses,
+    FRAME_END, FRAME_JOINED, FRAME_REFUSED, FRAME_TICK,
+};
+use crate::run::run_tag;
+use crate::{JoinError, Joined, TransportError};
+use proto::wire::{
+    join_id, split_id, AgentMessage, DropCounts, WireHeader, KIND_COMMAND, KIND_JOIN,
+};
+use proto::{Command, PeerPose, Perception, Scenario};
+use std::collections::HashSet;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use zenoh::handlers::{FifoChannel, FifoChannelHandler};
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::CongestionControl;
+use zenoh::sample::{Sample, SampleKind};
+use zenoh::Wait;
+
+/// The Zenoh lease of a remote link by default (ms): a host that drops off the network is seen
+/// gone within it.
+pub const DEFAULT_LEASE_MS: u64 = 3000;
+
+/// The certificates of a TLS endpoint: the CA that signed every party's certificate, and this
+/// party's certificate and private key (PEM files).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct TlsFiles {
+    pub ca: PathBuf,
+    pub certificate: PathBuf,
+    pub key: PathBuf,
+}
+
+impl TlsFiles {
+    /// The TLS files of the `--tls-ca`, `--tls-cert` and `--tls-key` flags: all three or none.
+    pub fn from_flags(
+        ca: Option<PathBuf>,
+        certificate: Option<PathBuf>,
+        key: Option<PathBuf>,
+    ) -> Result<Option<TlsFiles>, TransportError> {
+        match (ca, certificate, key) {
+            (None, None, None) => Ok(None),
+            (Some(ca), Some(certificate), Some(key)) => Ok(Some(TlsFiles {
+                ca,
+                certificate,
+                key,
+            })),
+            _ => Err(TransportError::Protocol(
+                "TLS needs all of --tls-ca, --tls-cert and --tls-key".into(),
+            )),
+        }
+    }
+}
+
+/// Where and how a remote link talks: the endpoints (the world listens on them, an agent
+/// connects to them), TLS, and the lease.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RemoteEndpoints {
+    /// Zenoh locators, `tcp/HOST:PORT` (loopback only) or `tls/HOST:PORT`.
+    pub endpoints: Vec<String>,
+    pub tls: Option<TlsFiles>,
+    /// The Zenoh lease (ms).
+    pub lease_ms: u64,
+}
+
+impl RemoteEndpoints {
+    pub fn new(endpoints: Vec<String>, tls: Option<TlsFiles>) -> RemoteEndpoints {
+        RemoteEndpoints {
+            endpoints,
+            tls,
+            lease_ms: DEFAULT_LEASE_MS,
+        }
+    }
+
+    /// Checks the endpoints: well formed, `tcp/` on loopback only, `tls/` with its certificates
+    /// (readable files). The error names the endpoint or file and says what to do.
+    pub fn check(&self) -> Result<(), TransportError> {
+        let bad = |reason: String| TransportError::Protocol(reason);
+        if self.endpoints.is_empty() {
+            return Err(bad("no Zenoh endpoint given".into()));
+        }
+        if !(100..=600_000).contains(&self.lease_ms) {
+            return Err(bad(format!(
+                "a Zenoh lease of {} ms: it must lie in 100..=600000",
+                self.lease_ms
+            )));
+        }
+        for e in &self.endpoints {
+            let Some((scheme, address)) = e.split_once('/') else {
+                return Err(bad(format!(
+                    "endpoint {e:?} is not of the form PROTO/HOST:PORT (tls/10.0.0.1:7447)"
+                )));
+            };
+            let host = address.rsplit_once(':').map(|(h, _)| h).unwrap_or("");
+            if host.is_empty() || e.contains(['"', '\\', '#', '?']) {
+                return Err(bad(format!(
+                    "endpoint {e:?} is not of the form PROTO/HOST:PORT (tls/10.0.0.1:7447)"
+                )));
+            }
+            match scheme {
+                "tcp" if is_loopback(host) => {}
+                "tcp" => {
+                    return Err(bad(format!(
+                        "endpoint {e:?}: plain tcp/ is for loopback only (nothing crosses a \
+                         network in clear): use tls/{address} with --tls-ca, --tls-cert and \
+                         --tls-key"
+                    )))
+                }
+                "tls" if self.tls.is_none() => {
+                    return Err(bad(format!(
+                        "endpoint {e:?} needs its certificates: --tls-ca, --tls-cert and --tls-key"
+                    )))
+                }
+                "tls" => {}
+                other => {
+                    return Err(bad(format!(
+                        "endpoint {e:?}: protocol {other:?} is not served (tcp/ on loopback, or \
+                         tls/)"
+                    )))
+                }
+            }
+        }
+        if let Some(tls) = &self.tls {
+            for (what, path) in [
+                ("--tls-ca", &tls.ca),
+                ("--tls-cert", &tls.certificate),
+                ("--tls-key", &tls.key),
+            ] {
+                std::fs::File::open(path)
+                    .map_err(|e| bad(format!("{what} {}: cannot be read: {e}", path.display())))?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The Zenoh configuration: listening (the world) or connecting as a client (an agent),
+    /// multicast scouting off, the lease, and mutual TLS when certificates are given.
+    fn config(&self, listen: bool) -> Result<zenoh::Config, TransportError> {
+        self.check()?;
+        let mut c = zenoh::Config::default();
+        let set = |c: &mut zenoh::Config, key: &str, value: String| {
+            c.insert_json5(key, &value)
+                .map_err(|e| TransportError::Protocol(format!("zenoh config {key} = {value}: {e}")))
+        };
+        set(
+            &mut c,
+            "mode",
+            if listen { "\"peer\"" } else { "\"client\"" }.into(),
+        )?;
+        set(&mut c, "scouting/multicast/enabled", "false".into())?;
+        set(&mut c, "scouting/gossip/enabled", "false".into())?;
+        let endpoints = format!("{:?}", self.endpoints);
+        if listen {
+            set(&mut c, "listen/endpoints", endpoints)?;
+            set(&mut c, "connect/endpoints", "[]".into())?;
+        } else {
+            set(&mut c, "connect/endpoints", endpoints)?;
+            set(&mut c, "listen/endpoints", "[]".into())?;
+            // Keep retrying in the background (the world may not listen yet).
+            set(&mut c, "connect/timeout_ms", "-1".into())?;
+            set(&mut c, "connect/exit_on_failure", "false".into())?;
+        }
+        set(&mut c, "transport/link/tx/lease", self.lease_ms.to_string())?;
+        set(&mut c, "transport/link/tx/keep_alive", "4".into())?;
+        if let Some(tls) = &self.tls {
+            let path = |p: &PathBuf| format!("{:?}", p.display().to_string());
+            set(
+                &mut c,
+                "transport/link/tls/root_ca_certificate",
+                path(&tls.ca),
+            )?;
+            set(&mut c, "transport/link/tls/enable_mtls", "true".into())?;
+            let (key, certificate) = if listen {
+                ("listen_private_key", "listen_certificate")
+            } else {
+                ("connect_private_key", "connect_certificate")
+            };
+            set(&mut c, &format!("transport/link/tls/{key}"), path(&tls.key))?;
+            set(
+                &mut c,
+                &format!("transport/link/tls/{certificate}"),
+                path(&tls.certificate),
+            )?;
+        }
+        Ok(c)
+    }
+}
+
+fn is_loopback(host: &str) -> bool {
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    host == "localhost"
+        || host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
+}
+
+fn zerr(what: &str) -> impl Fn(zenoh::Error) -> TransportError + '_ {
+    move |e| TransportError::Protocol(format!("zenoh: {what}: {e}"))
+}
+
+fn up_key(run_id: &str, robot: u32) -> String {
+    format!("cogswarm/{run_id}/up/{robot}")
+}
+
+fn down_key(run_id: &str, robot: u32) -> String {
+    format!("cogswarm/{run_id}/down/{robot}")
+}
+
+fn alive_key(run_id: &str, robot: u32, node: u128) -> String {
+    format!("cogswarm/{run_id}/alive/{robot}/{node:032x}")
+}
+
+fn world_key(run_id: &str) -> String {
+    format!("cogswarm/{run_id}/world")
+}
+
+/// The node id at the end of an agent's liveliness key.
+fn node_of_alive_key(key: &str) -> Option<u128> {
+    u128::from_str_radix(key.rsplit('/').next()?, 16).ok()
+}
+
+/// A fresh random node id for a remote agent (its Zenoh session's id, widened).
+fn fresh_node(session: &zenoh::Session) -> u128 {
+    let zid = u128::from_le_bytes(session.zid().to_le_bytes());
+    zid ^ (u128::from(crate::secret::fresh_secret()) << 64)
+}
+
+/// A remote agent's message, as the world's gate received it.
+#[derive(Clone, Copy, Debug)]
+pub struct RemoteMessage {
+    pub message: AgentMessage,
+    /// The agent's node (its join's id, carried on every message).
+    pub node: u128,
+}
+
+/// The world's side of the remote agents: one Zenoh session listening on the run's endpoints.
+pub struct RemoteGate {
+    run_id: String,
+    is_remote: Vec<bool>,
+    robots: Vec<u32>,
+    down: Vec<Option<Publisher<'static>>>,
+    up: Subscriber<FifoChannelHandler<Sample>>,
+    alive_in: Subscriber<FifoChannelHandler<Sample>>,
+    alive: HashSet<u128>,
+    /// Messages taken while waiting, handed out by the next [`RemoteGate::receive`].
+    pending: Vec<RemoteMessage>,
+    told_dead: Vec<bool>,
+    frame: Vec<u8>,
+    _world_token: LivelinessToken,
+    session: zenoh::Session,
+}
+
+impl RemoteGate {
+    /// Opens the world's Zenoh session on `endpoints` for the robots `remote` of a run of
+    /// `robots`.
+    pub fn open(
+        run_id: &str,
+        robots: usize,
+        remote: &[u32],
+        endpoints: &RemoteEndpoints,
+    ) -> Result<RemoteGate, TransportError> {
+        if let Some(&k) = remote.iter().find(|&&k| k as usize >= robots) {
+            return Err(TransportError::Protocol(format!(
+                "remote robot {k}: no such robot (robots are 0..{robots})"
+            )));
+        }
+        let session = zenoh::open(endpoints.config(true)?)
+            .wait()
+            .map_err(zerr("open the world's session"))?;
+        let mut is_remote = vec![false; robots];
+        let mut down: Vec<Option<Publisher<'static>>> = (0..robots).map(|_| None).collect();
+        for &k in remote {
+            is_remote[k as usize] = true;
+            down[k as usize] = Some(
+                session
+                    .declare_publisher(down_key(run_id, k))
+                    .congestion_control(CongestionControl::Block)
+                    .express(true)
+                    .wait()
+                    .map_err(zerr("declare a down publisher"))?,
+            );
+        }
+        let capacity = 4 * remote.len().max(16);
+        let up = session
+            .declare_subscriber(format!("cogswarm/{run_id}/up/*"))
+            .with(FifoChannel::new(capacity))
+            .wait()
+            .map_err(zerr("subscribe to the agents"))?;
+        let alive_in = session
+            .liveliness()
+            .declare_subscriber(format!("cogswarm/{run_id}/alive/**"))
+            .history(true)
+            .with(FifoChannel::new(capacity))
+            .wait()
+            .map_err(zerr("subscribe to the agents' liveliness"))?;
+        let world_token = session
+            .liveliness()
+            .declare_token(world_key(run_id))
+            .wait()
+            .map_err(zerr("declare the world's liveliness"))?;
+        tracing::info!(run_id, endpoints = ?endpoints.endpoints, remote = remote.len(), "serving remote agents over Zenoh");
+        Ok(RemoteGate {
+            run_id: run_id.to_string(),
+            robots: remote.to_vec(),
+            told_dead: vec![false; robots],
+            is_remote,
+            down,
+            up,
+            alive_in,
+            alive: HashSet::new(),
+            pending: Vec::new(),
+            frame: Vec::new(),
+            _world_token: world_token,
+            session,
+        })
+    }
+
+    /// Whether `robot`'s agent is remote.
+    pub fn is_remote(&self, robot: usize) -> bool {
+        self.is_remote.get(robot).copied().unwrap_or(false)
+    }
+
+    /// The remote robots.
+    pub fn robots(&self) -> &[u32] {
+        &self.robots
+    }
+
+    /// The addresses the world's session listens on (the port chosen for `:0` resolved).
+    pub fn locators(&self) -> Vec<String> {
+        self.session
+            .info()
+            .locators()
+            .wait()
+            .into_iter()
+            .map(|l| l.to_string())
+            .collect()
+    }
+
+    fn decode(sample: &Sample, run_id: &str, drops: &mut DropCounts) -> Option<RemoteMessage> {
+        let Some(message) = agent_message(&sample.payload().to_bytes()) else {
+            drops.malformed += 1;
+            return None;
+        };
+        // The key names the robot: a message for another robot on it is not this robot's.
+        let key_robot = sample
+            .key_expr()
+            .as_str()
+            .strip_prefix(&format!("cogswarm/{run_id}/up/"))
+            .and_then(|k| k.parse::<u32>().ok());
+        if key_robot != Some(message.header.robot_id) {
+            drops.wrong_robot += 1;
+            return None;
+        }
+        Some(RemoteMessage {
+            message,
+            node: join_id(message.node_id),
+        })
+    }
+
+    /// Every message received since the last call (the oldest first).
+    pub fn receive(&mut self, out: &mut Vec<RemoteMessage>, drops: &mut DropCounts) {
+        out.append(&mut self.pending);
+        while let Ok(Some(sample)) = self.up.try_recv() {
+            if let Some(m) = Self::decode(&sample, &self.run_id, drops) {
+                out.push(m);
+            }
+        }
+    }
+
+    /// Waits up to `timeout` for a message (kept for the next [`RemoteGate::receive`]).
+    pub fn wait(&mut self, timeout: Duration, drops: &mut DropCounts) {
+        if let Ok(Some(sample)) = self.up.recv_timeout(timeout) {
+            if let Some(m) = Self::decode(&sample, &self.run_id, drops) {
+                self.pending.push(m);
+            }
+        }
+    }
+
+    /// Whether the agent whose node is `node` still holds its liveliness token.
+    pub fn alive(&mut self, node: u128) -> bool {
+        while let Ok(Some(sample)) = self.alive_in.try_recv() {
+            let Some(id) = node_of_alive_key(sample.key_expr().as_str()) else {
+                continue;
+            };
+            match sample.kind() {
+                SampleKind::Put => self.alive.insert(id),
+                SampleKind::Delete => self.alive.remove(&id),
+            };
+        }
+        self.alive.contains(&node)
+    }
+
+    fn send_down(&self, robot: u32, frame: &[u8]) -> Result<(), TransportError> {
+        match self.down.get(robot as usize).and_then(Option::as_ref) {
+            Some(publisher) => publisher
+                .put(frame.to_vec())
+                .wait()
+                .map_err(zerr("send to a remote agent")),
+            None => Err(TransportError::Protocol(format!(
+                "robot {robot} is not remote"
+            ))),
+        }
+    }
+
+    /// Answers the join of the agent `node` for `robot`: accepted from `tick` with the
+    /// scenario, or refused with the reason.
+    pub fn answer_join(
+        &mut self,
+        robot: u32,
+        node: u128,
+        answer: Result<(u64, &str), &str>,
+    ) -> Result<(), TransportError> {
+        let mut frame = std::mem::take(&mut self.frame);
+        match answer {
+            Ok((tick, scenario_toml)) => {
+                begin(&mut frame, FRAME_JOINED);
+                frame.extend_from_slice(&node.to_le_bytes());
+                frame.extend_from_slice(&tick.to_le_bytes());
+                frame.extend_from_slice(scenario_toml.as_bytes());
+                self.told_dead[robot as usize] = false;
+            }
+            Err(reason) => {
+                begin(&mut frame, FRAME_REFUSED);
+                frame.extend_from_slice(&node.to_le_bytes());
+                frame.extend_from_slice(reason.as_bytes());
+            }
+        }
+        seal(&mut frame);
+        let sent = self.send_down(robot, &frame);
+        self.frame = frame;
+        sent
+    }
+
+    /// Sends `robot` its tick frame: its perception and the peers' poses it needs. A perception
+    /// of a dead body is sent once.
+    pub fn send_tick(
+        &mut self,
+        perception: &Perception,
+        published: &[PeerPose],
+    ) -> Result<(), TransportError> {
+        let robot = perception.robot_id;
+        if perception.alive == 0 {
+            if self.told_dead[robot as usize] {
+                return Ok(());
+            }
+            self.told_dead[robot as usize] = true;
+        }
+        let mut frame = std::mem::take(&mut self.frame);
+        write_tick(&mut frame, perception, published);
+        let sent = self.send_down(robot, &frame);
+        self.frame = frame;
+        sent
+    }
+
+    /// Tells every remote agent the run is over after `ticks` ticks.
+    pub fn send_end(&mut self, ticks: u64) -> Result<(), TransportError> {
+        let mut frame = std::mem::take(&mut self.frame);
+        begin(&mut frame, FRAME_END);
+        frame.extend_from_slice(&ticks.to_le_bytes());
+        seal(&mut frame);
+        let mut result = Ok(());
+        for &k in &self.robots {
+            if let Err(e) = self.send_down(k, &frame) {
+                result = Err(e);
+            }
+        }
+        self.frame = frame;
+        result
+    }
+}
+
+/// How a remote agent joins.
+#[derive(Clone, Debug)]
+pub struct RemoteJoin {
+    pub run_id: String,
+    pub robot: u32,
+    /// The secret the run admits remote agents with (the user's `COGSWARM_RUN_SECRET`).
+    pub secret: u64,
+    pub endpoints: RemoteEndpoints,
+    /// Give up joining after this long.
+    pub connect_timeout: Duration,
+    /// Look whether the world lives after this long without a frame.
+    pub world_timeout: Duration,
+    /// A refused join is asked again for this long (a restarted agent whose world has not yet
+    /// seen its predecessor's crash); zero: a refusal is final.
+    pub rejoin_for: Duration,
+}
+
+/// One robot's agent on another host, over Zenoh: joined, then stepping in lockstep.
+pub struct RemoteAgent {
+    robot: u32,
+    tag: u64,
+    node: u128,
+    world_timeout: Duration,
+    up: Publisher<'static>,
+    down: Subscriber<FifoChannelHandler<Sample>>,
+    world_alive: Subscriber<FifoChannelHandler<Sample>>,
+    world_seen: bool,
+    perception: Perception,
+    peers: SentPoses,
+    frame: Vec<u8>,
+    _token: LivelinessToken,
+    _session: zenoh::Session,
+}
+
+impl RemoteAgent {
+    /// Connects to the world's endpoints, shows its liveliness, asks for the body of the robot
+    /// with the secret (again every 200 ms until the world answers), and returns the scenario.
+    pub fn join(options: &RemoteJoin) -> Result<(RemoteAgent, Joined), JoinError> {
+        let RemoteJoin { run_id, robot, .. } = options;
+        let robot = *robot;
+        let session = zenoh::open(options.endpoints.config(false)?)
+            .wait()
+            .map_err(zerr("open the agent's session"))?;
+        let node = fresh_node(&session);
+        let down = session
+            .declare_subscriber(down_key(run_id, robot))
+            .with(FifoChannel::new(64))
+            .wait()
+            .map_err(zerr("subscribe to the world"))?;
+        let world_alive = session
+            .liveliness()
+            .declare_subscriber(world_key(run_id))
+            .history(true)
+            .with(FifoChannel::new(16))
+            .wait()
+            .map_err(zerr("subscribe to the world's liveliness"))?;
+        let up = session
+            .declare_publisher(up_key(run_id, robot))
+            .congestion_control(CongestionControl::Block)
+            .express(true)
+            .wait()
+            .map_err(zerr("declare the command publisher"))?;
+        let token = session
+            .liveliness()
+            .declare_token(alive_key(run_id, robot, node))
+            .wait()
+            .map_err(zerr("declare the agent's liveliness"))?;
+        let tag = run_tag(run_id);
+        let mut agent = RemoteAgent {
+            robot,
+            tag,
+            node,
+            world_timeout: options.world_timeout,
+            up,
+            down,
+            world_alive,
+            world_seen: false,
+            perception: Perception::empty(robot, 0),
+            peers: SentPoses::default(),
+            frame: Vec::new(),
+            _token: token,
+            _session: session,
+        };
+        let join = AgentMessage {
+            header: WireHeader::new(KIND_JOIN, tag, 0, robot),
+            secret: options.secret,
+            node_id: split_id(node),
+            ..AgentMessage::default()
+        };
+        let started = Instant::now();
+        let until = started + options.connect_timeout;
+        let mut next_join = Instant::now();
+        let joined = loop {
+            let now = Instant::now();
+            if now > until {
+                return Err(TransportError::Protocol(format!(
+                    "zenoh: no answer to the join of robot {robot} from the world at {:?} \
+                     within {} s",
+                    options.endpoints.endpoints,
+                    options.connect_timeout.as_secs()
+                ))
+                .into());
+            }
+            if now >= next_join {
+                agent.put(&join)?;
+                next_join = now + Duration::from_millis(200);
+            }
+            let Ok(Some(sample)) = agent.down.recv_timeout(next_join - Instant::now()) else {
+                continue;
+            };
+            let frame = sample.payload().to_bytes();
+            let Some((kind, body)) = frame_body(&frame) else {
+                continue;
+            };
+            let addressed = body.len() >= 16
+                && u128::from_le_bytes(body[..16].try_into().expect("16 bytes")) == node;
+            match kind {
+                FRAME_JOINED if addressed && body.len() >= 24 => {
+                    let tick = u64::from_le_bytes(body[16..24].try_into().expect("8 bytes"));
+                    let toml = std::str::from_utf8(&body[24..]).map_err(|_| {
+                        TransportError::Protocol("zenoh: the scenario is not UTF-8".into())
+                    })?;
+                    break Joined {
+                        scenario: Scenario::from_toml_str(toml, "the world's scenario")?,
+                        first_tick: tick,
+                    };
+                }
+                FRAME_REFUSED if addressed && started.elapsed() < options.rejoin_for => {
+                    tracing::debug!(
+                        robot,
+                        reason = %String::from_utf8_lossy(&body[16..]),
+                        "join refused: asking again"
+                    );
+                }
+                FRAME_REFUSED if addressed => {
+                    return Err(JoinError::Refused {
+                        robot,
+                        reason: String::from_utf8_lossy(&body[16..]).into_owned(),
+                    })
+                }
+                // Another agent's answer, or a tick frame before ours came: not for us.
+                _ => {}
+            }
+        };
+        agent.perception = Perception::empty(robot, joined.scenario.goal_types());
+        tracing::info!(robot, run_id, "joined over Zenoh");
+        Ok((agent, joined))
+    }
+
+    fn put(&self, message: &AgentMessage) -> Result<(), TransportError> {
+        let mut bytes = Vec::new();
+        agent_message_bytes(&mut bytes, message);
+        self.up.put(bytes).wait().map_err(zerr("send to the world"))
+    }
+
+    /// Whether the world's liveliness token is gone (it was seen, then withdrawn).
+    fn world_gone(&mut self) -> bool {
+        let mut gone = false;
+        while let Ok(Some(sample)) = self.world_alive.try_recv() {
+            match sample.kind() {
+                SampleKind::Put => {
+                    self.world_seen = true;
+                    gone = false;
+                }
+                SampleKind::Delete => gone = true,
+            }
+        }
+        gone
+    }
+
+    /// Waits for the world's next frame.
+    pub fn next_tick(&mut self) -> Result<FrameNext, TransportError> {
+        loop {
+            let sample = match self.down.recv_timeout(self.world_timeout) {
+                Ok(Some(sample)) => sample,
+                Ok(None) => {
+                    if self.world_gone() {
+                        return Err(TransportError::Protocol(
+                            "zenoh: the world is gone (its liveliness token was withdrawn)".into(),
+                        ));
+                    }
+                    continue;
+                }
+                Err(e) => return Err(TransportError::Protocol(format!("zenoh: {e}"))),
+            };
+            let bytes = sample.payload().to_bytes();
+            let Some((kind, body)) = frame_body(&bytes) else {
+                continue;
+            };
+            match kind {
+                FRAME_TICK => {
+                    read_tick(body, self.robot, &mut self.perception, &mut self.peers)
+                        .map_err(|e| TransportError::Protocol(format!("zenoh: {e}")))?;
+                    if self.perception.alive == 0 {
+                        return Ok(FrameNext::BodyDead {
+                            tick: self.perception.tick,
+                        });
+                    }
+                    return Ok(FrameNext::Tick(self.perception.tick));
+                }
+                FRAME_END => return Ok(FrameNext::End),
+                // A join answer meant for another agent of this robot: not ours.
+                _ => continue,
+            }
+        }
+    }
+
+    /// This tick's perception.
+    pub fn perception(&self) -> &Perception {
+        &self.perception
+    }
+
+    /// The peers' poses sent with it.
+    pub fn peers(&self) -> &SentPoses {
+        &self.peers
+    }
+
+    /// Sends this robot's command and published pose for `tick`.
+    pub fn send(
+        &mut self,
+        tick: u64,
+        command: Command,
+        pose: PeerPose,
+    ) -> Result<(), TransportError> {
+        let message = AgentMessage {
+            header: WireHeader::new(KIND_COMMAND, self.tag, tick, self.robot),
+            command,
+            pose,
+            node_id: split_id(self.node),
+            ..AgentMessage::default()
+        };
+        agent_message_bytes(&mut self.frame, &message);
+        self.up
+            .put(self.frame.clone())
+            .wait()
+            .map_err(zerr("send the command"))
+    }
+}
+
+/// A frame's kind and body (after its length and kind), if it is whole.
+fn frame_body(frame: &[u8]) -> Option<(u8, &[u8])> {
+    if frame.len() < 5 {
+        return None;
+    }
+    let len = u32::from_le_bytes(frame[..4].try_into().ok()?) as usize;
+    (len + 4 == frame.len()).then(|| (frame[4], &frame[5..]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn endpoints(list: &[&str], tls: bool) -> RemoteEndpoints {
+        RemoteEndpoints::new(
+            list.iter().map(|s| s.to_string()).collect(),
+            tls.then(|| TlsFiles {
+                ca: "/nonexistent/ca.pem".into(),
+                certificate: "/nonexistent/cert.pem".into(),
+                key: "/nonexistent/key.pem".into(),
+            }),
+        )
+    }
+
+    #[test]
+    fn plain_tcp_is_for_loopback_and_tls_needs_readable_certificates() {
+        assert!(endpoints(&["tcp/127.0.0.1:7447"], false).check().is_ok());
+        assert!(endpoints(&["tcp/[::1]:7447"], false).check().is_ok());
+        assert!(endpoints(&["tcp/localhost:7447"], false).check().is_ok());
+        let clear = endpoints(&["tcp/10.0.0.1:7447"], false)
+            .check()
+            .unwrap_err();
+        assert!(clear.to_string().contains("loopback only"), "{clear}");
+        let naked = endpoints(&["tls/10.0.0.1:7447"], false)
+            .check()
+            .unwrap_err();
+        assert!(naked.to_string().contains("--tls-ca"), "{naked}");
+        let unread = endpoints(&["tls/10.0.0.1:7447"], true).check().unwrap_err();
+        assert!(
+            unread.to_string().contains("/nonexistent/ca.pem"),
+            "{unread}"
+        );
+        let form = endpoints(&["10.0.0.1:7447"], false).check().unwrap_err();
+        assert!(form.to_string().contains("PROTO/HOST:PORT"), "{form}");
+        let udp = endpoints(&["udp/127.0.0.1:7447"], false)
+            .check()
+            .unwrap_err();
+        assert!(udp.to_string().contains("not served"), "{udp}");
+        assert!(endpoints(&[], false).check().is_err());
+    }
+
+    #[test]
+    fn a_frame_reads_back_whole_or_not_at_all() {
+        let mut frame = Vec::new();
+        begin(&mut frame, FRAME_END);
+        frame.extend_from_slice(&7u64.to_le_bytes());
+        seal(&mut frame);
+        assert_eq!(
+            frame_body(&frame),
+            Some((FRAME_END, &7u64.to_le_bytes()[..]))
+        );
+        assert_eq!(frame_body(&frame[..frame.len() - 1]), None);
+        assert_eq!(
+            node_of_alive_key("cogswarm/r/alive/3/000000000000000000000000000000ff"),
+            Some(255)
+        );
+    }
+}

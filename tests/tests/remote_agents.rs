@@ -1,0 +1,613 @@
+//! Agents on another host, end to end: `cogswarm run --remote` serves some robots over Zenoh and
+//! `cogswarm agents` drives them from another "host". As root, each host is its own network
+//! namespace joined by a veth pair, and the link is mutual TLS with certificates made here by
+//! `openssl`; otherwise (no root, or no `ip netns`) the hosts share 127.0.0.1 with plain TCP,
+//! and the tests that need a cut link say why they are skipped. The remote agents never touch
+//! iceoryx2: no shared memory is shared with the world.
+//!
+//! Zenoh's multicast scouting is off (the link's configuration); every address is the veth's or
+//! loopback.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+use tests::{binary, comparable, eventually, read_json, run_ok, temp_dir};
+
+const SECRET: &str = "424242";
+const PORT: u16 = 7447;
+
+/// A child process killed and reaped on drop.
+struct Reaped(Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn wait_exit(child: &mut Child, within: Duration) -> std::process::ExitStatus {
+    let until = Instant::now() + within;
+    loop {
+        if let Some(status) = child.try_wait().expect("wait") {
+            return status;
+        }
+        assert!(Instant::now() < until, "did not end within {within:?}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn sh(program: &str, args: &[&str]) -> bool {
+    Command::new(program)
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+/// The two "hosts" of a test: network namespaces joined by a veth pair (as root), or the
+/// loopback of this one.
+struct Hosts {
+    /// (world's namespace, agents' namespace, the agents' end of the veth).
+    namespaces: Option<(String, String, String)>,
+    world_ip: String,
+    certs: Option<Certificates>,
+    _dir: tempfile::TempDir,
+}
+
+static NEXT_NET: AtomicU32 = AtomicU32::new(0);
+
+impl Hosts {
+    fn new() -> Hosts {
+        let dir = temp_dir();
+        let k = NEXT_NET.fetch_add(1, Ordering::SeqCst);
+        let tag = format!("{}{k}", std::process::id() % 100_000);
+        let (w, a) = (format!("csw-w{tag}"), format!("csw-a{tag}"));
+        let (vw, va) = (format!("vw{tag}"), format!("va{tag}"));
+        // SAFETY: getuid has no preconditions.
+        let root = unsafe { libc::getuid() } == 0;
+        let net = 200 + (std::process::id() % 50) as u8;
+        let world_ip = format!("10.{net}.{k}.1");
+        let agents_ip = format!("10.{net}.{k}.2");
+        let made = root
+            && sh("ip", &["netns", "add", &w])
+            && sh("ip", &["netns", "add", &a])
+            && sh(
+                "ip",
+                &["link", "add", &vw, "type", "veth", "peer", "name", &va],
+            )
+            && sh("ip", &["link", "set", &vw, "netns", &w])
+            && sh("ip", &["link", "set", &va, "netns", &a])
+            && sh(
+                "ip",
+                &[
+                    "-n",
+                    &w,
+                    "addr",
+                    "add",
+                    &format!("{world_ip}/30"),
+                    "dev",
+                    &vw,
+                ],
+            )
+            && sh(
+                "ip",
+                &[
+                    "-n",
+                    &a,
+                    "addr",
+                    "add",
+                    &format!("{agents_ip}/30"),
+                    "dev",
+                    &va,
+                ],
+            )
+            && sh("ip", &["-n", &w, "link", "set", "lo", "up"])
+            && sh("ip", &["-n", &a, "link", "set", "lo", "up"])
+            && sh("ip", &["-n", &w, "link", "set", &vw, "up"])
+            && sh("ip", &["-n", &a, "link", "set", &va, "up"]);
+        if !made {
+            let _ = sh("ip", &["netns", "del", &w]);
+            let _ = sh("ip", &["netns", "del", &a]);
+            eprintln!(
+                "no network namespaces here (root: {root}): the two hosts share 127.0.0.1, plain TCP"
+            );
+            return Hosts {
+                namespaces: None,
+                world_ip: "127.0.0.1".into(),
+                certs: None,
+                _dir: dir,
+            };
+        }
+        let certs = Certificates::make(dir.path(), &world_ip);
+        Hosts {
+            namespaces: Some((w, a, va)),
+            world_ip,
+            certs: Some(certs),
+            _dir: dir,
+        }
+    }
+
+    fn port(&self) -> u16 {
+        if self.namespaces.is_some() {
+            PORT
+        } else {
+            std::net::TcpListener::bind("127.0.0.1:0")
+                .unwrap()
+                .local_addr()
+                .unwrap()
+                .port()
+        }
+    }
+
+    fn endpoint(&self, port: u16) -> String {
+        let scheme = if self.namespaces.is_some() {
+            "tls"
+        } else {
+            "tcp"
+        };
+        format!("{scheme}/{}:{port}", self.world_ip)
+    }
+
+    fn listen(&self, port: u16) -> String {
+        self.endpoint(port)
+    }
+
+    /// `cogswarm ARGS` on the world's host (`agents`: false) or the agents' host.
+    fn cogswarm(&self, agents: bool, args: &[String]) -> Command {
+        let mut command = match &self.namespaces {
+            Some((w, a, _)) => {
+                let mut c = Command::new("ip");
+                c.args(["netns", "exec", if agents { a } else { w }])
+                    .arg(binary("cogswarm"));
+                c
+            }
+            None => Command::new(binary("cogswarm")),
+        };
+        command
+            .args(args)
+            .env("COGSWARM_LOG", "warn")
+            .env("COGSWARM_RUN_SECRET", SECRET)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        command
+    }
+
+    /// The TLS flags of the world (`agents`: false) or of an agent.
+    fn tls(&self, agents: bool) -> Vec<String> {
+        match &self.certs {
+            Some(c) => c.flags(if agents { "agent" } else { "world" }),
+            None => Vec::new(),
+        }
+    }
+
+    /// Cuts the agents' host off the network (its end of the veth down).
+    fn cut(&self) -> bool {
+        match &self.namespaces {
+            Some((_, a, va)) => sh("ip", &["-n", a, "link", "set", va, "down"]),
+            None => false,
+        }
+    }
+}
+
+impl Drop for Hosts {
+    fn drop(&mut self) {
+        if let Some((w, a, _)) = &self.namespaces {
+            let _ = sh("ip", &["netns", "del", w]);
+            let _ = sh("ip", &["netns", "del", a]);
+        }
+    }
+}
+
+/// A test CA, the world's certificate (for its veth address), an agent's, and a rogue agent's
+/// signed by another CA.
+struct Certificates {
+    dir: PathBuf,
+}
+
+impl Certificates {
+    fn make(dir: &Path, world_ip: &str) -> Certificates {
+        let run = |args: &[&str]| {
+            let out = Command::new("openssl")
+                .args(args)
+                .current_dir(dir)
+                .output()
+                .expect("openssl runs");
+            assert!(
+                out.status.success(),
+                "openssl {args:?}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        };
+        let ec = [
+            "-newkey",
+            "ec",
+            "-pkeyopt",
+            "ec_paramgen_curve:prime256v1",
+            "-nodes",
+        ];
+        for ca in ["ca", "rogue-ca"] {
+            let mut args = vec!["req", "-x509"];
+            args.extend(ec);
+            args.extend([
+                "-keyout",
+                &format!("{ca}.key"),
+                "-out",
+                &format!("{ca}.pem"),
+                "-days",
+                "2",
+                "-subj",
+                &format!("/CN=cogswarm test {ca}"),
+            ]);
+            let args: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+            run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        }
+        for (name, ca, san) in [
+            ("world", "ca", format!("IP:{world_ip},IP:127.0.0.1")),
+            ("agent", "ca", "DNS:agent".to_string()),
+            ("rogue", "rogue-ca", "DNS:agent".to_string()),
+        ] {
+            let mut args = vec!["req".to_string()];
+            args.extend(ec.iter().map(|s| s.to_string()));
+            args.extend(
+                [
+                    "-keyout",
+                    &format!("{name}.key"),
+                    "-out",
+                    &format!("{name}.csr"),
+                    "-subj",
+                    &format!("/CN={name}"),
+                ]
+                .map(String::from),
+            );
+            run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+            std::fs::write(
+                dir.join(format!("{name}.ext")),
+                format!("subjectAltName={san}\n"),
+            )
+            .unwrap();
+            run(&[
+                "x509",
+                "-req",
+                "-in",
+                &format!("{name}.csr"),
+                "-CA",
+                &format!("{ca}.pem"),
+                "-CAkey",
+                &format!("{ca}.key"),
+                "-CAcreateserial",
+                "-out",
+                &format!("{name}.pem"),
+                "-days",
+                "2",
+                "-extfile",
+                &format!("{name}.ext"),
+            ]);
+        }
+        Certificates {
+            dir: dir.to_path_buf(),
+        }
+    }
+
+    /// `--tls-ca --tls-cert --tls-key` of `name` (`world`, `agent`, `rogue`).
+    fn flags(&self, name: &str) -> Vec<String> {
+        let ca = if name == "rogue" { "rogue-ca" } else { "ca" };
+        let p = |f: String| self.dir.join(f).display().to_string();
+        vec![
+            "--tls-ca".into(),
+            p(format!("{ca}.pem")),
+            "--tls-cert".into(),
+            p(format!("{name}.pem")),
+            "--tls-key".into(),
+            p(format!("{name}.key")),
+        ]
+    }
+}
+
+fn strings(args: &[&str]) -> Vec<String> {
+    args.iter().map(|s| s.to_string()).collect()
+}
+
+/// `cogswarm run` on the world's host with robots `remote` left to remote agents.
+fn start_run(hosts: &Hosts, out: &Path, run_id: &str, port: u16, extra: &[&str]) -> Reaped {
+    let mut args = strings(&["run", "--quiet", "--run-id", run_id, "--out"]);
+    args.push(out.display().to_string());
+    args.extend(["--listen".into(), hosts.listen(port)]);
+    args.extend(hosts.tls(false));
+    args.extend(strings(extra));
+    Reaped(
+        hosts
+            .cogswarm(false, &args)
+            .spawn()
+            .expect("cogswarm run starts"),
+    )
+}
+
+/// `cogswarm agents` on the agents' host for `robots`.
+fn start_agents(hosts: &Hosts, dir: &Path, run_id: &str, port: u16, robots: &str) -> Reaped {
+    let mut args = strings(&[
+        "agents",
+        "--run-id",
+        run_id,
+        "--robots",
+        robots,
+        "--connect",
+    ]);
+    args.push(hosts.endpoint(port));
+    args.extend(hosts.tls(true));
+    args.extend([
+        "--log-dir".into(),
+        dir.join("agent-logs").display().to_string(),
+    ]);
+    args.extend([
+        "--checkpoint-dir".into(),
+        dir.join("agent-checkpoints").display().to_string(),
+    ]);
+    Reaped(
+        hosts
+            .cogswarm(true, &args)
+            .spawn()
+            .expect("cogswarm agents starts"),
+    )
+}
+
+fn finish(run: &mut Reaped, within: Duration) -> (std::process::ExitStatus, String) {
+    let status = wait_exit(&mut run.0, within);
+    let mut stderr = String::new();
+    if let Some(mut e) = run.0.stderr.take() {
+        use std::io::Read;
+        let _ = e.read_to_string(&mut stderr);
+    }
+    (status, stderr)
+}
+
+#[test]
+fn remote_agents_on_another_host_give_the_in_process_summary_field_for_field() {
+    let hosts = Hosts::new();
+    let dir = temp_dir();
+    let run_id = format!("t-remote-eq-{}", std::process::id());
+    let port = hosts.port();
+    let common = ["--robots", "20", "--steps", "800", "--seed", "11"];
+    let out = dir.path().join("remote");
+    let mut extra = vec!["--remote", "10-19"];
+    extra.extend(common);
+    let mut run = start_run(&hosts, &out, &run_id, port, &extra);
+    let mut agents = start_agents(&hosts, dir.path(), &run_id, port, "10-19");
+    let (status, stderr) = finish(&mut run, Duration::from_secs(120));
+    assert!(status.success(), "cogswarm run --remote failed: {stderr}");
+    let (status, stderr) = finish(&mut agents, Duration::from_secs(30));
+    assert!(status.success(), "cogswarm agents failed: {stderr}");
+
+    let inproc = run_ok(
+        &dir.path().join("inproc"),
+        &[&["--engine", "inproc"][..], &common].concat(),
+    );
+    let remote = read_json(&out.join("summary.json"));
+    assert_eq!(remote["engine"], "process");
+    assert_eq!(comparable(remote), comparable(inproc));
+    for file in ["robots.csv", "modes.csv"] {
+        assert_eq!(
+            std::fs::read(out.join(file)).unwrap(),
+            std::fs::read(dir.path().join("inproc").join(file)).unwrap(),
+            "{file} differs from the in-process engine's"
+        );
+    }
+    let transport = read_json(&out.join("transport.json"));
+    eprintln!("transport.json: {transport}");
+}
+
+/// The pid of the remote agent of `robot` among the children of `cogswarm agents` `parent`.
+fn remote_agent_pid(parent: u32, robot: u32) -> Option<u32> {
+    tests::children_of_orchestrator(parent)
+        .into_iter()
+        .map(|(pid, _)| pid)
+        .find(|pid| {
+            let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+            let args: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
+            args.windows(2)
+                .any(|w| w[0] == b"--id" && w[1] == robot.to_string().as_bytes())
+        })
+}
+
+#[test]
+fn a_killed_remote_agent_is_seen_dead_and_restarted_on_its_host() {
+    let hosts = Hosts::new();
+    let dir = temp_dir();
+    let run_id = format!("t-remote-kill-{}", std::process::id());
+    let port = hosts.port();
+    let out = dir.path().join("run");
+    let mut run = start_run(
+        &hosts,
+        &out,
+        &run_id,
+        port,
+        &[
+            "--remote",
+            "4-7",
+            "--robots",
+            "8",
+            "--steps",
+            "3000",
+            "--deadline-ms",
+            "300",
+            "--restart",
+            "on-failure",
+            "--checkpoint-every",
+            "100",
+        ],
+    );
+    let mut agents = start_agents(&hosts, dir.path(), &run_id, port, "4-7");
+    let parent = agents.0.id();
+    let checkpoint = dir.path().join("agent-checkpoints/robot-6.ckpt");
+    assert!(
+        eventually(Duration::from_secs(60), || checkpoint.exists()),
+        "robot 6's first checkpoint"
+    );
+    let victim = remote_agent_pid(parent, 6).expect("robot 6's agent runs");
+    // SAFETY: killing a process of this test's run.
+    assert_eq!(unsafe { libc::kill(victim as i32, libc::SIGKILL) }, 0);
+    assert!(
+        eventually(Duration::from_secs(20), || remote_agent_pid(parent, 6)
+            .is_some_and(|p| p != victim)),
+        "cogswarm agents starts robot 6 again"
+    );
+    let (status, stderr) = finish(&mut run, Duration::from_secs(180));
+    assert!(status.success(), "cogswarm run failed: {stderr}");
+    let (status, stdout_err) = finish(&mut agents, Duration::from_secs(30));
+    assert!(status.success(), "cogswarm agents failed: {stdout_err}");
+    let summary = read_json(&out.join("summary.json"));
+    assert_eq!(summary["complete"], true);
+    assert_eq!(
+        summary["faults"]["unplanned_losses"], 1,
+        "{}",
+        summary["faults"]
+    );
+    let records = read_json(&out.join("faults.json"))["faults"].clone();
+    let records = records.as_array().unwrap();
+    let crash = records
+        .iter()
+        .find(|r| r["kind"] == "crash" && r["robot"] == 6)
+        .unwrap_or_else(|| panic!("no crash of robot 6 in {records:?}"));
+    let detected = crash["wall"]["detection_ms"].as_f64().unwrap_or(f64::NAN);
+    eprintln!("a killed remote agent was seen dead after {detected:.0} ms");
+    assert!(
+        records
+            .iter()
+            .any(|r| r["kind"] == "restart" && r["robot"] == 6 && r["outcome"] == "restarted"),
+        "robot 6 restarted and rejoined: {records:?}"
+    );
+}
+
+#[test]
+fn a_remote_host_cut_off_ends_in_crashed_robots_and_a_complete_run() {
+    let hosts = Hosts::new();
+    if hosts.namespaces.is_none() {
+        eprintln!("skipped: cutting a host off needs network namespaces (root and `ip netns`)");
+        return;
+    }
+    let dir = temp_dir();
+    let run_id = format!("t-remote-cut-{}", std::process::id());
+    let port = hosts.port();
+    let out = dir.path().join("run");
+    let steps = 4000;
+    let mut run = start_run(
+        &hosts,
+        &out,
+        &run_id,
+        port,
+        &[
+            "--remote",
+            "3-5",
+            "--robots",
+            "6",
+            "--steps",
+            &steps.to_string(),
+            "--deadline-ms",
+            "200",
+            "--restart",
+            "never",
+            "--lease-ms",
+            "1000",
+        ],
+    );
+    let mut agents = start_agents(&hosts, dir.path(), &run_id, port, "3-5");
+    // Cut once the run is ticking (every agent joined: the world logs nothing we can read, so
+    // wait for the remote agents' first tick through their checkpoint-free logs: a short sleep
+    // after admission).
+    assert!(
+        eventually(Duration::from_secs(60), || remote_agent_pid(
+            agents.0.id(),
+            5
+        )
+        .is_some()),
+        "the remote agents run"
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    let cut_at = Instant::now();
+    assert!(hosts.cut(), "the agents' link goes down");
+    let (status, stderr) = finish(&mut run, Duration::from_secs(120));
+    eprintln!(
+        "the run ended {:.1} s after the cut",
+        cut_at.elapsed().as_secs_f64()
+    );
+    assert!(status.success(), "cogswarm run failed: {stderr}");
+    let summary = read_json(&out.join("summary.json"));
+    assert_eq!(summary["complete"], true, "the run reached its last tick");
+    assert_eq!(
+        summary["faults"]["unplanned_losses"], 3,
+        "{}",
+        summary["faults"]
+    );
+    let robots = summary["robots_detail"].as_array().unwrap();
+    for k in 3..=5 {
+        let r = &robots[k];
+        assert_eq!(r["alive"], false, "remote robot {k} crashed: {r}");
+    }
+    // The agents on the cut host find the world gone (its liveliness withdrawn within the
+    // lease) and end; cogswarm agents reports them.
+    let status = wait_exit(&mut agents.0, Duration::from_secs(60));
+    eprintln!("cogswarm agents on the cut host ended: {status}");
+}
+
+#[test]
+fn a_remote_agent_without_the_certificate_or_the_secret_is_refused() {
+    let hosts = Hosts::new();
+    let dir = temp_dir();
+    let run_id = format!("t-remote-refuse-{}", std::process::id());
+    let port = hosts.port();
+    let out = dir.path().join("run");
+    let mut run = start_run(
+        &hosts,
+        &out,
+        &run_id,
+        port,
+        &["--remote", "1", "--robots", "2", "--steps", "300"],
+    );
+    let agent = |tls: Vec<String>, secret: &str| {
+        let mut args = strings(&[
+            "agent",
+            "--run-id",
+            &run_id,
+            "--id",
+            "1",
+            "--connect-timeout-s",
+            "6",
+            "--connect",
+        ]);
+        args.push(hosts.endpoint(port));
+        args.extend(tls);
+        let mut c = hosts.cogswarm(true, &args);
+        c.env("COGSWARM_RUN_SECRET", secret);
+        c.output().expect("cogswarm agent runs")
+    };
+    // The wrong secret: refused by the world, naming it.
+    let wrong = agent(hosts.tls(true), "777");
+    let stderr = String::from_utf8_lossy(&wrong.stderr);
+    assert_eq!(wrong.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("secret does not match"), "{stderr}");
+    if let Some(certs) = &hosts.certs {
+        // A certificate of another CA: the TLS handshake fails, the join is never heard.
+        let rogue = agent(certs.flags("rogue"), SECRET);
+        let stderr = String::from_utf8_lossy(&rogue.stderr);
+        assert!(!rogue.status.success(), "{stderr}");
+        assert!(stderr.contains("no answer to the join"), "{stderr}");
+        // No certificate at all over the network: refused before anything is sent.
+        let naked = agent(Vec::new(), SECRET);
+        let stderr = String::from_utf8_lossy(&naked.stderr);
+        assert!(!naked.status.success(), "{stderr}");
+        assert!(stderr.contains("--tls-ca"), "{stderr}");
+    }
+    // The world was not disturbed: the right agent joins and the run completes.
+    let right = agent(hosts.tls(true), SECRET);
+    assert!(
+        right.status.success(),
+        "{}",
+        String::from_utf8_lossy(&right.stderr)
+    );
+    let (status, stderr) = finish(&mut run, Duration::from_secs(60));
+    assert!(status.success(), "cogswarm run failed: {stderr}");
+    let summary = read_json(&out.join("summary.json"));
+    assert_eq!(summary["complete"], true);
+}
