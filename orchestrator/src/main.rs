@@ -551,6 +551,24 @@ fn run(args: RunArgs) -> Result<()> {
         if let Some(k) = remote_robots.iter().find(|k| args.external.contains(k)) {
             bail!("robot {k} is given to both --remote and --external");
         }
+        let planned = scenario
+            .faults
+            .kill
+            .iter()
+            .map(|k| k.robot)
+            .chain(scenario.faults.hang.iter().map(|h| h.robot));
+        if let Some(k) = planned.into_iter().find(|k| remote_robots.contains(k)) {
+            bail!(
+                "robot {k} is remote: the fault plan's kills and hangs (`faults.kill`, \
+                 `faults.hang`) act on local agents only (kill a remote agent on its host)"
+            );
+        }
+        if scenario.faults.kill_rate > 0.0 {
+            bail!(
+                "`faults.kill_rate` kills random agents, and remote agents cannot be killed from \
+                 here: use it without --remote"
+            );
+        }
         if std::env::var_os(link::secret::SECRET_ENV).is_none() {
             bail!(
                 "--remote needs {} set: the remote agents show that secret to join (give the \

@@ -3,7 +3,8 @@
 //! (`link::remote`), and supervises them with the run's restart rule: an agent that crashes
 //! (a signal, an error exit) is started again from its checkpoint, up to a bound, and asks to
 //! join again for a while (the world takes it back once it has seen the crash and waits for
-//! it). An agent that ended (the run is over, or its body died) or was refused is done.
+//! it). An agent that ended (the run is over, or its body died), was refused, or found the
+//! world gone is done.
 //! Every child is reaped; a signal (Ctrl-C, SIGTERM, SIGHUP) kills and reaps them all.
 
 use crate::process::{executable, log_file, spawn_role, ProcessError};
@@ -14,8 +15,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// Exit code of an agent whose join was refused (`robot_agent::agent::EXIT_REFUSED`).
-const EXIT_REFUSED: i32 = 2;
+use robot_agent::agent::{EXIT_REFUSED, EXIT_WORLD_GONE};
 
 /// How to start and supervise the remote agents of one host.
 #[derive(Clone, Debug)]
@@ -175,7 +175,11 @@ pub fn supervise(options: &RemoteAgentsOptions) -> Result<Vec<AgentOutcome>, Pro
                 Some(0) => {
                     tracing::info!(robot = a.robot, "the agent ended");
                 }
-                Some(EXIT_REFUSED) => {
+                Some(code) if code == i32::from(EXIT_WORLD_GONE) => {
+                    tracing::warn!(robot = a.robot, "the agent found the world gone");
+                    a.failure = Some("the world is gone (see its log)".into());
+                }
+                Some(code) if code == i32::from(EXIT_REFUSED) => {
                     tracing::warn!(robot = a.robot, "the world refused the agent");
                     a.failure = Some("refused by the world (see its log)".into());
                 }

@@ -166,6 +166,9 @@ impl TickLink for RemoteAgent {
 
 /// Exit code of an agent whose join was refused.
 pub const EXIT_REFUSED: u8 = 2;
+/// Exit code of an agent that found its world gone (a remote agent: the run is over or failed,
+/// restarting it is of no use).
+pub const EXIT_WORLD_GONE: u8 = 3;
 
 /// Why an agent stopped before the end of the run.
 #[derive(Debug, thiserror::Error)]
@@ -190,9 +193,13 @@ pub fn main_with(args: &AgentArgs) -> std::process::ExitCode {
     match run(args) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            let refused = matches!(e, AgentError::Join(JoinError::Refused { .. }));
+            let code = match e {
+                AgentError::Join(JoinError::Refused { .. }) => EXIT_REFUSED,
+                AgentError::Transport(TransportError::WorldGone(_)) => EXIT_WORLD_GONE,
+                _ => 1,
+            };
             eprintln!("robot-agent {}: error: {e}", args.id);
-            std::process::ExitCode::from(if refused { EXIT_REFUSED } else { 1 })
+            std::process::ExitCode::from(code)
         }
     }
 }

@@ -229,19 +229,18 @@ impl Certificates {
             "-nodes",
         ];
         for ca in ["ca", "rogue-ca"] {
-            let mut args = vec!["req", "-x509"];
-            args.extend(ec);
+            let mut args = strings(&["req", "-x509"]);
+            args.extend(strings(&ec));
             args.extend([
-                "-keyout",
-                &format!("{ca}.key"),
-                "-out",
-                &format!("{ca}.pem"),
-                "-days",
-                "2",
-                "-subj",
-                &format!("/CN=cogswarm test {ca}"),
+                "-keyout".to_string(),
+                format!("{ca}.key"),
+                "-out".to_string(),
+                format!("{ca}.pem"),
+                "-days".to_string(),
+                "2".to_string(),
+                "-subj".to_string(),
+                format!("/CN=cogswarm test {ca}"),
             ]);
-            let args: Vec<String> = args.iter().map(|s| s.to_string()).collect();
             run(&args.iter().map(String::as_str).collect::<Vec<_>>());
         }
         for (name, ca, san) in [
@@ -249,19 +248,16 @@ impl Certificates {
             ("agent", "ca", "DNS:agent".to_string()),
             ("rogue", "rogue-ca", "DNS:agent".to_string()),
         ] {
-            let mut args = vec!["req".to_string()];
-            args.extend(ec.iter().map(|s| s.to_string()));
-            args.extend(
-                [
-                    "-keyout",
-                    &format!("{name}.key"),
-                    "-out",
-                    &format!("{name}.csr"),
-                    "-subj",
-                    &format!("/CN={name}"),
-                ]
-                .map(String::from),
-            );
+            let mut args = strings(&["req"]);
+            args.extend(strings(&ec));
+            args.extend([
+                "-keyout".to_string(),
+                format!("{name}.key"),
+                "-out".to_string(),
+                format!("{name}.csr"),
+                "-subj".to_string(),
+                format!("/CN={name}"),
+            ]);
             run(&args.iter().map(String::as_str).collect::<Vec<_>>());
             std::fs::write(
                 dir.join(format!("{name}.ext")),
@@ -543,7 +539,7 @@ fn a_remote_host_cut_off_ends_in_crashed_robots_and_a_complete_run() {
     let robots = summary["robots_detail"].as_array().unwrap();
     for k in 3..=5 {
         let r = &robots[k];
-        assert_eq!(r["alive"], false, "remote robot {k} crashed: {r}");
+        assert_eq!(r["fate"], "crashed", "remote robot {k} crashed: {r}");
     }
     // The agents on the cut host find the world gone (its liveliness withdrawn within the
     // lease) and end; cogswarm agents reports them.
@@ -592,7 +588,7 @@ fn a_remote_agent_without_the_certificate_or_the_secret_is_refused() {
         let rogue = agent(certs.flags("rogue"), SECRET);
         let stderr = String::from_utf8_lossy(&rogue.stderr);
         assert!(!rogue.status.success(), "{stderr}");
-        assert!(stderr.contains("no answer to the join"), "{stderr}");
+        assert!(stderr.contains("cannot reach the world"), "{stderr}");
         // No certificate at all over the network: refused before anything is sent.
         let naked = agent(Vec::new(), SECRET);
         let stderr = String::from_utf8_lossy(&naked.stderr);

@@ -159,9 +159,14 @@ impl RemoteEndpoints {
         Ok(())
     }
 
-    /// The Zenoh configuration: listening (the world) or connecting as a client (an agent),
-    /// multicast scouting off, the lease, and mutual TLS when certificates are given.
-    fn config(&self, listen: bool) -> Result<zenoh::Config, TransportError> {
+    /// The Zenoh configuration: listening (the world) or connecting as a client (an agent,
+    /// which gives up after `connect_timeout`), multicast scouting off, the lease, and mutual
+    /// TLS when certificates are given.
+    fn config(
+        &self,
+        listen: bool,
+        connect_timeout: Duration,
+    ) -> Result<zenoh::Config, TransportError> {
         self.check()?;
         let mut c = zenoh::Config::default();
         let set = |c: &mut zenoh::Config, key: &str, value: String| {
@@ -182,9 +187,15 @@ impl RemoteEndpoints {
         } else {
             set(&mut c, "connect/endpoints", endpoints)?;
             set(&mut c, "listen/endpoints", "[]".into())?;
-            // Keep retrying in the background (the world may not listen yet).
-            set(&mut c, "connect/timeout_ms", "-1".into())?;
-            set(&mut c, "connect/exit_on_failure", "false".into())?;
+            // Retry until the connect timeout (the world may not listen yet), then fail: a
+            // handshake that never succeeds (a certificate the world's CA did not sign) ends
+            // in an error, not a wait without end.
+            set(
+                &mut c,
+                "connect/timeout_ms",
+                connect_timeout.as_millis().max(1).to_string(),
+            )?;
+            set(&mut c, "connect/exit_on_failure", "true".into())?;
         }
         set(&mut c, "transport/link/tx/lease", self.lease_ms.to_string())?;
         set(&mut c, "transport/link/tx/keep_alive", "4".into())?;
@@ -273,7 +284,7 @@ pub struct RemoteGate {
     told_dead: Vec<bool>,
     frame: Vec<u8>,
     _world_token: LivelinessToken,
-    session: zenoh::Session,
+    _session: zenoh::Session,
 }
 
 impl RemoteGate {
@@ -290,7 +301,7 @@ impl RemoteGate {
                 "remote robot {k}: no such robot (robots are 0..{robots})"
             )));
         }
-        let session = zenoh::open(endpoints.config(true)?)
+        let session = zenoh::open(endpoints.config(true, Duration::ZERO)?)
             .wait()
             .map_err(zerr("open the world's session"))?;
         let mut is_remote = vec![false; robots];
@@ -337,7 +348,7 @@ impl RemoteGate {
             pending: Vec::new(),
             frame: Vec::new(),
             _world_token: world_token,
-            session,
+            _session: session,
         })
     }
 
@@ -349,17 +360,6 @@ impl RemoteGate {
     /// The remote robots.
     pub fn robots(&self) -> &[u32] {
         &self.robots
-    }
-
-    /// The addresses the world's session listens on (the port chosen for `:0` resolved).
-    pub fn locators(&self) -> Vec<String> {
-        self.session
-            .info()
-            .locators()
-            .wait()
-            .into_iter()
-            .map(|l| l.to_string())
-            .collect()
     }
 
     fn decode(sample: &Sample, run_id: &str, drops: &mut DropCounts) -> Option<RemoteMessage> {
@@ -535,9 +535,16 @@ impl RemoteAgent {
     pub fn join(options: &RemoteJoin) -> Result<(RemoteAgent, Joined), JoinError> {
         let RemoteJoin { run_id, robot, .. } = options;
         let robot = *robot;
-        let session = zenoh::open(options.endpoints.config(false)?)
+        let session = zenoh::open(options.endpoints.config(false, options.connect_timeout)?)
             .wait()
-            .map_err(zerr("open the agent's session"))?;
+            .map_err(|e| {
+                TransportError::Protocol(format!(
+                    "zenoh: cannot reach the world at {:?} within {} s (is it listening, and do \
+                     both sides trust each other's certificates?): {e}",
+                    options.endpoints.endpoints,
+                    options.connect_timeout.as_secs()
+                ))
+            })?;
         let node = fresh_node(&session);
         let down = session
             .declare_subscriber(down_key(run_id, robot))
@@ -672,8 +679,8 @@ impl RemoteAgent {
                 Ok(Some(sample)) => sample,
                 Ok(None) => {
                     if self.world_gone() {
-                        return Err(TransportError::Protocol(
-                            "zenoh: the world is gone (its liveliness token was withdrawn)".into(),
+                        return Err(TransportError::WorldGone(
+                            "its Zenoh liveliness token was withdrawn".into(),
                         ));
                     }
                     continue;

@@ -26,6 +26,9 @@ pub enum TransportError {
     Secret { var: &'static str, reason: String },
     #[error("{0}")]
     Protocol(String),
+    /// The world is gone (a remote agent saw its liveliness withdrawn): the run is over.
+    #[error("the world is gone: {0}")]
+    WorldGone(String),
     #[error(transparent)]
     Doorbell(#[from] crate::doorbell::DoorbellError),
 }
