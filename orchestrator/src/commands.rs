@@ -1,5 +1,6 @@
-//! The `sweep`, `report` and `replay` subcommands of `cogswarm`: argument parsing, progress
-//! display and messages around `orchestrator::sweep` and `cogswarm_analysis::{report, replay}`.
+//! The `sweep`, `report`, `replay` and `clean` subcommands of `cogswarm`: argument parsing,
+//! progress display and messages around `orchestrator::sweep`,
+//! `cogswarm_analysis::{report, replay}` and `link::clean`.
 
 use anyhow::{bail, Context, Result};
 use cogswarm_analysis::replay::write_replay;
@@ -176,6 +177,11 @@ pub fn sweep(args: SweepArgs) -> Result<()> {
                     bar.inc(*w);
                 }
             }
+            SweepEvent::TrialFailed(failure) => {
+                if let Some(bar) = &bar {
+                    bar.println(format!("trial failed: {failure}"));
+                }
+            }
             SweepEvent::TrialDone {
                 condition,
                 trial,
@@ -220,10 +226,11 @@ pub fn sweep(args: SweepArgs) -> Result<()> {
     if !args.quiet {
         writeln!(
             out,
-            "sweep {}: {} trials run, {} already complete, {} left to other shards; {:.1} s \
-             ({:.1} s of trials, {} at once); results in {}",
+            "sweep {}: {} trials run, {} failed, {} already complete, {} left to other shards; \
+             {:.1} s ({:.1} s of trials, {} at once); results in {}",
             plan.name,
             outcome.ran,
+            outcome.failed.len(),
             outcome.already_complete,
             outcome.other_shards,
             outcome.wall_seconds,
@@ -231,6 +238,28 @@ pub fn sweep(args: SweepArgs) -> Result<()> {
             jobs.min(outcome.ran.max(1)),
             dir.display()
         )?;
+    }
+    if !outcome.failed.is_empty() {
+        // The trials that could be written are kept and reported on; the sweep still fails, and
+        // says which trials did and where their reasons are.
+        drop(out);
+        if shard == Shard::ALL && !outcome.interrupted {
+            if let Err(e) = report_dir(&dir, Replays::Showcase, args.quiet) {
+                tracing::warn!("the report of the trials that were written failed too: {e:#}");
+            }
+        }
+        let tried = outcome.ran + outcome.failed.len();
+        let names: Vec<String> = outcome.failed.iter().map(|f| f.to_string()).collect();
+        bail!(
+            "{} of {} trials failed (their results could not be written); the other trials' \
+             results are in {}, the failures listed in {}; the same command runs the failed \
+             trials again:\n  {}",
+            outcome.failed.len(),
+            tried,
+            dir.display(),
+            outcome.failures_file.display(),
+            names.join("\n  ")
+        );
     }
     if outcome.interrupted {
         bail!(
@@ -311,6 +340,49 @@ fn report_dir(dir: &Path, replays: Replays, quiet: bool) -> Result<()> {
             a.missing.len()
         )?;
     }
+    Ok(())
+}
+
+#[derive(clap::Args)]
+pub struct CleanArgs {
+    /// Only list what would be removed and what is kept.
+    #[arg(long)]
+    dry_run: bool,
+    /// Keep a run root or a file with no owner and no live node while younger than this (s):
+    /// a run may be starting.
+    #[arg(long, value_name = "SECONDS", default_value_t = 60)]
+    min_age: u64,
+}
+
+pub fn clean(args: CleanArgs) -> Result<()> {
+    let verdicts = link::clean::clean_dead_runs(link::clean::CleanOptions {
+        min_age: std::time::Duration::from_secs(args.min_age),
+        dry_run: args.dry_run,
+    })?;
+    let mut out = std::io::stdout().lock();
+    let (mut removed, mut kept) = (0, 0);
+    for v in &verdicts {
+        let verb = match (v.removed, args.dry_run) {
+            (true, false) => "removed",
+            (true, true) => "would remove",
+            (false, _) => "kept",
+        };
+        if v.removed {
+            removed += 1;
+        } else {
+            kept += 1;
+        }
+        writeln!(out, "{verb} {}: {}", v.path.display(), v.why)?;
+    }
+    writeln!(
+        out,
+        "{removed} {} of dead runs, {kept} kept",
+        if args.dry_run {
+            "leftovers to remove"
+        } else {
+            "leftovers removed"
+        }
+    )?;
     Ok(())
 }
 

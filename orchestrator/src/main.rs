@@ -37,6 +37,8 @@ enum Command {
     Report(commands::ReportArgs),
     /// Write replay.html for one run directory.
     Replay(commands::ReplayArgs),
+    /// Remove what dead runs of this user left behind (never a live run's files).
+    Clean(commands::CleanArgs),
     /// Serve one world of a run over iceoryx2 (what the process engine starts; also by hand).
     World(world_server::hub::WorldArgs),
     /// Drive one robot of a run with its brain (what the process engine starts; also by hand).
@@ -201,6 +203,7 @@ fn main() -> std::process::ExitCode {
         Command::Sweep(args) => commands::sweep(args),
         Command::Report(args) => commands::report(args),
         Command::Replay(args) => commands::replay(args),
+        Command::Clean(args) => commands::clean(args),
         Command::World(_) | Command::Agent(_) => unreachable!("handled above"),
     };
     match result {

@@ -9,9 +9,10 @@
 //! user's private directory of runs ([`transport::user_dir`], 0700, checked); the run's shared
 //! memory is owner-only (0600) and carries the uid in its name.
 
+use crate::plan_check::RequestCheck;
 use crate::recorder::Recorder;
 use crate::trial::{AgentExits, EngineKind, TrialError, TrialOptions, TrialOutput};
-use link::process::PARENT_ENV;
+use link::process::{PARENT_ENV, RUN_ID_ENV};
 use link::run as transport;
 use link::secret::{fresh_secret, secret_from_env, EXTERNAL_SECRET_ENV, SECRET_ENV};
 use link::SupervisorLink;
@@ -87,17 +88,16 @@ pub enum ProcessError {
     },
 }
 
-/// How long the world waits at most for the agents and the recorder at admission (its
-/// `--connect-timeout-s` default).
-const ADMISSION_WAIT: Duration = Duration::from_secs(60);
+/// Slack of the default progress watchdog over the longest silence of a sound run (a loaded
+/// machine's scheduling).
+const WATCHDOG_SLACK: Duration = Duration::from_secs(30);
 
 /// The default progress watchdog of a run of `plan`: longer than the longest wait the world
-/// may make between two events (admission or a restarted agent's join, a supervisor's answer,
-/// `hang_ticks_to_crash + 1` command deadlines), so that it only fires on a world that stopped.
+/// may make between two events ([`proto::faults::FaultPlan::longest_silence`]: admission, a
+/// supervisor's answer and a restarted agent's join, `hang_ticks_to_crash + 1` command
+/// deadlines, the wait to be killed) by 30 s, so that it only fires on a world that stopped.
 pub fn default_watchdog(plan: &proto::faults::FaultPlan) -> Duration {
-    ADMISSION_WAIT
-        + link::hub::SUPERVISOR_TIMEOUT
-        + Duration::from_millis(plan.deadline_ms) * (plan.hang_ticks_to_crash + 1)
+    plan.longest_silence() + WATCHDOG_SLACK
 }
 
 /// A fresh run id: unique on this machine, never part of any result. It starts with this
@@ -194,6 +194,24 @@ impl Swarm {
         })
     }
 
+    /// Whether the agent of `robot` (one cogswarm started) runs; with `grace`, an agent still
+    /// running is given that long to exit first.
+    fn agent_running(&mut self, robot: usize, grace: Duration) -> bool {
+        let Some(child) = self.agents.get_mut(robot).and_then(Option::as_mut) else {
+            return false;
+        };
+        let until = Instant::now() + grace;
+        loop {
+            if !matches!(child.try_wait(), Ok(None)) {
+                return false;
+            }
+            if Instant::now() >= until {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
     /// Reaps the agents that exited (so that iceoryx2 sees their nodes dead).
     fn reap_exited(&mut self) {
         for child in self.agents.iter_mut().flatten() {
@@ -248,22 +266,45 @@ impl Drop for Swarm {
     }
 }
 
+/// What every process of a run is started with: the run id and secret (in its environment), and
+/// the run's scratch directory (its working directory).
+pub(crate) struct RunPlace<'a> {
+    pub run_id: &'a str,
+    pub secret: u64,
+    pub scratch: &'a Path,
+}
+
+impl RunPlace<'_> {
+    /// `path` as a child names it: relative to the scratch directory (its working directory)
+    /// when it lies inside, so that no argv holds the scratch directory's name, the run id.
+    pub fn arg(&self, path: &Path) -> String {
+        path.strip_prefix(self.scratch)
+            .unwrap_or(path)
+            .display()
+            .to_string()
+    }
+}
+
 /// Starts one role of the run (`world` or `agent`) from the executable, in its own process group,
-/// its stderr to `log`, with the run's secret (and `env`) in its environment.
+/// in the run's scratch directory, its stderr to `log`, with the run id, the run's secret (and
+/// `env`) in its environment. Nothing in its argv names the run: another local user can read
+/// argv (`/proc/PID/cmdline`), not the environment nor the working directory.
 pub(crate) fn spawn_role(
     program: &Path,
+    place: &RunPlace,
     role: &str,
     args: &[String],
     log: std::fs::File,
-    secret: u64,
     env: &[(&str, String)],
     what: String,
 ) -> Result<Child, ProcessError> {
     Command::new(program)
         .arg(role)
         .args(args)
+        .current_dir(place.scratch)
         .envs(env.iter().map(|(k, v)| (*k, v.as_str())))
-        .env(SECRET_ENV, secret.to_string())
+        .env(RUN_ID_ENV, place.run_id)
+        .env(SECRET_ENV, place.secret.to_string())
         .env(PARENT_ENV, std::process::id().to_string())
         .stdin(Stdio::null())
         .stdout(Stdio::null())
@@ -389,7 +430,7 @@ impl Drop for RunCleanup {
 struct Supervision<'a> {
     exe: PathBuf,
     logs: &'a Path,
-    run_id: &'a str,
+    place: RunPlace<'a>,
     secret: u64,
     maps_dir: Option<PathBuf>,
     save_maps: Option<PathBuf>,
@@ -398,15 +439,10 @@ struct Supervision<'a> {
 
 impl Supervision<'_> {
     fn agent_args(&self, robot: usize, resume: bool) -> Vec<String> {
-        let mut args = vec![
-            "--run-id".to_string(),
-            self.run_id.to_string(),
-            "--id".to_string(),
-            robot.to_string(),
-        ];
+        let mut args = vec!["--id".to_string(), robot.to_string()];
         if let Some(dir) = &self.maps_dir {
             args.push("--maps-dir".into());
-            args.push(dir.display().to_string());
+            args.push(self.place.arg(dir));
         }
         if let Some(dir) = &self.save_maps {
             args.push("--save-maps".into());
@@ -414,7 +450,7 @@ impl Supervision<'_> {
         }
         if let Some(dir) = &self.checkpoint_dir {
             args.push("--checkpoint-dir".into());
-            args.push(dir.display().to_string());
+            args.push(self.place.arg(dir));
             if resume {
                 args.push("--resume".into());
             }
@@ -430,10 +466,10 @@ impl Supervision<'_> {
         let log = log_file(&self.agent_log(robot), resume)?;
         spawn_role(
             &self.exe,
+            &self.place,
             "agent",
             &self.agent_args(robot, resume),
             log,
-            self.secret,
             &[],
             format!("the agent of robot {robot}"),
         )
@@ -533,6 +569,25 @@ impl Supervision<'_> {
     }
 }
 
+/// Checks one of the world's fault requests against the plan; a request the plan could not have
+/// produced is counted (`dropped.off_plan_requests`) and logged, and `true` says: refuse it.
+fn refuse_off_plan(
+    requests: &mut RequestCheck,
+    dropped: &mut DropCounts,
+    tick: u64,
+    action: FaultAction,
+    running: bool,
+) -> bool {
+    match requests.check(tick, action, running) {
+        Ok(()) => false,
+        Err(reason) => {
+            tracing::error!(tick, ?action, %reason, "a fault request off the plan refused");
+            dropped.off_plan_requests += 1;
+            true
+        }
+    }
+}
+
 /// The robot an agent action is about.
 fn action_robot(action: FaultAction) -> usize {
     match action {
@@ -605,11 +660,14 @@ fn run_in(
 
     let exe = executable()?;
     let world_log = logs.join("world.log");
+    let place = RunPlace {
+        run_id,
+        secret,
+        scratch,
+    };
     let mut world_args = vec![
         "--scenario".into(),
-        scenario_path.display().to_string(),
-        "--run-id".into(),
-        run_id.into(),
+        place.arg(&scenario_path),
         "--attempt".into(),
         attempt.to_string(),
     ];
@@ -623,10 +681,10 @@ fn run_in(
         .collect();
     let world = spawn_role(
         &exe,
+        &place,
         "world",
         &world_args,
         log_file(&world_log, false)?,
-        secret,
         &external_secret,
         "the world".into(),
     )?;
@@ -637,7 +695,7 @@ fn run_in(
     let supervision = Supervision {
         exe,
         logs: &logs,
-        run_id,
+        place,
         secret,
         maps_dir: options.dump_maps.then(|| maps_dir.clone()),
         save_maps: options.save_maps.clone(),
@@ -685,6 +743,14 @@ fn run_in(
         swarm.agents.push(Some(child));
     }
 
+    let mut requests = RequestCheck::new(
+        &scenario.faults,
+        scenario.seed,
+        scenario.trial,
+        n,
+        scenario.steps,
+        attempt,
+    );
     let mut recorder = Recorder::new(scenario, options.trajectory_every);
     let mut dropped = DropCounts::default();
     let mut clock = None;
@@ -737,6 +803,17 @@ fn run_in(
                     tick,
                     action: FaultAction::KillWorld,
                     ..
+                } if refuse_off_plan(
+                    &mut requests,
+                    &mut dropped,
+                    tick,
+                    FaultAction::KillWorld,
+                    false,
+                ) => {}
+                WorldEvent::FaultRequest {
+                    tick,
+                    action: FaultAction::KillWorld,
+                    ..
                 } => {
                     tracing::warn!(tick, "killing the world, as the fault plan says");
                     let _ = swarm.world.kill();
@@ -750,7 +827,25 @@ fn run_in(
                     });
                 }
                 WorldEvent::FaultRequest { id, tick, action } => {
-                    let mut reply = supervision.act(&mut swarm, tick, action);
+                    // A restarted robot's old agent may still be on its way out.
+                    let grace = match action {
+                        FaultAction::RestartAgent { .. } => EXIT_GRACE / 2,
+                        _ => Duration::ZERO,
+                    };
+                    let running = swarm.agent_running(action_robot(action), grace);
+                    let mut reply =
+                        if refuse_off_plan(&mut requests, &mut dropped, tick, action, running) {
+                            FaultReply {
+                                id,
+                                error: Some(format!(
+                                    "refused: {action:?} at tick {tick} is not in the fault plan"
+                                )),
+                                checkpoint: None,
+                                checkpoint_error: None,
+                            }
+                        } else {
+                            supervision.act(&mut swarm, tick, action)
+                        };
                     reply.id = id;
                     if let Some(e) = &reply.error {
                         tracing::warn!(?action, tick, %e, "a fault request failed");

@@ -11,7 +11,8 @@
 
 use crate::inproc::Recording;
 use crate::process::{
-    executable, log_file, new_run_id, private_dir, read_maps, scratch_base, spawn_role, EXIT_GRACE,
+    executable, log_file, new_run_id, private_dir, read_maps, scratch_base, spawn_role, RunPlace,
+    EXIT_GRACE,
 };
 use crate::recorder::Recorder;
 use crate::trial::{EngineKind, TrialError, TrialOptions, TrialOutput};
@@ -222,7 +223,7 @@ pub fn run_attempt(
         secret: Some(secret),
         deadline,
         hang: deadline * scenario.faults.hang_ticks_to_crash,
-        connect_timeout: Duration::from_secs(60),
+        connect_timeout: proto::faults::WaitBound::ADMISSION.duration(&scenario.faults),
         stop: options.stop.clone(),
     })
     .map_err(crate::process::ProcessError::from)?;
@@ -232,27 +233,30 @@ pub fn run_attempt(
         goal_types: world.goal_types(),
     };
     let exe = executable()?;
-    let socket = scratch.join("world.sock").display().to_string();
+    let socket = scratch.join("world.sock");
+    let place = RunPlace {
+        run_id: &run_id,
+        secret,
+        scratch: &scratch,
+    };
     for id in 0..n {
         let mut args = vec![
-            "--run-id".to_string(),
-            run_id.clone(),
             "--id".to_string(),
             id.to_string(),
             "--socket".to_string(),
-            socket.clone(),
+            place.arg(&socket),
         ];
         if options.dump_maps {
             args.push("--maps-dir".into());
-            args.push(maps_dir.display().to_string());
+            args.push(place.arg(&maps_dir));
         }
         let log = log_file(&logs.join(format!("robot-{id}.log")), false)?;
         let child = spawn_role(
             &exe,
+            &place,
             "agent",
             &args,
             log,
-            secret,
             &[],
             format!("robot {id}'s agent"),
         )?;

@@ -13,14 +13,20 @@
 //! directory that exists is complete: re-running the sweep skips it (resume), and `--shard i/n`
 //! runs only every n-th trial so that shards can run anywhere and be merged by `cogswarm report`.
 //!
+//! A trial whose files cannot be written (a full disk, a file-size limit, a folder in the way)
+//! fails alone: what could be written is put in place with a `failure.json` naming each file that
+//! failed and why (so the trial is not complete, and a re-run runs it again), the failure is
+//! listed in `DIR/failures.json` (`failures-<i>-of-<n>.json` for a shard), and the sweep goes on
+//! with the other trials ([`SweepOutcome::failed`]).
+//!
 //! Keys and values are those of the one override grammar (`proto::overrides`): they apply to the
 //! base scenario's TOML value tree and the result is deserialised again (`deny_unknown_fields`)
 //! and validated, so every scenario key can be varied and a wrong key or value is an error naming
 //! the sweep file and the key.
 
-use crate::trial::{run_trial_retrying, EngineKind, TrialError, TrialOptions};
+use crate::trial::{run_trial_retrying, EngineKind, TrialError, TrialOptions, WriteFailure};
 use cogswarm_analysis::readers::{read_plan, ReadError, RunDir};
-use cogswarm_analysis::run_dir::{Summary, WriteError};
+use cogswarm_analysis::run_dir::{write_atomic, Summary, WriteError, FAILURE_FILE};
 use cogswarm_analysis::sweep_dir::{
     override_label, show_value, trial_dir, Cell, Condition, Design, Factor, Override, SweepPlan,
     IMITATION_KEY, PLAN_SCHEMA,
@@ -642,6 +648,8 @@ pub enum SweepEvent {
     },
     /// More robot-ticks done.
     Work(u64),
+    /// A trial ran but its results could not all be written: it failed, the sweep goes on.
+    TrialFailed(TrialFailure),
     /// A trial finished and its directory is in place.
     TrialDone {
         condition: String,
@@ -681,6 +689,82 @@ pub struct SweepOutcome {
     pub wall_seconds: f64,
     /// Sum of the trials' own wall times.
     pub trial_seconds: f64,
+    /// Trials that ran but whose results could not be written (each also in
+    /// [`SweepOutcome::failures_file`] and, when it could be written, the trial's `failure.json`).
+    pub failed: Vec<TrialFailure>,
+    /// Where the failures are listed (`DIR/failures.json`, or `DIR/failures-<i>-of-<n>.json` for
+    /// a shard); removed when a run of the sweep has none.
+    pub failures_file: std::path::PathBuf,
+}
+
+/// Schema of a sweep's `failures.json`.
+pub const FAILURES_SCHEMA: &str = "cogswarm.sweep-failures/1";
+
+/// A trial that ran but whose results could not be written.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct TrialFailure {
+    pub condition: String,
+    pub trial: u64,
+    /// The trial's directory: what could be written is there, with `failure.json`, unless
+    /// `recorded_in_dir` is false (the directory itself could not be made or put in place).
+    pub dir: String,
+    pub reason: String,
+    /// Each file that could not be written, and why.
+    pub unwritten: Vec<WriteFailure>,
+    pub recorded_in_dir: bool,
+}
+
+impl std::fmt::Display for TrialFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{}/trial-{}: {}",
+            self.condition, self.trial, self.reason
+        )
+    }
+}
+
+/// The file that lists a sweep's failed trials, for `shard`.
+pub fn failures_file(dir: &Path, shard: Shard) -> std::path::PathBuf {
+    if shard == Shard::ALL {
+        dir.join("failures.json")
+    } else {
+        dir.join(format!("failures-{}-of-{}.json", shard.index, shard.count))
+    }
+}
+
+/// Writes (or, with no failure, removes) the list of failed trials.
+fn record_failures(file: &Path, plan: &SweepPlan, shard: Shard, failed: &[TrialFailure]) {
+    if failed.is_empty() {
+        if let Err(e) = std::fs::remove_file(file) {
+            if e.kind() != std::io::ErrorKind::NotFound {
+                tracing::warn!("{}: cannot remove: {e}", file.display());
+            }
+        }
+        return;
+    }
+    let json = serde_json::json!({
+        "schema": FAILURES_SCHEMA,
+        "sweep": plan.name,
+        "shard": format!("{}/{}", shard.index, shard.count),
+        "failed": failed,
+    });
+    let bytes = serde_json::to_vec_pretty(&json).expect("failures serialise");
+    if let Err(e) = write_atomic(file, &bytes) {
+        tracing::error!(
+            "{}: cannot write the list of failed trials: {e}",
+            file.display()
+        );
+    }
+}
+
+/// What became of one trial of the sweep.
+enum TrialRun {
+    Done(Box<Summary>),
+    /// It ran, but its results could not all be written.
+    Failed(TrialFailure),
+    /// It was stopped (the user, or another trial's error).
+    Stopped,
 }
 
 struct Job {
@@ -763,6 +847,8 @@ pub fn run_sweep(
     let threads_per_trial = (cores / workers).max(1);
     let queue = Mutex::new(jobs.into_iter().collect::<VecDeque<Job>>());
     let first_error: Mutex<Option<SweepError>> = Mutex::new(None);
+    let failures_path = failures_file(dir, options.shard);
+    let failed: Mutex<Vec<TrialFailure>> = Mutex::new(Vec::new());
     let done = AtomicU64::new(0);
     let trial_seconds = Mutex::new(0.0f64);
     let abort = Arc::new(AtomicBool::new(false));
@@ -798,7 +884,15 @@ pub fn run_sweep(
                     };
                     let result = pool.install(|| run_one(plan, dir, &job, options, &abort));
                     match result {
-                        Ok(Some(summary)) => {
+                        Ok(TrialRun::Failed(failure)) => {
+                            tracing::error!("trial {failure}; the sweep goes on");
+                            let mut failed = failed.lock().expect("lock");
+                            failed.push(failure.clone());
+                            record_failures(&failures_path, plan, options.shard, &failed);
+                            drop(failed);
+                            emit(SweepEvent::TrialFailed(failure));
+                        }
+                        Ok(TrialRun::Done(summary)) => {
                             let n = done.fetch_add(1, Ordering::SeqCst) as usize + 1;
                             *trial_seconds.lock().expect("lock") += summary.timing.wall_seconds;
                             emit(SweepEvent::TrialDone {
@@ -810,7 +904,7 @@ pub fn run_sweep(
                                 of: total,
                             });
                         }
-                        Ok(None) => return,
+                        Ok(TrialRun::Stopped) => return,
                         Err(e) => {
                             abort.store(true, Ordering::SeqCst);
                             first_error.lock().expect("lock").get_or_insert(e);
@@ -821,28 +915,38 @@ pub fn run_sweep(
             });
         }
     });
+    let mut failed = failed.into_inner().expect("lock");
+    failed.sort_by(|a, b| (&a.condition, a.trial).cmp(&(&b.condition, b.trial)));
+    let ran = done.load(Ordering::SeqCst) as usize;
+    let interrupted = ran + failed.len() < total;
+    // A run that went through every trial says which failed, if any (an interrupted one keeps
+    // the older list: those trials may not have run again).
+    if !failed.is_empty() || !interrupted {
+        record_failures(&failures_path, plan, options.shard, &failed);
+    }
     if let Some(e) = first_error.into_inner().expect("lock") {
         return Err(e);
     }
-    let ran = done.load(Ordering::SeqCst) as usize;
     Ok(SweepOutcome {
         ran,
         already_complete,
         other_shards,
-        interrupted: ran < total,
+        interrupted,
         wall_seconds: started.elapsed().as_secs_f64(),
         trial_seconds: trial_seconds.into_inner().expect("lock"),
+        failed,
+        failures_file: failures_path,
     })
 }
 
-/// Runs one trial and puts its directory in place; `Ok(None)` if it was stopped.
+/// Runs one trial and puts its directory in place.
 fn run_one(
     plan: &SweepPlan,
     dir: &Path,
     job: &Job,
     options: &SweepOptions,
     abort: &Arc<AtomicBool>,
-) -> Result<Option<Summary>, SweepError> {
+) -> Result<TrialRun, SweepError> {
     let condition = &plan.conditions[job.condition];
     let scenario = condition.scenario_for(job.trial);
     let detail = plan.detail_trials.contains(&job.trial);
@@ -891,7 +995,7 @@ fn run_one(
             }
         })?;
     if !output.summary.complete {
-        return Ok(None);
+        return Ok(TrialRun::Stopped);
     }
     if let Some(p) = &options.progress {
         let rest = plan.steps - plan.steps / 200 * 200;
@@ -900,12 +1004,25 @@ fn run_one(
         }
     }
     let last = trial_dir(dir, &condition.id, job.trial);
+    let failure = |reason: String, unwritten: Vec<WriteFailure>, recorded_in_dir: bool| {
+        TrialRun::Failed(TrialFailure {
+            condition: condition.id.clone(),
+            trial: job.trial,
+            dir: last.display().to_string(),
+            reason,
+            unwritten,
+            recorded_in_dir,
+        })
+    };
     let parent = last.parent().expect("a trial dir has a parent");
     let name = format!("trial-{}", job.trial);
-    std::fs::create_dir_all(parent).map_err(|source| SweepError::Write {
-        path: parent.display().to_string(),
-        source,
-    })?;
+    if let Err(e) = std::fs::create_dir_all(parent) {
+        return Ok(failure(
+            format!("{}: cannot create: {e}", parent.display()),
+            Vec::new(),
+            false,
+        ));
+    }
     // Leftovers of this trial from a killed run.
     if let Ok(entries) = std::fs::read_dir(parent) {
         for entry in entries.flatten() {
@@ -916,22 +1033,65 @@ fn run_one(
         }
     }
     let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
-    output
-        .write(&scenario, &tmp)
-        .map_err(|source| SweepError::Trial {
-            condition: condition.id.clone(),
-            trial: job.trial,
-            source,
-        })?;
+    let written = output.write(&scenario, &tmp);
+    // What could not be written: the trial failed. What could is kept, beside a failure.json
+    // that says what is missing (so that the trial is not taken for complete).
+    let mut unwritten = None;
+    if let Err(e) = written {
+        // Named as they will be once the directory is in place.
+        let e = match e {
+            TrialError::Write { failed, .. } => {
+                let (from, to) = (tmp.display().to_string(), last.display().to_string());
+                TrialError::Write {
+                    dir: to.clone(),
+                    failed: failed
+                        .into_iter()
+                        .map(|f| WriteFailure {
+                            path: f.path.replacen(&from, &to, 1),
+                            reason: f.reason.replace(&from, &to),
+                        })
+                        .collect(),
+                }
+            }
+            other => other,
+        };
+        let record = e.failure_json(&scenario, options.engine);
+        let bytes = serde_json::to_vec_pretty(&record).expect("a failure serialises");
+        let recorded = write_atomic(&tmp.join(FAILURE_FILE), &bytes);
+        if let Err(w) = &recorded {
+            tracing::error!("{}: cannot write: {w}", tmp.join(FAILURE_FILE).display());
+        }
+        let reason = e.to_string();
+        let failed = match e {
+            TrialError::Write { failed, .. } => failed,
+            _ => Vec::new(),
+        };
+        unwritten = Some((reason, failed, recorded.is_ok()));
+    }
+    if unwritten.as_ref().is_some_and(|(_, _, recorded)| !recorded) {
+        // Without its failure.json the directory would look complete: not put in place.
+        let _ = std::fs::remove_dir_all(&tmp);
+        let (reason, failed, _) = unwritten.expect("checked");
+        return Ok(failure(reason, failed, false));
+    }
     if last.exists() {
-        // An incomplete directory of an older version: replace it.
+        // An incomplete directory of an older version, or of a failed run: replace it.
         let _ = std::fs::remove_dir_all(&last);
     }
-    std::fs::rename(&tmp, &last).map_err(|source| SweepError::Write {
-        path: last.display().to_string(),
-        source,
-    })?;
-    Ok(Some(output.summary))
+    if let Err(e) = std::fs::rename(&tmp, &last) {
+        let _ = std::fs::remove_dir_all(&tmp);
+        let mut reason = format!("{}: cannot put the trial in place: {e}", last.display());
+        let mut failed = Vec::new();
+        if let Some((cause, unwritten, _)) = unwritten {
+            reason = format!("{cause}; {reason}");
+            failed = unwritten;
+        }
+        return Ok(failure(reason, failed, false));
+    }
+    Ok(match unwritten {
+        Some((reason, failed, recorded)) => failure(reason, failed, recorded),
+        None => TrialRun::Done(Box::new(output.summary)),
+    })
 }
 
 #[cfg(test)]

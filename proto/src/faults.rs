@@ -117,6 +117,126 @@ pub struct FaultPlan {
     pub hang_ticks_to_crash: u32,
     /// Process engine: how long the world waits for a command before it checks the agent (ms).
     pub deadline_ms: u64,
+    /// Process engine, the bound of admission: how long the world waits for every agent, the
+    /// recorder and the supervisor before tick 0 (ms).
+    #[serde(skip_serializing_if = "default_admission")]
+    pub admission_timeout_ms: u64,
+    /// Process engine: how long the world waits, its clock paused, for a restarted agent to
+    /// join (ms); past it the restart fails and the body crashes.
+    #[serde(skip_serializing_if = "default_rejoin")]
+    pub rejoin_timeout_ms: u64,
+    /// Process engine: how long the world waits for the supervisor (`cogswarm`) to answer a
+    /// fault request (ms); past it the run fails.
+    #[serde(skip_serializing_if = "default_supervisor")]
+    pub supervisor_timeout_ms: u64,
+    /// Process engine: how long a world that asked to be killed (`kill_world`) waits for it
+    /// (ms); past it the run fails.
+    #[serde(skip_serializing_if = "default_kill_world")]
+    pub kill_world_timeout_ms: u64,
+    /// Process engine, the recorder's back-pressure: how long the world waits for the recorder
+    /// to make room for one more event (ms); past it the run fails.
+    #[serde(skip_serializing_if = "default_recorder")]
+    pub recorder_timeout_ms: u64,
+    /// Process engine: how long the world stays, after the end, for the recorder to read
+    /// everything (ms).
+    #[serde(skip_serializing_if = "default_recorder_linger")]
+    pub recorder_linger_ms: u64,
+}
+
+// A bound at its default is left out of `scenario.toml` and `faults.json` (unchanged files).
+fn default_admission(ms: &u64) -> bool {
+    WaitBound::ADMISSION.is_default(ms)
+}
+
+fn default_rejoin(ms: &u64) -> bool {
+    WaitBound::REJOIN.is_default(ms)
+}
+
+fn default_supervisor(ms: &u64) -> bool {
+    WaitBound::SUPERVISOR.is_default(ms)
+}
+
+fn default_kill_world(ms: &u64) -> bool {
+    WaitBound::KILL_WORLD.is_default(ms)
+}
+
+fn default_recorder(ms: &u64) -> bool {
+    WaitBound::RECORDER.is_default(ms)
+}
+
+fn default_recorder_linger(ms: &u64) -> bool {
+    WaitBound::RECORDER_LINGER.is_default(ms)
+}
+
+/// One of the bounded waits of a process-engine run: its `[faults]` key, default and allowed
+/// range (ms). Every wait the world makes is one of these (or `deadline_ms` times
+/// `hang_ticks_to_crash`), and an expired one names its key and value.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct WaitBound {
+    /// Its key in `[faults]`.
+    pub key: &'static str,
+    pub default_ms: u64,
+    pub min_ms: u64,
+    pub max_ms: u64,
+}
+
+impl WaitBound {
+    pub const ADMISSION: WaitBound = WaitBound::new("admission_timeout_ms", 60_000, 3_600_000);
+    pub const REJOIN: WaitBound = WaitBound::new("rejoin_timeout_ms", 60_000, 3_600_000);
+    pub const SUPERVISOR: WaitBound = WaitBound::new("supervisor_timeout_ms", 30_000, 3_600_000);
+    pub const KILL_WORLD: WaitBound = WaitBound::new("kill_world_timeout_ms", 10_000, 600_000);
+    pub const RECORDER: WaitBound = WaitBound::new("recorder_timeout_ms", 60_000, 3_600_000);
+    pub const RECORDER_LINGER: WaitBound = WaitBound {
+        key: "recorder_linger_ms",
+        default_ms: 3_000,
+        min_ms: 0,
+        max_ms: 600_000,
+    };
+    /// Every bound, in the order the world meets them.
+    pub const ALL: [WaitBound; 6] = [
+        WaitBound::ADMISSION,
+        WaitBound::REJOIN,
+        WaitBound::SUPERVISOR,
+        WaitBound::KILL_WORLD,
+        WaitBound::RECORDER,
+        WaitBound::RECORDER_LINGER,
+    ];
+
+    const fn new(key: &'static str, default_ms: u64, max_ms: u64) -> WaitBound {
+        WaitBound {
+            key,
+            default_ms,
+            min_ms: 100,
+            max_ms,
+        }
+    }
+
+    /// Whether `ms` is this bound's default (then left out of `scenario.toml`).
+    pub fn is_default(&self, ms: &u64) -> bool {
+        *ms == self.default_ms
+    }
+
+    /// This bound's value in `plan`.
+    pub fn of(&self, plan: &FaultPlan) -> u64 {
+        match self.key {
+            "admission_timeout_ms" => plan.admission_timeout_ms,
+            "rejoin_timeout_ms" => plan.rejoin_timeout_ms,
+            "supervisor_timeout_ms" => plan.supervisor_timeout_ms,
+            "kill_world_timeout_ms" => plan.kill_world_timeout_ms,
+            "recorder_timeout_ms" => plan.recorder_timeout_ms,
+            _ => plan.recorder_linger_ms,
+        }
+    }
+
+    /// This bound's value in `plan`, as a duration.
+    pub fn duration(&self, plan: &FaultPlan) -> std::time::Duration {
+        std::time::Duration::from_millis(self.of(plan))
+    }
+
+    /// How an expiry names the bound: `` `faults.supervisor_timeout_ms` = 30000 ``.
+    pub fn describe(&self, ms: u64) -> String {
+        format!("`faults.{}` = {ms}", self.key)
+    }
 }
 
 impl Default for FaultPlan {
@@ -132,6 +252,12 @@ impl Default for FaultPlan {
             checkpoint_every: 500,
             hang_ticks_to_crash: 3,
             deadline_ms: 2000,
+            admission_timeout_ms: WaitBound::ADMISSION.default_ms,
+            rejoin_timeout_ms: WaitBound::REJOIN.default_ms,
+            supervisor_timeout_ms: WaitBound::SUPERVISOR.default_ms,
+            kill_world_timeout_ms: WaitBound::KILL_WORLD.default_ms,
+            recorder_timeout_ms: WaitBound::RECORDER.default_ms,
+            recorder_linger_ms: WaitBound::RECORDER_LINGER.default_ms,
         }
     }
 }
@@ -253,7 +379,37 @@ impl FaultPlan {
                 format!("must lie in 10..=600000, got {}", self.deadline_ms),
             );
         }
+        for bound in WaitBound::ALL {
+            let ms = bound.of(self);
+            if !(bound.min_ms..=bound.max_ms).contains(&ms) {
+                return bad(
+                    bound.key.into(),
+                    format!(
+                        "a wait bound in milliseconds: must lie in {}..={}, got {ms}",
+                        bound.min_ms, bound.max_ms
+                    ),
+                );
+            }
+        }
         Ok(())
+    }
+
+    /// The longest the world may stay silent on `events` between two events of a sound run: a
+    /// restart's supervisor answer and rejoin, a hang's missed deadlines and the kill's answer,
+    /// the wait to be killed, admission. The progress watchdog's default is derived from it.
+    pub fn longest_silence(&self) -> std::time::Duration {
+        let ms = |v: u64| std::time::Duration::from_millis(v);
+        let deadlines = ms(self.deadline_ms) * (self.hang_ticks_to_crash + 1);
+        let supervisor = ms(self.supervisor_timeout_ms);
+        [
+            ms(self.admission_timeout_ms),
+            supervisor + ms(self.rejoin_timeout_ms),
+            deadlines + supervisor + ms(self.deadline_ms),
+            ms(self.kill_world_timeout_ms),
+        ]
+        .into_iter()
+        .max()
+        .unwrap_or_default()
     }
 
     /// The plan expanded into faults in the order they happen: by tick, then scheduled kills (in
@@ -825,6 +981,56 @@ mod tests {
         p.kill_world = Some(100);
         assert_eq!(p.validate(5, 100).unwrap_err().key, "kill_world");
         assert!(plan().validate(5, 100).is_ok());
+    }
+
+    #[test]
+    fn every_wait_bound_is_validated_naming_its_key_and_range() {
+        for bound in WaitBound::ALL {
+            assert_eq!(bound.of(&plan()), bound.default_ms, "{}", bound.key);
+            let below = bound.min_ms.checked_sub(1);
+            for bad in below.into_iter().chain([bound.max_ms + 1]) {
+                let p: FaultPlan =
+                    toml::from_str(&format!("{} = {bad}\n", bound.key)).expect("a plan");
+                assert_eq!(bound.of(&p), bad);
+                let e = p.validate(5, 100).unwrap_err();
+                assert_eq!(e.key, bound.key);
+                let range = format!("{}..={}", bound.min_ms, bound.max_ms);
+                assert!(
+                    e.reason.contains(&range) && e.reason.contains(&format!("got {bad}")),
+                    "{}: {}",
+                    e.key,
+                    e.reason
+                );
+            }
+        }
+        // Defaults are left out of the plan as written; a bound set is kept.
+        let written = toml::to_string(&plan()).unwrap();
+        assert!(!written.contains("timeout_ms"), "{written}");
+        let mut p = plan();
+        p.supervisor_timeout_ms = 500;
+        let written = toml::to_string(&p).unwrap();
+        assert!(written.contains("supervisor_timeout_ms = 500"), "{written}");
+        let back: FaultPlan = toml::from_str(&written).unwrap();
+        assert_eq!(back, p);
+        assert_eq!(
+            WaitBound::SUPERVISOR.describe(500),
+            "`faults.supervisor_timeout_ms` = 500"
+        );
+    }
+
+    #[test]
+    fn the_longest_silence_covers_every_wait_between_two_events() {
+        let p = plan();
+        // Defaults: a supervisor's answer (30 s) and a restarted agent's join (60 s).
+        assert_eq!(p.longest_silence(), std::time::Duration::from_secs(90));
+        let mut p = plan();
+        p.deadline_ms = 100_000;
+        p.hang_ticks_to_crash = 2;
+        // Three deadlines, the kill's answer, the wait to see the agent gone.
+        assert_eq!(
+            p.longest_silence(),
+            std::time::Duration::from_secs(300 + 30 + 100)
+        );
     }
 
     #[test]

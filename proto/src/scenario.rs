@@ -1087,6 +1087,27 @@ mod tests {
     }
 
     #[test]
+    fn a_wait_bound_out_of_range_is_refused_naming_its_key_and_range() {
+        let e = refused(&paper_with("", "", "[faults]\nsupervisor_timeout_ms = 5\n")).to_string();
+        assert!(
+            e.contains("`faults.supervisor_timeout_ms`")
+                && e.contains("100..=3600000")
+                && e.contains("got 5"),
+            "{e}"
+        );
+        let e = refused(&paper_with(
+            "",
+            "",
+            "[faults]\nrecorder_linger_ms = 600001\n",
+        ))
+        .to_string();
+        assert!(
+            e.contains("`faults.recorder_linger_ms`") && e.contains("0..=600000"),
+            "{e}"
+        );
+    }
+
+    #[test]
     fn sizes_that_would_make_an_allocation_impossible_are_refused_by_their_key() {
         // A landmark ring is counted before it is expanded.
         let ring = PAPER_SCENARIO_TOML

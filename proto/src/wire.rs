@@ -256,11 +256,19 @@ pub struct DropCounts {
     pub wrong_tick: u64,
     pub wrong_robot: u64,
     pub malformed: u64,
+    /// Fault requests the supervisor refused: the fault plan (or the world's rules for lost
+    /// agents) could not have produced them.
+    pub off_plan_requests: u64,
 }
 
 impl DropCounts {
     pub fn total(&self) -> u64 {
-        self.wrong_protocol + self.wrong_run + self.wrong_tick + self.wrong_robot + self.malformed
+        self.wrong_protocol
+            + self.wrong_run
+            + self.wrong_tick
+            + self.wrong_robot
+            + self.malformed
+            + self.off_plan_requests
     }
 
     /// Checks a header against what is expected; counts and returns false when it must be dropped.
@@ -285,6 +293,7 @@ impl DropCounts {
         self.wrong_tick += other.wrong_tick;
         self.wrong_robot += other.wrong_robot;
         self.malformed += other.malformed;
+        self.off_plan_requests += other.off_plan_requests;
     }
 }
 

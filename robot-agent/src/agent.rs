@@ -22,8 +22,8 @@ use std::time::Duration;
 /// both binaries.
 #[derive(Clone, Debug, clap::Args)]
 pub struct AgentArgs {
-    /// Run id of the world to join.
-    #[arg(long)]
+    /// Run id of the world to join (default: `COGSWARM_RUN_ID`, which the orchestrator sets).
+    #[arg(long, env = link::process::RUN_ID_ENV, hide_env_values = true)]
     pub run_id: String,
     /// The robot this agent drives.
     #[arg(long)]

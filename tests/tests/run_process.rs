@@ -575,3 +575,70 @@ fn leaders_start_with_their_maps_alike_on_both_engines_and_a_bad_map_is_refused(
         "{stderr}"
     );
 }
+
+/// The run id is not in any child's argv (which every local user can read in
+/// `/proc/PID/cmdline`, and would then know the names of the run's files): the children get it
+/// in their environment, and their paths relative to the scratch directory, their working
+/// directory.
+#[test]
+fn the_run_id_is_in_no_childs_argv() {
+    let dir = temp_dir();
+    let out = dir.path().join("run");
+    let run_id = format!("t-argv-{}", std::process::id());
+    let mut child = cogswarm_run(
+        &out,
+        &[
+            "--robots",
+            "3",
+            "--steps",
+            "10000000",
+            "--run-id",
+            &run_id,
+            "--dump-maps",
+            "--restart",
+            "on-failure",
+        ],
+    )
+    .spawn()
+    .unwrap();
+    let pid = child.id();
+    assert!(
+        eventually(Duration::from_secs(20), || children_of_orchestrator(pid)
+            .len()
+            == 4),
+        "the swarm starts"
+    );
+    let children = children_of_orchestrator(pid);
+    let mut agents = 0;
+    for (child_pid, comm) in &children {
+        let cmdline = std::fs::read(format!("/proc/{child_pid}/cmdline")).unwrap();
+        let args = String::from_utf8_lossy(&cmdline).replace('\0', " ");
+        assert!(
+            !args.contains(&run_id),
+            "{comm}'s argv names the run: {args}"
+        );
+        let key = link::run::run_key(&run_id);
+        assert!(
+            !args.contains(&key),
+            "{comm}'s argv names the run's key: {args}"
+        );
+        let environ = std::fs::read(format!("/proc/{child_pid}/environ")).unwrap();
+        let wanted = format!("COGSWARM_RUN_ID={run_id}");
+        assert!(
+            environ.split(|&b| b == 0).any(|v| v == wanted.as_bytes()),
+            "{comm} has the run id in its environment"
+        );
+        if comm == "robot-agent" {
+            agents += 1;
+            assert!(args.contains("--checkpoint-dir checkpoints"), "{args}");
+        }
+    }
+    assert_eq!(agents, 3, "{children:?}");
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(pid as i32, libc::SIGTERM) };
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(1), "an interrupted run exits 1");
+    // It ran: the world and the agents found their run from the environment.
+    let summary = read_json(&out.join("summary.json"));
+    assert!(summary["steps"].as_u64().is_some(), "{summary}");
+}

@@ -981,3 +981,112 @@ fn discovery_shares_by_the_papers_ticks_are_those_counted_from_robots_csv() {
     assert_eq!(d["found_all_by"][1]["tick"], 1683);
     assert_eq!(d["all_goals"].as_array().unwrap().len(), 3);
 }
+
+/// A trial whose results cannot be written (here a file-size limit, as a full disk would be)
+/// fails alone: the sweep goes on with the others, puts what could be written in place with a
+/// `failure.json` naming each file that failed, lists the failed trials in `failures.json`, and
+/// ends non-zero naming them; the same command then runs the failed trials again, and only them.
+#[test]
+fn a_sweep_trial_that_cannot_be_written_is_reported_and_the_others_go_on() {
+    let dir = temp_dir();
+    // Trial 0 of each condition is a detailed one: its trajectories (every tick, 10 robots,
+    // 300 ticks: about 100 KB) pass the limit, every file of trial 1 fits.
+    let sweep = write_sweep(
+        dir.path(),
+        r#"
+name = "small"
+base = "tiny.toml"
+trials = 2
+steps = 300
+trajectory_every = 1
+
+[crossed]
+imitation.enabled = [false, true]
+"#,
+    );
+    let out = dir.path().join("out");
+    let script = format!(
+        "ulimit -f {LIMIT_KB}; exec {} sweep {} --engine inproc --jobs 2 --out {}",
+        binary("cogswarm").display(),
+        sweep.display(),
+        out.display()
+    );
+    let run = Command::new("bash")
+        .args(["-c", &script])
+        .env("COGSWARM_LOG", "error")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(1), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(stderr.contains("2 of 4 trials failed"), "{stderr}");
+    let conditions = ["imitation.enabled=false", "imitation.enabled=true"];
+    for condition in conditions {
+        let trials = out.join("trials").join(condition);
+        // The other trial's results are there, complete.
+        let summary = tests::read_json(&trials.join("trial-1/summary.json"));
+        assert_eq!(summary["complete"], true);
+        assert!(!trials.join("trial-1/failure.json").exists());
+        // The failed one is named, with what could not be written, and kept what could be.
+        assert!(stderr.contains(&format!("{condition}/trial-0")), "{stderr}");
+        let failure = tests::read_json(&trials.join("trial-0/failure.json"));
+        let unwritten = failure["unwritten"].as_array().unwrap();
+        assert!(
+            unwritten.iter().any(|f| f["path"]
+                .as_str()
+                .unwrap()
+                .ends_with("trial-0/trajectories.csv")
+                && f["reason"].as_str().unwrap().contains("File too large")),
+            "{failure}"
+        );
+        assert!(trials.join("trial-0/scenario.toml").exists());
+    }
+    let failures = tests::read_json(&out.join("failures.json"));
+    assert_eq!(failures["schema"], "cogswarm.sweep-failures/1");
+    let failed: Vec<(String, u64)> = failures["failed"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| {
+            (
+                f["condition"].as_str().unwrap().to_string(),
+                f["trial"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        failed,
+        conditions
+            .iter()
+            .map(|c| (c.to_string(), 0))
+            .collect::<Vec<_>>()
+    );
+    assert_eq!(tests::temporary_files(&out), Vec::<PathBuf>::new());
+
+    // Without the limit, the same command runs the two failed trials, and only them.
+    let stdout = run_ok(&[
+        "sweep",
+        sweep.to_str().unwrap(),
+        "--engine",
+        "inproc",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        stdout.contains("2 trials run, 0 failed, 2 already complete"),
+        "{stdout}"
+    );
+    assert!(!out.join("failures.json").exists());
+    for condition in conditions {
+        let trial = out.join("trials").join(condition).join("trial-0");
+        assert!(!trial.join("failure.json").exists());
+        assert_eq!(
+            tests::read_json(&trial.join("summary.json"))["complete"],
+            true
+        );
+    }
+}
+
+/// The file-size limit of the test above (KiB): above every file of a plain trial and the plan,
+/// below a detailed trial's trajectories.
+const LIMIT_KB: u64 = 40;

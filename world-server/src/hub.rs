@@ -8,7 +8,7 @@ use crate::external::ExternalBodies;
 use crate::lockstep::{self, Agents, Interrupt, LockstepError, TickSink};
 use crate::World;
 use link::body_hub::BodyReading;
-use link::hub::{EventsOut, HubError, HubOptions, WorldHub};
+use link::hub::{EventsOut, HubBounds, HubError, HubOptions, WorldHub};
 use link::secret::{secret_from_env, EXTERNAL_SECRET_ENV, SECRET_ENV};
 use link::TransportError;
 use proto::events::TickEvents;
@@ -29,8 +29,9 @@ pub struct WorldArgs {
     /// Scenario file (TOML).
     #[arg(long)]
     pub scenario: PathBuf,
-    /// Run id: names the run's services and shared memory (a-z, 0-9, '-').
-    #[arg(long)]
+    /// Run id: names the run's services and shared memory (a-z, 0-9, '-'; default:
+    /// `COGSWARM_RUN_ID`, which the orchestrator sets).
+    #[arg(long, env = link::process::RUN_ID_ENV, hide_env_values = true)]
     pub run_id: String,
     /// How long to wait for a robot's command before checking that its agent lives (ms;
     /// default: the scenario's `faults.deadline_ms`).
@@ -40,9 +41,10 @@ pub struct WorldArgs {
     /// `faults.hang_ticks_to_crash` deadlines).
     #[arg(long)]
     pub hang_ms: Option<u64>,
-    /// How long to wait for every agent and the recorder to connect (s).
-    #[arg(long, default_value_t = 60)]
-    pub connect_timeout_s: u64,
+    /// How long to wait for every agent and the recorder to connect (s, 1..=3600; default: the
+    /// scenario's `faults.admission_timeout_ms`).
+    #[arg(long)]
+    pub connect_timeout_s: Option<u64>,
     /// Start without waiting for a recorder (nobody gathers the results, nobody supervises: a
     /// scenario that injects faults is refused, and lost agents are never restarted).
     #[arg(long)]
@@ -63,7 +65,7 @@ impl WorldArgs {
             run_id: self.run_id.clone(),
             deadline_ms: self.deadline_ms,
             hang_ms: self.hang_ms,
-            connect_timeout: Duration::from_secs(self.connect_timeout_s),
+            connect_timeout: self.connect_timeout_s.map(Duration::from_secs),
             no_recorder: self.no_recorder,
             attempt: self.attempt,
             external: self.external.clone(),
@@ -107,8 +109,9 @@ pub struct ServeOptions {
     /// A live agent that sends no command for this long is declared hung (default:
     /// `faults.hang_ticks_to_crash` deadlines).
     pub hang_ms: Option<u64>,
-    /// How long to wait for every agent and the recorder to connect.
-    pub connect_timeout: Duration,
+    /// How long to wait for every agent and the recorder to connect (default: the scenario's
+    /// `faults.admission_timeout_ms`).
+    pub connect_timeout: Option<Duration>,
     /// Start without waiting for a recorder (nobody gathers the results, nobody supervises).
     pub no_recorder: bool,
     /// Which attempt of the trial this is (a retry leaves out `faults.kill_world`).
@@ -386,6 +389,16 @@ pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeE
     let hang = options
         .hang_ms
         .map_or(deadline * plan.hang_ticks_to_crash, Duration::from_millis);
+    let connect_timeout = match options.connect_timeout {
+        Some(t) if !(1..=3600).contains(&t.as_secs()) => {
+            return Err(ServeError::Refused(format!(
+                "--connect-timeout-s: must lie in 1..=3600 (s), got {}",
+                t.as_secs()
+            )))
+        }
+        Some(t) => t,
+        None => proto::faults::WaitBound::ADMISSION.duration(&plan),
+    };
     let mut hub = WorldHub::create(HubOptions {
         run_id: options.run_id.clone(),
         robots: n,
@@ -395,7 +408,8 @@ pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeE
         external: options.external.clone(),
         deadline,
         hang,
-        connect_timeout: options.connect_timeout,
+        connect_timeout,
+        bounds: HubBounds::of(&plan),
         supervised,
         needs_supervisor: faults.needs_supervisor(),
         stop: stop.clone(),

@@ -4,8 +4,8 @@
 //! the reason (never a panic).
 
 use crate::run_dir::{
-    ModeCounts, Summary, TrajectoryPoint, MAPS_DIR, MODES_FILE, SCENARIO_FILE, SUMMARY_FILE,
-    TRAJECTORIES_FILE,
+    ModeCounts, Summary, TrajectoryPoint, FAILURE_FILE, MAPS_DIR, MODES_FILE, SCENARIO_FILE,
+    SUMMARY_FILE, TRAJECTORIES_FILE,
 };
 use crate::sweep_dir::{
     override_label, show_value, trial_dir, Cell, SweepPlan, PLAN_FILE, PLAN_SCHEMA,
@@ -117,11 +117,12 @@ impl RunDir {
         Ok(summary)
     }
 
-    /// `summary.json` if the run is complete; `Ok(None)` if the file is absent or the run was
-    /// interrupted. A sweep's trial directory is complete once its summary is there (it is
-    /// written last, and the directory is renamed into place only then).
+    /// `summary.json` if the run is complete; `Ok(None)` if the file is absent, the run was
+    /// interrupted, or a `failure.json` says some of its files could not be written. A sweep's
+    /// trial directory is complete once its summary is there (it is written last, and the
+    /// directory is renamed into place only then) and no failure is.
     pub fn complete_summary(&self) -> Result<Option<Summary>, ReadError> {
-        if !self.path.join(SUMMARY_FILE).exists() {
+        if !self.path.join(SUMMARY_FILE).exists() || self.path.join(FAILURE_FILE).exists() {
             return Ok(None);
         }
         let summary = self.summary()?;

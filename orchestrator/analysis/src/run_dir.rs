@@ -17,6 +17,9 @@ pub const MODES_FILE: &str = "modes.csv";
 pub const TRAJECTORIES_FILE: &str = "trajectories.csv";
 /// The folder of the dumped cognitive maps, `maps/robot-<id>.json`.
 pub const MAPS_DIR: &str = "maps";
+/// Why a run failed (schema `cogswarm.failure/1`): a run directory holding it is not complete,
+/// even when its `summary.json` was written (a map or another file could not be).
+pub const FAILURE_FILE: &str = "failure.json";
 
 /// One robot's line of the summary.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

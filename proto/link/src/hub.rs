@@ -15,8 +15,9 @@ use crate::ports::{
 };
 use crate::run::{self, iox};
 use crate::TransportError;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
-use proto::faults::{FaultAction, LostAgent};
+use proto::faults::{FaultAction, FaultPlan, LostAgent, WaitBound};
 use proto::wire::{
     codec, join_id, AgentMessage, BodyCommand, BodyReport, ClockReport, Control, ControlEnvelope,
     DropCounts, EventEnvelope, FaultReply, SupervisorEnvelope, TickSlot, WireHeader, WorldEvent,
@@ -28,12 +29,46 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// How long the supervisor may take to answer a fault request.
-pub const SUPERVISOR_TIMEOUT: Duration = Duration::from_secs(30);
-/// How long a world asked to be killed waits for it before it gives up.
-const KILL_WORLD_TIMEOUT: Duration = Duration::from_secs(10);
-/// How long the world stays, after the end, for the recorder to read everything.
-const RECORDER_LINGER: Duration = Duration::from_secs(3);
+/// The world's bounded waits besides admission (`HubOptions::connect_timeout`) and the
+/// exchange's deadlines, each from its `[faults]` key ([`WaitBound`]); an expired one names its
+/// key and value.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct HubBounds {
+    /// A restarted agent's join (`faults.rejoin_timeout_ms`).
+    pub rejoin: Duration,
+    /// The supervisor's answer to a fault request (`faults.supervisor_timeout_ms`).
+    pub supervisor: Duration,
+    /// A world that asked to be killed waits this long for it (`faults.kill_world_timeout_ms`).
+    pub kill_world: Duration,
+    /// The recorder's back-pressure: the wait for room for one event (`faults.recorder_timeout_ms`).
+    pub recorder: Duration,
+    /// After the end, the wait for the recorder to read everything (`faults.recorder_linger_ms`).
+    pub recorder_linger: Duration,
+}
+
+impl HubBounds {
+    /// The bounds of `plan`.
+    pub fn of(plan: &FaultPlan) -> HubBounds {
+        HubBounds {
+            rejoin: WaitBound::REJOIN.duration(plan),
+            supervisor: WaitBound::SUPERVISOR.duration(plan),
+            kill_world: WaitBound::KILL_WORLD.duration(plan),
+            recorder: WaitBound::RECORDER.duration(plan),
+            recorder_linger: WaitBound::RECORDER_LINGER.duration(plan),
+        }
+    }
+}
+
+impl Default for HubBounds {
+    fn default() -> HubBounds {
+        HubBounds::of(&FaultPlan::default())
+    }
+}
+
+/// How `bound` names itself on expiry, with the value in force.
+fn expired(bound: WaitBound, value: Duration) -> String {
+    bound.describe(value.as_millis() as u64)
+}
 
 /// Why the hub stopped what it was doing.
 #[derive(Debug, thiserror::Error)]
@@ -156,6 +191,10 @@ impl Admission {
 pub struct EventsOut {
     publisher: BytesPublisher,
     tag: u64,
+    /// Set by the publisher's back-pressure handler when the recorder left no room for
+    /// [`HubBounds::recorder`].
+    recorder_expired: Arc<AtomicBool>,
+    recorder_bound: Duration,
 }
 
 impl EventsOut {
@@ -165,7 +204,17 @@ impl EventsOut {
             run_tag: self.tag,
             event,
         };
-        ports::send_bytes(&self.publisher, &codec::encode(&envelope))
+        ports::send_bytes(&self.publisher, &codec::encode(&envelope)).map_err(|e| {
+            if self.recorder_expired.load(Ordering::SeqCst) {
+                TransportError::Protocol(format!(
+                    "the recorder took no event for {} ms (its back-pressure bound, {})",
+                    self.recorder_bound.as_millis(),
+                    expired(WaitBound::RECORDER, self.recorder_bound)
+                ))
+            } else {
+                e
+            }
+        })
     }
 }
 
@@ -182,8 +231,11 @@ pub struct HubOptions {
     pub deadline: Duration,
     /// A live agent silent for this long is declared hung.
     pub hang: Duration,
-    /// How long to wait for every agent and the recorder to connect, and for a restarted agent.
+    /// Admission's bound: how long to wait for every agent, the recorder and the supervisor
+    /// to connect (`faults.admission_timeout_ms`).
     pub connect_timeout: Duration,
+    /// The other waits' bounds.
+    pub bounds: HubBounds,
     /// Whether a recorder (and supervisor) takes part: without one the world starts at once.
     pub supervised: bool,
     /// Whether the run needs the supervisor connected before tick 0 (it injects faults).
@@ -263,13 +315,33 @@ impl WorldHub {
             limits.control_message_bytes,
             "control publisher",
         )?;
+        // No overflow (the world waits for a slow recorder rather than lose a record), but no
+        // wait without an end: past the recorder's bound a send fails.
+        let recorder_expired = Arc::new(AtomicBool::new(false));
+        let events_publisher = {
+            let expired = recorder_expired.clone();
+            let bound = options.bounds.recorder;
+            services
+                .events
+                .publisher_builder()
+                .initial_max_slice_len(limits.event_message_bytes)
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .set_backpressure_handler(move |info: &BackpressureInfo| {
+                    if info.elapsed_time >= bound {
+                        expired.store(true, Ordering::SeqCst);
+                        BackpressureAction::DiscardDataAndFail
+                    } else {
+                        BackpressureAction::Retry
+                    }
+                })
+                .create()
+                .map_err(iox("events publisher"))?
+        };
         let events = Rc::new(EventsOut {
-            publisher: ports::bytes_publisher(
-                &services.events,
-                limits.event_message_bytes,
-                "events publisher",
-            )?,
+            publisher: events_publisher,
             tag: run::run_tag(&run_id),
+            recorder_expired,
+            recorder_bound: options.bounds.recorder,
         });
         let supervisor_in = services
             .supervisor
@@ -499,9 +571,10 @@ impl WorldHub {
                     .map(BodyHub::missing)
                     .unwrap_or_default();
                 let reason = format!(
-                    "after {} s only {joined} of {n} agents joined (recorder connected: \
-                     {recorder}, supervisor connected: {supervisor_ready}{})",
-                    self.options.connect_timeout.as_secs(),
+                    "after {} s (the admission bound, {}) only {joined} of {n} agents joined \
+                     (recorder connected: {recorder}, supervisor connected: {supervisor_ready}{})",
+                    self.options.connect_timeout.as_secs_f64(),
+                    expired(WaitBound::ADMISSION, self.options.connect_timeout),
                     if missing_bridges.is_empty() {
                         String::new()
                     } else {
@@ -534,7 +607,8 @@ impl WorldHub {
         let id = self.request_id;
         self.events
             .publish(WorldEvent::FaultRequest { id, tick, action })?;
-        let until = Instant::now() + SUPERVISOR_TIMEOUT;
+        let bound = self.options.bounds.supervisor;
+        let until = Instant::now() + bound;
         loop {
             while let Some(sample) = self
                 .supervisor_in
@@ -559,8 +633,9 @@ impl WorldHub {
             if Instant::now() > until {
                 return Err(TransportError::Protocol(format!(
                     "the supervisor did not answer the request {action:?} of tick {tick} within \
-                     {} s",
-                    SUPERVISOR_TIMEOUT.as_secs()
+                     {} ms ({})",
+                    bound.as_millis(),
+                    expired(WaitBound::SUPERVISOR, bound)
                 ))
                 .into());
             }
@@ -590,12 +665,13 @@ impl WorldHub {
         gone
     }
 
-    /// Waits, the clock paused, until a new agent of `robot` joined (at most the connect
-    /// timeout); returns whether one did.
+    /// Waits, the clock paused, until a new agent of `robot` joined (at most the rejoin bound,
+    /// [`HubBounds::rejoin`]); returns whether one did.
     pub fn wait_join(&mut self, robot: usize, tick: u64) -> Result<bool, HubError> {
         self.admission.accept_only(Some(robot));
         self.join_tick = tick;
-        let until = Instant::now() + self.options.connect_timeout;
+        let bound = self.options.bounds.rejoin;
+        let until = Instant::now() + bound;
         let joined = loop {
             if let Err(e) = self.receive_joins() {
                 self.admission.accept_only(None);
@@ -609,6 +685,13 @@ impl WorldHub {
                 return Err(HubError::Stopped);
             }
             if Instant::now() > until {
+                tracing::warn!(
+                    robot,
+                    tick,
+                    "the restarted agent did not join within {} ms ({})",
+                    bound.as_millis(),
+                    expired(WaitBound::REJOIN, bound)
+                );
                 break false;
             }
             let _ = self
@@ -631,12 +714,15 @@ impl WorldHub {
         }) {
             return e;
         }
-        let until = Instant::now() + KILL_WORLD_TIMEOUT;
+        let bound = self.options.bounds.kill_world;
+        let until = Instant::now() + bound;
         while Instant::now() < until && !self.stopped() {
             std::thread::sleep(Duration::from_millis(10));
         }
         TransportError::Protocol(format!(
-            "the supervisor did not kill the world at tick {tick}"
+            "the supervisor did not kill the world at tick {tick} within {} ms ({})",
+            bound.as_millis(),
+            expired(WaitBound::KILL_WORLD, bound)
         ))
     }
 
@@ -919,7 +1005,7 @@ impl WorldHub {
             bodies,
         })?;
         tracing::info!(ticks, complete, "run finished");
-        let until = Instant::now() + RECORDER_LINGER;
+        let until = Instant::now() + self.options.bounds.recorder_linger;
         while self.options.supervised
             && !self.stopped()
             && self

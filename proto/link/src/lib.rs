@@ -14,13 +14,15 @@
 //! - [`supervisor`]: [`SupervisorLink`], the recorder's and supervisor's side;
 //! - [`socket`]: the same lockstep over Unix domain sockets, the peer iceoryx2 is measured
 //!   against ([`socket::SocketAgent`], [`socket::SocketHub`]);
-//! - [`secret`]: the run's secret; [`process`]: start-up and logging of every run process.
+//! - [`secret`]: the run's secret; [`process`]: start-up and logging of every run process;
+//! - [`clean`]: `cogswarm clean`, what dead runs of this user left behind, removed.
 //!
 //! Messages themselves (their layout, the codec) are the contract and live in `proto`.
 
 pub mod agent;
 pub mod body;
 pub mod body_hub;
+pub mod clean;
 pub mod doorbell;
 pub mod hub;
 pub mod pace;

@@ -3,6 +3,10 @@
 
 /// Environment variable naming the pid of the orchestrator that started a process.
 pub const PARENT_ENV: &str = "COGSWARM_PARENT_PID";
+/// The run id, as the orchestrator hands it to the processes it starts: in the environment,
+/// which only the user can read (`/proc/PID/environ`), not in argv, which every local user can
+/// (`/proc/PID/cmdline`). `--run-id` stays for processes started by hand.
+pub const RUN_ID_ENV: &str = "COGSWARM_RUN_ID";
 
 /// Environment variable holding the `tracing` filter of every cogswarm process.
 pub const LOG_ENV: &str = "COGSWARM_LOG";

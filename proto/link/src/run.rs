@@ -243,9 +243,18 @@ fn refuse_foreign_shm(run_id: &str) -> Result<(), TransportError> {
 /// The iceoryx2 configuration of a run: its own prefix and root, no config file looked up.
 pub fn run_config(run_id: &str) -> Result<Config, TransportError> {
     check_run_id(run_id)?;
+    let root = run_root(run_id)?;
+    check_root_length(&root, run_id)?;
+    refuse_foreign_shm(run_id)?;
+    config_in(&root, &shm_prefix(run_id))
+}
+
+/// The iceoryx2 configuration of the run whose root is `root` and whose shared-memory prefix is
+/// `prefix` (both derive from its key alone: a run's nodes can be listed without its run id).
+pub(crate) fn config_in(root: &std::path::Path, prefix: &str) -> Result<Config, TransportError> {
     let mut config = Config::default();
-    config.global.prefix = FileName::new(shm_prefix(run_id).as_bytes())
-        .map_err(|e| TransportError::iceoryx("run prefix", e))?;
+    config.global.prefix =
+        FileName::new(prefix.as_bytes()).map_err(|e| TransportError::iceoryx("run prefix", e))?;
     // By default every process scans all of the run's nodes (reading each node's details) when
     // it creates its node, when it drops it, and on every service it opens: O(N) each, O(N^2)
     // for a run of N agents, most of the start-up of a large swarm. The run cleans dead nodes
@@ -254,9 +263,6 @@ pub fn run_config(run_id: &str) -> Result<Config, TransportError> {
     config.global.node.cleanup_dead_nodes_on_creation = false;
     config.global.node.cleanup_dead_nodes_on_destruction = false;
     config.global.service.cleanup_dead_nodes_on_open = false;
-    let root = run_root(run_id)?;
-    check_root_length(&root, run_id)?;
-    refuse_foreign_shm(run_id)?;
     let root = format!("{}/", root.display());
     config.global.set_root_path(
         &iceoryx2::prelude::Path::new(root.as_bytes())
@@ -324,6 +330,22 @@ pub fn live_nodes(config: &Config) -> Option<Vec<u128>> {
     })
     .ok()?;
     Some(alive)
+}
+
+/// How many of the run's nodes are alive and how many dead, nothing removed (`None` when the
+/// listing failed).
+pub fn count_nodes(config: &Config) -> Option<(usize, usize)> {
+    let (mut alive, mut dead) = (0, 0);
+    Node::<ipc::Service>::list(config, |state| {
+        match state {
+            NodeState::Alive(_) => alive += 1,
+            NodeState::Dead(_) => dead += 1,
+            _ => {}
+        }
+        CallbackProgression::Continue
+    })
+    .ok()?;
+    Some((alive, dead))
 }
 
 /// The ids of the run's dead nodes, after removing their stale resources.
@@ -444,7 +466,7 @@ pub fn write_owner_file(dir: &std::path::Path, run_id: &str) -> std::io::Result<
 }
 
 /// What `dir/cogswarm-owner` says: whether the owning process lives, and the run id.
-fn read_owner(dir: &std::path::Path) -> Option<(bool, String)> {
+pub(crate) fn read_owner(dir: &std::path::Path) -> Option<(bool, String)> {
     let text = std::fs::read_to_string(dir.join(OWNER_FILE)).ok()?;
     let mut parts = text.split_whitespace();
     let pid: u32 = parts.next()?.parse().ok()?;

@@ -36,6 +36,7 @@ fn an_agent_joins_with_the_secret_steps_one_tick_and_sees_the_end() {
                 deadline: Duration::from_secs(5),
                 hang: Duration::from_secs(15),
                 connect_timeout: Duration::from_secs(20),
+                bounds: link::hub::HubBounds::default(),
                 supervised: false,
                 needs_supervisor: false,
                 stop: Arc::new(AtomicBool::new(false)),
