@@ -83,7 +83,7 @@ fn a_supervisor_that_never_answers_fails_the_world_naming_the_bound() {
     )
     .unwrap();
     let run_id = format!("t-bound-sup-{}", std::process::id());
-    let mut world = start_world(&scenario, &run_id);
+    let world = start_world(&scenario, &run_id);
     let link = SupervisorLink::connect(
         &run_id,
         SECRET,
@@ -113,8 +113,9 @@ fn a_supervisor_that_never_answers_fails_the_world_naming_the_bound() {
             None => panic!("the world did not give up on its supervisor within 20 s"),
         }
     };
+    // The world's clock started before the request reached this test.
     let waited = asked.unwrap().elapsed();
-    assert!(waited >= Duration::from_millis(400), "{waited:?}");
+    assert!(waited >= Duration::from_millis(300), "{waited:?}");
     assert!(
         reason.contains("the supervisor did not answer")
             && reason.contains("`faults.supervisor_timeout_ms` = 400"),
@@ -143,7 +144,7 @@ fn a_restarted_agent_that_never_joins_is_given_up_after_the_rejoin_bound() {
     )
     .unwrap();
     let run_id = format!("t-bound-rejoin-{}", std::process::id());
-    let mut world = start_world(&scenario, &run_id);
+    let world = start_world(&scenario, &run_id);
     let mut link = SupervisorLink::connect(
         &run_id,
         SECRET,
