@@ -376,11 +376,11 @@ pub fn clean(args: CleanArgs) -> Result<()> {
     }
     writeln!(
         out,
-        "{removed} {} of dead runs, {kept} kept",
+        "{removed} leftovers of dead runs {}, {kept} kept",
         if args.dry_run {
-            "leftovers to remove"
+            "would be removed"
         } else {
-            "leftovers removed"
+            "removed"
         }
     )?;
     Ok(())
