@@ -200,3 +200,86 @@ fn a_restarted_agent_that_never_joins_is_given_up_after_the_rejoin_bound() {
     );
     clean_up(&run_id, &mut agents);
 }
+
+#[test]
+fn a_recorder_that_never_reads_fails_the_world_after_the_back_pressure_bound() {
+    let dir = temp_dir();
+    let scenario = dir.path().join("bounds.toml");
+    std::fs::write(
+        &scenario,
+        "name = \"bounds\"\nsteps = 1000000\n[[robots]]\ncount = 2\n[faults]\n\
+         recorder_timeout_ms = 300\n",
+    )
+    .unwrap();
+    let run_id = format!("t-bound-rec-{}", std::process::id());
+    let world = start_world(&scenario, &run_id);
+    // Connected, and reading nothing past the first tick: the world's `events` fill up.
+    let link = SupervisorLink::connect(
+        &run_id,
+        SECRET,
+        Instant::now() + Duration::from_secs(30),
+        || None,
+    )
+    .expect("the recorder connects");
+    let mut agents = vec![start_agent(&run_id, 0), start_agent(&run_id, 1)];
+    loop {
+        match next_event(&link, Duration::from_secs(60)) {
+            Some(WorldEvent::Tick(_)) => break,
+            Some(_) => {}
+            None => panic!("no tick within 60 s"),
+        }
+    }
+    let started = Instant::now();
+    let output = world.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("the recorder took no event for 300 ms")
+            && stderr.contains("`faults.recorder_timeout_ms` = 300"),
+        "{stderr}"
+    );
+    assert!(started.elapsed() < Duration::from_secs(30));
+    drop(link);
+    clean_up(&run_id, &mut agents);
+}
+
+#[test]
+fn bounds_out_of_range_are_refused_naming_the_key_or_flag() {
+    let dir = temp_dir();
+    let out = dir.path().join("run");
+    let run = tests::cogswarm(&[
+        "run",
+        "--engine",
+        "inproc",
+        "--steps",
+        "10",
+        "--set",
+        "faults.rejoin_timeout_ms=5",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("faults.rejoin_timeout_ms")
+            && stderr.contains("100..=3600000")
+            && stderr.contains("got 5"),
+        "{stderr}"
+    );
+    let scenario = dir.path().join("bounds.toml");
+    std::fs::write(&scenario, "name = \"bounds\"\n").unwrap();
+    let world = Command::new(binary("cogswarm"))
+        .args(["world", "--scenario"])
+        .arg(&scenario)
+        .args(["--run-id", "t-bound-flag", "--connect-timeout-s", "0"])
+        .env("COGSWARM_LOG", "off")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&world.stderr);
+    assert_eq!(world.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("--connect-timeout-s: must lie in 1..=3600 (s), got 0"),
+        "{stderr}"
+    );
+    link::run::remove_run_resources("t-bound-flag");
+}
