@@ -17,7 +17,10 @@ use serde::{Deserialize, Serialize};
 /// 3: `Command.avoiding` (a byte of the former padding) and `TickEvents.collisions`; the body
 /// messages of bridges (`BodyMessage`, `BodyCommand`), `Control::BodyAccepted`, and the clock and
 /// bodies of `WorldEvent::Finished`.
-pub const PROTOCOL_VERSION: u32 = 3;
+///
+/// 4: every control message starts with a fixed [`ControlAddress`] (who it is for), so that an
+/// agent skips the others' answers without decoding them ([`encode_control`], [`decode_control`]).
+pub const PROTOCOL_VERSION: u32 = 4;
 
 /// The header of every fixed-size message (and the user header of the perception batch).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -231,12 +234,96 @@ pub enum Control {
     },
 }
 
+impl Control {
+    /// Who the message is for: the robot and the node of the agent (or bridge) that asked.
+    pub fn addressee(&self) -> (u32, [u64; 2]) {
+        match self {
+            Control::JoinAccepted { robot, node, .. }
+            | Control::JoinRefused { robot, node, .. }
+            | Control::BodyAccepted { robot, node, .. } => (*robot, *node),
+        }
+    }
+}
+
 /// A control message with the header that ties it to a run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ControlEnvelope {
     pub protocol: u32,
     pub run_tag: u64,
     pub control: Control,
+}
+
+/// The bytes of the [`ControlAddress`] every control message starts with.
+pub const CONTROL_ADDRESS_BYTES: usize = 32;
+
+/// The fixed-size head of every control message on the wire, before its bincode envelope: the
+/// protocol, the run and who the message is for, read without decoding the rest. Every agent
+/// waiting to join reads every answer the world publishes on `control` (iceoryx2 has no
+/// addressed sending); with the address it skips the others' in a few comparisons instead of
+/// decoding each (an acceptance carries the scenario's TOML text). Little-endian: protocol
+/// (u32), robot (u32), run tag (u64), node (2 x u64).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ControlAddress {
+    pub protocol: u32,
+    pub robot: u32,
+    pub run_tag: u64,
+    pub node: [u64; 2],
+}
+
+impl ControlAddress {
+    /// The address of `envelope`.
+    pub fn of(envelope: &ControlEnvelope) -> ControlAddress {
+        let (robot, node) = envelope.control.addressee();
+        ControlAddress {
+            protocol: envelope.protocol,
+            robot,
+            run_tag: envelope.run_tag,
+            node,
+        }
+    }
+
+    pub fn to_bytes(self) -> [u8; CONTROL_ADDRESS_BYTES] {
+        let mut out = [0u8; CONTROL_ADDRESS_BYTES];
+        out[0..4].copy_from_slice(&self.protocol.to_le_bytes());
+        out[4..8].copy_from_slice(&self.robot.to_le_bytes());
+        out[8..16].copy_from_slice(&self.run_tag.to_le_bytes());
+        out[16..24].copy_from_slice(&self.node[0].to_le_bytes());
+        out[24..32].copy_from_slice(&self.node[1].to_le_bytes());
+        out
+    }
+
+    /// The address at the start of a control message (`None` when it is too short to hold one).
+    pub fn read(bytes: &[u8]) -> Option<ControlAddress> {
+        let head = bytes.get(..CONTROL_ADDRESS_BYTES)?;
+        let u32_at = |i: usize| u32::from_le_bytes(head[i..i + 4].try_into().expect("4 bytes"));
+        let u64_at = |i: usize| u64::from_le_bytes(head[i..i + 8].try_into().expect("8 bytes"));
+        Some(ControlAddress {
+            protocol: u32_at(0),
+            robot: u32_at(4),
+            run_tag: u64_at(8),
+            node: [u64_at(16), u64_at(24)],
+        })
+    }
+}
+
+/// Encodes a control message: its address, then the envelope.
+pub fn encode_control(envelope: &ControlEnvelope) -> Vec<u8> {
+    let mut bytes = ControlAddress::of(envelope).to_bytes().to_vec();
+    bytes.extend_from_slice(&codec::encode(envelope));
+    bytes
+}
+
+/// Decodes a control message, refusing one whose envelope does not say what its address says.
+pub fn decode_control(bytes: &[u8]) -> Result<ControlEnvelope, codec::DecodeError> {
+    let address = ControlAddress::read(bytes)
+        .ok_or_else(|| codec::DecodeError("too short for a control address".into()))?;
+    let envelope: ControlEnvelope = codec::decode(&bytes[CONTROL_ADDRESS_BYTES..])?;
+    if ControlAddress::of(&envelope) != address {
+        return Err(codec::DecodeError(
+            "the control message's address does not match its envelope".into(),
+        ));
+    }
+    Ok(envelope)
 }
 
 /// Everything the recorder needs of one tick, exactly what the in-process engine hands it.
@@ -454,6 +541,37 @@ mod tests {
     }
 
     #[test]
+    fn a_control_message_is_addressed_and_its_address_must_match() {
+        let envelope = ControlEnvelope {
+            protocol: PROTOCOL_VERSION,
+            run_tag: 42,
+            control: Control::JoinAccepted {
+                robot: 7,
+                node: [1, u64::MAX],
+                tick: 3,
+                scenario_toml: "name = \"x\"".into(),
+            },
+        };
+        let bytes = encode_control(&envelope);
+        assert_eq!(
+            ControlAddress::read(&bytes),
+            Some(ControlAddress {
+                protocol: PROTOCOL_VERSION,
+                robot: 7,
+                run_tag: 42,
+                node: [1, u64::MAX],
+            })
+        );
+        assert_eq!(decode_control(&bytes).unwrap(), envelope);
+        // An address that names another robot than the envelope is refused.
+        let mut forged = bytes.clone();
+        forged[4] = 8;
+        assert!(decode_control(&forged).is_err());
+        assert!(ControlAddress::read(&bytes[..CONTROL_ADDRESS_BYTES - 1]).is_none());
+        assert!(decode_control(&bytes[..CONTROL_ADDRESS_BYTES]).is_err());
+    }
+
+    #[test]
     fn ids_split_and_join() {
         let id = 0x0123_4567_89ab_cdef_fedc_ba98_7654_3210u128;
         assert_eq!(join_id(split_id(id)), id);
@@ -487,6 +605,7 @@ mod tests {
         fn decoding_garbage_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..512)) {
             let _ = codec::decode::<EventEnvelope>(&bytes);
             let _ = codec::decode::<ControlEnvelope>(&bytes);
+            let _ = decode_control(&bytes);
             let _ = codec::decode::<SupervisorEnvelope>(&bytes);
         }
 
@@ -528,6 +647,11 @@ mod tests {
                     run_tag: 1,
                     control: Control::JoinAccepted { robot: 1, node: [2, 3], tick: 0, scenario_toml: "name = 1".into() },
                 }),
+                encode_control(&ControlEnvelope {
+                    protocol: PROTOCOL_VERSION,
+                    run_tag: 1,
+                    control: Control::JoinRefused { robot: 1, node: [2, 3], reason: "no".into() },
+                }),
             ];
             for bytes in messages {
                 let mut bytes = bytes[..cut.min(bytes.len())].to_vec();
@@ -537,6 +661,7 @@ mod tests {
                 let _ = codec::decode::<EventEnvelope>(&bytes);
                 let _ = codec::decode::<SupervisorEnvelope>(&bytes);
                 let _ = codec::decode::<ControlEnvelope>(&bytes);
+                let _ = decode_control(&bytes);
             }
         }
     }

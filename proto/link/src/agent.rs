@@ -33,6 +33,13 @@ use proto::wire::{
 use proto::{Command, PeerPose, Perception, Scenario};
 use std::time::{Duration, Instant};
 
+/// How long an agent waits for the answer to its join before it sends the join again (the answer
+/// may have been lost to a full control queue); the wait doubles up to [`MAX_JOIN_RESEND`].
+const FIRST_JOIN_RESEND: Duration = Duration::from_millis(200);
+const MAX_JOIN_RESEND: Duration = Duration::from_millis(1600);
+/// How long an agent sleeps on the doorbell, at most, while batches come.
+const TICK_WAIT: Duration = Duration::from_millis(100);
+
 /// How to join a run.
 #[derive(Clone, Debug)]
 pub struct JoinOptions {
@@ -42,9 +49,8 @@ pub struct JoinOptions {
     pub secret: Option<u64>,
     /// Give up joining after this long.
     pub connect_timeout: Duration,
-    /// Check that the world lives after this long without a batch (then after twice as long,
-    /// and so on up to eight times: listing the run's nodes costs O(N), and during a long
-    /// admission every joined agent waits).
+    /// Check that the world lives after this long without a batch (by the world's lock on the
+    /// run's doorbell: one system call, however large the swarm).
     pub world_timeout: Duration,
 }
 
@@ -124,7 +130,8 @@ pub struct AgentLink {
     robot: u32,
     tag: u64,
     world_timeout: Duration,
-    /// The current wait before the next liveness check of the world (backs off while silent).
+    /// The current wait before the next liveness check of the world (backs off only when the
+    /// doorbell's lock cannot be tested and the run's nodes are listed instead).
     liveness_after: Duration,
     ports: AgentPorts,
     doorbell: Doorbell,
@@ -187,6 +194,7 @@ impl AgentLink {
             node,
         };
         let mut last_join = None::<Instant>;
+        let mut resend_after = FIRST_JOIN_RESEND;
         loop {
             if Instant::now() > deadline {
                 return Err(TransportError::Protocol(format!(
@@ -195,9 +203,14 @@ impl AgentLink {
                 ))
                 .into());
             }
-            // Only once the world subscribes (a message sent before is lost), then every 200 ms.
+            // Only once the world subscribes (a message sent before is lost); again when no
+            // answer came (one lost to a full queue), backing off.
             let world_listens = link.ports.command.dynamic_config().number_of_subscribers() > 0;
-            if world_listens && last_join.is_none_or(|t| t.elapsed() > Duration::from_millis(200)) {
+            if world_listens && last_join.is_none_or(|t| t.elapsed() > resend_after) {
+                if last_join.is_some() {
+                    tracing::debug!(robot, "no answer to the join yet: sending it again");
+                    resend_after = (resend_after * 2).min(MAX_JOIN_RESEND);
+                }
                 link.ports
                     .command_out
                     .send_copy(join)
@@ -208,14 +221,15 @@ impl AgentLink {
                     .map_err(iox("notify the join"))?;
                 last_join = Some(Instant::now());
             }
-            while let Some(control) = link.receive_control()? {
+            // Read before the queue is drained: an answer published after the drain moves it.
+            let answers_seen = link.doorbell.joins(robot);
+            while let Some(control) = link.receive_control(node_id)? {
                 match control {
                     Control::JoinAccepted {
-                        robot: r,
-                        node,
                         tick,
                         scenario_toml,
-                    } if r == robot && node == node_id => {
+                        ..
+                    } => {
                         let scenario =
                             Scenario::from_toml_str(&scenario_toml, "the world's scenario")?;
                         link.next_tick = tick;
@@ -228,23 +242,37 @@ impl AgentLink {
                             },
                         ));
                     }
-                    Control::JoinRefused {
-                        robot: r,
-                        node,
-                        reason,
-                    } if r == robot && node == node_id => {
+                    Control::JoinRefused { reason, .. } => {
                         return Err(JoinError::Refused { robot, reason })
                     }
-                    _ => {}
+                    Control::BodyAccepted { .. } => {}
                 }
             }
-            std::thread::sleep(Duration::from_millis(5));
+            match (world_listens, answers_seen) {
+                // Asleep until the world answers this robot (its join word moves), or it is time
+                // to send the join again: not woken by the other agents' answers.
+                (true, Some(seen)) => {
+                    let next_send = last_join
+                        .map_or(Duration::ZERO, |t| resend_after.saturating_sub(t.elapsed()));
+                    link.doorbell.wait_join(robot, seen, next_send);
+                }
+                // The world does not listen yet, or the run has no such robot (its answer, a
+                // refusal, is polled for).
+                _ => std::thread::sleep(Duration::from_millis(5)),
+            }
         }
     }
 
-    /// The next control message of this run, if any (others are dropped and counted).
-    fn receive_control(&mut self) -> Result<Option<Control>, TransportError> {
-        crate::ports::receive_control(&self.ports.control_in, self.tag, &mut self.drops)
+    /// The next control message of this run for this robot's agent (node `node`), if any
+    /// (others' are skipped; those of another run or protocol dropped and counted).
+    fn receive_control(&mut self, node: [u64; 2]) -> Result<Option<Control>, TransportError> {
+        crate::ports::receive_control(
+            &self.ports.control_in,
+            self.tag,
+            self.robot,
+            node,
+            &mut self.drops,
+        )
     }
 
     pub fn robot(&self) -> u32 {
@@ -260,8 +288,16 @@ impl AgentLink {
     /// that the world still lives; an error once it is gone).
     pub fn next_tick(&mut self) -> Result<Next<'_>, TransportError> {
         loop {
-            self.doorbell
-                .wait_past(self.rings, Duration::from_millis(100));
+            // While no batch comes (admission, a restart's rejoin) the wait is as long as the
+            // next liveness check: a ring wakes the agent either way.
+            let wait = match self.silent_since {
+                Some(since) => self
+                    .liveness_after
+                    .saturating_sub(since.elapsed())
+                    .max(TICK_WAIT),
+                None => TICK_WAIT,
+            };
+            self.doorbell.wait_past(self.rings, wait);
             self.rings = self.doorbell.rings();
             let mut batch = None;
             while let Some(sample) = self
@@ -281,14 +317,23 @@ impl AgentLink {
             let Some(batch) = batch else {
                 let since = *self.silent_since.get_or_insert_with(Instant::now);
                 if since.elapsed() > self.liveness_after {
-                    if run::node_alive(self.node.config(), "world") == Some(false) {
+                    // The world's lock on the doorbell, one system call; when it cannot be
+                    // tested, the run's node list (O(N)), and then less often.
+                    let alive = match self.doorbell.world_alive() {
+                        Some(alive) => alive,
+                        None => {
+                            self.liveness_after =
+                                (self.liveness_after * 2).min(self.world_timeout * 8);
+                            run::node_alive(self.node.config(), "world") != Some(false)
+                        }
+                    };
+                    if !alive {
                         return Err(TransportError::Protocol(format!(
                             "the world of run {} is gone",
                             self.run_id
                         )));
                     }
                     self.silent_since = None;
-                    self.liveness_after = (self.liveness_after * 2).min(self.world_timeout * 8);
                 }
                 continue;
             };

@@ -181,7 +181,7 @@ impl BodyLink {
                 last_join = Some(Instant::now());
             }
             while let Some(control) =
-                ports::receive_control(&link.control_in, link.tag, &mut link.drops)?
+                ports::receive_control(&link.control_in, link.tag, robot, node_id, &mut link.drops)?
             {
                 match control {
                     Control::BodyAccepted {

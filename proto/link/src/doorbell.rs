@@ -5,13 +5,20 @@
 //! side to read them do not. An iceoryx2 0.10 event wakes its listeners one unix datagram each (a
 //! `sendto` per listener, about 4.4 us of the world's time per robot here, the largest serial cost
 //! of a tick at 60 robots), and the world, woken by the first commands, woke about ten times a
-//! tick. The doorbell is one shared page of the run (`/dev/shm/csw<uid>-<run key>_doorbell`, 0600,
-//! removed with the run's other shared memory) holding two futex words:
+//! tick. The doorbell is one shared file of the run (`/dev/shm/csw<uid>-<run key>_doorbell`, 0600,
+//! removed with the run's other shared memory, a page for up to 1008 robots) holding futex words:
 //! - `rings`, bumped by the world after it publishes a batch; one `FUTEX_WAKE` wakes every agent
 //!   sleeping in `FUTEX_WAIT` until the word moves past the value it last saw;
 //! - `answers`, the tick (16 low bits) and the number of answers the world still awaits for it
 //!   (16 bits), armed by the world before it publishes the batch; each agent takes one off after
-//!   sending its command, for that tick only, and the one that takes the last wakes the world.
+//!   sending its command, for that tick only, and the one that takes the last wakes the world;
+//! - one `joins` word per robot, bumped by the world after it published an answer to a join of
+//!   that robot: an agent waiting for its answer sleeps on its robot's word alone, and is woken
+//!   by its own answer, not by the others' (at admission, N agents wait at once).
+//!
+//! The world holds an exclusive `flock` on the file for as long as it lives: an agent asks
+//! whether the world still lives by trying a shared lock ([`Doorbell::world_alive`]), one system
+//! call, where listing the run's iceoryx2 nodes reads every node's details (O(N) per agent).
 //!
 //! The words only say "something was published": what was published, for which tick and by whom,
 //! is checked on the iceoryx2 samples themselves, and the world still drains its command queue
@@ -26,10 +33,20 @@ use std::ptr::NonNull;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-/// Marks a page as a cogswarm doorbell of this layout ("cswbell" and a layout version).
-const MAGIC: u64 = 0x6373_7762_656c_6c01;
-/// The size of the shared file (one page).
+/// Marks a file as a cogswarm doorbell of this layout ("cswbell" and a layout version: 2 added
+/// the robots' join words).
+const MAGIC: u64 = 0x6373_7762_656c_6c02;
+/// The file's size is a whole number of pages.
 const PAGE_BYTES: usize = 4096;
+/// Where the join words start (after the header).
+const JOINS_OFFSET: usize = 64;
+/// The most robots a doorbell has join words for (the scenario's bound on robots).
+pub const MAX_ROBOTS: usize = 10_000;
+
+/// The size of the doorbell file of a run of `robots` robots.
+fn file_bytes(robots: usize) -> usize {
+    (JOINS_OFFSET + 4 * robots).div_ceil(PAGE_BYTES) * PAGE_BYTES
+}
 
 /// The most answers one tick can await (the count has 16 bits).
 pub const MAX_ANSWERS: u32 = 0xffff;
@@ -42,6 +59,8 @@ struct Page {
     rings: AtomicU32,
     /// The tick's 16 low bits and the answers still awaited; the world's futex word.
     answers: AtomicU32,
+    /// How many join words follow the header (at `JOINS_OFFSET`).
+    robots: AtomicU32,
 }
 
 /// The `answers` word of `tick` awaiting `count` answers.
@@ -114,6 +133,12 @@ fn refuse_foreign(path: &std::path::Path, meta: &std::fs::Metadata) -> Result<()
 /// One run's doorbell, mapped into this process.
 pub struct Doorbell {
     page: NonNull<Page>,
+    /// The mapping's length (the file's size).
+    len: usize,
+    /// The robots that have a join word.
+    robots: usize,
+    /// Kept open: the world's holds its exclusive lock, an agent's tests it.
+    file: std::fs::File,
     path: PathBuf,
     /// The creator (the world) removes the file when it drops the doorbell, if the path still
     /// names the file it created (device and inode); processes that still map it keep their
@@ -141,15 +166,20 @@ impl Doorbell {
         PathBuf::from("/dev/shm").join(format!("{}doorbell", crate::run::shm_prefix(run_id)))
     }
 
-    /// Creates the doorbell of a run (the world does, once it holds the run's services, so that
-    /// a second world of the same run id fails before it gets here), replacing one a crashed
-    /// world left.
-    pub fn create(run_id: &str) -> Result<Doorbell, DoorbellError> {
+    /// Creates the doorbell of a run of `robots` robots (the world does, once it holds the run's
+    /// services, so that a second world of the same run id fails before it gets here), replacing
+    /// one a crashed world left, and locks it for as long as it is held.
+    pub fn create(run_id: &str, robots: usize) -> Result<Doorbell, DoorbellError> {
         let path = Self::path(run_id);
         let fail = |reason: String| DoorbellError::File {
             path: path.display().to_string(),
             reason,
         };
+        if robots > MAX_ROBOTS {
+            return Err(fail(format!(
+                "{robots} robots: a doorbell has words for at most {MAX_ROBOTS}"
+            )));
+        }
         if let Ok(meta) = path.symlink_metadata() {
             refuse_foreign(&path, &meta)?;
         }
@@ -165,13 +195,26 @@ impl Doorbell {
             .mode(0o600)
             .open(&path)
             .map_err(|e| fail(format!("cannot create: {e}")))?;
-        file.set_len(PAGE_BYTES as u64)
+        file.set_len(file_bytes(robots) as u64)
             .map_err(|e| fail(format!("cannot size: {e}")))?;
+        // SAFETY: flock on the descriptor of the file just created; no memory is involved.
+        if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+            return Err(fail(format!(
+                "cannot lock: {}",
+                std::io::Error::last_os_error()
+            )));
+        }
         let meta = file
             .metadata()
             .map_err(|e| fail(format!("cannot inspect: {e}")))?;
-        let mut doorbell = Self::map(&file, path.clone()).map_err(|e| fail(e.to_string()))?;
+        let mut doorbell =
+            Self::map(file, file_bytes(robots), path.clone()).map_err(|e| fail(e.to_string()))?;
         doorbell.created = Some((meta.dev(), meta.ino()));
+        doorbell.robots = robots;
+        doorbell
+            .page()
+            .robots
+            .store(robots as u32, Ordering::Release);
         doorbell.page().magic.store(MAGIC, Ordering::Release);
         Ok(doorbell)
     }
@@ -192,28 +235,32 @@ impl Doorbell {
             .metadata()
             .map_err(|e| fail(format!("cannot inspect: {e}")))?;
         refuse_foreign(&path, &meta)?;
-        let len = meta.len();
-        if len != PAGE_BYTES as u64 {
-            return Err(DoorbellError::NotADoorbell {
-                path: path.display().to_string(),
-            });
+        let not_a_doorbell = || DoorbellError::NotADoorbell {
+            path: path.display().to_string(),
+        };
+        let len = usize::try_from(meta.len()).map_err(|_| not_a_doorbell())?;
+        if len < PAGE_BYTES || len > file_bytes(MAX_ROBOTS) || len % PAGE_BYTES != 0 {
+            return Err(not_a_doorbell());
         }
-        let doorbell = Self::map(&file, path.clone()).map_err(|e| fail(e.to_string()))?;
+        let mut doorbell = Self::map(file, len, path.clone()).map_err(|e| fail(e.to_string()))?;
         if doorbell.page().magic.load(Ordering::Acquire) != MAGIC {
-            return Err(DoorbellError::NotADoorbell {
-                path: path.display().to_string(),
-            });
+            return Err(not_a_doorbell());
         }
+        let robots = doorbell.page().robots.load(Ordering::Acquire) as usize;
+        if robots > MAX_ROBOTS || file_bytes(robots) != len {
+            return Err(not_a_doorbell());
+        }
+        doorbell.robots = robots;
         Ok(doorbell)
     }
 
-    fn map(file: &std::fs::File, path: PathBuf) -> std::io::Result<Doorbell> {
-        // SAFETY: a fresh shared mapping of a file of PAGE_BYTES bytes; the kernel picks the
-        // address. The file stays mapped after `file` closes.
+    fn map(file: std::fs::File, len: usize, path: PathBuf) -> std::io::Result<Doorbell> {
+        // SAFETY: a fresh shared mapping of the whole file (`len` bytes, a multiple of the page
+        // size); the kernel picks the address.
         let address = unsafe {
             libc::mmap(
                 std::ptr::null_mut(),
-                PAGE_BYTES,
+                len,
                 libc::PROT_READ | libc::PROT_WRITE,
                 libc::MAP_SHARED,
                 file.as_raw_fd(),
@@ -226,9 +273,80 @@ impl Doorbell {
         let page = NonNull::new(address.cast::<Page>()).expect("mmap never returns null here");
         Ok(Doorbell {
             page,
+            len,
+            robots: 0,
+            file,
             path,
             created: None,
         })
+    }
+
+    /// The join word of `robot` (`None` for a robot the run does not have).
+    fn join_word(&self, robot: u32) -> Option<&AtomicU32> {
+        let robot = robot as usize;
+        if robot >= self.robots {
+            return None;
+        }
+        // SAFETY: `robot < self.robots` and the file holds `self.robots` words from
+        // JOINS_OFFSET (checked against its length when mapped); the offset is 4-aligned in a
+        // page-aligned mapping, and an AtomicU32 is valid for any bit pattern.
+        Some(unsafe {
+            &*self
+                .page
+                .as_ptr()
+                .cast::<u8>()
+                .add(JOINS_OFFSET + 4 * robot)
+                .cast::<AtomicU32>()
+        })
+    }
+
+    /// The join word of `robot` now (`None` for a robot the run does not have): read before
+    /// sending a join, so that an answer published meanwhile is not slept through.
+    pub fn joins(&self, robot: u32) -> Option<u32> {
+        self.join_word(robot).map(|w| w.load(Ordering::Acquire))
+    }
+
+    /// The world published an answer to a join of `robot`: wakes the agents waiting for it.
+    pub fn answered_join(&self, robot: u32) {
+        if let Some(word) = self.join_word(robot) {
+            word.fetch_add(1, Ordering::SeqCst);
+            futex_wake(word, i32::MAX);
+        }
+    }
+
+    /// Waits until the join word of `robot` moved past `seen` (true) or `timeout` passed
+    /// (false); false at once for a robot the run does not have.
+    pub fn wait_join(&self, robot: u32, seen: u32, timeout: Duration) -> bool {
+        let Some(word) = self.join_word(robot) else {
+            return false;
+        };
+        let until = Instant::now() + timeout;
+        loop {
+            if word.load(Ordering::Acquire) != seen {
+                return true;
+            }
+            let left = until.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return false;
+            }
+            futex_wait(word, seen, left);
+        }
+    }
+
+    /// Whether the world that created this doorbell still lives: it holds the file's exclusive
+    /// lock until it exits (or drops the doorbell). `None` when the lock could not be tested.
+    pub fn world_alive(&self) -> Option<bool> {
+        let fd = self.file.as_raw_fd();
+        // SAFETY: flock on a descriptor this doorbell owns; no memory is involved.
+        if unsafe { libc::flock(fd, libc::LOCK_SH | libc::LOCK_NB) } == 0 {
+            // SAFETY: as above; gives back the shared lock just taken.
+            unsafe { libc::flock(fd, libc::LOCK_UN) };
+            return Some(false);
+        }
+        match std::io::Error::last_os_error().raw_os_error() {
+            Some(libc::EWOULDBLOCK) => Some(true),
+            _ => None,
+        }
     }
 
     fn page(&self) -> &Page {
@@ -332,7 +450,7 @@ impl Drop for Doorbell {
     fn drop(&mut self) {
         // SAFETY: unmaps exactly the mapping made in `map`; nothing refers to it after `self`.
         unsafe {
-            libc::munmap(self.page.as_ptr().cast(), PAGE_BYTES);
+            libc::munmap(self.page.as_ptr().cast(), self.len);
         }
         if let Some((dev, ino)) = self.created {
             let ours =
@@ -355,7 +473,7 @@ mod tests {
     #[test]
     fn a_ring_wakes_every_waiter_and_counts() {
         let id = run_id("wake");
-        let world = Doorbell::create(&id).unwrap();
+        let world = Doorbell::create(&id, 4).unwrap();
         let seen = world.rings();
         let waiters: Vec<_> = (0..4)
             .map(|_| {
@@ -381,7 +499,7 @@ mod tests {
     #[test]
     fn a_wait_times_out_without_a_ring_and_returns_at_once_after_one() {
         let id = run_id("timeout");
-        let world = Doorbell::create(&id).unwrap();
+        let world = Doorbell::create(&id, 4).unwrap();
         let agent = Doorbell::open(&id).unwrap();
         let seen = agent.rings();
         let started = std::time::Instant::now();
@@ -394,7 +512,7 @@ mod tests {
     #[test]
     fn the_last_answer_of_a_tick_wakes_the_world_and_stale_answers_do_not_count() {
         let id = run_id("answers");
-        let world = Doorbell::create(&id).unwrap();
+        let world = Doorbell::create(&id, 4).unwrap();
         world.arm(7, 3);
         world.ring();
         assert_eq!(world.awaited(7), 3);
@@ -426,10 +544,44 @@ mod tests {
     }
 
     #[test]
+    fn a_join_answer_wakes_its_own_robot_and_the_lock_tells_whether_the_world_lives() {
+        let id = run_id("joins");
+        // 2000 robots: the join words take a second page.
+        let world = Doorbell::create(&id, 2000).unwrap();
+        let agent = Doorbell::open(&id).unwrap();
+        assert_eq!(agent.world_alive(), Some(true));
+        let seen = agent.joins(1999).unwrap();
+        let other = agent.joins(7).unwrap();
+        assert_eq!(agent.joins(2000), None, "no word for a robot the run lacks");
+        let waiter = {
+            let id = id.clone();
+            std::thread::spawn(move || {
+                let agent = Doorbell::open(&id).unwrap();
+                agent.wait_join(1999, seen, Duration::from_secs(10))
+            })
+        };
+        world.answered_join(1999);
+        assert!(
+            waiter.join().unwrap(),
+            "the waiter timed out instead of waking"
+        );
+        assert_ne!(agent.joins(1999), Some(seen));
+        assert_eq!(
+            agent.joins(7),
+            Some(other),
+            "another robot's word did not move"
+        );
+        assert!(!agent.wait_join(2000, 0, Duration::from_secs(10)));
+        // The world's lock goes with it: the agent's doorbell tells it the world is gone.
+        drop(world);
+        assert_eq!(agent.world_alive(), Some(false));
+    }
+
+    #[test]
     fn a_world_removes_only_the_doorbell_it_created() {
         let id = run_id("replaced");
-        let first = Doorbell::create(&id).unwrap();
-        let second = Doorbell::create(&id).unwrap();
+        let first = Doorbell::create(&id, 4).unwrap();
+        let second = Doorbell::create(&id, 4).unwrap();
         // The first world's file was replaced: dropping it leaves the second one's alone.
         drop(first);
         assert!(Doorbell::path(&id).exists());
@@ -466,7 +618,7 @@ mod tests {
         std::fs::write(&path, vec![0u8; PAGE_BYTES]).unwrap();
         std::os::unix::fs::chown(&path, Some(65534), Some(65534)).unwrap();
         for e in [
-            Doorbell::create(&id).unwrap_err(),
+            Doorbell::create(&id, 4).unwrap_err(),
             Doorbell::open(&id).unwrap_err(),
         ] {
             let text = e.to_string();

@@ -18,9 +18,9 @@ use crate::TransportError;
 use iceoryx2::prelude::*;
 use proto::faults::{FaultAction, LostAgent};
 use proto::wire::{
-    codec, join_id, AgentMessage, BodyCommand, BodyReport, ClockReport, Control, ControlEnvelope,
-    DropCounts, EventEnvelope, FaultReply, SupervisorEnvelope, TickSlot, WireHeader, WorldEvent,
-    FLAG_STOP, KIND_COMMAND, KIND_JOIN, KIND_PERCEPTION, PROTOCOL_VERSION,
+    codec, encode_control, join_id, AgentMessage, BodyCommand, BodyReport, ClockReport, Control,
+    ControlEnvelope, DropCounts, EventEnvelope, FaultReply, SupervisorEnvelope, TickSlot,
+    WireHeader, WorldEvent, FLAG_STOP, KIND_COMMAND, KIND_JOIN, KIND_PERCEPTION, PROTOCOL_VERSION,
 };
 use proto::{ClockMode, ClockParams, Command, PeerPose, Perception};
 use std::rc::Rc;
@@ -235,11 +235,13 @@ impl WorldHub {
         let run_id = options.run_id.clone();
         let config = run::run_config(&run_id)?;
         let node = run::create_node(&config, "world")?;
-        let limits = ServiceLimits::for_robots(options.robots).with_bridges(options.bridged.len());
+        let limits = ServiceLimits::for_robots(options.robots)
+            .with_bridges(options.bridged.len())
+            .with_scenario_bytes(options.scenario_toml.len());
         let perception = ports::create_perception(&node, &run_id, &limits)?;
         // Once the run's first service is ours: a second world of this run id failed above and
         // cannot take the doorbell of this one.
-        let doorbell = Doorbell::create(&run_id)?;
+        let doorbell = Doorbell::create(&run_id, options.robots)?;
         let services = ports::create_rest(&node, &run_id, limits, perception)?;
         // At once: an agent's join sent before the world subscribes would be lost.
         let command_in = services
@@ -258,7 +260,7 @@ impl WorldHub {
             .initial_max_slice_len(options.robots)
             .create()
             .map_err(iox("perception publisher"))?;
-        let control_out = ports::bytes_publisher(
+        let control_out = ports::fixed_bytes_publisher(
             &services.control,
             limits.control_message_bytes,
             "control publisher",
@@ -344,7 +346,7 @@ impl WorldHub {
             run_tag: self.tag,
             control,
         };
-        ports::send_bytes(&self.control_out, &codec::encode(&envelope))
+        ports::send_bytes(&self.control_out, &encode_control(&envelope))
     }
 
     /// Answers a join: accepted when the robot may join now, with the right secret, and is not
@@ -352,7 +354,7 @@ impl WorldHub {
     fn answer_join(&mut self, message: &AgentMessage, origin: u128) -> Result<(), TransportError> {
         let robot = message.header.robot_id;
         let node = join_id(message.node_id);
-        match self.admission.decide(robot, message.secret, node, origin) {
+        let answered = match self.admission.decide(robot, message.secret, node, origin) {
             Err(reason) => {
                 tracing::warn!(robot, %reason, "join refused");
                 self.publish_control(Control::JoinRefused {
@@ -368,7 +370,10 @@ impl WorldHub {
                 tick: self.join_tick,
                 scenario_toml: self.options.scenario_toml.clone(),
             }),
-        }
+        };
+        // The agents of this robot sleep on its join word, not on the others' answers.
+        self.doorbell.answered_join(robot);
+        answered
     }
 
     /// Takes the bridges' messages: answers their joins, keeps their poses in `poses`.

@@ -22,7 +22,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use proto::wire::{
-    codec, AgentMessage, BodyCommand, BodyMessage, Control, ControlEnvelope, DropCounts,
+    decode_control, AgentMessage, BodyCommand, BodyMessage, Control, ControlAddress, DropCounts,
     PoseMessage, TickSlot, WireHeader, PROTOCOL_VERSION,
 };
 use std::time::{Duration, Instant};
@@ -67,8 +67,16 @@ pub struct ServiceLimits {
     pub command_buffer: usize,
     /// Event records the recorder may lag behind before the world waits for it.
     pub events_buffer: usize,
-    /// Bytes a control message starts with (join answers carry the scenario, about 2 KiB).
+    /// Bytes a control message may hold (join answers carry the scenario, about 2 KiB for
+    /// `paper`): the world sizes it from its scenario ([`ServiceLimits::with_scenario_bytes`]).
     pub control_message_bytes: usize,
+    /// Control messages a subscriber may hold unread (the oldest are overwritten). Every agent
+    /// that has not joined yet receives every answer; it skips the others' by their address, and
+    /// sleeps until its own is published (its join word), so that it must only drain its queue
+    /// before this many more answers follow its own. One lost is sent again on the agent's next
+    /// join (after 200 ms, backing off). The world's control segment holds
+    /// `subscribers x (control_buffer + 2)` messages of `control_message_bytes`.
+    pub control_buffer: usize,
     /// Bytes an event starts with (a tick record of N robots; it grows by powers of two).
     pub event_message_bytes: usize,
     /// Bytes a supervisor answer starts with.
@@ -94,11 +102,19 @@ impl ServiceLimits {
             command_buffer: 8,
             events_buffer: 256,
             control_message_bytes: 4096,
+            control_buffer: 16,
             event_message_bytes: 16 * 1024,
             supervisor_message_bytes: 1024,
             bridges: 0,
             body_buffer: 16,
         }
+    }
+
+    /// Room in a control message for a scenario of `toml_bytes` bytes (its TOML text), besides
+    /// the address, the envelope's fields and a refusal's reason.
+    pub fn with_scenario_bytes(mut self, toml_bytes: usize) -> ServiceLimits {
+        self.control_message_bytes = self.control_message_bytes.max(toml_bytes + 1024);
+        self
     }
 
     /// The limits of a run with `bridged` robots whose bodies come through bridges.
@@ -228,7 +244,7 @@ pub fn create_rest(
     let control = bytes(
         services::CONTROL,
         limits.robots + ServiceLimits::SPARE + limits.bridges,
-        16,
+        limits.control_buffer,
         true,
     )?;
     // No overflow: the world waits for a slow recorder rather than lose a record.
@@ -301,6 +317,25 @@ pub fn bytes_publisher(
         .map_err(iox(what))
 }
 
+/// A publisher of variable-size messages of at most `max_bytes`, in one segment allocated once
+/// (`control`). A growing publisher (`bytes_publisher`) may reallocate its segment up to 255
+/// times, and every connection to one of its subscribers is sized for all of those segments:
+/// for `control`, which every agent subscribes to, that made each connection about 4.6 MiB at
+/// 1,000 robots (a chunk list of the publisher's 18,000 samples per possible segment), 4.6 GiB
+/// of shared memory zeroed during admission. With one segment a connection is about 18 KiB.
+pub fn fixed_bytes_publisher(
+    service: &BytesService,
+    max_bytes: usize,
+    what: &str,
+) -> Result<BytesPublisher, TransportError> {
+    service
+        .publisher_builder()
+        .initial_max_slice_len(max_bytes)
+        .allocation_strategy(AllocationStrategy::Static)
+        .create()
+        .map_err(iox(what))
+}
+
 /// Sends one variable-size message.
 pub fn send_bytes(publisher: &BytesPublisher, bytes: &[u8]) -> Result<(), TransportError> {
     let sample = publisher
@@ -313,20 +348,39 @@ pub fn send_bytes(publisher: &BytesPublisher, bytes: &[u8]) -> Result<(), Transp
     Ok(())
 }
 
-/// The next control message of the run tagged `tag` on `control_in`, if any (those of another
-/// protocol or run, and undecodable ones, are dropped and counted in `drops`).
+/// The next control message of the run tagged `tag` on `control_in` addressed to `robot`'s
+/// agent (or bridge) whose node is `node`, if any. Messages for others are skipped by their
+/// address alone, never decoded; those of another protocol or run, and undecodable ones, are
+/// dropped and counted in `drops`.
 pub fn receive_control(
     control_in: &BytesSubscriber,
     tag: u64,
+    robot: u32,
+    node: [u64; 2],
     drops: &mut DropCounts,
 ) -> Result<Option<Control>, TransportError> {
     while let Some(sample) = control_in
         .receive()
         .map_err(iox("receive control messages"))?
     {
-        match codec::decode::<ControlEnvelope>(sample.payload()) {
-            Ok(envelope) if envelope.protocol != PROTOCOL_VERSION => drops.wrong_protocol += 1,
-            Ok(envelope) if envelope.run_tag != tag => drops.wrong_run += 1,
+        let bytes = sample.payload();
+        let Some(address) = ControlAddress::read(bytes) else {
+            drops.malformed += 1;
+            continue;
+        };
+        if address.protocol != PROTOCOL_VERSION {
+            drops.wrong_protocol += 1;
+            continue;
+        }
+        if address.run_tag != tag {
+            drops.wrong_run += 1;
+            continue;
+        }
+        if address.robot != robot || address.node != node {
+            // Another agent's answer.
+            continue;
+        }
+        match decode_control(bytes) {
             Ok(envelope) => return Ok(Some(envelope.control)),
             Err(e) => {
                 tracing::warn!(%e, "undecodable control message dropped");

@@ -282,8 +282,14 @@ pub fn create_node(config: &Config, name: &str) -> Result<Node<ipc::Service>, Tr
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| TransportError::iceoryx(format!("create node {name}"), e))?;
-    // The node's management file is made open to all: close it to this user at once.
-    restrict_shm_prefix(&String::from_utf8_lossy(config.global.prefix.as_bytes()));
+    // The run's global management file is made open to all by whichever node creates it: close
+    // it to this user at once. Only that file is looked at (its name ends in `.global_mgmt`):
+    // checking every file of the run, about five per agent, made each of N agents stat O(N)
+    // files as it started.
+    restrict_shm_matching(
+        &String::from_utf8_lossy(config.global.prefix.as_bytes()),
+        |name| name.ends_with(GLOBAL_MGMT_SUFFIX),
+    );
     Ok(node)
 }
 
@@ -367,14 +373,26 @@ pub fn restrict_shm(run_id: &str) -> usize {
     restrict_shm_prefix(&shm_prefix(run_id))
 }
 
+/// How the name of iceoryx2's global management file of a run ends (`<prefix><hash>_node.
+/// <version>.global_mgmt` in /dev/shm).
+const GLOBAL_MGMT_SUFFIX: &str = ".global_mgmt";
+
 /// [`restrict_shm`] for the files of `prefix`, this user's only.
 fn restrict_shm_prefix(prefix: &str) -> usize {
+    restrict_shm_matching(prefix, |_| true)
+}
+
+/// [`restrict_shm_prefix`] for the files of `prefix` whose name passes `wanted` (tested before
+/// anything else is done with the file).
+fn restrict_shm_matching(prefix: &str, wanted: impl Fn(&str) -> bool) -> usize {
     use std::os::unix::fs::{MetadataExt, PermissionsExt};
     let me = current_uid();
     let mut changed = 0;
     if let Ok(entries) = std::fs::read_dir("/dev/shm") {
         for entry in entries.flatten() {
-            if !entry.file_name().to_string_lossy().starts_with(prefix) {
+            let name = entry.file_name();
+            let name = name.to_string_lossy();
+            if !name.starts_with(prefix) || !wanted(&name) {
                 continue;
             }
             let Ok(meta) = entry.path().symlink_metadata() else {
