@@ -218,7 +218,9 @@ pub fn foreign_shm_files(run_id: &str) -> Vec<(PathBuf, u32)> {
         .flatten()
         .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
         .filter_map(|e| {
-            let owner = e.path().symlink_metadata().ok()?.uid();
+            // Relative to the directory (fstatat), not following a symlink: one lookup, not a
+            // walk of the whole path, for each of the run's files (about five per agent).
+            let owner = e.metadata().ok()?.uid();
             (owner != me).then(|| (e.path(), owner))
         })
         .collect()
@@ -395,7 +397,7 @@ fn restrict_shm_matching(prefix: &str, wanted: impl Fn(&str) -> bool) -> usize {
             if !name.starts_with(prefix) || !wanted(&name) {
                 continue;
             }
-            let Ok(meta) = entry.path().symlink_metadata() else {
+            let Ok(meta) = entry.metadata() else {
                 continue;
             };
             let mode = meta.permissions().mode();
