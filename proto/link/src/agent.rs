@@ -384,13 +384,17 @@ impl AgentLink {
         command: Command,
         pose: PeerPose,
     ) -> Result<(), TransportError> {
-        self.ports
-            .pose_out
-            .send_copy(PoseMessage {
-                header: WireHeader::new(KIND_POSE, self.tag, tick, self.robot),
-                pose,
-            })
-            .map_err(iox("publish the pose"))?;
+        // For observers only (peers read the poses relayed in the batch): not sent while none
+        // subscribes, which saves a loan, a copy and a send per agent per tick.
+        if self.ports.pose.dynamic_config().number_of_subscribers() > 0 {
+            self.ports
+                .pose_out
+                .send_copy(PoseMessage {
+                    header: WireHeader::new(KIND_POSE, self.tag, tick, self.robot),
+                    pose,
+                })
+                .map_err(iox("publish the pose"))?;
+        }
         self.ports
             .command_out
             .send_copy(AgentMessage {

@@ -6,7 +6,7 @@
 //! | --- | --- | --- | --- |
 //! | `perception` | pub/sub `[TickSlot]`, `WireHeader` user header | world -> N agents | per robot: its perception and the pose it published for t-1 |
 //! | `command` | pub/sub `AgentMessage` + event (joins only) | N agents -> world | joins, then per tick the command and the published pose |
-//! | `pose` | pub/sub `PoseMessage` | N agents -> observers | each robot's published pose |
+//! | `pose` | pub/sub `PoseMessage` | N agents -> observers | each robot's published pose (sent while an observer subscribes) |
 //! | `control` | pub/sub bytes (bincode) | world -> agents | join accepted (with the scenario) or refused |
 //! | `events` | pub/sub bytes, no overflow | world -> recorder | started, refused, tick records, fault requests, finished, failed |
 //! | `supervisor` | pub/sub bytes | `cogswarm` -> world | answers to the world's fault requests, with the run's secret |
@@ -442,6 +442,7 @@ pub fn open_bytes(
 pub struct AgentPorts {
     pub perception: PerceptionService,
     pub command: CommandService,
+    pub pose: PoseService,
     pub perception_in: PerceptionSubscriber,
     pub command_out: CommandPublisher,
     pub command_notifier: CommandNotifier,
@@ -505,6 +506,7 @@ impl AgentPorts {
                 .map_err(iox("control subscriber"))?,
             perception,
             command,
+            pose,
         })
     }
 }
