@@ -37,6 +37,8 @@ enum Command {
     Report(commands::ReportArgs),
     /// Write replay.html for one run directory.
     Replay(commands::ReplayArgs),
+    /// Remove what dead runs of this user left behind (never a live run's files).
+    Clean(commands::CleanArgs),
     /// Serve one world of a run over iceoryx2 (what the process engine starts; also by hand).
     World(world_server::hub::WorldArgs),
     /// Drive one robot of a run with its brain (what the process engine starts; also by hand).
@@ -66,10 +68,16 @@ struct ZenohArgs {
 
 impl ZenohArgs {
     fn endpoints(&self, endpoints: &[String], flag: &str) -> Result<link::remote::RemoteEndpoints> {
+        // Absolute: the world runs in its scratch directory.
+        let absolute = |p: &Option<PathBuf>| -> Result<Option<PathBuf>> {
+            p.as_ref()
+                .map(|p| std::path::absolute(p).with_context(|| p.display().to_string()))
+                .transpose()
+        };
         let tls = link::remote::TlsFiles::from_flags(
-            self.tls_ca.clone(),
-            self.tls_cert.clone(),
-            self.tls_key.clone(),
+            absolute(&self.tls_ca)?,
+            absolute(&self.tls_cert)?,
+            absolute(&self.tls_key)?,
         )?;
         let mut e = link::remote::RemoteEndpoints::new(endpoints.to_vec(), tls);
         e.lease_ms = self.lease_ms;
@@ -365,6 +373,7 @@ fn main() -> std::process::ExitCode {
         Command::Report(args) => commands::report(args),
         Command::Replay(args) => commands::replay(args),
         Command::Agents(args) => agents(&args),
+        Command::Clean(args) => commands::clean(args),
         Command::World(_) | Command::Agent(_) => unreachable!("handled above"),
     };
     match result {

@@ -7,7 +7,7 @@
 //! world gone is done.
 //! Every child is reaped; a signal (Ctrl-C, SIGTERM, SIGHUP) kills and reaps them all.
 
-use crate::process::{executable, log_file, spawn_role, ProcessError};
+use crate::process::{executable, log_file, spawn_role, ProcessError, RunPlace};
 use link::remote::RemoteEndpoints;
 use std::path::PathBuf;
 use std::process::Child;
@@ -57,9 +57,8 @@ struct Supervised {
 
 impl RemoteAgentsOptions {
     fn agent_args(&self, robot: u32, restarted: bool) -> Vec<String> {
+        // The run id goes in the environment (`spawn_role`), as for every child of cogswarm.
         let mut args = vec![
-            "--run-id".to_string(),
-            self.run_id.clone(),
             "--id".to_string(),
             robot.to_string(),
             "--connect-timeout-s".to_string(),
@@ -110,6 +109,15 @@ pub fn supervise(options: &RemoteAgentsOptions) -> Result<Vec<AgentOutcome>, Pro
         })?;
     }
     let exe = executable()?;
+    let here = std::env::current_dir().map_err(|source| ProcessError::Io {
+        path: ".".into(),
+        source,
+    })?;
+    let place = RunPlace {
+        run_id: &options.run_id,
+        secret: options.secret,
+        scratch: &here,
+    };
     let spawn = |robot: u32, restarted: bool| -> Result<Child, ProcessError> {
         let log = log_file(
             &options.log_dir.join(format!("robot-{robot}.log")),
@@ -117,10 +125,10 @@ pub fn supervise(options: &RemoteAgentsOptions) -> Result<Vec<AgentOutcome>, Pro
         )?;
         spawn_role(
             &exe,
+            &place,
             "agent",
             &options.agent_args(robot, restarted),
             log,
-            options.secret,
             &[],
             format!("the remote agent of robot {robot}"),
         )

@@ -8,7 +8,7 @@ use crate::external::ExternalBodies;
 use crate::lockstep::{self, Agents, Interrupt, LockstepError, TickSink};
 use crate::World;
 use link::body_hub::BodyReading;
-use link::hub::{EventsOut, HubError, HubOptions, RemoteHubOptions, WorldHub};
+use link::hub::{EventsOut, HubBounds, HubError, HubOptions, RemoteHubOptions, WorldHub};
 use link::remote::{RemoteEndpoints, TlsFiles};
 use link::secret::{secret_from_env, EXTERNAL_SECRET_ENV, SECRET_ENV};
 use link::TransportError;
@@ -30,8 +30,9 @@ pub struct WorldArgs {
     /// Scenario file (TOML).
     #[arg(long)]
     pub scenario: PathBuf,
-    /// Run id: names the run's services and shared memory (a-z, 0-9, '-').
-    #[arg(long)]
+    /// Run id: names the run's services and shared memory (a-z, 0-9, '-'; default:
+    /// `COGSWARM_RUN_ID`, which the orchestrator sets).
+    #[arg(long, env = link::process::RUN_ID_ENV, hide_env_values = true)]
     pub run_id: String,
     /// How long to wait for a robot's command before checking that its agent lives (ms;
     /// default: the scenario's `faults.deadline_ms`).
@@ -41,9 +42,10 @@ pub struct WorldArgs {
     /// `faults.hang_ticks_to_crash` deadlines).
     #[arg(long)]
     pub hang_ms: Option<u64>,
-    /// How long to wait for every agent and the recorder to connect (s).
-    #[arg(long, default_value_t = 60)]
-    pub connect_timeout_s: u64,
+    /// How long to wait for every agent and the recorder to connect (s, 1..=3600; default: the
+    /// scenario's `faults.admission_timeout_ms`).
+    #[arg(long)]
+    pub connect_timeout_s: Option<u64>,
     /// Start without waiting for a recorder (nobody gathers the results, nobody supervises: a
     /// scenario that injects faults is refused, and lost agents are never restarted).
     #[arg(long)]
@@ -100,7 +102,7 @@ impl WorldArgs {
             run_id: self.run_id.clone(),
             deadline_ms: self.deadline_ms,
             hang_ms: self.hang_ms,
-            connect_timeout: Duration::from_secs(self.connect_timeout_s),
+            connect_timeout: self.connect_timeout_s.map(Duration::from_secs),
             no_recorder: self.no_recorder,
             attempt: self.attempt,
             external: self.external.clone(),
@@ -152,8 +154,9 @@ pub struct ServeOptions {
     /// A live agent that sends no command for this long is declared hung (default:
     /// `faults.hang_ticks_to_crash` deadlines).
     pub hang_ms: Option<u64>,
-    /// How long to wait for every agent and the recorder to connect.
-    pub connect_timeout: Duration,
+    /// How long to wait for every agent and the recorder to connect (default: the scenario's
+    /// `faults.admission_timeout_ms`).
+    pub connect_timeout: Option<Duration>,
     /// Start without waiting for a recorder (nobody gathers the results, nobody supervises).
     pub no_recorder: bool,
     /// Which attempt of the trial this is (a retry leaves out `faults.kill_world`).
@@ -454,6 +457,16 @@ pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeE
     }
     let mut admitted_by_hand = options.external.clone();
     admitted_by_hand.extend_from_slice(remote_robots);
+    let connect_timeout = match options.connect_timeout {
+        Some(t) if !(1..=3600).contains(&t.as_secs()) => {
+            return Err(ServeError::Refused(format!(
+                "--connect-timeout-s: must lie in 1..=3600 (s), got {}",
+                t.as_secs()
+            )))
+        }
+        Some(t) => t,
+        None => proto::faults::WaitBound::ADMISSION.duration(&plan),
+    };
     let mut hub = WorldHub::create(HubOptions {
         run_id: options.run_id.clone(),
         robots: n,
@@ -463,7 +476,8 @@ pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeE
         external: admitted_by_hand,
         deadline,
         hang,
-        connect_timeout: options.connect_timeout,
+        connect_timeout,
+        bounds: HubBounds::of(&plan),
         supervised,
         needs_supervisor: faults.needs_supervisor(),
         stop: stop.clone(),

@@ -221,7 +221,9 @@ pub fn foreign_shm_files(run_id: &str) -> Vec<(PathBuf, u32)> {
         .flatten()
         .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
         .filter_map(|e| {
-            let owner = e.path().symlink_metadata().ok()?.uid();
+            // Relative to the directory (fstatat), not following a symlink: one lookup, not a
+            // walk of the whole path, for each of the run's files (about five per agent).
+            let owner = e.metadata().ok()?.uid();
             (owner != me).then(|| (e.path(), owner))
         })
         .collect()
@@ -246,9 +248,18 @@ fn refuse_foreign_shm(run_id: &str) -> Result<(), TransportError> {
 /// The iceoryx2 configuration of a run: its own prefix and root, no config file looked up.
 pub fn run_config(run_id: &str) -> Result<Config, TransportError> {
     check_run_id(run_id)?;
+    let root = run_root(run_id)?;
+    check_root_length(&root, run_id)?;
+    refuse_foreign_shm(run_id)?;
+    config_in(&root, &shm_prefix(run_id))
+}
+
+/// The iceoryx2 configuration of the run whose root is `root` and whose shared-memory prefix is
+/// `prefix` (both derive from its key alone: a run's nodes can be listed without its run id).
+pub(crate) fn config_in(root: &std::path::Path, prefix: &str) -> Result<Config, TransportError> {
     let mut config = Config::default();
-    config.global.prefix = FileName::new(shm_prefix(run_id).as_bytes())
-        .map_err(|e| TransportError::iceoryx("run prefix", e))?;
+    config.global.prefix =
+        FileName::new(prefix.as_bytes()).map_err(|e| TransportError::iceoryx("run prefix", e))?;
     // By default every process scans all of the run's nodes (reading each node's details) when
     // it creates its node, when it drops it, and on every service it opens: O(N) each, O(N^2)
     // for a run of N agents, most of the start-up of a large swarm. The run cleans dead nodes
@@ -257,9 +268,6 @@ pub fn run_config(run_id: &str) -> Result<Config, TransportError> {
     config.global.node.cleanup_dead_nodes_on_creation = false;
     config.global.node.cleanup_dead_nodes_on_destruction = false;
     config.global.service.cleanup_dead_nodes_on_open = false;
-    let root = run_root(run_id)?;
-    check_root_length(&root, run_id)?;
-    refuse_foreign_shm(run_id)?;
     let root = format!("{}/", root.display());
     config.global.set_root_path(
         &iceoryx2::prelude::Path::new(root.as_bytes())
@@ -285,8 +293,14 @@ pub fn create_node(config: &Config, name: &str) -> Result<Node<ipc::Service>, Tr
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| TransportError::iceoryx(format!("create node {name}"), e))?;
-    // The node's management file is made open to all: close it to this user at once.
-    restrict_shm_prefix(&String::from_utf8_lossy(config.global.prefix.as_bytes()));
+    // The run's global management file is made open to all by whichever node creates it: close
+    // it to this user at once. Only that file is looked at (its name ends in `.global_mgmt`):
+    // checking every file of the run, about five per agent, made each of N agents stat O(N)
+    // files as it started.
+    restrict_shm_matching(
+        &String::from_utf8_lossy(config.global.prefix.as_bytes()),
+        |name| name.ends_with(GLOBAL_MGMT_SUFFIX),
+    );
     Ok(node)
 }
 
@@ -327,6 +341,22 @@ pub fn live_nodes(config: &Config) -> Option<Vec<u128>> {
     })
     .ok()?;
     Some(alive)
+}
+
+/// How many of the run's nodes are alive and how many dead, nothing removed (`None` when the
+/// listing failed).
+pub fn count_nodes(config: &Config) -> Option<(usize, usize)> {
+    let (mut alive, mut dead) = (0, 0);
+    Node::<ipc::Service>::list(config, |state| {
+        match state {
+            NodeState::Alive(_) => alive += 1,
+            NodeState::Dead(_) => dead += 1,
+            _ => {}
+        }
+        CallbackProgression::Continue
+    })
+    .ok()?;
+    Some((alive, dead))
 }
 
 /// The ids of the run's dead nodes, after removing their stale resources.
@@ -370,17 +400,29 @@ pub fn restrict_shm(run_id: &str) -> usize {
     restrict_shm_prefix(&shm_prefix(run_id))
 }
 
+/// How the name of iceoryx2's global management file of a run ends (`<prefix><hash>_node.
+/// <version>.global_mgmt` in /dev/shm).
+const GLOBAL_MGMT_SUFFIX: &str = ".global_mgmt";
+
 /// [`restrict_shm`] for the files of `prefix`, this user's only.
 fn restrict_shm_prefix(prefix: &str) -> usize {
+    restrict_shm_matching(prefix, |_| true)
+}
+
+/// [`restrict_shm_prefix`] for the files of `prefix` whose name passes `wanted` (tested before
+/// anything else is done with the file).
+fn restrict_shm_matching(prefix: &str, wanted: impl Fn(&str) -> bool) -> usize {
     use std::os::unix::fs::{MetadataExt, PermissionsExt};
     let me = current_uid();
     let mut changed = 0;
     if let Ok(entries) = std::fs::read_dir("/dev/shm") {
         for entry in entries.flatten() {
-            if !entry.file_name().to_string_lossy().starts_with(prefix) {
+            let name = entry.file_name();
+            let name = name.to_string_lossy();
+            if !name.starts_with(prefix) || !wanted(&name) {
                 continue;
             }
-            let Ok(meta) = entry.path().symlink_metadata() else {
+            let Ok(meta) = entry.metadata() else {
                 continue;
             };
             let mode = meta.permissions().mode();
@@ -447,7 +489,7 @@ pub fn write_owner_file(dir: &std::path::Path, run_id: &str) -> std::io::Result<
 }
 
 /// What `dir/cogswarm-owner` says: whether the owning process lives, and the run id.
-fn read_owner(dir: &std::path::Path) -> Option<(bool, String)> {
+pub(crate) fn read_owner(dir: &std::path::Path) -> Option<(bool, String)> {
     let text = std::fs::read_to_string(dir.join(OWNER_FILE)).ok()?;
     let mut parts = text.split_whitespace();
     let pid: u32 = parts.next()?.parse().ok()?;
