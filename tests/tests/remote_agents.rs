@@ -537,8 +537,7 @@ fn a_remote_host_cut_off_ends_in_crashed_robots_and_a_complete_run() {
         summary["faults"]
     );
     let robots = summary["robots_detail"].as_array().unwrap();
-    for k in 3..=5 {
-        let r = &robots[k];
+    for (k, r) in robots.iter().enumerate().skip(3) {
         assert_eq!(r["fate"], "crashed", "remote robot {k} crashed: {r}");
     }
     // The agents on the cut host find the world gone (its liveliness withdrawn within the

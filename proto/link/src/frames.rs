@@ -143,7 +143,7 @@ pub fn read_tick(
     let read: Perception =
         take(body).ok_or_else(|| TransportError::Protocol("a short perception".into()))?;
     let poses = &body[sized::<Perception>()..];
-    if poses.len() % sized::<PeerPose>() != 0 {
+    if !poses.len().is_multiple_of(sized::<PeerPose>()) {
         return Err(TransportError::Protocol(format!(
             "a tick frame's poses are {} bytes, not a whole number of poses",
             poses.len()
