@@ -134,35 +134,34 @@ impl TickLink for AgentLink {
     }
 }
 
-impl TickLink for SocketAgent {
-    fn step_next(&mut self, brain: &mut Brain) -> Result<Stepped, TransportError> {
-        Ok(match self.next_tick()? {
-            FrameNext::Tick(tick) => {
-                Stepped::Tick(tick, brain.step_reading(self.perception(), self.peers()))
+/// The links that hold a whole frame per tick (the socket peer's and Zenoh's): the same
+/// [`TickLink`] over their `next_tick`, `perception`, `peers` and `send`.
+macro_rules! frame_tick_link {
+    ($link:ty) => {
+        impl TickLink for $link {
+            fn step_next(&mut self, brain: &mut Brain) -> Result<Stepped, TransportError> {
+                Ok(match self.next_tick()? {
+                    FrameNext::Tick(tick) => {
+                        Stepped::Tick(tick, brain.step_reading(self.perception(), self.peers()))
+                    }
+                    FrameNext::End | FrameNext::BodyDead { .. } => Stepped::End,
+                })
             }
-            FrameNext::End | FrameNext::BodyDead { .. } => Stepped::End,
-        })
-    }
 
-    fn send(&mut self, tick: u64, command: Command, pose: PeerPose) -> Result<(), TransportError> {
-        SocketAgent::send(self, tick, command, pose)
-    }
+            fn send(
+                &mut self,
+                tick: u64,
+                command: Command,
+                pose: PeerPose,
+            ) -> Result<(), TransportError> {
+                <$link>::send(self, tick, command, pose)
+            }
+        }
+    };
 }
 
-impl TickLink for RemoteAgent {
-    fn step_next(&mut self, brain: &mut Brain) -> Result<Stepped, TransportError> {
-        Ok(match self.next_tick()? {
-            FrameNext::Tick(tick) => {
-                Stepped::Tick(tick, brain.step_reading(self.perception(), self.peers()))
-            }
-            FrameNext::End | FrameNext::BodyDead { .. } => Stepped::End,
-        })
-    }
-
-    fn send(&mut self, tick: u64, command: Command, pose: PeerPose) -> Result<(), TransportError> {
-        RemoteAgent::send(self, tick, command, pose)
-    }
-}
+frame_tick_link!(SocketAgent);
+frame_tick_link!(RemoteAgent);
 
 /// Exit code of an agent whose join was refused.
 pub const EXIT_REFUSED: u8 = 2;
