@@ -541,7 +541,11 @@ fn run(args: RunArgs) -> Result<()> {
     if !args.external.is_empty() && args.engine != EngineKind::Process {
         bail!("--external needs the process engine (--engine process)");
     }
-    let remote_robots: Vec<u32> = args.remote.iter().flat_map(|l| l.0.clone()).collect();
+    let mut remote_robots: Vec<u32> = args.remote.iter().flat_map(|l| l.0.clone()).collect();
+    remote_robots.sort_unstable();
+    if let Some(pair) = remote_robots.windows(2).find(|w| w[0] == w[1]) {
+        bail!("--remote names robot {} twice", pair[0]);
+    }
     let remote = if remote_robots.is_empty() {
         None
     } else {
@@ -570,6 +574,12 @@ fn run(args: RunArgs) -> Result<()> {
             bail!(
                 "robot {k} is remote: the fault plan's kills and hangs (`faults.kill`, \
                  `faults.hang`) act on local agents only (kill a remote agent on its host)"
+            );
+        }
+        if scenario.faults.kill_world.is_some() {
+            bail!(
+                "`faults.kill_world` retries the trial under a new run id, which the remote \
+                 agents do not know: use it without --remote"
             );
         }
         if scenario.faults.kill_rate > 0.0 {

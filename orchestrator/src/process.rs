@@ -891,7 +891,14 @@ fn run_in(
                         FaultAction::RestartAgent { .. } => EXIT_GRACE / 2,
                         _ => Duration::ZERO,
                     };
-                    let running = swarm.agent_running(action_robot(action), grace);
+                    let robot = action_robot(action);
+                    // A remote agent runs on another host, out of our sight: the world found it
+                    // silent (a stall kill) only while it ran, and restarts it only once lost.
+                    let running = if remote_robots.contains(&(robot as u32)) {
+                        !matches!(action, FaultAction::RestartAgent { .. })
+                    } else {
+                        swarm.agent_running(robot, grace)
+                    };
                     let mut reply =
                         if refuse_off_plan(&mut requests, &mut dropped, tick, action, running) {
                             FaultReply {

@@ -460,6 +460,9 @@ fn a_killed_remote_agent_is_seen_dead_and_restarted_on_its_host() {
         "{}",
         summary["faults"]
     );
+    // The world's requests about the lost remote agents were answered, none refused as off-plan.
+    let dropped = &read_json(&out.join("transport.json"))["dropped"];
+    assert_eq!(dropped["off_plan_requests"], 0, "{dropped}");
     let records = read_json(&out.join("faults.json"))["faults"].clone();
     let records = records.as_array().unwrap();
     let crash = records
@@ -536,6 +539,9 @@ fn a_remote_host_cut_off_ends_in_crashed_robots_and_a_complete_run() {
         "{}",
         summary["faults"]
     );
+    // The world's requests about the lost remote agents were answered, none refused as off-plan.
+    let dropped = &read_json(&out.join("transport.json"))["dropped"];
+    assert_eq!(dropped["off_plan_requests"], 0, "{dropped}");
     let robots = summary["robots_detail"].as_array().unwrap();
     for (k, r) in robots.iter().enumerate().skip(3) {
         assert_eq!(r["fate"], "crashed", "remote robot {k} crashed: {r}");
@@ -605,4 +611,74 @@ fn a_remote_agent_without_the_certificate_or_the_secret_is_refused() {
     assert!(status.success(), "cogswarm run failed: {stderr}");
     let summary = read_json(&out.join("summary.json"));
     assert_eq!(summary["complete"], true);
+}
+
+/// Remote settings that cannot work are refused before anything starts, each naming what is
+/// wrong.
+#[test]
+fn remote_settings_that_cannot_work_are_refused_up_front() {
+    let dir = temp_dir();
+    let refused = |args: &[&str], secret: bool, expect: &str| {
+        let mut c = Command::new(binary("cogswarm"));
+        c.args([
+            "run",
+            "--quiet",
+            "--robots",
+            "4",
+            "--steps",
+            "50",
+            "--run-id",
+            "t-remote-bad",
+        ])
+        .arg("--out")
+        .arg(dir.path().join("never"))
+        .args(args)
+        .env("COGSWARM_LOG", "warn");
+        if secret {
+            c.env("COGSWARM_RUN_SECRET", SECRET);
+        } else {
+            c.env_remove("COGSWARM_RUN_SECRET");
+        }
+        let out = c.output().expect("cogswarm starts");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} was accepted");
+        assert!(stderr.contains(expect), "{args:?}: {stderr}");
+    };
+    let listen = ["--listen", "tcp/127.0.0.1:1"];
+    refused(
+        &[&["--remote", "1-2", "--remote", "2"][..], &listen].concat(),
+        true,
+        "names robot 2 twice",
+    );
+    refused(
+        &[&["--remote", "1"][..], &listen].concat(),
+        false,
+        "needs COGSWARM_RUN_SECRET",
+    );
+    refused(
+        &["--remote", "1", "--listen", "tcp/10.1.2.3:7447"],
+        true,
+        "loopback only",
+    );
+    refused(
+        &["--remote", "1", "--listen", "tls/10.1.2.3:7447"],
+        true,
+        "--tls-ca",
+    );
+    refused(
+        &[&["--remote", "1", "--kill", "1@10"][..], &listen].concat(),
+        true,
+        "robot 1 is remote",
+    );
+    refused(
+        &[
+            &["--remote", "1", "--set", "faults.kill_world=10"][..],
+            &listen,
+        ]
+        .concat(),
+        true,
+        "kill_world",
+    );
+    refused(&["--remote", "9"], true, "--listen");
+    assert!(!dir.path().join("never").exists(), "nothing was written");
 }

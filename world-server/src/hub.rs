@@ -449,7 +449,16 @@ pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeE
             )));
         }
     }
-    if !remote_robots.is_empty() && secret.is_some() && external_secret.is_none() {
+    let mut sorted = remote_robots.to_vec();
+    sorted.sort_unstable();
+    if let Some(pair) = sorted.windows(2).find(|w| w[0] == w[1]) {
+        return Err(ServeError::Refused(format!(
+            "--remote names robot {} twice",
+            pair[0]
+        )));
+    }
+    // Remote agents are always admitted by a secret, even in a world started by hand.
+    if !remote_robots.is_empty() && external_secret.is_none() {
         return Err(ServeError::Refused(format!(
             "remote robots need the secret they join with in {EXTERNAL_SECRET_ENV} (cogswarm \
              passes the COGSWARM_RUN_SECRET it was given)"

@@ -543,6 +543,10 @@ impl WorldHub {
                 continue;
             };
             let _ = tick;
+            if !self.is_remote(header.robot_id as usize) {
+                self.drops.wrong_robot += 1;
+                continue;
+            }
             if self.accept_command(&m.message, m.node, expected, commands, poses) {
                 filled += 1;
             }

@@ -301,6 +301,14 @@ impl RemoteGate {
                 "remote robot {k}: no such robot (robots are 0..{robots})"
             )));
         }
+        let mut sorted = remote.to_vec();
+        sorted.sort_unstable();
+        if let Some(pair) = sorted.windows(2).find(|w| w[0] == w[1]) {
+            return Err(TransportError::Protocol(format!(
+                "remote robot {} named twice",
+                pair[0]
+            )));
+        }
         let session = zenoh::open(endpoints.config(true, Duration::ZERO)?)
             .wait()
             .map_err(zerr("open the world's session"))?;
