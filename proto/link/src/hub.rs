@@ -981,7 +981,8 @@ impl WorldHub {
                     missing -= 1;
                 }
             }
-            if remote_missing > 0 {
+            // Drained every round, awaited or not: a full queue would block Zenoh's receiver.
+            if self.remote.is_some() {
                 let got = self.receive_remote(Some(tick), expected, commands, poses)?;
                 missing -= got;
                 remote_missing -= got;
