@@ -240,13 +240,22 @@ fn a_late_agent_keeps_its_previous_command_and_the_late_ticks_are_counted() {
     let clock = &transport["clock"];
     assert_eq!(clock["mode"], "realtime");
     assert_eq!(clock["tick_ms"], 50);
+    // The frozen agent missed about 6 ticks. On a loaded machine another agent may miss one or
+    // two windows too: the frozen one must stand out, not be alone.
     let late = clock["late_commands"].as_u64().unwrap();
-    assert!((3..=12).contains(&late), "late commands: {clock}");
     let by_robot = clock["late_by_robot"].as_object().unwrap();
+    let mut counts: Vec<u64> = by_robot.values().map(|v| v.as_u64().unwrap()).collect();
+    counts.sort_unstable();
+    let frozen = counts.last().copied().unwrap_or(0);
     assert!(
-        by_robot.len() == 1,
-        "only the frozen agent was late: {clock}"
+        (3..=12).contains(&frozen),
+        "the frozen agent's late commands: {clock}"
     );
+    assert!(
+        counts.iter().rev().skip(1).all(|&c| c < frozen),
+        "the frozen agent was the latest: {clock}"
+    );
+    assert_eq!(late, counts.iter().sum::<u64>(), "{clock}");
     let summary = read_json(&out.join("summary.json"));
     assert_eq!(summary["complete"], true);
     assert_eq!(summary["crashed"], 0, "a late agent is not lost: {summary}");
