@@ -183,10 +183,21 @@ fn latency_drops_and_reordering_reach_the_bridge_as_configured() {
 #[test]
 fn a_killed_mock_goes_stale_and_a_restarted_one_resumes_without_reopening() {
     // The bridge listens and the robot connects, as both would to a lab's router.
-    let port = free_port();
+    // A free port can be taken by another test's connection before we bind it: try another.
     let mut cfg = RosConfig::new("/robot1");
-    cfg.listen = vec![format!("tcp/127.0.0.1:{port}")];
-    let mut robot = RosRobot::open(&cfg).unwrap();
+    let mut attempt = 0;
+    let (port, mut robot) = loop {
+        let port = free_port();
+        cfg.listen = vec![format!("tcp/127.0.0.1:{port}")];
+        match RosRobot::open(&cfg) {
+            Ok(robot) => break (port, robot),
+            Err(e) if attempt < 5 => {
+                attempt += 1;
+                eprintln!("port {port} was taken meanwhile ({e}): another one");
+            }
+            Err(e) => panic!("no port could be bound: {e}"),
+        }
+    };
     let mut mock = Mock::spawn_on("--connect", port, &[]);
     wait_pose(&mut robot, Duration::from_secs(20), None);
     mock.kill();
