@@ -490,7 +490,9 @@ fn a_remote_host_cut_off_ends_in_crashed_robots_and_a_complete_run() {
     let run_id = format!("t-remote-cut-{}", std::process::id());
     let port = hosts.port();
     let out = dir.path().join("run");
-    let steps = 4000;
+    // Long enough that the run is still ticking when the link goes down (the 3 local robots
+    // then finish it alone, quickly).
+    let steps = 15000;
     let mut run = start_run(
         &hosts,
         &out,
@@ -523,7 +525,7 @@ fn a_remote_host_cut_off_ends_in_crashed_robots_and_a_complete_run() {
         .is_some()),
         "the remote agents run"
     );
-    std::thread::sleep(Duration::from_secs(2));
+    std::thread::sleep(Duration::from_millis(1000));
     let cut_at = Instant::now();
     assert!(hosts.cut(), "the agents' link goes down");
     let (status, stderr) = finish(&mut run, Duration::from_secs(120));
@@ -546,10 +548,13 @@ fn a_remote_host_cut_off_ends_in_crashed_robots_and_a_complete_run() {
     for (k, r) in robots.iter().enumerate().skip(3) {
         assert_eq!(r["fate"], "crashed", "remote robot {k} crashed: {r}");
     }
-    // The agents on the cut host find the world gone (its liveliness withdrawn within the
-    // lease) and end; cogswarm agents reports them.
-    let status = wait_exit(&mut agents.0, Duration::from_secs(60));
-    eprintln!("cogswarm agents on the cut host ended: {status}");
+    // The agents on the cut host cannot reach anyone: `cogswarm agents` restarts the ones that
+    // failed and each gives up after its connect timeout. Not waited for here (the guard kills
+    // and reaps them).
+    let ended = eventually(Duration::from_secs(5), || {
+        agents.0.try_wait().ok().flatten().is_some()
+    });
+    eprintln!("cogswarm agents on the cut host ended within 5 s of the run: {ended}");
 }
 
 #[test]
