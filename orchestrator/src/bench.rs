@@ -276,8 +276,9 @@ pub fn measure(
         ticks_per_second,
         wall_seconds: wall,
         round,
-        agent_rss_kib: memory.then_some(peaks.agent_rss),
-        agent_rss_mean_kib: memory.then_some(peaks.agent_rss_mean),
+        // A sample that saw no agent (a run shorter than the sampler) measured none.
+        agent_rss_kib: (memory && peaks.agent_rss > 0).then_some(peaks.agent_rss),
+        agent_rss_mean_kib: (memory && peaks.agent_rss > 0).then_some(peaks.agent_rss_mean),
         world_rss_kib: memory.then_some(peaks.world_rss),
         swarm_pss_kib: memory.then_some(peaks.swarm_pss),
         swarm_rss_kib: memory.then_some(peaks.swarm_rss),
