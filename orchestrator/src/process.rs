@@ -432,22 +432,10 @@ fn remote_world_args(remote: &link::hub::RemoteHubOptions) -> Vec<String> {
     for k in &remote.robots {
         args.extend(["--remote".to_string(), k.to_string()]);
     }
-    for e in &remote.endpoints.endpoints {
-        args.extend(["--listen".to_string(), e.clone()]);
-    }
-    if let Some(tls) = &remote.endpoints.tls {
-        for (flag, path) in [
-            ("--tls-ca", &tls.ca),
-            ("--tls-cert", &tls.certificate),
-            ("--tls-key", &tls.key),
-        ] {
-            args.extend([flag.to_string(), path.display().to_string()]);
-        }
-    }
-    args.extend([
-        "--lease-ms".to_string(),
-        remote.endpoints.lease_ms.to_string(),
-    ]);
+    args.extend(crate::remote_agents::zenoh_flags(
+        "--listen",
+        &remote.endpoints,
+    ));
     args
 }
 

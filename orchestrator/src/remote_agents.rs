@@ -63,21 +63,8 @@ impl RemoteAgentsOptions {
             robot.to_string(),
             "--connect-timeout-s".to_string(),
             self.connect_timeout.as_secs().max(1).to_string(),
-            "--lease-ms".to_string(),
-            self.endpoints.lease_ms.to_string(),
         ];
-        for e in &self.endpoints.endpoints {
-            args.extend(["--connect".to_string(), e.clone()]);
-        }
-        if let Some(tls) = &self.endpoints.tls {
-            for (flag, path) in [
-                ("--tls-ca", &tls.ca),
-                ("--tls-cert", &tls.certificate),
-                ("--tls-key", &tls.key),
-            ] {
-                args.extend([flag.to_string(), path.display().to_string()]);
-            }
-        }
+        args.extend(zenoh_flags("--connect", &self.endpoints));
         if let Some(dir) = &self.checkpoint_dir {
             args.extend(["--checkpoint-dir".to_string(), dir.display().to_string()]);
             if restarted {
@@ -92,6 +79,26 @@ impl RemoteAgentsOptions {
         }
         args
     }
+}
+
+/// The command-line flags that hand `endpoints` to a child (`cogswarm world` with `--listen`,
+/// `cogswarm agent` with `--connect`): each endpoint, the TLS files and the lease.
+pub(crate) fn zenoh_flags(endpoint_flag: &str, endpoints: &RemoteEndpoints) -> Vec<String> {
+    let mut args = Vec::new();
+    for e in &endpoints.endpoints {
+        args.extend([endpoint_flag.to_string(), e.clone()]);
+    }
+    if let Some(tls) = &endpoints.tls {
+        for (flag, path) in [
+            ("--tls-ca", &tls.ca),
+            ("--tls-cert", &tls.certificate),
+            ("--tls-key", &tls.key),
+        ] {
+            args.extend([flag.to_string(), path.display().to_string()]);
+        }
+    }
+    args.extend(["--lease-ms".to_string(), endpoints.lease_ms.to_string()]);
+    args
 }
 
 /// Starts the agents of `options.robots` and supervises them until every one is done; returns
