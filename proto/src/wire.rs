@@ -20,7 +20,10 @@ use serde::{Deserialize, Serialize};
 ///
 /// 4: every control message starts with a fixed [`ControlAddress`] (who it is for), so that an
 /// agent skips the others' answers without decoding them ([`encode_control`], [`decode_control`]).
-pub const PROTOCOL_VERSION: u32 = 4;
+///
+/// 5: every message of the remote (Zenoh) link is sealed by a MAC keyed with the run's secret, and
+/// a remote join no longer carries the secret; `DropCounts.unsealed`.
+pub const PROTOCOL_VERSION: u32 = 5;
 
 /// The header of every fixed-size message (and the user header of the perception batch).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -346,6 +349,9 @@ pub struct DropCounts {
     /// Fault requests the supervisor refused: the fault plan (or the world's rules for lost
     /// agents) could not have produced them.
     pub off_plan_requests: u64,
+    /// Remote-link messages whose seal (a MAC keyed by the run's secret) did not verify: sent by
+    /// a party without the secret, or altered on the way.
+    pub unsealed: u64,
 }
 
 impl DropCounts {
@@ -356,6 +362,7 @@ impl DropCounts {
             + self.wrong_robot
             + self.malformed
             + self.off_plan_requests
+            + self.unsealed
     }
 
     /// Checks a header against what is expected; counts and returns false when it must be dropped.
@@ -381,6 +388,7 @@ impl DropCounts {
         self.wrong_robot += other.wrong_robot;
         self.malformed += other.malformed;
         self.off_plan_requests += other.off_plan_requests;
+        self.unsealed += other.unsealed;
     }
 }
 

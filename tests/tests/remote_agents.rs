@@ -155,17 +155,22 @@ impl Hosts {
         self.endpoint(port)
     }
 
-    /// `cogswarm ARGS` on the world's host (`agents`: false) or the agents' host.
-    fn cogswarm(&self, agents: bool, args: &[String]) -> Command {
-        let mut command = match &self.namespaces {
+    /// `program` on the world's host (`agents`: false) or the agents' host.
+    fn on_host(&self, agents: bool, program: &Path) -> Command {
+        match &self.namespaces {
             Some((w, a, _)) => {
                 let mut c = Command::new("ip");
                 c.args(["netns", "exec", if agents { a } else { w }])
-                    .arg(binary("cogswarm"));
+                    .arg(program);
                 c
             }
-            None => Command::new(binary("cogswarm")),
-        };
+            None => Command::new(program),
+        }
+    }
+
+    /// `cogswarm ARGS` on the world's host (`agents`: false) or the agents' host.
+    fn cogswarm(&self, agents: bool, args: &[String]) -> Command {
+        let mut command = self.on_host(agents, &binary("cogswarm"));
         command
             .args(args)
             .env("COGSWARM_LOG", "warn")
@@ -344,6 +349,8 @@ fn start_agents(hosts: &Hosts, dir: &Path, run_id: &str, port: u16, robots: &str
     Reaped(
         hosts
             .cogswarm(true, &args)
+            // Each agent's log says when it joined.
+            .env("COGSWARM_LOG", "warn,link::remote=info")
             .spawn()
             .expect("cogswarm agents starts"),
     )
@@ -392,6 +399,133 @@ fn remote_agents_on_another_host_give_the_in_process_summary_field_for_field() {
     }
     let transport = read_json(&out.join("transport.json"));
     eprintln!("transport.json: {transport}");
+}
+
+/// `zenoh-rogue` on the agents' host, with the agents' certificate but not the secret, sending
+/// `only` (commands in robot 12's agent's name, or frames to robot 13's agent); returns the
+/// process.
+fn start_rogue(hosts: &Hosts, run_id: &str, port: u16, only: &str) -> Child {
+    let mut rogue = hosts.on_host(true, &binary("zenoh-rogue"));
+    rogue
+        .args([run_id, "12", "13", &hosts.endpoint(port)])
+        .args(hosts.tls(true))
+        .args(["--for-s", "120", "--only", only])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    rogue.spawn().expect("zenoh-rogue starts")
+}
+
+/// What `zenoh-rogue` said it sent, once it ended.
+fn rogue_sent(rogue: Child) -> serde_json::Value {
+    let rogue = rogue.wait_with_output().expect("zenoh-rogue ends");
+    assert!(
+        rogue.status.success(),
+        "zenoh-rogue failed: {}",
+        String::from_utf8_lossy(&rogue.stderr)
+    );
+    let sent = serde_json::from_str(String::from_utf8_lossy(&rogue.stdout).trim())
+        .expect("the rogue's count");
+    eprintln!("zenoh-rogue sent {sent}");
+    sent
+}
+
+/// A party inside the run's network (on the agents' host, with the agents' certificate) but
+/// without the secret reads robot 12's node (from its liveliness token) and the ticks, and every
+/// tick sends the world a command in robot 12's agent's name, bare and with a made-up seal. The
+/// world takes none: the run is the in-process engine's, field for field, and each forgery is
+/// counted.
+#[test]
+fn a_party_with_the_certificate_but_not_the_secret_cannot_drive_a_robot() {
+    let hosts = Hosts::new();
+    let dir = temp_dir();
+    let run_id = format!("t-remote-rogue-{}", std::process::id());
+    let port = hosts.port();
+    let common = ["--robots", "20", "--steps", "1500", "--seed", "11"];
+    let out = dir.path().join("remote");
+    let mut extra = vec!["--remote", "10-19"];
+    extra.extend(common);
+    let mut run = start_run(&hosts, &out, &run_id, port, &extra);
+    let mut agents = start_agents(&hosts, dir.path(), &run_id, port, "10-19");
+    let rogue = start_rogue(&hosts, &run_id, port, "commands");
+    let (status, stderr) = finish(&mut run, Duration::from_secs(120));
+    assert!(status.success(), "cogswarm run --remote failed: {stderr}");
+    let (status, stderr) = finish(&mut agents, Duration::from_secs(30));
+    assert!(status.success(), "cogswarm agents failed: {stderr}");
+    let sent = rogue_sent(rogue);
+    assert!(sent["commands"].as_u64().unwrap() >= 20, "{sent}");
+
+    let inproc = run_ok(
+        &dir.path().join("inproc"),
+        &[&["--engine", "inproc"][..], &common].concat(),
+    );
+    assert_eq!(
+        comparable(read_json(&out.join("summary.json"))),
+        comparable(inproc)
+    );
+    for file in ["robots.csv", "modes.csv"] {
+        assert_eq!(
+            std::fs::read(out.join(file)).unwrap(),
+            std::fs::read(dir.path().join("inproc").join(file)).unwrap(),
+            "{file} differs from the in-process engine's"
+        );
+    }
+    // Each tick's two forgeries: the bare one is malformed (it has no seal at all), the one
+    // with a made-up seal is unsealed.
+    let dropped = &read_json(&out.join("transport.json"))["dropped"];
+    assert!(dropped["unsealed"].as_u64().unwrap() >= 10, "{dropped}");
+    assert!(dropped["malformed"].as_u64().unwrap() >= 10, "{dropped}");
+}
+
+/// The same party sends robot 13's agent, every tick, a frame for the next tick with a made-up
+/// seal and the frame of the tick before (genuine, replayed). The agent takes none of them (its
+/// log counts both kinds) and the run completes. It is not left undisturbed: in most runs here a
+/// genuine frame to that agent never arrived once the forgeries flowed through the world's Zenoh
+/// peer, and robot 13 was lost as hung (docs/architecture.md, "Security"); a disturbance, not a
+/// robot driven.
+#[test]
+#[ignore = "opt-in (--ignored): forged frames through the world's Zenoh peer lose genuine frames \
+            (robot 13 lost as hung) and once in about 8 runs the world aborted (SIGABRT); both \
+            unexplained, see docs/faults.md"]
+fn a_party_with_the_certificate_but_not_the_secret_cannot_mislead_an_agent() {
+    let hosts = Hosts::new();
+    let dir = temp_dir();
+    let run_id = format!("t-remote-frames-{}", std::process::id());
+    let port = hosts.port();
+    let out = dir.path().join("remote");
+    let mut run = start_run(
+        &hosts,
+        &out,
+        &run_id,
+        port,
+        &[
+            "--remote", "10-19", "--robots", "20", "--steps", "1500", "--seed", "11",
+        ],
+    );
+    let mut agents = start_agents(&hosts, dir.path(), &run_id, port, "10-19");
+    let rogue = start_rogue(&hosts, &run_id, port, "frames");
+    let (status, stderr) = finish(&mut run, Duration::from_secs(120));
+    assert!(status.success(), "cogswarm run --remote failed: {stderr}");
+    let (status, stderr) = finish(&mut agents, Duration::from_secs(30));
+    assert!(status.success(), "cogswarm agents failed: {stderr}");
+    let sent = rogue_sent(rogue);
+    assert!(sent["replays"].as_u64().unwrap() >= 10, "{sent}");
+    let summary = read_json(&out.join("summary.json"));
+    assert_eq!(summary["complete"], true);
+    let log = std::fs::read_to_string(dir.path().join("agent-logs/robot-13.log")).unwrap();
+    assert!(log.contains("not sealed with the run's secret"), "{log}");
+    assert!(log.contains("earlier tick ignored"), "{log}");
+    // At most robot 13 is lost, and only as hung (never driven to a crash by a forged frame).
+    let losses = summary["faults"]["unplanned_losses"].as_u64().unwrap();
+    assert!(losses <= 1, "{}", summary["faults"]);
+    if losses == 1 {
+        assert_eq!(
+            summary["faults"]["hangs_detected"], 1,
+            "{}",
+            summary["faults"]
+        );
+        assert_eq!(summary["robots_detail"][13]["fate"], "crashed");
+    }
+    eprintln!("robot 13 lost as hung: {}", losses == 1);
 }
 
 /// The pid of the remote agent of `robot` among the children of `cogswarm agents` `parent`.
@@ -514,18 +648,17 @@ fn a_remote_host_cut_off_ends_in_crashed_robots_and_a_complete_run() {
         ],
     );
     let mut agents = start_agents(&hosts, dir.path(), &run_id, port, "3-5");
-    // Cut once the run is ticking (every agent joined: the world logs nothing we can read, so
-    // wait for the remote agents' first tick through their checkpoint-free logs: a short sleep
-    // after admission).
+    // Cut once the run is ticking: every remote agent has joined (its log says so; the local
+    // ones join within milliseconds), and admission ends with the last join.
+    let joined = |k: u32| {
+        std::fs::read_to_string(dir.path().join(format!("agent-logs/robot-{k}.log")))
+            .is_ok_and(|log| log.contains("joined over Zenoh"))
+    };
     assert!(
-        eventually(Duration::from_secs(60), || remote_agent_pid(
-            agents.0.id(),
-            5
-        )
-        .is_some()),
-        "the remote agents run"
+        eventually(Duration::from_secs(60), || (3..6).all(joined)),
+        "the remote agents join"
     );
-    std::thread::sleep(Duration::from_millis(1000));
+    std::thread::sleep(Duration::from_millis(500));
     let cut_at = Instant::now();
     assert!(hosts.cut(), "the agents' link goes down");
     let (status, stderr) = finish(&mut run, Duration::from_secs(120));

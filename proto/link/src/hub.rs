@@ -390,6 +390,13 @@ impl WorldHub {
                 options.robots,
                 &r.robots,
                 &r.endpoints,
+                options.external_secret.ok_or_else(|| {
+                    TransportError::Protocol(
+                        "remote robots need the secret their agents join with (the \
+                         external secret)"
+                            .into(),
+                    )
+                })?,
             )?),
             None => None,
         };
@@ -492,10 +499,24 @@ impl WorldHub {
             self.drops.wrong_robot += 1;
             return Ok(());
         }
-        let decision = self
-            .admission
-            .decide(robot, m.message.secret, m.node, m.node);
         let gate = self.remote.as_mut().expect("a remote robot has a gate");
+        // A join is taken from a live agent only: one replayed from a dead agent admits nobody
+        // (the agent asks again every 200 ms, by when its token has come).
+        if !gate.alive(m.node) {
+            return Ok(());
+        }
+        // A sealed join proves the secret the remote robots join with; an unsealed one is from
+        // an agent holding another secret.
+        let decision = if m.sealed {
+            self.admission.decide(
+                robot,
+                self.options.external_secret.unwrap_or(0),
+                m.node,
+                m.node,
+            )
+        } else {
+            Err("the run's secret does not match (the join's seal)".to_string())
+        };
         match decision {
             Ok(()) => gate.answer_join(
                 robot,
@@ -537,17 +558,11 @@ impl WorldHub {
             if !self.drops.admit(&header, self.tag, KIND_COMMAND) {
                 continue;
             }
-            let Some(tick) = tick.filter(|&t| header.tick == t && m.message.command.tick == t)
-            else {
+            if tick != Some(header.tick) || tick != Some(m.message.command.tick) {
                 self.drops.wrong_tick += 1;
                 continue;
-            };
-            let _ = tick;
-            if !self.is_remote(header.robot_id as usize) {
-                self.drops.wrong_robot += 1;
-                continue;
             }
-            if self.accept_command(&m.message, m.node, expected, commands, poses) {
+            if self.accept_command(&m.message, m.node, true, expected, commands, poses) {
                 filled += 1;
             }
         }
@@ -555,21 +570,24 @@ impl WorldHub {
         Ok(filled)
     }
 
-    /// Takes a command of this tick from the agent `origin` if it drives the robot it names and
-    /// that robot's command is still awaited; returns whether it was taken.
+    /// Takes a command of this tick from the agent `origin` if it drives the robot it names, over
+    /// that robot's transport (`remote`: Zenoh, else iceoryx2), and that robot's command is still
+    /// awaited; returns whether it was taken.
     fn accept_command(
         &mut self,
         message: &AgentMessage,
         origin: u128,
+        remote: bool,
         expected: &[bool],
         commands: &mut [Option<Command>],
         poses: &mut [PeerPose],
     ) -> bool {
         let robot = message.header.robot_id as usize;
-        if self
-            .admission
-            .owner(robot)
-            .is_none_or(|a| a.command_publisher != origin)
+        if self.is_remote(robot) != remote
+            || self
+                .admission
+                .owner(robot)
+                .is_none_or(|a| a.command_publisher != origin)
             || message.command.robot_id as usize != robot
             || message.pose.robot_id as usize != robot
         {
@@ -973,11 +991,7 @@ impl WorldHub {
                     self.drops.wrong_tick += 1;
                     continue;
                 }
-                if self.is_remote(message.header.robot_id as usize) {
-                    self.drops.wrong_robot += 1;
-                    continue;
-                }
-                if self.accept_command(&message, origin, expected, commands, poses) {
+                if self.accept_command(&message, origin, false, expected, commands, poses) {
                     missing -= 1;
                 }
             }

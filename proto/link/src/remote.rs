@@ -8,7 +8,7 @@
 //!
 //! | key | from | what |
 //! | --- | --- | --- |
-//! | `cogswarm/<run>/up/<K>` | agent of robot K | its join (with the secret), then one command and pose per tick |
+//! | `cogswarm/<run>/up/<K>` | agent of robot K | its join (sealed with the secret, which it does not carry), then one command and pose per tick |
 //! | `cogswarm/<run>/down/<K>` | world | the join's answer (addressed to the agent's node id), each tick's frame, the end |
 //! | `cogswarm/<run>/alive/<K>/<node>` | agent | liveliness token: the agent lives |
 //! | `cogswarm/<run>/world` | world | liveliness token: the world lives |
@@ -20,9 +20,16 @@
 //!
 //! Security: nothing crosses a network in clear. A `tcp/` endpoint is accepted on loopback
 //! only; any other must be `tls/` with a CA, a certificate and a key ([`TlsFiles`]): the world
-//! and every agent authenticate each other (mutual TLS), and the run's secret travels only
-//! inside that channel. Multicast scouting is always off: only the endpoints given are
-//! contacted.
+//! and every agent authenticate each other (mutual TLS). A certificate lets a party into the
+//! Zenoh network, where it could read and put on any key: so the certificate is not what lets
+//! it drive a robot. Every message, both ways, is *sealed*: it ends in a MAC ([`SEAL_LEN`]
+//! bytes of HMAC-SHA-256) keyed by the run's id and secret, over the direction, the robot and
+//! the bytes ([`LinkKey`]). The secret itself is never sent, not even inside TLS: a join proves
+//! it by its seal. The world drops an unsealed message and counts it (`dropped.unsealed`); an
+//! agent ignores an unsealed frame and takes tick frames in increasing tick order only, so a
+//! frame replayed from earlier in the run is ignored too. A join is answered only once the
+//! agent's liveliness token is seen, so a join replayed from a dead agent admits nobody.
+//! Multicast scouting is always off: only the endpoints given are contacted.
 
 use crate::frames::{
     agent_message, agent_message_bytes, begin, read_tick, seal, write_tick, FrameNext, SentPoses,
@@ -30,10 +37,12 @@ use crate::frames::{
 };
 use crate::run::run_tag;
 use crate::{JoinError, Joined, TransportError};
+use hmac::{Hmac, Mac};
 use proto::wire::{
     join_id, split_id, AgentMessage, DropCounts, WireHeader, KIND_COMMAND, KIND_JOIN,
 };
 use proto::{Command, PeerPose, Perception, Scenario};
+use sha2::{Digest, Sha256};
 use std::collections::HashSet;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -162,7 +171,7 @@ impl RemoteEndpoints {
     /// The Zenoh configuration: listening (the world) or connecting as a client (an agent,
     /// which gives up after `connect_timeout`), multicast scouting off, the lease, and mutual
     /// TLS when certificates are given.
-    fn config(
+    pub fn config(
         &self,
         listen: bool,
         connect_timeout: Duration,
@@ -223,6 +232,59 @@ impl RemoteEndpoints {
     }
 }
 
+// An agent reads a tick frame's tick from its first 8 bytes.
+const _: () = assert!(std::mem::offset_of!(Perception, tick) == 0);
+
+/// The length of a message's seal (bytes of HMAC-SHA-256).
+pub const SEAL_LEN: usize = 16;
+const TO_WORLD: u8 = b'u';
+const TO_AGENT: u8 = b'd';
+
+/// The key that seals the messages of one run's remote link: derived from the run id and the
+/// run's secret (`COGSWARM_RUN_SECRET`), known to the world and to the remote agents, never
+/// sent.
+#[derive(Clone)]
+pub struct LinkKey(Hmac<Sha256>);
+
+impl LinkKey {
+    pub fn new(run_id: &str, secret: u64) -> LinkKey {
+        let mut derived = Sha256::new();
+        derived.update(b"cogswarm remote link v1\0");
+        derived.update(run_id.as_bytes());
+        derived.update([0]);
+        derived.update(secret.to_le_bytes());
+        // HMAC takes a key of any length: this cannot fail.
+        LinkKey(
+            Hmac::new_from_slice(&derived.finalize()).expect("HMAC-SHA-256 takes a 32-byte key"),
+        )
+    }
+
+    fn mac(&self, direction: u8, robot: u32, bytes: &[u8]) -> Hmac<Sha256> {
+        let mut mac = self.0.clone();
+        mac.update(&[direction]);
+        mac.update(&robot.to_le_bytes());
+        mac.update(bytes);
+        mac
+    }
+
+    /// Appends the seal of `out` (sent towards `direction`, about `robot`) to it.
+    fn seal(&self, direction: u8, robot: u32, out: &mut Vec<u8>) {
+        let tag = self.mac(direction, robot, out).finalize().into_bytes();
+        out.extend_from_slice(&tag[..SEAL_LEN]);
+    }
+
+    /// The bytes of a sealed message without their seal, if the seal verifies (compared in
+    /// constant time).
+    fn open<'a>(&self, direction: u8, robot: u32, sealed: &'a [u8]) -> Option<&'a [u8]> {
+        let cut = sealed.len().checked_sub(SEAL_LEN)?;
+        let (bytes, tag) = sealed.split_at(cut);
+        self.mac(direction, robot, bytes)
+            .verify_truncated_left(tag)
+            .ok()
+            .map(|()| bytes)
+    }
+}
+
 fn is_loopback(host: &str) -> bool {
     let host = host.trim_start_matches('[').trim_end_matches(']');
     host == "localhost"
@@ -268,12 +330,15 @@ pub struct RemoteMessage {
     pub message: AgentMessage,
     /// The agent's node (its join's id, carried on every message).
     pub node: u128,
+    /// Whether its seal verified with the run's key. Only a join comes through unsealed (to be
+    /// refused: its agent holds another secret); an unsealed command is dropped by the gate.
+    pub sealed: bool,
 }
 
 /// The world's side of the remote agents: one Zenoh session listening on the run's endpoints.
 pub struct RemoteGate {
     run_id: String,
-    is_remote: Vec<bool>,
+    key: LinkKey,
     robots: Vec<u32>,
     down: Vec<Option<Publisher<'static>>>,
     up: Subscriber<FifoChannelHandler<Sample>>,
@@ -289,12 +354,13 @@ pub struct RemoteGate {
 
 impl RemoteGate {
     /// Opens the world's Zenoh session on `endpoints` for the robots `remote` of a run of
-    /// `robots`.
+    /// `robots`, whose agents join with `secret`.
     pub fn open(
         run_id: &str,
         robots: usize,
         remote: &[u32],
         endpoints: &RemoteEndpoints,
+        secret: u64,
     ) -> Result<RemoteGate, TransportError> {
         if let Some(&k) = remote.iter().find(|&&k| k as usize >= robots) {
             return Err(TransportError::Protocol(format!(
@@ -312,10 +378,8 @@ impl RemoteGate {
         let session = zenoh::open(endpoints.config(true, Duration::ZERO)?)
             .wait()
             .map_err(zerr("open the world's session"))?;
-        let mut is_remote = vec![false; robots];
         let mut down: Vec<Option<Publisher<'static>>> = (0..robots).map(|_| None).collect();
         for &k in remote {
-            is_remote[k as usize] = true;
             down[k as usize] = Some(
                 session
                     .declare_publisher(down_key(run_id, k))
@@ -346,9 +410,9 @@ impl RemoteGate {
         tracing::info!(run_id, endpoints = ?endpoints.endpoints, remote = remote.len(), "serving remote agents over Zenoh");
         Ok(RemoteGate {
             run_id: run_id.to_string(),
+            key: LinkKey::new(run_id, secret),
             robots: remote.to_vec(),
             told_dead: vec![false; robots],
-            is_remote,
             down,
             up,
             alive_in,
@@ -362,7 +426,7 @@ impl RemoteGate {
 
     /// Whether `robot`'s agent is remote.
     pub fn is_remote(&self, robot: usize) -> bool {
-        self.is_remote.get(robot).copied().unwrap_or(false)
+        self.down.get(robot).is_some_and(Option::is_some)
     }
 
     /// The remote robots.
@@ -370,24 +434,37 @@ impl RemoteGate {
         &self.robots
     }
 
-    fn decode(sample: &Sample, run_id: &str, drops: &mut DropCounts) -> Option<RemoteMessage> {
-        let Some(message) = agent_message(&sample.payload().to_bytes()) else {
-            drops.malformed += 1;
-            return None;
-        };
+    fn decode(&self, sample: &Sample, drops: &mut DropCounts) -> Option<RemoteMessage> {
+        let bytes = sample.payload().to_bytes();
         // The key names the robot: a message for another robot on it is not this robot's.
         let key_robot = sample
             .key_expr()
             .as_str()
-            .strip_prefix(&format!("cogswarm/{run_id}/up/"))
+            .strip_prefix(&format!("cogswarm/{}/up/", self.run_id))
             .and_then(|k| k.parse::<u32>().ok());
-        if key_robot != Some(message.header.robot_id) {
+        let Some(robot) = key_robot else {
             drops.wrong_robot += 1;
+            return None;
+        };
+        let opened = self.key.open(TO_WORLD, robot, &bytes);
+        let plain = bytes.len().checked_sub(SEAL_LEN).map(|cut| &bytes[..cut]);
+        let Some(message) = opened.or(plain).and_then(agent_message) else {
+            drops.malformed += 1;
+            return None;
+        };
+        if robot != message.header.robot_id {
+            drops.wrong_robot += 1;
+            return None;
+        }
+        let sealed = opened.is_some();
+        if !sealed && message.header.kind != KIND_JOIN {
+            drops.unsealed += 1;
             return None;
         }
         Some(RemoteMessage {
             message,
             node: join_id(message.node_id),
+            sealed,
         })
     }
 
@@ -395,7 +472,7 @@ impl RemoteGate {
     pub fn receive(&mut self, out: &mut Vec<RemoteMessage>, drops: &mut DropCounts) {
         out.append(&mut self.pending);
         while let Ok(Some(sample)) = self.up.try_recv() {
-            if let Some(m) = Self::decode(&sample, &self.run_id, drops) {
+            if let Some(m) = self.decode(&sample, drops) {
                 out.push(m);
             }
         }
@@ -404,7 +481,7 @@ impl RemoteGate {
     /// Waits up to `timeout` for a message (kept for the next [`RemoteGate::receive`]).
     pub fn wait(&mut self, timeout: Duration, drops: &mut DropCounts) {
         if let Ok(Some(sample)) = self.up.recv_timeout(timeout) {
-            if let Some(m) = Self::decode(&sample, &self.run_id, drops) {
+            if let Some(m) = self.decode(&sample, drops) {
                 self.pending.push(m);
             }
         }
@@ -424,12 +501,18 @@ impl RemoteGate {
         self.alive.contains(&node)
     }
 
+    /// Sends `frame` to `robot`'s agent, sealed.
     fn send_down(&self, robot: u32, frame: &[u8]) -> Result<(), TransportError> {
         match self.down.get(robot as usize).and_then(Option::as_ref) {
-            Some(publisher) => publisher
-                .put(frame.to_vec())
-                .wait()
-                .map_err(zerr("send to a remote agent")),
+            Some(publisher) => {
+                let mut sealed = Vec::with_capacity(frame.len() + SEAL_LEN);
+                sealed.extend_from_slice(frame);
+                self.key.seal(TO_AGENT, robot, &mut sealed);
+                publisher
+                    .put(sealed)
+                    .wait()
+                    .map_err(zerr("send to a remote agent"))
+            }
             None => Err(TransportError::Protocol(format!(
                 "robot {robot} is not remote"
             ))),
@@ -524,7 +607,13 @@ pub struct RemoteJoin {
 pub struct RemoteAgent {
     robot: u32,
     tag: u64,
+    key: LinkKey,
     node: u128,
+    /// The last tick whose frame was taken: a frame of an earlier tick is a replay.
+    last_tick: Option<u64>,
+    /// Frames ignored: unsealed (or sealed with another key), and replayed.
+    unsealed_frames: u64,
+    replayed_frames: u64,
     world_timeout: Duration,
     up: Publisher<'static>,
     down: Subscriber<FifoChannelHandler<Sample>>,
@@ -532,7 +621,6 @@ pub struct RemoteAgent {
     world_seen: bool,
     perception: Perception,
     peers: SentPoses,
-    frame: Vec<u8>,
     _token: LivelinessToken,
     _session: zenoh::Session,
 }
@@ -581,7 +669,11 @@ impl RemoteAgent {
         let mut agent = RemoteAgent {
             robot,
             tag,
+            key: LinkKey::new(run_id, options.secret),
             node,
+            last_tick: None,
+            unsealed_frames: 0,
+            replayed_frames: 0,
             world_timeout: options.world_timeout,
             up,
             down,
@@ -589,13 +681,12 @@ impl RemoteAgent {
             world_seen: false,
             perception: Perception::empty(robot, 0),
             peers: SentPoses::default(),
-            frame: Vec::new(),
             _token: token,
             _session: session,
         };
+        // The secret is not sent: the join's seal proves it.
         let join = AgentMessage {
             header: WireHeader::new(KIND_JOIN, tag, 0, robot),
-            secret: options.secret,
             node_id: split_id(node),
             ..AgentMessage::default()
         };
@@ -620,12 +711,28 @@ impl RemoteAgent {
             let Ok(Some(sample)) = agent.down.recv_timeout(next_join - Instant::now()) else {
                 continue;
             };
-            let frame = sample.payload().to_bytes();
-            let Some((kind, body)) = frame_body(&frame) else {
+            let sealed = sample.payload().to_bytes();
+            let opened = agent.key.open(TO_AGENT, robot, &sealed);
+            let plain = sealed.len().checked_sub(SEAL_LEN).map(|cut| &sealed[..cut]);
+            let Some((kind, body)) = opened.or(plain).and_then(frame_body) else {
                 continue;
             };
             let addressed = body.len() >= 16
                 && u128::from_le_bytes(body[..16].try_into().expect("16 bytes")) == node;
+            if opened.is_none() {
+                // The world seals with the run's secret: an answer to this agent that does not
+                // verify comes from a world with another secret (or from a party without one).
+                if addressed && kind == FRAME_REFUSED && started.elapsed() >= options.rejoin_for {
+                    return Err(JoinError::Refused {
+                        robot,
+                        reason: "the world's answer is not sealed with this agent's secret: the \
+                                 run's secret does not match (COGSWARM_RUN_SECRET)"
+                            .into(),
+                    });
+                }
+                tracing::debug!(robot, kind, "an unsealed frame ignored");
+                continue;
+            }
             match kind {
                 FRAME_JOINED if addressed && body.len() >= 24 => {
                     let tick = u64::from_le_bytes(body[16..24].try_into().expect("8 bytes"));
@@ -659,9 +766,11 @@ impl RemoteAgent {
         Ok((agent, joined))
     }
 
+    /// Sends `message` to the world, sealed.
     fn put(&self, message: &AgentMessage) -> Result<(), TransportError> {
         let mut bytes = Vec::new();
         agent_message_bytes(&mut bytes, message);
+        self.key.seal(TO_WORLD, self.robot, &mut bytes);
         self.up.put(bytes).wait().map_err(zerr("send to the world"))
     }
 
@@ -695,14 +804,42 @@ impl RemoteAgent {
                 }
                 Err(e) => return Err(TransportError::Protocol(format!("zenoh: {e}"))),
             };
-            let bytes = sample.payload().to_bytes();
-            let Some((kind, body)) = frame_body(&bytes) else {
+            let sealed = sample.payload().to_bytes();
+            let Some((kind, body)) = self
+                .key
+                .open(TO_AGENT, self.robot, &sealed)
+                .and_then(frame_body)
+            else {
+                self.unsealed_frames += 1;
+                if self.unsealed_frames == 1 {
+                    tracing::warn!(
+                        robot = self.robot,
+                        "a frame not sealed with the run's secret ignored: a party without the \
+                         secret writes on this robot's key"
+                    );
+                }
                 continue;
             };
             match kind {
                 FRAME_TICK => {
+                    // The perception's first field is its tick (`#[repr(C)]`).
+                    let tick = body
+                        .get(..8)
+                        .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")));
+                    if tick.is_some() && tick <= self.last_tick {
+                        self.replayed_frames += 1;
+                        if self.replayed_frames == 1 {
+                            tracing::warn!(
+                                robot = self.robot,
+                                ?tick,
+                                "a tick frame of an earlier tick ignored (a replay)"
+                            );
+                        }
+                        continue;
+                    }
                     read_tick(body, self.robot, &mut self.perception, &mut self.peers)
                         .map_err(|e| TransportError::Protocol(format!("zenoh: {e}")))?;
+                    self.last_tick = Some(self.perception.tick);
                     if self.perception.alive == 0 {
                         return Ok(FrameNext::BodyDead {
                             tick: self.perception.tick,
@@ -710,7 +847,17 @@ impl RemoteAgent {
                     }
                     return Ok(FrameNext::Tick(self.perception.tick));
                 }
-                FRAME_END => return Ok(FrameNext::End),
+                FRAME_END => {
+                    if self.unsealed_frames + self.replayed_frames > 0 {
+                        tracing::warn!(
+                            robot = self.robot,
+                            unsealed = self.unsealed_frames,
+                            replayed = self.replayed_frames,
+                            "frames ignored in this run"
+                        );
+                    }
+                    return Ok(FrameNext::End);
+                }
                 // A join answer meant for another agent of this robot: not ours.
                 _ => continue,
             }
@@ -741,11 +888,7 @@ impl RemoteAgent {
             node_id: split_id(self.node),
             ..AgentMessage::default()
         };
-        agent_message_bytes(&mut self.frame, &message);
-        self.up
-            .put(self.frame.clone())
-            .wait()
-            .map_err(zerr("send the command"))
+        self.put(&message)
     }
 }
 
