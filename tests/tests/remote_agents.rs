@@ -366,22 +366,36 @@ fn finish(run: &mut Reaped, within: Duration) -> (std::process::ExitStatus, Stri
     (status, stderr)
 }
 
-#[test]
-fn remote_agents_on_another_host_give_the_in_process_summary_field_for_field() {
+/// Runs 20 robots for `steps` (seed 11) with robots 10-19 on the agents' host, with
+/// `zenoh-rogue` beside them if `rogue`; checks that the results are the in-process engine's
+/// (summary field for field, `robots.csv` and `modes.csv` byte for byte) and returns the run's
+/// `transport.json`, what the rogue said it sent and the test's folder (the remote agents' logs
+/// are in its `agent-logs`).
+fn remote_run_equals_inproc(
+    name: &str,
+    steps: &str,
+    rogue: bool,
+) -> (
+    serde_json::Value,
+    Option<serde_json::Value>,
+    tempfile::TempDir,
+) {
     let hosts = Hosts::new();
     let dir = temp_dir();
-    let run_id = format!("t-remote-eq-{}", std::process::id());
+    let run_id = format!("t-remote-{name}-{}", std::process::id());
     let port = hosts.port();
-    let common = ["--robots", "20", "--steps", "800", "--seed", "11"];
+    let common = ["--robots", "20", "--steps", steps, "--seed", "11"];
     let out = dir.path().join("remote");
     let mut extra = vec!["--remote", "10-19"];
     extra.extend(common);
     let mut run = start_run(&hosts, &out, &run_id, port, &extra);
     let mut agents = start_agents(&hosts, dir.path(), &run_id, port, "10-19");
+    let rogue = rogue.then(|| start_rogue(&hosts, &run_id, port));
     let (status, stderr) = finish(&mut run, Duration::from_secs(120));
     assert!(status.success(), "cogswarm run --remote failed: {stderr}");
     let (status, stderr) = finish(&mut agents, Duration::from_secs(30));
     assert!(status.success(), "cogswarm agents failed: {stderr}");
+    let sent = rogue.map(rogue_sent);
 
     let inproc = run_ok(
         &dir.path().join("inproc"),
@@ -399,17 +413,22 @@ fn remote_agents_on_another_host_give_the_in_process_summary_field_for_field() {
     }
     let transport = read_json(&out.join("transport.json"));
     eprintln!("transport.json: {transport}");
+    (transport, sent, dir)
 }
 
-/// `zenoh-rogue` on the agents' host, with the agents' certificate but not the secret, sending
-/// `only` (commands in robot 12's agent's name, or frames to robot 13's agent); returns the
-/// process.
-fn start_rogue(hosts: &Hosts, run_id: &str, port: u16, only: &str) -> Child {
+#[test]
+fn remote_agents_on_another_host_give_the_in_process_summary_field_for_field() {
+    remote_run_equals_inproc("eq", "800", false);
+}
+
+/// `zenoh-rogue` on the agents' host, with the agents' certificate but not the secret: commands
+/// in robot 12's agent's name, frames to robot 13's agent.
+fn start_rogue(hosts: &Hosts, run_id: &str, port: u16) -> Child {
     let mut rogue = hosts.on_host(true, &binary("zenoh-rogue"));
     rogue
         .args([run_id, "12", "13", &hosts.endpoint(port)])
         .args(hosts.tls(true))
-        .args(["--for-s", "120", "--only", only])
+        .args(["--for-s", "120"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped());
     rogue.spawn().expect("zenoh-rogue starts")
@@ -430,102 +449,28 @@ fn rogue_sent(rogue: Child) -> serde_json::Value {
 }
 
 /// A party inside the run's network (on the agents' host, with the agents' certificate) but
-/// without the secret reads robot 12's node (from its liveliness token) and the ticks, and every
-/// tick sends the world a command in robot 12's agent's name, bare and with a made-up seal. The
-/// world takes none: the run is the in-process engine's, field for field, and each forgery is
-/// counted.
+/// without the secret reads robot 12's node (from its liveliness token) and the ticks (from
+/// robot 13's frames), and every tick sends the world a command in robot 12's agent's name (bare
+/// and with a made-up seal) and robot 13's agent a made-up frame and a replayed one. The world
+/// takes no command (each is counted), no forged frame reaches the agent (the world's access
+/// control refuses them on arrival), and the run is the in-process engine's, field for field.
 #[test]
-fn a_party_with_the_certificate_but_not_the_secret_cannot_drive_a_robot() {
-    let hosts = Hosts::new();
-    let dir = temp_dir();
-    let run_id = format!("t-remote-rogue-{}", std::process::id());
-    let port = hosts.port();
-    let common = ["--robots", "20", "--steps", "1500", "--seed", "11"];
-    let out = dir.path().join("remote");
-    let mut extra = vec!["--remote", "10-19"];
-    extra.extend(common);
-    let mut run = start_run(&hosts, &out, &run_id, port, &extra);
-    let mut agents = start_agents(&hosts, dir.path(), &run_id, port, "10-19");
-    let rogue = start_rogue(&hosts, &run_id, port, "commands");
-    let (status, stderr) = finish(&mut run, Duration::from_secs(120));
-    assert!(status.success(), "cogswarm run --remote failed: {stderr}");
-    let (status, stderr) = finish(&mut agents, Duration::from_secs(30));
-    assert!(status.success(), "cogswarm agents failed: {stderr}");
-    let sent = rogue_sent(rogue);
+fn a_party_with_the_certificate_but_not_the_secret_can_neither_drive_nor_mislead_a_robot() {
+    let (transport, sent, dir) = remote_run_equals_inproc("rogue", "1500", true);
+    let sent = sent.expect("the rogue ran");
     assert!(sent["commands"].as_u64().unwrap() >= 20, "{sent}");
-
-    let inproc = run_ok(
-        &dir.path().join("inproc"),
-        &[&["--engine", "inproc"][..], &common].concat(),
-    );
-    assert_eq!(
-        comparable(read_json(&out.join("summary.json"))),
-        comparable(inproc)
-    );
-    for file in ["robots.csv", "modes.csv"] {
-        assert_eq!(
-            std::fs::read(out.join(file)).unwrap(),
-            std::fs::read(dir.path().join("inproc").join(file)).unwrap(),
-            "{file} differs from the in-process engine's"
-        );
-    }
-    // Each tick's two forgeries: the bare one is malformed (it has no seal at all), the one
-    // with a made-up seal is unsealed.
-    let dropped = &read_json(&out.join("transport.json"))["dropped"];
+    assert!(sent["replays"].as_u64().unwrap() >= 10, "{sent}");
+    // Each tick's two forged commands: the bare one is malformed (it has no seal at all), the
+    // one with a made-up seal is unsealed.
+    let dropped = &transport["dropped"];
     assert!(dropped["unsealed"].as_u64().unwrap() >= 10, "{dropped}");
     assert!(dropped["malformed"].as_u64().unwrap() >= 10, "{dropped}");
-}
-
-/// The same party sends robot 13's agent, every tick, a frame for the next tick with a made-up
-/// seal and the frame of the tick before (genuine, replayed). The agent takes none of them (its
-/// log counts both kinds) and the run completes. It is not left undisturbed: in most runs here a
-/// genuine frame to that agent never arrived once the forgeries flowed through the world's Zenoh
-/// peer, and robot 13 was lost as hung (docs/architecture.md, "Security"); a disturbance, not a
-/// robot driven.
-#[test]
-#[ignore = "opt-in (--ignored): forged frames through the world's Zenoh peer lose genuine frames \
-            (robot 13 lost as hung) and once in about 8 runs the world aborted (SIGABRT); both \
-            unexplained, see docs/faults.md"]
-fn a_party_with_the_certificate_but_not_the_secret_cannot_mislead_an_agent() {
-    let hosts = Hosts::new();
-    let dir = temp_dir();
-    let run_id = format!("t-remote-frames-{}", std::process::id());
-    let port = hosts.port();
-    let out = dir.path().join("remote");
-    let mut run = start_run(
-        &hosts,
-        &out,
-        &run_id,
-        port,
-        &[
-            "--remote", "10-19", "--robots", "20", "--steps", "1500", "--seed", "11",
-        ],
-    );
-    let mut agents = start_agents(&hosts, dir.path(), &run_id, port, "10-19");
-    let rogue = start_rogue(&hosts, &run_id, port, "frames");
-    let (status, stderr) = finish(&mut run, Duration::from_secs(120));
-    assert!(status.success(), "cogswarm run --remote failed: {stderr}");
-    let (status, stderr) = finish(&mut agents, Duration::from_secs(30));
-    assert!(status.success(), "cogswarm agents failed: {stderr}");
-    let sent = rogue_sent(rogue);
-    assert!(sent["replays"].as_u64().unwrap() >= 10, "{sent}");
-    let summary = read_json(&out.join("summary.json"));
-    assert_eq!(summary["complete"], true);
     let log = std::fs::read_to_string(dir.path().join("agent-logs/robot-13.log")).unwrap();
-    assert!(log.contains("not sealed with the run's secret"), "{log}");
-    assert!(log.contains("earlier tick ignored"), "{log}");
-    // At most robot 13 is lost, and only as hung (never driven to a crash by a forged frame).
-    let losses = summary["faults"]["unplanned_losses"].as_u64().unwrap();
-    assert!(losses <= 1, "{}", summary["faults"]);
-    if losses == 1 {
-        assert_eq!(
-            summary["faults"]["hangs_detected"], 1,
-            "{}",
-            summary["faults"]
-        );
-        assert_eq!(summary["robots_detail"][13]["fate"], "crashed");
-    }
-    eprintln!("robot 13 lost as hung: {}", losses == 1);
+    assert!(log.contains("joined over Zenoh"), "{log}");
+    assert!(
+        !log.contains("ignored"),
+        "a forged frame reached the agent: {log}"
+    );
 }
 
 /// The pid of the remote agent of `robot` among the children of `cogswarm agents` `parent`.

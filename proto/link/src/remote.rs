@@ -28,7 +28,9 @@
 //! it by its seal. The world drops an unsealed message and counts it (`dropped.unsealed`); an
 //! agent ignores an unsealed frame and takes tick frames in increasing tick order only, so a
 //! frame replayed from earlier in the run is ignored too. A join is answered only once the
-//! agent's liveliness token is seen, so a join replayed from a dead agent admits nobody.
+//! agent's liveliness token is seen, so a join replayed from a dead agent admits nobody. And the
+//! world's session refuses, on arrival, what only the world may say (anything put on `down/`, a
+//! `world` token), and passes an agent's `up/` messages to no one else ([`access_control`]).
 //! Multicast scouting is always off: only the endpoints given are contacted.
 
 use crate::frames::{
@@ -293,6 +295,34 @@ fn is_loopback(host: &str) -> bool {
             .is_ok_and(|ip| ip.is_loopback())
 }
 
+/// The world's access control over what its session routes for the run `run_id`: whatever a
+/// connected party puts on an agent's `down/` key, or a `world` token it declares, is refused on
+/// arrival (only the world speaks to agents, and it does so from inside its own session); an
+/// agent's message on `up/` goes to the world alone, never on to another party. Everything
+/// else is allowed. The seals make a forgery useless; this keeps it from reaching anyone.
+fn access_control(run_id: &str) -> String {
+    format!(
+        r#"{{
+  enabled: true,
+  default_permission: "allow",
+  rules: [
+    {{ id: "frames-from-the-world-only", permission: "deny", flows: ["ingress"],
+       messages: ["put", "delete"], key_exprs: ["cogswarm/{run_id}/down/**"] }},
+    {{ id: "the-world-token-is-the-worlds", permission: "deny", flows: ["ingress"],
+       messages: ["liveliness_token"], key_exprs: ["cogswarm/{run_id}/world"] }},
+    {{ id: "agents-speak-to-the-world-only", permission: "deny", flows: ["egress"],
+       messages: ["put", "delete"], key_exprs: ["cogswarm/{run_id}/up/**"] }},
+  ],
+  subjects: [{{ id: "every-connected-party" }}],
+  policies: [{{
+    rules: ["frames-from-the-world-only", "the-world-token-is-the-worlds",
+            "agents-speak-to-the-world-only"],
+    subjects: ["every-connected-party"],
+  }}],
+}}"#
+    )
+}
+
 fn zerr(what: &str) -> impl Fn(zenoh::Error) -> TransportError + '_ {
     move |e| TransportError::Protocol(format!("zenoh: {what}: {e}"))
 }
@@ -375,7 +405,12 @@ impl RemoteGate {
                 pair[0]
             )));
         }
-        let session = zenoh::open(endpoints.config(true, Duration::ZERO)?)
+        let mut config = endpoints.config(true, Duration::ZERO)?;
+        let acl = access_control(run_id);
+        config
+            .insert_json5("access_control", &acl)
+            .map_err(|e| TransportError::Protocol(format!("zenoh access control {acl}: {e}")))?;
+        let session = zenoh::open(config)
             .wait()
             .map_err(zerr("open the world's session"))?;
         let mut down: Vec<Option<Publisher<'static>>> = (0..robots).map(|_| None).collect();
@@ -941,6 +976,36 @@ mod tests {
             .unwrap_err();
         assert!(udp.to_string().contains("not served"), "{udp}");
         assert!(endpoints(&[], false).check().is_err());
+    }
+
+    #[test]
+    fn a_seal_opens_only_with_the_runs_key_for_the_same_direction_robot_and_bytes() {
+        let key = LinkKey::new("run-a", 42);
+        let mut sealed = b"a frame".to_vec();
+        key.seal(TO_AGENT, 7, &mut sealed);
+        assert_eq!(sealed.len(), 7 + SEAL_LEN);
+        assert_eq!(key.open(TO_AGENT, 7, &sealed), Some(&b"a frame"[..]));
+        // Another secret, another run, the other direction, another robot: refused.
+        assert_eq!(LinkKey::new("run-a", 43).open(TO_AGENT, 7, &sealed), None);
+        assert_eq!(LinkKey::new("run-b", 42).open(TO_AGENT, 7, &sealed), None);
+        assert_eq!(key.open(TO_WORLD, 7, &sealed), None);
+        assert_eq!(key.open(TO_AGENT, 8, &sealed), None);
+        // One bit changed anywhere, or a seal cut short: refused.
+        for i in 0..sealed.len() {
+            let mut altered = sealed.clone();
+            altered[i] ^= 1;
+            assert_eq!(key.open(TO_AGENT, 7, &altered), None, "byte {i}");
+        }
+        assert_eq!(key.open(TO_AGENT, 7, &sealed[..sealed.len() - 1]), None);
+        assert_eq!(key.open(TO_AGENT, 7, &sealed[..3]), None);
+    }
+
+    #[test]
+    fn the_worlds_access_control_is_a_valid_zenoh_configuration() {
+        let mut config = zenoh::Config::default();
+        config
+            .insert_json5("access_control", &access_control("t-1"))
+            .expect("zenoh takes it");
     }
 
     #[test]

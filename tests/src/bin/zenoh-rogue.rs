@@ -5,18 +5,13 @@
 //! - sends the world a command for that tick in robot K's agent's name, once bare and once with
 //!   a seal it had to make up (the world must drop both, and count the second as unsealed);
 //! - sends robot F's agent a tick frame for the next tick (a made-up seal), and the frame of the
-//!   tick before (a genuine frame, replayed): the agent must ignore both.
-//!
-//! K and F are two robots: writing on both keys of one robot made that robot's own command
-//! vanish in some runs (see the remote-agents test).
+//!   tick before (a genuine frame, replayed): the world's access control must refuse both on
+//!   arrival, and the agent would ignore them.
 //!
 //! It ends when the world's liveliness token goes, or after `--for-s`, and prints what it sent as
 //! one JSON line: `{"commands": N, "frames": N, "replays": N}`.
 //!
-//! With `--only commands` or `--only frames` it sends that kind alone.
-//!
 //! usage: zenoh-rogue RUN_ID K F ENDPOINT [--tls-ca CA --tls-cert CERT --tls-key KEY] [--for-s S]
-//! [--only commands|frames]
 
 use link::frames::agent_message_bytes;
 use link::remote::{RemoteEndpoints, TlsFiles, SEAL_LEN};
@@ -29,7 +24,7 @@ use zenoh::Wait;
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let usage = "usage: zenoh-rogue RUN_ID K F ENDPOINT [--tls-ca CA --tls-cert CERT \
-                 --tls-key KEY] [--for-s S] [--only commands|frames]";
+                 --tls-key KEY] [--for-s S]";
     let [run_id, robot, framed, endpoint, rest @ ..] = &args[..] else {
         eprintln!("{usage}");
         std::process::exit(2);
@@ -48,12 +43,6 @@ fn main() {
         flag("--tls-key").map(Into::into),
     )
     .expect("all three TLS flags or none");
-    let only = flag("--only");
-    let only = only.as_deref();
-    if only.is_some_and(|o| o != "commands" && o != "frames") {
-        eprintln!("--only takes commands or frames");
-        std::process::exit(2);
-    }
     let run_for = Duration::from_secs(flag("--for-s").map_or(60, |s| s.parse().expect("seconds")));
     let endpoints = RemoteEndpoints::new(vec![endpoint.clone()], tls);
     let config = endpoints
@@ -132,14 +121,9 @@ fn main() {
         agent_message_bytes(&mut bytes, &message);
         let bare = bytes.clone();
         bytes.extend_from_slice(&[0x5a; SEAL_LEN]);
-        if only != Some("frames") {
-            for forged in [bare, bytes.clone()] {
-                session.put(&up_key, forged).wait().expect("a put");
-                commands += 1;
-            }
-        }
-        if only == Some("commands") {
-            continue;
+        for forged in [bare, bytes.clone()] {
+            session.put(&up_key, forged).wait().expect("a put");
+            commands += 1;
         }
         // The next tick's frame, with a made-up seal; then the frame before this one, replayed.
         let mut next = sealed.clone();
