@@ -3,7 +3,8 @@
 //! only finds the binaries and runs them.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Child, Command, Output};
+use std::time::{Duration, Instant};
 
 /// The directory of the workspace's built binaries (the profile the tests were built with).
 pub fn bin_dir() -> PathBuf {
@@ -149,4 +150,34 @@ pub fn temporary_files(dir: &Path) -> Vec<PathBuf> {
         }
     }
     found
+}
+
+/// Whether the process `pid` was started with `--id ROBOT` (the agent of that robot).
+pub fn runs_with_id(pid: u32, robot: u32) -> bool {
+    let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+    let args: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
+    args.windows(2)
+        .any(|w| w[0] == b"--id" && w[1] == robot.to_string().as_bytes())
+}
+
+/// A child process killed and reaped on drop.
+pub struct Reaped(pub Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Waits for `child` to exit; panics after `within`.
+pub fn wait_exit(child: &mut Child, within: Duration) -> std::process::ExitStatus {
+    let until = Instant::now() + within;
+    loop {
+        if let Some(status) = child.try_wait().expect("wait") {
+            return status;
+        }
+        assert!(Instant::now() < until, "did not end within {within:?}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }

@@ -5,9 +5,9 @@
 //! killed, then restarted: the bridge stops the robot, the world holds it, and it moves again
 //! without restarting the run.
 
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
-use tests::{binary, read_json, temp_dir};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+use tests::{binary, read_json, temp_dir, wait_exit, Reaped};
 
 const SECRET: &str = "31337";
 const TICK_MS: u64 = 40;
@@ -18,16 +18,6 @@ fn free_port() -> u16 {
         .local_addr()
         .unwrap()
         .port()
-}
-
-/// A child process killed and reaped on drop.
-struct Reaped(Child);
-
-impl Drop for Reaped {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
 }
 
 fn mock(port: u16, x: &str, y: &str) -> Reaped {
@@ -53,17 +43,6 @@ fn mock(port: u16, x: &str, y: &str) -> Reaped {
             .spawn()
             .expect("mock-robot starts"),
     )
-}
-
-fn wait_exit(child: &mut Child, within: Duration) -> std::process::ExitStatus {
-    let until = Instant::now() + within;
-    loop {
-        if let Some(status) = child.try_wait().expect("wait") {
-            return status;
-        }
-        assert!(Instant::now() < until, "did not end within {within:?}");
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 #[test]

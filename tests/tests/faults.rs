@@ -120,12 +120,7 @@ fn agent_pid(orchestrator: u32, robot: u32) -> Option<u32> {
         .into_iter()
         .filter(|(_, comm)| comm == "robot-agent")
         .map(|(pid, _)| pid)
-        .find(|pid| {
-            let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
-            let args: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
-            args.windows(2)
-                .any(|w| w[0] == b"--id" && w[1] == robot.to_string().as_bytes())
-        })
+        .find(|&pid| tests::runs_with_id(pid, robot))
 }
 
 #[test]

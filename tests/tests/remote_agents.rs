@@ -12,31 +12,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
-use tests::{binary, comparable, eventually, read_json, run_ok, temp_dir};
+use tests::{binary, comparable, eventually, read_json, run_ok, temp_dir, wait_exit, Reaped};
 
 const SECRET: &str = "424242";
 const PORT: u16 = 7447;
-
-/// A child process killed and reaped on drop.
-struct Reaped(Child);
-
-impl Drop for Reaped {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn wait_exit(child: &mut Child, within: Duration) -> std::process::ExitStatus {
-    let until = Instant::now() + within;
-    loop {
-        if let Some(status) = child.try_wait().expect("wait") {
-            return status;
-        }
-        assert!(Instant::now() < until, "did not end within {within:?}");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
 
 fn sh(program: &str, args: &[&str]) -> bool {
     Command::new(program)
@@ -478,12 +457,7 @@ fn remote_agent_pid(parent: u32, robot: u32) -> Option<u32> {
     tests::children_of_orchestrator(parent)
         .into_iter()
         .map(|(pid, _)| pid)
-        .find(|pid| {
-            let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
-            let args: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
-            args.windows(2)
-                .any(|w| w[0] == b"--id" && w[1] == robot.to_string().as_bytes())
-        })
+        .find(|&pid| tests::runs_with_id(pid, robot))
 }
 
 #[test]
