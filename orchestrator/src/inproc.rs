@@ -1,6 +1,8 @@
 //! The in-process engine: the world and every brain in one process, run by the one lockstep
-//! (`world_server::lockstep`) with the brains as its agents. Brains are stepped in parallel
-//! (rayon) with results gathered in robot-id order, so nothing depends on the thread count.
+//! (`world_server::lockstep`) with the brains as its agents. Each tick every robot perceives and
+//! steps its brain in parallel, on the tick loop's thread and its helpers (`crate::team`, as many
+//! threads in all as the current rayon pool has: `RAYON_NUM_THREADS`, or a sweep's share of the
+//! cores); each robot's results go to its own slot, so nothing depends on the thread count.
 //!
 //! Faults follow the lockstep's decisions like the world process's: a killed or stopped robot's
 //! brain is simply not stepped, and a restart replaces the brain by the robot's last checkpoint,
@@ -8,25 +10,33 @@
 //! result on a faulty run too.
 
 use crate::recorder::Recorder;
+use crate::team::Team;
 use crate::trial::{EngineKind, Progress, TrialError, TrialOptions, TrialOutput};
 use proto::events::TickEvents;
 use proto::faults::{checkpoint_after, AgentStatus, CheckpointRecord, FaultRecord, FaultState};
 use proto::{Command, PeerPose, Perception, Scenario};
-use rayon::prelude::*;
 use robot_agent::{checkpoint, maps, Brain};
 use std::time::Instant;
 use world_server::lockstep::{self, Agents, Interrupt, LockstepError, LostAgent, TickSink};
 use world_server::World;
 
+/// One robot's brain and what it reads and writes in a tick.
+struct Robot {
+    brain: Brain,
+    perception: Perception,
+    /// The robot's last checkpoint, as its agent would have written it.
+    saved: Option<Vec<u8>>,
+    /// This tick's command and published pose; `None` when the robot was not stepped.
+    stepped: Option<(Command, PeerPose)>,
+}
+
 /// The brains of a trial, in this process.
 struct Brains {
-    brains: Vec<Brain>,
+    robots: Vec<Robot>,
+    team: Team,
     /// Every robot's brain at birth (a leader's with its map): what a restart without a
     /// checkpoint starts from.
     newborn: Vec<Brain>,
-    perceptions: Vec<Perception>,
-    /// Every robot's last checkpoint, as its agent would have written it.
-    saved: Vec<Option<Vec<u8>>>,
     /// The key of this trial's checkpoints (a fresh secret's, as a process run has).
     key: checkpoint::CheckpointKey,
     checkpoint_every: Option<u64>,
@@ -60,7 +70,8 @@ impl Agents for Brains {
         record: &mut FaultRecord,
     ) -> Result<bool, Interrupt> {
         let r = robot as usize;
-        self.brains[r] = match self.saved[r]
+        self.robots[r].brain = match self.robots[r]
+            .saved
             .as_deref()
             .map(|b| checkpoint::decode(b, robot, &self.key))
         {
@@ -101,27 +112,24 @@ impl Agents for Brains {
             .and_then(|every| checkpoint_after(tick, every));
         let expected = &*expected;
         let key = &self.key;
-        self.perceptions
-            .par_iter_mut()
-            .zip(self.brains.par_iter_mut())
-            .zip(poses.par_iter_mut().zip(commands.par_iter_mut()))
-            .zip(self.saved.par_iter_mut())
-            .with_min_len(8)
-            .enumerate()
-            .for_each(|(id, (((perception, brain), (pose, command)), saved))| {
-                if !expected[id] {
-                    *command = None;
-                    *pose = PeerPose::default();
-                    return;
-                }
-                world.perceive(id as u32, perception);
-                let out = brain.step(perception, published);
-                *command = Some(out.command);
-                *pose = out.pose;
-                if let Some(label) = checkpoint_label {
-                    *saved = Some(checkpoint::encode(brain, label, key));
-                }
-            });
+        self.team.for_each_mut(&mut self.robots, |id, robot| {
+            if !expected[id] {
+                robot.stepped = None;
+                return;
+            }
+            world.perceive(id as u32, &mut robot.perception);
+            let out = robot.brain.step(&robot.perception, published);
+            robot.stepped = Some((out.command, out.pose));
+            if let Some(label) = checkpoint_label {
+                robot.saved = Some(checkpoint::encode(&robot.brain, label, key));
+            }
+        });
+        for ((robot, command), pose) in self.robots.iter().zip(commands).zip(poses) {
+            *command = robot.stepped.map(|(command, _)| command);
+            *pose = robot
+                .stepped
+                .map_or_else(PeerPose::default, |(_, pose)| pose);
+        }
         Ok(())
     }
 
@@ -157,8 +165,22 @@ impl TickSink for Recording<'_> {
     }
 }
 
-/// Runs attempt `attempt` of one trial of `scenario` in this process.
+/// Runs attempt `attempt` of one trial of `scenario` in this process, on a worker of the
+/// current rayon pool: the tick loop then hands its parallel part to the other workers and takes
+/// its own share, where a loop on a thread outside the pool would hand the whole of it over and
+/// sleep until it came back, two thread wake-ups a tick (a third of a 60-robot tick's time).
 pub fn run_attempt(
+    scenario: &Scenario,
+    options: &TrialOptions,
+    attempt: u32,
+) -> Result<TrialOutput, TrialError> {
+    if rayon::current_thread_index().is_none() {
+        return rayon::scope(|_| run_on_worker(scenario, options, attempt));
+    }
+    run_on_worker(scenario, options, attempt)
+}
+
+fn run_on_worker(
     scenario: &Scenario,
     options: &TrialOptions,
     attempt: u32,
@@ -178,13 +200,21 @@ pub fn run_attempt(
     let newborn = (0..n as u32)
         .map(|id| maps::brain_for_robot(scenario, id))
         .collect::<Result<Vec<Brain>, _>>()?;
+    let team = Team::new(rayon::current_num_threads())
+        .map_err(|e| TrialError::Engine(format!("cannot start the tick's helper threads: {e}")))?;
     let mut brains = Brains {
-        brains: newborn.clone(),
-        newborn,
-        perceptions: (0..n as u32)
-            .map(|id| Perception::empty(id, goal_types))
+        robots: newborn
+            .iter()
+            .enumerate()
+            .map(|(id, brain)| Robot {
+                brain: brain.clone(),
+                perception: Perception::empty(id as u32, goal_types),
+                saved: None,
+                stepped: None,
+            })
             .collect(),
-        saved: vec![None; n],
+        team,
+        newborn,
         checkpoint_every: scenario
             .faults
             .checkpoints()
@@ -224,11 +254,11 @@ pub fn run_attempt(
     // robot's brain has not stepped since its death, as its agent stopped then.
     let running = || {
         brains
-            .brains
+            .robots
             .iter()
             .enumerate()
             .filter(|&(id, _)| faults.status(id) == AgentStatus::Running)
-            .map(|(_, brain)| brain)
+            .map(|(_, robot)| &robot.brain)
     };
     if let Some(dir) = &options.save_maps {
         for brain in running() {

@@ -16,6 +16,7 @@ pub mod recorder;
 pub mod remote_agents;
 pub mod sockets;
 pub mod sweep;
+mod team;
 pub mod trial;
 
 pub use cogswarm_analysis::{ModeCounts, RobotDetail, Summary};
