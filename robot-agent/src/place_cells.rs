@@ -77,6 +77,58 @@ pub struct PlaceCellMap {
     starts: Vec<u32>,
     /// How many recruitments the cap refused.
     pub capped_recruitments: u64,
+    /// What the last recognition proved about every cell, to skip cells the next one cannot
+    /// pick. Derived, never stored: a decoded map starts without it.
+    #[serde(skip)]
+    bounds: MissingBounds,
+}
+
+/// Lower bounds on every cell's missing similarity (`|L_k| * (1 - activity)`) for the last
+/// pattern recognised, carried to the next pattern by the triangle inequality.
+///
+/// Per landmark, the missing similarity `m_j` is `|wrap(phi_j - phi_kj)| / pi` when landmark `j`
+/// is in view and 1 when it is not; the distance between two patterns on landmark `j` is
+/// `|wrap(phi_j - phi'_j)| / pi` when both see it, 1 when one does, 0 when neither, and `m_j`
+/// changes by at most that much from one pattern to the other (the circle's distance is a metric;
+/// `m_j` lies in [0, 1]). So a cell's missing similarity changes by at most the sum of those
+/// distances over every landmark, the pattern's [`shift`]. A robot moves little in a tick, the
+/// shift is small, and a cell that was far from the last pattern is skipped without looking at
+/// one of its landmarks.
+#[derive(Clone, Debug, Default)]
+struct MissingBounds {
+    /// The pattern the bounds are for; `None` before the first recognition.
+    last: Option<LandmarkPattern>,
+    /// One per cell (cells recruited since hold 0, which is always true).
+    lower: Vec<f64>,
+}
+
+/// What rounding can take off a missing similarity as the pruning pass sums it (its products by
+/// `1/pi`, the final division): far below this, so a stored bound stays below the exact value.
+const BOUND_SLACK: f64 = 1e-10;
+
+/// How far apart two patterns are (the sum over landmarks of their distance, see
+/// [`MissingBounds`]), rounded up: no cell's missing similarity moves by more between them.
+fn shift(from: &LandmarkPattern, to: &LandmarkPattern) -> f64 {
+    const INV_PI: f64 = 1.0 / std::f64::consts::PI;
+    let both = from.visible & to.visible;
+    let one = (from.visible ^ to.visible).count_ones();
+    let mut sum = f64::from(one);
+    let mut bits = both;
+    while bits != 0 {
+        let j = bits.trailing_zeros() as usize;
+        bits &= bits - 1;
+        sum += difference(to.azimuth[j], from.azimuth[j]).abs() * INV_PI;
+    }
+    // Each product and sum rounds by under 1e-15 of at most 64; this is far above all of them.
+    sum + 1e-11
+}
+
+/// The outcome of the pruning pass over one cell.
+enum CellActivity {
+    /// Its exact activity (the same bits as [`PlaceCellMap::activity`]).
+    Exact(f64),
+    /// It cannot reach the floor: at least this much similarity is missing.
+    Below { missing: f64 },
 }
 
 impl PlaceCellMap {
@@ -264,6 +316,96 @@ impl PlaceCellMap {
         Some(best)
     }
 
+    /// The same result as [`PlaceCellMap::best_match_near`], found faster over a sequence of
+    /// patterns: cells that the last pattern proved far enough (see [`MissingBounds`]) are
+    /// skipped without a look, and what this pass proves is kept for the next one.
+    pub fn best_match_tracked(
+        &mut self,
+        pattern: &LandmarkPattern,
+        hint: Option<u32>,
+    ) -> Option<(u32, f64)> {
+        let n = self.starts.len();
+        let bounds = &mut self.bounds;
+        match &bounds.last {
+            Some(last) => {
+                let moved = shift(last, pattern);
+                for b in &mut bounds.lower {
+                    *b -= moved;
+                }
+            }
+            None => bounds.lower.clear(),
+        }
+        bounds.lower.resize(n, 0.0);
+        bounds.last = Some(pattern.clone());
+        if n == 0 {
+            return None;
+        }
+        let range = |k: usize| {
+            let start = self.starts[k] as usize;
+            let end = self
+                .starts
+                .get(k + 1)
+                .map_or(self.flat_ids.len(), |&e| e as usize);
+            start..end
+        };
+        let missing_of = |activity: f64, len: usize| (1.0 - activity) * len as f64 - BOUND_SLACK;
+        let first = hint.map_or(0, |h| h as usize).min(n - 1);
+        let r = range(first);
+        let activity = Self::activity_of(
+            &self.flat_ids[r.clone()],
+            &self.flat_azimuths[r.clone()],
+            pattern,
+        );
+        bounds.lower[first] = missing_of(activity, r.len());
+        let mut best = (first as u32, activity);
+        for k in (0..n).filter(|&k| k != first) {
+            let r = range(k);
+            let len = r.len();
+            // The margin of `activity_at_least`: a cell that might tie is looked at.
+            if bounds.lower[k] > (1.0 - best.1) * len as f64 + 1e-9 {
+                continue;
+            }
+            let ids = &self.flat_ids[r.clone()];
+            match Self::cell_activity(ids, &self.flat_azimuths[r], pattern, best.1) {
+                CellActivity::Exact(a) => {
+                    bounds.lower[k] = missing_of(a, len);
+                    if a > best.1 || (a == best.1 && (k as u32) < best.0) {
+                        best = (k as u32, a);
+                    }
+                }
+                CellActivity::Below { missing } => bounds.lower[k] = missing - BOUND_SLACK,
+            }
+        }
+        Some(best)
+    }
+
+    /// [`Self::activity_at_least`], also saying how much was found missing when it gave up.
+    #[inline]
+    fn cell_activity(
+        ids: &[u8],
+        azimuths: &[f64],
+        pattern: &LandmarkPattern,
+        floor: f64,
+    ) -> CellActivity {
+        if ids.is_empty() {
+            return CellActivity::Exact(0.0);
+        }
+        let most_missing = (1.0 - floor) * ids.len() as f64 + 1e-9;
+        const INV_PI: f64 = 1.0 / std::f64::consts::PI;
+        let mut missing = 0.0;
+        for (&lm, &az) in ids.iter().zip(azimuths) {
+            missing += if pattern.visible & (1u64 << lm) != 0 {
+                difference(pattern.azimuth[lm as usize], az).abs() * INV_PI
+            } else {
+                1.0
+            };
+            if missing > most_missing {
+                return CellActivity::Below { missing };
+            }
+        }
+        CellActivity::Exact(Self::activity_of(ids, azimuths, pattern))
+    }
+
     /// The activity of a cell, computed exactly as [`Self::activity_of`] does, or `None` as soon
     /// as it is certain to fall below `floor`: with `d` the similarity missing so far, the activity
     /// is at most `1 - d/|L|`.
@@ -314,7 +456,7 @@ impl PlaceCellMap {
         position: [f64; 2],
         hint: Option<u32>,
     ) -> Recognition {
-        match self.best_match_near(pattern, hint) {
+        match self.best_match_tracked(pattern, hint) {
             Some((winner, best_activity)) if best_activity >= vigilance => Recognition {
                 winner,
                 best_activity,
@@ -482,6 +624,83 @@ mod tests {
             prop_assert_eq!(map.best_match_near(&p, Some(hint)), map.best_match(&p));
             prop_assert_eq!(map.best_match_near(&p, None), map.best_match(&p));
         }
+    }
+
+    proptest! {
+        /// Over a walk of patterns (small steps, jumps, landmarks coming into and out of view,
+        /// cells recruited on the way), the tracked search finds exactly what the exhaustive one
+        /// finds at every step.
+        #[test]
+        fn the_tracked_search_equals_the_exhaustive_one_along_a_walk(
+            start in proptest::collection::vec(-PI..PI, 12),
+            cells in proptest::collection::vec(proptest::collection::vec(-0.3f64..0.3, 12), 1..30),
+            steps in proptest::collection::vec(
+                (proptest::collection::vec(-0.02f64..0.02, 12), 0u64..(1 << 12), 0u8..10),
+                1..60,
+            ),
+        ) {
+            let to_pattern = |v: &[f64], hidden: u64| {
+                let pairs: Vec<(u32, f64)> = v.iter().enumerate()
+                    .filter(|&(i, _)| hidden & (1 << i) == 0)
+                    .map(|(i, &a)| (i as u32, proto::math::wrap_angle(a)))
+                    .collect();
+                pattern(&pairs)
+            };
+            let mut map = PlaceCellMap::new();
+            for offsets in &cells {
+                let cell: Vec<f64> = start.iter().zip(offsets).map(|(a, d)| a + d).collect();
+                map.recruit(&to_pattern(&cell, 0), [0.0, 0.0]);
+            }
+            let mut at = start.clone();
+            let mut hint = None;
+            for (step, hidden, kind) in &steps {
+                let jump = if *kind == 0 { 1.0 } else { 0.0 };
+                for (a, d) in at.iter_mut().zip(step) {
+                    *a += d + jump * d * 40.0;
+                }
+                // Mostly all in view, now and then a few hidden.
+                let hidden = if *kind < 3 { *hidden & 0b1001_0010_0100 } else { 0 };
+                let p = to_pattern(&at, hidden);
+                let found = map.best_match_tracked(&p, hint);
+                prop_assert_eq!(found, map.best_match(&p));
+                hint = found.map(|(w, _)| w);
+                if *kind == 1 {
+                    map.recruit(&p, [0.0, 0.0]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_tracked_search_skips_far_cells_and_stays_exact_after_a_decode() {
+        let mut map = PlaceCellMap::new();
+        let near = pattern(&[(0, 0.0), (1, 1.0), (2, 2.0), (3, -1.0)]);
+        map.recruit(&near, [0.0, 0.0]);
+        for k in 1..20 {
+            let far = f64::from(k) * 0.15 + 1.0;
+            map.recruit(
+                &pattern(&[(0, far), (1, 1.0 - far), (2, 2.0 + far), (3, -1.0 - far)]),
+                [0.0, 0.0],
+            );
+        }
+        assert_eq!(map.best_match_tracked(&near, Some(0)), Some((0, 1.0)));
+        // The far cells' bounds now exceed what a nearby pattern can leave missing.
+        let moved = pattern(&[(0, 0.001), (1, 1.0), (2, 2.0), (3, -1.0)]);
+        let skipped = (1..20)
+            .filter(|&k| map.bounds.lower[k] > (1.0 - map.activity(0, &moved)) * 4.0 + 1e-9)
+            .count();
+        assert!(skipped >= 15, "only {skipped} of 19 far cells skipped");
+        assert_eq!(
+            map.best_match_tracked(&moved, Some(0)),
+            map.best_match(&moved)
+        );
+        // A map rebuilt from its cells has no bounds, and finds the same.
+        let mut copy = PlaceCellMap::from_cells(map.cells().to_vec()).unwrap();
+        assert!(copy.bounds.last.is_none());
+        assert_eq!(
+            copy.best_match_tracked(&moved, None),
+            map.best_match(&moved)
+        );
     }
 
     #[test]
