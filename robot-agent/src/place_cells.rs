@@ -100,6 +100,8 @@ struct MissingBounds {
     last: Option<LandmarkPattern>,
     /// One per cell (cells recruited since hold 0, which is always true).
     lower: Vec<f64>,
+    /// Every cell's number of landmarks, `|L_k|`, for the skip test without its pattern's range.
+    lens: Vec<f64>,
 }
 
 /// What rounding can take off a missing similarity as the pruning pass sums it (its products by
@@ -348,6 +350,10 @@ impl PlaceCellMap {
                 .map_or(self.flat_ids.len(), |&e| e as usize);
             start..end
         };
+        for k in bounds.lens.len()..n {
+            bounds.lens.push(range(k).len() as f64);
+        }
+        bounds.lens.truncate(n);
         let missing_of = |activity: f64, len: usize| (1.0 - activity) * len as f64 - BOUND_SLACK;
         let first = hint.map_or(0, |h| h as usize).min(n - 1);
         let r = range(first);
@@ -358,28 +364,27 @@ impl PlaceCellMap {
         );
         bounds.lower[first] = missing_of(activity, r.len());
         let mut best = (first as u32, activity);
-        for k in (0..n).filter(|&k| k != first) {
-            let r = range(k);
-            let len = r.len();
+        for (k, (lower, &len)) in bounds.lower.iter_mut().zip(&bounds.lens).enumerate() {
             // The margin of `activity_at_least`: a cell that might tie is looked at.
-            if bounds.lower[k] > (1.0 - best.1) * len as f64 + 1e-9 {
+            if *lower > (1.0 - best.1) * len + 1e-9 || k == first {
                 continue;
             }
+            let r = range(k);
             let ids = &self.flat_ids[r.clone()];
             match Self::cell_activity(ids, &self.flat_azimuths[r], pattern, best.1) {
                 CellActivity::Exact(a) => {
-                    bounds.lower[k] = missing_of(a, len);
+                    *lower = missing_of(a, ids.len());
                     if a > best.1 || (a == best.1 && (k as u32) < best.0) {
                         best = (k as u32, a);
                     }
                 }
-                CellActivity::Below { missing } => bounds.lower[k] = missing - BOUND_SLACK,
+                CellActivity::Below { missing } => *lower = missing - BOUND_SLACK,
             }
         }
         Some(best)
     }
 
-    /// [`Self::activity_at_least`], also saying how much was found missing when it gave up.
+    /// [`Self::activity_at_least`], saying how much is missing when the cell cannot reach `floor`.
     #[inline]
     fn cell_activity(
         ids: &[u8],
@@ -392,6 +397,8 @@ impl PlaceCellMap {
         }
         let most_missing = (1.0 - floor) * ids.len() as f64 + 1e-9;
         const INV_PI: f64 = 1.0 / std::f64::consts::PI;
+        // Summed to the end, not abandoned at the floor: the whole sum is the bound that lets
+        // the next recognitions skip the cell for as long as the robot stays away from it.
         let mut missing = 0.0;
         for (&lm, &az) in ids.iter().zip(azimuths) {
             missing += if pattern.visible & (1u64 << lm) != 0 {
@@ -399,9 +406,9 @@ impl PlaceCellMap {
             } else {
                 1.0
             };
-            if missing > most_missing {
-                return CellActivity::Below { missing };
-            }
+        }
+        if missing > most_missing {
+            return CellActivity::Below { missing };
         }
         CellActivity::Exact(Self::activity_of(ids, azimuths, pattern))
     }
