@@ -14,6 +14,155 @@ pub fn atan2(y: f64, x: f64) -> f64 {
     libm::atan2(y, x)
 }
 
+/// `out[i] = atan2(ys[i], xs[i])` for every `i`, the same bits as [`atan2`], several at a time.
+///
+/// The common case (both finite and non-zero, `x` not 1, `|y/x|` between 2^-64 and 2^64) runs
+/// through a copy of the `libm` routine (FreeBSD's `s_atan.c`: the same reductions, the same
+/// polynomial, the same operations in the same order) written without branches on lanes of
+/// [`LANES`], which the compiler turns into vector instructions; every other pair goes to
+/// [`atan2`] itself. Additions, multiplications and divisions round the same in a vector lane as
+/// in a scalar register (and Rust never fuses them), so the results are the same bits; a test
+/// compares millions of pairs.
+///
+/// # Panics
+/// When the three slices differ in length.
+pub fn atan2_many(ys: &[f64], xs: &[f64], out: &mut [f64]) {
+    assert!(
+        ys.len() == xs.len() && xs.len() == out.len(),
+        "atan2_many: slices differ in length"
+    );
+    let mut ys = ys.chunks_exact(LANES);
+    let mut xs = xs.chunks_exact(LANES);
+    let mut outs = out.chunks_exact_mut(LANES);
+    for ((y, x), o) in (&mut ys).zip(&mut xs).zip(&mut outs) {
+        let y: &[f64; LANES] = y.try_into().expect("chunk of LANES");
+        let x: &[f64; LANES] = x.try_into().expect("chunk of LANES");
+        let o: &mut [f64; LANES] = o.try_into().expect("chunk of LANES");
+        atan2_lanes(y, x, o);
+    }
+    for ((&y, &x), o) in ys
+        .remainder()
+        .iter()
+        .zip(xs.remainder())
+        .zip(outs.into_remainder())
+    {
+        *o = atan2(y, x);
+    }
+}
+
+/// How many pairs [`atan2_many`] takes at once.
+pub const LANES: usize = 4;
+
+/// Whether `atan2(y, x)` takes `libm`'s common path: both finite and non-zero, `x` not exactly
+/// 1, and neither of its two extreme-ratio shortcuts (`|y/x|` above about 2^64, or below about
+/// 2^-64 with `x` negative) applies; the tests below are `libm`'s own, on the high words.
+#[inline]
+fn atan2_common(y: f64, x: f64) -> bool {
+    let ix = ((x.to_bits() >> 32) as u32) & 0x7fff_ffff;
+    let iy = ((y.to_bits() >> 32) as u32) & 0x7fff_ffff;
+    x.is_finite()
+        && y.is_finite()
+        && x != 0.0
+        && y != 0.0
+        && x != 1.0
+        && ix.wrapping_add(64 << 20) >= iy
+        && iy.wrapping_add(64 << 20) >= ix
+}
+
+#[inline]
+fn atan2_lanes(y: &[f64; LANES], x: &[f64; LANES], out: &mut [f64; LANES]) {
+    // libm's s_atan.c constants.
+    const ATANHI: [f64; 4] = [
+        4.63647609000806093515e-01,
+        7.85398163397448278999e-01,
+        9.82793723247329054082e-01,
+        1.57079632679489655800e+00,
+    ];
+    const ATANLO: [f64; 4] = [
+        2.26987774529616870924e-17,
+        3.06161699786838301793e-17,
+        1.39033110312309984516e-17,
+        6.12323399573676603587e-17,
+    ];
+    const AT: [f64; 11] = [
+        3.33333333333329318027e-01,
+        -1.99999999998764832476e-01,
+        1.42857142725034663711e-01,
+        -1.11111104054623557880e-01,
+        9.09088713343650656196e-02,
+        -7.69187620504482999495e-02,
+        6.66107313738753120669e-02,
+        -5.83357013379057348645e-02,
+        4.97687799461593236017e-02,
+        -3.65315727442169155270e-02,
+        1.62858201153657823623e-02,
+    ];
+    const PI: f64 = 3.1415926535897931160E+00;
+    const PI_LO: f64 = 1.2246467991473531772E-16;
+    if !(0..LANES).all(|i| atan2_common(y[i], x[i])) {
+        for i in 0..LANES {
+            out[i] = atan2(y[i], x[i]);
+        }
+        return;
+    }
+    // r = |y / x| > 0; atan(r) by the reduction its high word selects (for a positive r,
+    // comparing high words is comparing values, so the bounds are written as values).
+    let bound = |high: u64| f64::from_bits(high << 32);
+    let (tiny_below, plain_below) = (bound(0x3e40_0000), bound(0x3fdc_0000));
+    let (half_below, one_below, three_halves_below) =
+        (bound(0x3fe6_0000), bound(0x3ff3_0000), bound(0x4003_8000));
+    // Both sides of every choice are computed and one is picked by a mask, without a branch:
+    // which reduction a lane takes depends on its azimuth, which a branch predictor cannot know.
+    let pick = |c: bool, a: f64, b: f64| {
+        let m = u64::from(c).wrapping_neg();
+        f64::from_bits((m & a.to_bits()) | (!m & b.to_bits()))
+    };
+    for i in 0..LANES {
+        let r = (y[i] / x[i]).abs();
+        let (c0, c1, c2, c3) = (
+            r >= plain_below,
+            r >= half_below,
+            r >= one_below,
+            r >= three_halves_below,
+        );
+        let num = pick(
+            c3,
+            -1.,
+            pick(c2, r - 1.5, pick(c1, r - 1., pick(c0, 2. * r - 1., r))),
+        );
+        let den = pick(
+            c3,
+            r,
+            pick(c2, 1. + 1.5 * r, pick(c1, r + 1., pick(c0, 2. + r, 1.0))),
+        );
+        let hi = pick(
+            c3,
+            ATANHI[3],
+            pick(c2, ATANHI[2], pick(c1, ATANHI[1], ATANHI[0])),
+        );
+        let lo = pick(
+            c3,
+            ATANLO[3],
+            pick(c2, ATANLO[2], pick(c1, ATANLO[1], ATANLO[0])),
+        );
+        let t = num / den;
+        let z = t * t;
+        let w = z * z;
+        let s1 = z * (AT[0] + w * (AT[2] + w * (AT[4] + w * (AT[6] + w * (AT[8] + w * AT[10])))));
+        let s2 = w * (AT[1] + w * (AT[3] + w * (AT[5] + w * (AT[7] + w * AT[9]))));
+        let plain = t - t * (s1 + s2);
+        let shifted = hi - (t * (s1 + s2) - lo - t);
+        let a = pick(r < tiny_below, r, pick(c0, shifted, plain));
+        // atan2's quadrant, 2 * sign(x) + sign(y).
+        let (x_negative, y_negative) = (x[i] < 0.0, y[i] < 0.0);
+        out[i] = pick(
+            x_negative,
+            pick(y_negative, (a - PI_LO) - PI, PI - (a - PI_LO)),
+            pick(y_negative, -a, a),
+        );
+    }
+}
+
 /// e^x.
 #[inline]
 pub fn exp(x: f64) -> f64 {
@@ -86,6 +235,87 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
     use std::f64::consts::{PI, TAU};
+
+    #[test]
+    fn atan2_many_is_atan2_bit_for_bit() {
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        let mut ys = Vec::new();
+        let mut xs = Vec::new();
+        // Positions an azimuth is taken between (metres), ratios across every reduction of
+        // atan, and arbitrary bit patterns (with their specials).
+        for _ in 0..400_000 {
+            ys.push(rng.random_range(-200.0..200.0));
+            xs.push(rng.random_range(-200.0..200.0));
+            let ratio = 10f64.powf(rng.random_range(-25.0..25.0));
+            let x: f64 = rng.random_range(-3.0..3.0);
+            ys.push(x * ratio * if rng.random_bool(0.5) { 1.0 } else { -1.0 });
+            xs.push(x);
+            ys.push(f64::from_bits(rng.random()));
+            xs.push(f64::from_bits(rng.random()));
+        }
+        let specials = [
+            0.0,
+            -0.0,
+            1.0,
+            -1.0,
+            0.4375,
+            0.6875,
+            1.1875,
+            2.4375,
+            7.0 / 16.0,
+            1e-300,
+            5e-324,
+            1e300,
+            f64::MAX,
+            f64::MIN_POSITIVE,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            std::f64::consts::PI,
+        ];
+        for &a in &specials {
+            for &b in &specials {
+                ys.push(a);
+                xs.push(b);
+            }
+        }
+        // Boundaries of the reductions, one ulp either side.
+        for edge in [
+            0x3e40_0000u64,
+            0x3fdc_0000,
+            0x3fe6_0000,
+            0x3ff3_0000,
+            0x4003_8000,
+        ] {
+            let v = f64::from_bits(edge << 32);
+            for r in [
+                f64::from_bits(v.to_bits() - 1),
+                v,
+                f64::from_bits(v.to_bits() + 1),
+            ] {
+                for x in [1.0, -1.0, 3.0, -0.5] {
+                    ys.push(r * x);
+                    xs.push(x);
+                }
+            }
+        }
+        let mut out = vec![0.0; ys.len()];
+        // Odd lengths too, so that the remainder path runs.
+        for len in [ys.len(), ys.len() - 1, 3, 1, 0] {
+            atan2_many(&ys[..len], &xs[..len], &mut out[..len]);
+            for i in 0..len {
+                let want = atan2(ys[i], xs[i]);
+                assert!(
+                    out[i].to_bits() == want.to_bits() || (out[i].is_nan() && want.is_nan()),
+                    "atan2({:e}, {:e}): {:e} against {:e}",
+                    ys[i],
+                    xs[i],
+                    out[i],
+                    want
+                );
+            }
+        }
+    }
 
     #[test]
     fn wrap_angle_lands_in_range() {

@@ -6,9 +6,10 @@
 use crate::body::Fate;
 use crate::geometry::{atan2, ray_circle, segments_cross, sin_cos, wrap_angle};
 use crate::world::World;
+use proto::math::atan2_many;
 use proto::{
     GoalSighting, LandmarkSighting, Perception, RobotSighting, MAX_GOAL_TYPES, MAX_LANDMARKS,
-    MAX_RAYS,
+    MAX_RAYS, MAX_VISIBLE_ROBOTS,
 };
 
 /// An azimuth in [-pi, pi) (atan2 may give exactly pi, which becomes -pi).
@@ -59,13 +60,32 @@ pub(crate) fn perceive(world: &World, id: u32, out: &mut Perception) {
     // Whether an inner wall stands between the robot and a point (the outer box never does:
     // everything lies inside it).
     let hidden = |at: [f64; 2], q: [f64; 2]| inner.iter().any(|w| segments_cross(at, q, w.a, w.b));
-    let mut n = 0;
+    // The azimuths of the landmarks in range, all at once (the same bits as one by one).
+    let mut near = [0u8; MAX_LANDMARKS];
+    let mut dys = [0.0; MAX_LANDMARKS];
+    let mut dxs = [0.0; MAX_LANDMARKS];
+    let mut in_range = 0;
     for (j, l) in world.arena.landmarks.iter().enumerate().take(MAX_LANDMARKS) {
         let (dx, dy) = (l[0] - p[0], l[1] - p[1]);
         if params.landmark_range > 0.0 && dx * dx + dy * dy > range2 {
             continue;
         }
-        let az = azimuth(dy, dx);
+        near[in_range] = j as u8;
+        dys[in_range] = dy;
+        dxs[in_range] = dx;
+        in_range += 1;
+    }
+    let mut azimuths = [0.0; MAX_LANDMARKS];
+    atan2_many(
+        &dys[..in_range],
+        &dxs[..in_range],
+        &mut azimuths[..in_range],
+    );
+    let mut n = 0;
+    for (&j, &az) in near.iter().zip(&azimuths).take(in_range) {
+        let (j, l) = (j as usize, &world.arena.landmarks[j as usize]);
+        // As `azimuth`: atan2 may give exactly pi, which becomes -pi.
+        let az = wrap_angle(az);
         if !in_view(az) {
             continue;
         }
@@ -119,6 +139,7 @@ pub(crate) fn perceive(world: &World, id: u32, out: &mut Perception) {
     // the minimum, which does not depend on the order, and sightings are sorted by distance with
     // ties broken by id, which is the order a scan of every body in id order gave).
     let me = id as usize;
+    let all_in_view = world.half_fov.is_none();
     world.grid.for_each_near(p, sight.max(body_reach), |j, q| {
         // Body j has id j; q is its position.
         if j == me {
@@ -142,8 +163,10 @@ pub(crate) fn perceive(world: &World, id: u32, out: &mut Perception) {
         if d2 > sight2 || o.fate != Fate::Alive {
             return;
         }
-        let az = azimuth(dy, dx);
-        if !in_view(az) {
+        // Without a field of view the azimuth decides nothing: it is taken below, at once for
+        // the robots kept.
+        let az = if all_in_view { 0.0 } else { azimuth(dy, dx) };
+        if !all_in_view && !in_view(az) {
             return;
         }
         if params.occlusion && hidden(p, q) {
@@ -160,6 +183,19 @@ pub(crate) fn perceive(world: &World, id: u32, out: &mut Perception) {
         });
     });
     out.robot_count = seen as u32;
+    if all_in_view {
+        let (mut dys, mut dxs) = ([0.0; MAX_VISIBLE_ROBOTS], [0.0; MAX_VISIBLE_ROBOTS]);
+        for ((sighting, dy), dx) in out.robots[..seen].iter().zip(&mut dys).zip(&mut dxs) {
+            // The grid's copy of a position is the body's own (`Grid::rebuild`).
+            let q = world.bodies[sighting.id as usize].pos();
+            (*dy, *dx) = (q[1] - p[1], q[0] - p[0]);
+        }
+        let mut azimuths = [0.0; MAX_VISIBLE_ROBOTS];
+        atan2_many(&dys[..seen], &dxs[..seen], &mut azimuths[..seen]);
+        for (sighting, &az) in out.robots[..seen].iter_mut().zip(&azimuths) {
+            sighting.azimuth = wrap_angle(az);
+        }
+    }
     for (slot, h) in out.rays.iter_mut().zip(&hit).take(n_rays) {
         *slot = (h - r).max(0.0).min(ray_range);
     }
