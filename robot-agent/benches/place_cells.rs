@@ -1,10 +1,11 @@
 //! Criterion benchmark of the brain's hot path against the number of place cells: recognition
-//! (`best_match_near`, the brain's search, beside `best_match`, the plain scan it must agree with)
+//! (`best_match_near` and `best_match_tracked`, beside `best_match`, the plain scan they must agree with)
 //! and propagation (`dijkstra`) through a transition graph over those cells.
 //!
 //! The cells are patterns of a ring of 16 landmarks seen from points spread over an 8 m x 8 m
 //! square (as a robot recruits them); the queries are patterns seen from other points, with the
-//! previous query's winner as the hint, as in a walk.
+//! previous query's winner as the hint; and along a walk, where `best_match_tracked` (the brain's
+//! search since it keeps bounds between recognitions) is measured beside `best_match_near`.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use proto::Perception;
@@ -34,6 +35,22 @@ fn bench(c: &mut Criterion) {
             pattern_at(x, y)
         })
         .collect();
+    let walk: Vec<LandmarkPattern> = {
+        let (mut x, mut y, mut heading) = (-3.5f64, -3.0f64, 0.3f64);
+        (0..4096)
+            .map(|i| {
+                heading += 0.02 * ((i as f64) * 0.01).sin();
+                let (dx, dy) = (0.05 * heading.cos(), 0.05 * heading.sin());
+                // Turn back at the square's edge.
+                if !(-4.0..4.0).contains(&(x + dx)) || !(-4.0..4.0).contains(&(y + dy)) {
+                    heading += std::f64::consts::FRAC_PI_2;
+                } else {
+                    (x, y) = (x + dx, y + dy);
+                }
+                pattern_at(x, y)
+            })
+            .collect()
+    };
     let mut group = c.benchmark_group("place-cell recognition (per query)");
     for &n in &sizes {
         let mut map = PlaceCellMap::new();
@@ -51,6 +68,37 @@ fn bench(c: &mut Criterion) {
                 r
             })
         });
+        // A robot's walk: 0.05 m a query (the paper scenario's speed), turning slowly, where
+        // the brain's tracked search carries its bounds from one query to the next.
+        group.bench_with_input(
+            BenchmarkId::new("best_match_near (walk)", n),
+            &map,
+            |b, map| {
+                let mut hint = None;
+                let mut q = 0;
+                b.iter(|| {
+                    let r = map.best_match_near(black_box(&walk[q % walk.len()]), hint);
+                    hint = r.map(|(w, _)| w);
+                    q += 1;
+                    r
+                })
+            },
+        );
+        group.bench_with_input(
+            BenchmarkId::new("best_match_tracked (walk)", n),
+            &map,
+            |b, map| {
+                let mut map = map.clone();
+                let mut hint = None;
+                let mut q = 0;
+                b.iter(|| {
+                    let r = map.best_match_tracked(black_box(&walk[q % walk.len()]), hint);
+                    hint = r.map(|(w, _)| w);
+                    q += 1;
+                    r
+                })
+            },
+        );
         group.bench_with_input(BenchmarkId::new("best_match (scan)", n), &map, |b, map| {
             let mut q = 0;
             b.iter(|| {

@@ -94,12 +94,18 @@ pub struct PlaceCellMap {
 /// distances over every landmark, the pattern's [`shift`]. A robot moves little in a tick, the
 /// shift is small, and a cell that was far from the last pattern is skipped without looking at
 /// one of its landmarks.
+///
+/// The shifts are summed in `drift` rather than taken off every bound each time: a cell's bound
+/// is `raised[k] - drift`, so a recognition touches only the cells it looks at.
 #[derive(Clone, Debug, Default)]
 struct MissingBounds {
     /// The pattern the bounds are for; `None` before the first recognition.
     last: Option<LandmarkPattern>,
-    /// One per cell (cells recruited since hold 0, which is always true).
-    lower: Vec<f64>,
+    /// The sum of the shifts since the bounds were last rebased.
+    drift: f64,
+    /// One per cell: its bound plus `drift` (cells recruited since hold a bound of 0, which is
+    /// always true).
+    raised: Vec<f64>,
     /// Every cell's number of landmarks, `|L_k|`, for the skip test without its pattern's range.
     lens: Vec<f64>,
 }
@@ -107,6 +113,10 @@ struct MissingBounds {
 /// What rounding can take off a missing similarity as the pruning pass sums it (its products by
 /// `1/pi`, the final division): far below this, so a stored bound stays below the exact value.
 const BOUND_SLACK: f64 = 1e-10;
+
+/// The drift past which the bounds are rebased: below it a sum or difference with it rounds by
+/// under 2e-13, far inside [`BOUND_SLACK`].
+const DRIFT_REBASE: f64 = 1e3;
 
 /// How far apart two patterns are (the sum over landmarks of their distance, see
 /// [`MissingBounds`]), rounded up: no cell's missing similarity moves by more between them.
@@ -329,15 +339,21 @@ impl PlaceCellMap {
         let n = self.starts.len();
         let bounds = &mut self.bounds;
         match &bounds.last {
-            Some(last) => {
-                let moved = shift(last, pattern);
-                for b in &mut bounds.lower {
-                    *b -= moved;
-                }
+            Some(last) => bounds.drift += shift(last, pattern),
+            None => {
+                bounds.raised.clear();
+                bounds.drift = 0.0;
             }
-            None => bounds.lower.clear(),
         }
-        bounds.lower.resize(n, 0.0);
+        // Rebased now and then, so that `raised - drift` stays exact to far below BOUND_SLACK.
+        if bounds.drift > DRIFT_REBASE {
+            for r in &mut bounds.raised {
+                *r -= bounds.drift;
+            }
+            bounds.drift = 0.0;
+        }
+        let drift = bounds.drift;
+        bounds.raised.resize(n, drift);
         bounds.last = Some(pattern.clone());
         if n == 0 {
             return None;
@@ -354,7 +370,9 @@ impl PlaceCellMap {
             bounds.lens.push(range(k).len() as f64);
         }
         bounds.lens.truncate(n);
-        let missing_of = |activity: f64, len: usize| (1.0 - activity) * len as f64 - BOUND_SLACK;
+        // A bound as stored: the missing similarity found, less the slack, plus the drift.
+        let missing_of =
+            |activity: f64, len: usize| (1.0 - activity) * len as f64 - BOUND_SLACK + drift;
         let first = hint.map_or(0, |h| h as usize).min(n - 1);
         let r = range(first);
         let activity = Self::activity_of(
@@ -362,23 +380,26 @@ impl PlaceCellMap {
             &self.flat_azimuths[r.clone()],
             pattern,
         );
-        bounds.lower[first] = missing_of(activity, r.len());
+        bounds.raised[first] = missing_of(activity, r.len());
         let mut best = (first as u32, activity);
-        for (k, (lower, &len)) in bounds.lower.iter_mut().zip(&bounds.lens).enumerate() {
-            // The margin of `activity_at_least`: a cell that might tie is looked at.
-            if *lower > (1.0 - best.1) * len + 1e-9 || k == first {
+        // The margin of `activity_at_least`: a cell that might tie is looked at.
+        let mut most_missing = (1.0 - best.1, drift + 1e-9);
+        for (k, (raised, &len)) in bounds.raised.iter_mut().zip(&bounds.lens).enumerate() {
+            // Skipped when its bound, `raised - drift`, exceeds `(1 - best) * len + 1e-9`.
+            if *raised - most_missing.0 * len > most_missing.1 || k == first {
                 continue;
             }
             let r = range(k);
             let ids = &self.flat_ids[r.clone()];
             match Self::cell_activity(ids, &self.flat_azimuths[r], pattern, best.1) {
                 CellActivity::Exact(a) => {
-                    *lower = missing_of(a, ids.len());
+                    *raised = missing_of(a, ids.len());
                     if a > best.1 || (a == best.1 && (k as u32) < best.0) {
                         best = (k as u32, a);
+                        most_missing.0 = 1.0 - a;
                     }
                 }
-                CellActivity::Below { missing } => *lower = missing - BOUND_SLACK,
+                CellActivity::Below { missing } => *raised = missing - BOUND_SLACK + drift,
             }
         }
         Some(best)
@@ -694,7 +715,10 @@ mod tests {
         // The far cells' bounds now exceed what a nearby pattern can leave missing.
         let moved = pattern(&[(0, 0.001), (1, 1.0), (2, 2.0), (3, -1.0)]);
         let skipped = (1..20)
-            .filter(|&k| map.bounds.lower[k] > (1.0 - map.activity(0, &moved)) * 4.0 + 1e-9)
+            .filter(|&k| {
+                let bound = map.bounds.raised[k] - map.bounds.drift;
+                bound > (1.0 - map.activity(0, &moved)) * 4.0 + 1e-9
+            })
             .count();
         assert!(skipped >= 15, "only {skipped} of 19 far cells skipped");
         assert_eq!(
@@ -708,6 +732,34 @@ mod tests {
             copy.best_match_tracked(&moved, None),
             map.best_match(&moved)
         );
+    }
+
+    #[test]
+    fn the_tracked_search_stays_exact_across_rebases_of_its_drift() {
+        let mut map = PlaceCellMap::new();
+        let at = |k: f64| {
+            let pairs: Vec<(u32, f64)> = (0..16)
+                .map(|j| (j, proto::math::wrap_angle(f64::from(j) * 0.39 + k)))
+                .collect();
+            pattern(&pairs)
+        };
+        for k in 0..40 {
+            map.recruit(&at(f64::from(k) * 0.07), [0.0, 0.0]);
+        }
+        let mut hint = None;
+        // Far jumps (a shift of several a step) and small steps, past several rebases.
+        for step in 0..2000u32 {
+            let k = if step % 3 == 0 {
+                f64::from(step % 40) * 0.07 + 1.3
+            } else {
+                f64::from(step % 40) * 0.07 + 0.01
+            };
+            let p = at(k);
+            let found = map.best_match_tracked(&p, hint);
+            assert_eq!(found, map.best_match(&p), "step {step}");
+            hint = found.map(|(w, _)| w);
+        }
+        assert!(map.bounds.drift < DRIFT_REBASE);
     }
 
     #[test]
