@@ -71,34 +71,34 @@ fn atan2_common(y: f64, x: f64) -> bool {
 
 #[inline]
 fn atan2_lanes(y: &[f64; LANES], x: &[f64; LANES], out: &mut [f64; LANES]) {
-    // libm's s_atan.c constants.
+    // libm's s_atan.c and e_atan2.c constants, by their bits (the hex words of its comments).
     const ATANHI: [f64; 4] = [
-        4.63647609000806093515e-01,
-        7.85398163397448278999e-01,
-        9.82793723247329054082e-01,
-        1.57079632679489655800e+00,
+        f64::from_bits(0x3FDD_AC67_0561_BB4F), // atan(0.5) hi
+        f64::from_bits(0x3FE9_21FB_5444_2D18), // atan(1.0) hi
+        f64::from_bits(0x3FEF_730B_D281_F69B), // atan(1.5) hi
+        f64::from_bits(0x3FF9_21FB_5444_2D18), // atan(inf) hi
     ];
     const ATANLO: [f64; 4] = [
-        2.26987774529616870924e-17,
-        3.06161699786838301793e-17,
-        1.39033110312309984516e-17,
-        6.12323399573676603587e-17,
+        f64::from_bits(0x3C7A_2B7F_222F_65E2),
+        f64::from_bits(0x3C81_A626_3314_5C07),
+        f64::from_bits(0x3C70_0788_7AF0_CBBD),
+        f64::from_bits(0x3C91_A626_3314_5C07),
     ];
     const AT: [f64; 11] = [
-        3.33333333333329318027e-01,
-        -1.99999999998764832476e-01,
-        1.42857142725034663711e-01,
-        -1.11111104054623557880e-01,
-        9.09088713343650656196e-02,
-        -7.69187620504482999495e-02,
-        6.66107313738753120669e-02,
-        -5.83357013379057348645e-02,
-        4.97687799461593236017e-02,
-        -3.65315727442169155270e-02,
-        1.62858201153657823623e-02,
+        f64::from_bits(0x3FD5_5555_5555_550D),
+        f64::from_bits(0xBFC9_9999_9998_EBC4),
+        f64::from_bits(0x3FC2_4924_9200_83FF),
+        f64::from_bits(0xBFBC_71C6_FE23_1671),
+        f64::from_bits(0x3FB7_45CD_C54C_206E),
+        f64::from_bits(0xBFB3_B0F2_AF74_9A6D),
+        f64::from_bits(0x3FB1_0D66_A0D0_3D51),
+        f64::from_bits(0xBFAD_DE2D_52DE_FD9A),
+        f64::from_bits(0x3FA9_7B4B_2476_0DEB),
+        f64::from_bits(0xBFA2_B444_2C6A_6C2F),
+        f64::from_bits(0x3F90_AD3A_E322_DA11),
     ];
-    const PI: f64 = 3.1415926535897931160E+00;
-    const PI_LO: f64 = 1.2246467991473531772E-16;
+    const PI: f64 = f64::from_bits(0x4009_21FB_5444_2D18);
+    const PI_LO: f64 = f64::from_bits(0x3CA1_A626_3314_5C07);
     if !(0..LANES).all(|i| atan2_common(y[i], x[i])) {
         for i in 0..LANES {
             out[i] = atan2(y[i], x[i]);
