@@ -10,8 +10,9 @@
 //! shorter than that; a longer serial part (thousands of robots, milliseconds a tick) pays one
 //! wake-up a tick, which is then negligible.
 //!
-//! Work is claimed by index from one atomic counter, so which thread steps which robot varies
-//! from run to run but no result does: each item is written only by the thread that claimed it,
+//! Each thread owns an equal run of the items and works it from the front; one whose run is done
+//! takes items from the back of the others' (`Run`). Which thread steps which robot can vary
+//! from run to run, but no result does: each item is written only by the thread that claimed it,
 //! and nothing reads another item during the pass.
 
 use std::panic::{self, AssertUnwindSafe};
@@ -32,7 +33,7 @@ pub(crate) struct Team {
 /// A borrowed work loop with its lifetime erased, so that a helper can hold it (see
 /// [`Team::run`] for why that is sound).
 #[derive(Clone, Copy)]
-struct Job(*const (dyn Fn() + Sync));
+struct Job(*const (dyn Fn(usize) + Sync));
 
 // SAFETY: the pointee is `Sync`, and `Team::run` keeps it alive while any helper may use it.
 unsafe impl Send for Job {}
@@ -85,45 +86,57 @@ impl Team {
 
     /// Calls `work(i, &mut items[i])` once for every item, on all the team's threads, and
     /// returns when every call has returned. A panic in `work` is resumed here.
+    ///
+    /// Thread `k` owns the `k`-th of `threads` equal runs of items and works it from the front;
+    /// a thread whose run is done takes items from the back of the others' runs. So robot `i`
+    /// is stepped on the same thread tick after tick (its brain stays in that core's cache),
+    /// unless the runs' costs differ, and then the work still evens out.
     pub(crate) fn for_each_mut<T: Send>(
         &self,
         items: &mut [T],
         work: impl Fn(usize, &mut T) + Sync,
     ) {
         let len = items.len();
-        // Pieces small enough to even out robots of unequal cost, large enough that claiming
-        // them costs nothing beside the work.
-        let piece = (len / (self.threads() * 16)).max(1);
-        let next = AtomicUsize::new(0);
+        assert!(
+            u32::try_from(len).is_ok(),
+            "a team works at most 2^32 - 1 items at once"
+        );
+        let threads = self.threads();
+        let runs: Vec<Run> = (0..threads)
+            .map(|k| Run::new(k * len / threads, (k + 1) * len / threads))
+            .collect();
         let base = Items(items.as_mut_ptr());
-        let body = || {
+        let body = |me: usize| {
             let base = &base;
-            loop {
-                let start = next.fetch_add(piece, Ordering::Relaxed);
-                if start >= len {
-                    break;
-                }
-                for i in start..(start + piece).min(len) {
-                    // SAFETY: `i < len`, every index is claimed by exactly one thread (the
-                    // counter only grows), and `items` stays borrowed mutably for this call.
-                    work(i, unsafe { &mut *base.0.add(i) });
+            let step = |i: usize| {
+                // SAFETY: `i < len`, every index is handed out by exactly one claim on its
+                // run (see `Run`), and `items` stays borrowed mutably for this call.
+                work(i, unsafe { &mut *base.0.add(i) });
+            };
+            while let Some(i) = runs[me].take_front() {
+                step(i);
+            }
+            for other in (1..threads).map(|d| (me + d) % threads) {
+                while let Some(i) = runs[other].take_back() {
+                    step(i);
                 }
             }
         };
         self.run(&body);
     }
 
-    /// Runs `body` on this thread and on every helper at once; returns when all have returned.
-    fn run(&self, body: &(dyn Fn() + Sync)) {
+    /// Runs `body(k)` on this thread (`k` = 0) and on every helper (`k` = 1, 2, ...) at once;
+    /// returns when all have returned.
+    fn run(&self, body: &(dyn Fn(usize) + Sync)) {
         if self.helpers.is_empty() {
-            body();
+            body(0);
             return;
         }
         let shared = &*self.shared;
         // SAFETY of the erased lifetime: helpers reach `body` only through `shared.job`, only
         // for this generation, and this function returns only after every helper has said it
         // is done with it (`busy` back at 0) and the job is cleared.
-        let erased: *const (dyn Fn() + Sync + '_) = body;
+        let erased: *const (dyn Fn(usize) + Sync + '_) = body;
         #[allow(clippy::missing_transmute_annotations)]
         let job = Job(unsafe { std::mem::transmute(erased) });
         *shared.job.lock().expect("team job lock") = Some(job);
@@ -134,7 +147,7 @@ impl Team {
                 helper.thread().unpark();
             }
         }
-        let mine = panic::catch_unwind(AssertUnwindSafe(body));
+        let mine = panic::catch_unwind(AssertUnwindSafe(|| body(0)));
         let mut spins = 0u32;
         while shared.busy.load(Ordering::Acquire) != 0 {
             spins += 1;
@@ -167,6 +180,44 @@ impl Drop for Team {
     }
 }
 
+/// One thread's run of items, `front..back`, both ends in one word so that the owner taking
+/// from the front and a thief taking from the back never hand out the same item.
+struct Run(AtomicU64);
+
+impl Run {
+    fn new(front: usize, back: usize) -> Run {
+        Run(AtomicU64::new(Self::pack(front as u32, back as u32)))
+    }
+
+    fn pack(front: u32, back: u32) -> u64 {
+        (u64::from(back) << 32) | u64::from(front)
+    }
+
+    /// Takes the run's first item (for its owner).
+    fn take_front(&self) -> Option<usize> {
+        self.take(|front, back| (front < back).then(|| (front, Self::pack(front + 1, back))))
+    }
+
+    /// Takes the run's last item (for a thief).
+    fn take_back(&self) -> Option<usize> {
+        self.take(|front, back| (front < back).then(|| (back - 1, Self::pack(front, back - 1))))
+    }
+
+    fn take(&self, claim: impl Fn(u32, u32) -> Option<(u32, u64)>) -> Option<usize> {
+        let mut word = self.0.load(Ordering::Acquire);
+        loop {
+            let (item, next) = claim(word as u32, (word >> 32) as u32)?;
+            match self
+                .0
+                .compare_exchange_weak(word, next, Ordering::AcqRel, Ordering::Acquire)
+            {
+                Ok(_) => return Some(item as usize),
+                Err(now) => word = now,
+            }
+        }
+    }
+}
+
 /// The base of the items of one `for_each_mut`, shared by the threads that claim them.
 struct Items<T>(*mut T);
 
@@ -186,7 +237,7 @@ impl Shared {
             if let Some(job) = job {
                 // SAFETY: see `Team::run`: the job lives until `busy` is back at 0.
                 let body = unsafe { &*job.0 };
-                if let Err(payload) = panic::catch_unwind(AssertUnwindSafe(body)) {
+                if let Err(payload) = panic::catch_unwind(AssertUnwindSafe(|| body(k + 1))) {
                     self.panic
                         .lock()
                         .expect("team panic lock")
