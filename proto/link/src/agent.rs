@@ -161,7 +161,7 @@ impl AgentLink {
         let config = run::run_config(&run_id)?;
         let node = run::create_node(&config, &format!("robot-{robot}"))?;
         let deadline = Instant::now() + connect_timeout;
-        let ports = AgentPorts::open(&node, &run_id, deadline)?;
+        let ports = AgentPorts::open(&node, &run_id, robot, deadline)?;
         // The world makes its doorbell just after its first service. Its ring count is read
         // before the join: the first batch may be rung before the join's answer is read.
         let doorbell = crate::ports::open_retrying(

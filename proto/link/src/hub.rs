@@ -271,7 +271,7 @@ pub struct WorldHub {
     join_tick: u64,
     request_id: u64,
     perception_out: PerceptionPublisher,
-    command_in: CommandSubscriber,
+    command_in: CommandInbox,
     command_listener: CommandListener,
     control_out: BytesPublisher,
     events: Rc<EventsOut>,
@@ -295,6 +295,47 @@ pub struct WorldHub {
     node: Node<ipc::Service>,
 }
 
+/// The world's subscribers of the command service's shards, read as one queue: each shard is
+/// drained in turn, starting where the last receive found nothing.
+struct CommandInbox {
+    shards: Vec<CommandSubscriber>,
+    /// The shard to look at first.
+    next: usize,
+    /// The run's population: robot ids below it have a shard.
+    robots: usize,
+}
+
+impl CommandInbox {
+    /// The next message of any shard, with its publisher's id. A message for a robot of the run
+    /// that came on another robot's shard is dropped and counted as `wrong_robot`: a robot's
+    /// agent sends on its own shard only.
+    fn receive(
+        &mut self,
+        drops: &mut DropCounts,
+    ) -> Result<Option<(AgentMessage, u128)>, iceoryx2::port::ReceiveError> {
+        let shards = self.shards.len();
+        let mut looked = 0;
+        while looked < shards {
+            let shard = self.next;
+            let Some(sample) = self.shards[shard].receive()? else {
+                self.next = (shard + 1) % shards;
+                looked += 1;
+                continue;
+            };
+            let message = *sample.payload();
+            let origin = sample.origin().value();
+            drop(sample);
+            let robot = message.header.robot_id;
+            if (robot as usize) < self.robots && ports::command_shard(robot) != shard {
+                drops.wrong_robot += 1;
+                continue;
+            }
+            return Ok(Some((message, origin)));
+        }
+        Ok(None)
+    }
+}
+
 impl WorldHub {
     /// Creates the run's node, services and doorbell. A second world with a run id already in
     /// use fails at its first service, before it touches anything of the running one.
@@ -311,11 +352,20 @@ impl WorldHub {
         let doorbell = Doorbell::create(&run_id, options.robots)?;
         let services = ports::create_rest(&node, &run_id, limits, perception)?;
         // At once: an agent's join sent before the world subscribes would be lost.
-        let command_in = services
-            .command
-            .subscriber_builder()
-            .create()
-            .map_err(iox("command subscriber"))?;
+        let command_in = CommandInbox {
+            shards: services
+                .command
+                .iter()
+                .map(|shard| {
+                    shard
+                        .subscriber_builder()
+                        .create()
+                        .map_err(iox("command subscriber"))
+                })
+                .collect::<Result<_, _>>()?,
+            next: 0,
+            robots: options.robots,
+        };
         let command_listener = services
             .command_event
             .listener_builder()
@@ -665,10 +715,11 @@ impl WorldHub {
 
     /// Receives pending joins (anything else is dropped and counted).
     fn receive_joins(&mut self) -> Result<(), TransportError> {
-        while let Some(sample) = self.command_in.receive().map_err(iox("receive a join"))? {
-            let message = *sample.payload();
-            let origin = sample.origin().value();
-            drop(sample);
+        while let Some((message, origin)) = self
+            .command_in
+            .receive(&mut self.drops)
+            .map_err(iox("receive a join"))?
+        {
             if message.header.kind == KIND_COMMAND && message.header.protocol == PROTOCOL_VERSION {
                 self.drops.wrong_tick += 1;
                 continue;
@@ -970,14 +1021,11 @@ impl WorldHub {
         let mut next_check = deadline;
         let mut poll = Duration::from_micros(50);
         while missing > 0 {
-            while let Some(sample) = self
+            while let Some((message, origin)) = self
                 .command_in
-                .receive()
+                .receive(&mut self.drops)
                 .map_err(iox("receive a command"))?
             {
-                let message = *sample.payload();
-                let origin = sample.origin().value();
-                drop(sample);
                 if message.header.kind == KIND_JOIN && message.header.protocol == PROTOCOL_VERSION {
                     if self.drops.admit(&message.header, self.tag, KIND_JOIN) {
                         self.answer_join(&message, origin)?;

@@ -5,7 +5,8 @@
 //! | service | pattern | who | payload |
 //! | --- | --- | --- | --- |
 //! | `perception` | pub/sub `[TickSlot]`, `WireHeader` user header | world -> N agents | per robot: its perception and the pose it published for t-1 |
-//! | `command` | pub/sub `AgentMessage` + event (joins only) | N agents -> world | joins, then per tick the command and the published pose |
+//! | `command.<s>` | pub/sub `AgentMessage`, one service per [`COMMAND_SHARD_ROBOTS`] robots (robot `r` on shard `r / COMMAND_SHARD_ROBOTS`) | N agents -> world | joins, then per tick the command and the published pose |
+//! | `command` | event (joins only) | N agents -> world | wakes the world for a join |
 //! | `pose` | pub/sub `PoseMessage` | N agents -> observers | each robot's published pose (sent while an observer subscribes) |
 //! | `control` | pub/sub bytes (bincode) | world -> agents | join accepted (with the scenario) or refused |
 //! | `events` | pub/sub bytes, no overflow | world -> recorder | started, refused, tick records, fault requests, finished, failed |
@@ -32,7 +33,8 @@ pub mod services {
     /// Perception batch of each tick (world -> agents); the agents are woken by the run's
     /// doorbell (`crate::doorbell`).
     pub const PERCEPTION: &str = "perception";
-    /// Joins and commands (agents -> world), with an event that wakes the world for joins.
+    /// The event that wakes the world for joins (agents -> world); the joins and commands
+    /// themselves travel on the shards named by [`super::command_shard_name`].
     pub const COMMAND: &str = "command";
     /// Poses (agents -> observers: a recorder, a bridge, a viewer; peers read them relayed in the
     /// perception batch).
@@ -92,6 +94,17 @@ impl ServiceLimits {
     /// Spare nodes and publishers beyond the population.
     const SPARE: usize = 8;
 
+    /// How many shards the command service has ([`COMMAND_SHARD_ROBOTS`] robots each).
+    pub fn command_shards(&self) -> usize {
+        self.robots.div_ceil(COMMAND_SHARD_ROBOTS).max(1)
+    }
+
+    /// Publishers of one shard of `command`: its robots' agents and spares for restarts and
+    /// hand-started agents.
+    pub fn command_shard_publishers(&self) -> usize {
+        self.robots.min(COMMAND_SHARD_ROBOTS) + Self::SPARE
+    }
+
     pub fn for_robots(robots: usize) -> ServiceLimits {
         ServiceLimits {
             robots,
@@ -146,11 +159,28 @@ pub type BodyCommandPublisher = Publisher<ipc::Service, BodyCommand, ()>;
 pub type BodyCommandSubscriber = Subscriber<ipc::Service, BodyCommand, ()>;
 pub type CommandNotifier = Notifier<ipc::Service>;
 
+/// Robots per shard of the command service. iceoryx2 0.10's `Subscriber::receive` looks through
+/// the subscriber's connections from the first each time, so draining one command from each of
+/// N publishers costs N^2/2 looks: 500,000 a tick at 1,000 robots, a quarter of the world's
+/// time (BENCHMARKS.md). With shards of 32 it is N * 16.
+pub const COMMAND_SHARD_ROBOTS: usize = 32;
+
+/// The shard of the command service robot `robot` sends on.
+pub fn command_shard(robot: u32) -> usize {
+    robot as usize / COMMAND_SHARD_ROBOTS
+}
+
+/// The name of shard `shard` of the command service (under `cogswarm/<run id>/`).
+pub fn command_shard_name(shard: usize) -> String {
+    format!("{}.{shard}", services::COMMAND)
+}
+
 /// Every service of a run, as the world creates them.
 pub struct WorldServices {
     pub limits: ServiceLimits,
     pub perception: PerceptionService,
-    pub command: CommandService,
+    /// The command service's shards, shard `s` for robots `32 s .. 32 s + 31`.
+    pub command: Vec<CommandService>,
     pub command_event: EventService,
     pub pose: PoseService,
     pub control: BytesService,
@@ -187,17 +217,20 @@ pub fn create_rest(
 ) -> Result<WorldServices, TransportError> {
     let name = |s: &str| service_name(run_id, s);
     let nodes = limits.nodes;
-    let command = node
-        .service_builder(&name(services::COMMAND)?)
-        .publish_subscribe::<AgentMessage>()
-        .max_publishers(limits.command_publishers)
-        // The world is its only reader.
-        .max_subscribers(1)
-        .max_nodes(nodes)
-        .subscriber_max_buffer_size(limits.command_buffer)
-        .history_size(0)
-        .create()
-        .map_err(iox("create the command service"))?;
+    let command = (0..limits.command_shards())
+        .map(|shard| {
+            node.service_builder(&name(&command_shard_name(shard))?)
+                .publish_subscribe::<AgentMessage>()
+                .max_publishers(limits.command_shard_publishers())
+                // The world is its only reader.
+                .max_subscribers(1)
+                .max_nodes(nodes)
+                .subscriber_max_buffer_size(limits.command_buffer)
+                .history_size(0)
+                .create()
+                .map_err(iox("create the command service"))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
     let command_event = node
         .service_builder(&name(services::COMMAND)?)
         .event()
@@ -451,11 +484,12 @@ pub struct AgentPorts {
 }
 
 impl AgentPorts {
-    /// Opens the agent's side of every service of the run, retrying until `deadline` (the world
-    /// may still be creating them).
+    /// Opens the agent's side of every service of the run for robot `robot` (its shard of
+    /// `command`), retrying until `deadline` (the world may still be creating them).
     pub fn open(
         node: &Node<ipc::Service>,
         run_id: &str,
+        robot: u32,
         deadline: Instant,
     ) -> Result<AgentPorts, TransportError> {
         let name = |s: &str| service_name(run_id, s);
@@ -467,12 +501,13 @@ impl AgentPorts {
                 .user_header::<WireHeader>()
                 .open()
         })?;
-        let command_name = name(services::COMMAND)?;
+        let shard_name = name(&command_shard_name(command_shard(robot)))?;
         let command = open_retrying("open the command service", deadline, never, || {
-            node.service_builder(&command_name)
+            node.service_builder(&shard_name)
                 .publish_subscribe::<AgentMessage>()
                 .open()
         })?;
+        let command_name = name(services::COMMAND)?;
         let command_event = open_retrying("open the command event", deadline, never, || {
             node.service_builder(&command_name).event().open()
         })?;

@@ -26,7 +26,7 @@ fn main() {
     let config = run::run_config(&run_id).expect("a valid run id");
     let node = run::create_node(&config, "rogue").expect("a node");
     let until = Instant::now() + Duration::from_secs(30);
-    let ports = AgentPorts::open(&node, &run_id, until).expect("the run's services");
+    let ports = AgentPorts::open(&node, &run_id, robot, until).expect("the run's services");
     let doorbell = loop {
         if let Ok(doorbell) = Doorbell::open(&run_id) {
             break doorbell;
