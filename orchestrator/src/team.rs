@@ -28,6 +28,10 @@ pub(crate) const SPIN_BUDGET: Duration = Duration::from_micros(300);
 pub(crate) struct Team {
     shared: Arc<Shared>,
     helpers: Vec<JoinHandle<()>>,
+    /// Not `Sync`: one `run` at a time, since a second (from another thread, or from inside a
+    /// job, whose closure must be `Sync`) would overwrite the job and the count the first
+    /// waits on.
+    _one_run_at_a_time: std::marker::PhantomData<std::cell::Cell<()>>,
 }
 
 /// A borrowed work loop with its lifetime erased, so that a helper can hold it (see
@@ -66,6 +70,7 @@ impl Team {
         let mut team = Team {
             shared: shared.clone(),
             helpers: Vec::with_capacity(helpers),
+            _one_run_at_a_time: std::marker::PhantomData,
         };
         for k in 0..helpers {
             let shared = shared.clone();
@@ -158,10 +163,12 @@ impl Team {
             }
         }
         *shared.job.lock().expect("team job lock") = None;
+        // Taken in any case, so that a helper's panic is not resumed by a later, clean job.
+        let helpers_panic = shared.panic.lock().expect("team panic lock").take();
         if let Err(payload) = mine {
             panic::resume_unwind(payload);
         }
-        if let Some(payload) = shared.panic.lock().expect("team panic lock").take() {
+        if let Some(payload) = helpers_panic {
             panic::resume_unwind(payload);
         }
     }

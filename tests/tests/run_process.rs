@@ -342,13 +342,13 @@ fn a_second_claim_of_a_robot_a_wrong_secret_and_a_second_world_are_refused() {
         Duration::from_secs(20),
         || children_of_orchestrator(pid).len() == 6
     ));
-    let claim = |secret: &str| {
+    let claim_robot = |robot: &str, secret: &str| {
         Command::new(binary("robot-agent"))
             .args([
                 "--run-id",
                 &run_id,
                 "--id",
-                "3",
+                robot,
                 "--connect-timeout-s",
                 "10",
             ])
@@ -356,6 +356,21 @@ fn a_second_claim_of_a_robot_a_wrong_secret_and_a_second_world_are_refused() {
             .output()
             .unwrap()
     };
+    let claim = |secret: &str| claim_robot("3", secret);
+    // A robot the run does not have, past its last command shard: refused by the world, not
+    // left to time out on a shard that does not exist.
+    let stranger = claim_robot("40", "777");
+    assert_eq!(
+        stranger.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&stranger.stderr)
+    );
+    assert!(
+        String::from_utf8_lossy(&stranger.stderr).contains("no robot 40 in this run"),
+        "{}",
+        String::from_utf8_lossy(&stranger.stderr)
+    );
     let twin = claim("777");
     assert_eq!(
         twin.status.code(),

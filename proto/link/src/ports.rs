@@ -501,16 +501,30 @@ impl AgentPorts {
                 .user_header::<WireHeader>()
                 .open()
         })?;
-        let shard_name = name(&command_shard_name(command_shard(robot)))?;
-        let command = open_retrying("open the command service", deadline, never, || {
-            node.service_builder(&shard_name)
-                .publish_subscribe::<AgentMessage>()
-                .open()
-        })?;
+        // The world makes every shard before the join event: once the event opens, a shard
+        // that does not open is past the run's robots. Such a robot's agent joins on shard 0,
+        // where the world refuses it, naming the run's robots, as it refuses any robot it lacks.
         let command_name = name(services::COMMAND)?;
         let command_event = open_retrying("open the command event", deadline, never, || {
             node.service_builder(&command_name).event().open()
         })?;
+        let open_shard = |shard: usize| -> Result<CommandService, TransportError> {
+            let shard_name = name(&command_shard_name(shard))?;
+            open_retrying("open the command service", deadline, never, || {
+                node.service_builder(&shard_name)
+                    .publish_subscribe::<AgentMessage>()
+                    .open()
+            })
+        };
+        let own = name(&command_shard_name(command_shard(robot)))?;
+        let command = match node
+            .service_builder(&own)
+            .publish_subscribe::<AgentMessage>()
+            .open()
+        {
+            Ok(service) => service,
+            Err(_) => open_shard(0)?,
+        };
         let pose_name = name(services::POSE)?;
         let pose = open_retrying("open the pose service", deadline, never, || {
             node.service_builder(&pose_name)
