@@ -617,10 +617,18 @@ fn the_run_id_is_in_no_childs_argv() {
     .spawn()
     .unwrap();
     let pid = child.id();
+    // Four children, each named as its role: a child just spawned is still "cogswarm" until
+    // it names itself.
     assert!(
-        eventually(Duration::from_secs(20), || children_of_orchestrator(pid)
-            .len()
-            == 4),
+        eventually(Duration::from_secs(20), || {
+            let children = children_of_orchestrator(pid);
+            children.len() == 4
+                && children
+                    .iter()
+                    .filter(|(_, comm)| comm == "robot-agent")
+                    .count()
+                    == 3
+        }),
         "the swarm starts"
     );
     let children = children_of_orchestrator(pid);
