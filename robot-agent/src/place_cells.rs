@@ -135,6 +135,26 @@ fn shift(from: &LandmarkPattern, to: &LandmarkPattern) -> f64 {
     sum + 1e-11
 }
 
+/// The flat-pattern range of cell `k`: from its start to the next cell's (or the end).
+#[inline]
+fn span(starts: &[u32], total: usize, k: usize) -> std::ops::Range<usize> {
+    let end = starts.get(k + 1).map_or(total, |&e| e as usize);
+    starts[k] as usize..end
+}
+
+/// The similarity a cell misses on landmark `lm` stored at azimuth `az`, as the pruning passes
+/// sum it: `|wrap(phi - az)| / pi` (by a product with `1/pi`) when the landmark is in view, 1 when
+/// it is not.
+#[inline]
+fn landmark_missing(pattern: &LandmarkPattern, lm: u8, az: f64) -> f64 {
+    const INV_PI: f64 = 1.0 / std::f64::consts::PI;
+    if pattern.visible & (1u64 << lm) != 0 {
+        difference(pattern.azimuth[lm as usize], az).abs() * INV_PI
+    } else {
+        1.0
+    }
+}
+
 /// The outcome of the pruning pass over one cell.
 enum CellActivity {
     /// Its exact activity (the same bits as [`PlaceCellMap::activity`]).
@@ -241,16 +261,8 @@ impl PlaceCellMap {
 
     /// Activity of cell `id` for `pattern`: `(1/|L_k|) * sum_j [j visible] * s(phi_j - phi_kj)`.
     pub fn activity(&self, id: u32, pattern: &LandmarkPattern) -> f64 {
-        let start = self.starts[id as usize] as usize;
-        let end = self
-            .starts
-            .get(id as usize + 1)
-            .map_or(self.flat_ids.len(), |&s| s as usize);
-        Self::activity_of(
-            &self.flat_ids[start..end],
-            &self.flat_azimuths[start..end],
-            pattern,
-        )
+        let r = span(&self.starts, self.flat_ids.len(), id as usize);
+        Self::activity_of(&self.flat_ids[r.clone()], &self.flat_azimuths[r], pattern)
     }
 
     #[inline]
@@ -272,17 +284,8 @@ impl PlaceCellMap {
         let mut best: Option<(u32, f64)> = None;
         let n = self.starts.len();
         for k in 0..n {
-            let start = self.starts[k] as usize;
-            let end = if k + 1 < n {
-                self.starts[k + 1] as usize
-            } else {
-                self.flat_ids.len()
-            };
-            let a = Self::activity_of(
-                &self.flat_ids[start..end],
-                &self.flat_azimuths[start..end],
-                pattern,
-            );
+            let r = span(&self.starts, self.flat_ids.len(), k);
+            let a = Self::activity_of(&self.flat_ids[r.clone()], &self.flat_azimuths[r], pattern);
             if best.is_none_or(|(_, b)| a > b) {
                 best = Some((k as u32, a));
             }
@@ -302,14 +305,7 @@ impl PlaceCellMap {
         if n == 0 {
             return None;
         }
-        let range = |k: usize| {
-            let start = self.starts[k] as usize;
-            let end = self
-                .starts
-                .get(k + 1)
-                .map_or(self.flat_ids.len(), |&e| e as usize);
-            start..end
-        };
+        let range = |k: usize| span(&self.starts, self.flat_ids.len(), k);
         let first = hint.map_or(0, |h| h as usize).min(n - 1);
         let r = range(first);
         let mut best = (
@@ -358,14 +354,7 @@ impl PlaceCellMap {
         if n == 0 {
             return None;
         }
-        let range = |k: usize| {
-            let start = self.starts[k] as usize;
-            let end = self
-                .starts
-                .get(k + 1)
-                .map_or(self.flat_ids.len(), |&e| e as usize);
-            start..end
-        };
+        let range = |k: usize| span(&self.starts, self.flat_ids.len(), k);
         for k in bounds.lens.len()..n {
             bounds.lens.push(range(k).len() as f64);
         }
@@ -417,16 +406,11 @@ impl PlaceCellMap {
             return CellActivity::Exact(0.0);
         }
         let most_missing = (1.0 - floor) * ids.len() as f64 + 1e-9;
-        const INV_PI: f64 = 1.0 / std::f64::consts::PI;
         // Summed to the end, not abandoned at the floor: the whole sum is the bound that lets
         // the next recognitions skip the cell for as long as the robot stays away from it.
         let mut missing = 0.0;
         for (&lm, &az) in ids.iter().zip(azimuths) {
-            missing += if pattern.visible & (1u64 << lm) != 0 {
-                difference(pattern.azimuth[lm as usize], az).abs() * INV_PI
-            } else {
-                1.0
-            };
+            missing += landmark_missing(pattern, lm, az);
         }
         if missing > most_missing {
             return CellActivity::Below { missing };
@@ -457,14 +441,9 @@ impl PlaceCellMap {
         let len = ids.len() as f64;
         // A margin far above rounding keeps a cell that might tie.
         let most_missing = (1.0 - floor) * len + 1e-9;
-        const INV_PI: f64 = 1.0 / std::f64::consts::PI;
         let mut missing = 0.0;
         for (&lm, &az) in ids.iter().zip(azimuths) {
-            missing += if pattern.visible & (1u64 << lm) != 0 {
-                difference(pattern.azimuth[lm as usize], az).abs() * INV_PI
-            } else {
-                1.0
-            };
+            missing += landmark_missing(pattern, lm, az);
             if missing > most_missing {
                 return None;
             }
