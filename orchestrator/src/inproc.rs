@@ -165,22 +165,9 @@ impl TickSink for Recording<'_> {
     }
 }
 
-/// Runs attempt `attempt` of one trial of `scenario` in this process, on a worker of the
-/// current rayon pool: the tick loop then hands its parallel part to the other workers and takes
-/// its own share, where a loop on a thread outside the pool would hand the whole of it over and
-/// sleep until it came back, two thread wake-ups a tick (a third of a 60-robot tick's time).
+/// Runs attempt `attempt` of one trial of `scenario` in this process, on this thread and the
+/// team's helpers.
 pub fn run_attempt(
-    scenario: &Scenario,
-    options: &TrialOptions,
-    attempt: u32,
-) -> Result<TrialOutput, TrialError> {
-    if rayon::current_thread_index().is_none() {
-        return rayon::scope(|_| run_on_worker(scenario, options, attempt));
-    }
-    run_on_worker(scenario, options, attempt)
-}
-
-fn run_on_worker(
     scenario: &Scenario,
     options: &TrialOptions,
     attempt: u32,
