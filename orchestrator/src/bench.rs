@@ -431,3 +431,130 @@ pub fn peer_markdown(rows: &[PeerRow]) -> String {
     }
     out
 }
+
+/// How long the floor's leader waits for its followers: to answer the start line (all of them
+/// spawned and their doorbell opened) and then each tick.
+const FLOOR_WITHIN: Duration = Duration::from_secs(60);
+
+/// One measurement of the lockstep's floor (`cogswarm bench --floor`, [`link::floor`]): `robots`
+/// processes that only answer the doorbell, `steps` ticks after the start line.
+#[derive(Clone, Debug, Serialize)]
+pub struct FloorRow {
+    pub robots: usize,
+    pub steps: u64,
+    pub round: usize,
+    pub cpus: usize,
+    pub cpu_model: Option<String>,
+    /// From the leader's creating the doorbell to every follower's answering the start line.
+    pub startup_seconds: f64,
+    pub ticks_per_second: f64,
+    /// Wall-clock nanoseconds per process and tick (1e9 / (ticks_per_second * robots)), to be
+    /// read beside the engines' `ns_per_robot_tick`.
+    pub ns_per_robot_tick: f64,
+}
+
+/// The floor could not be measured.
+#[derive(Debug, thiserror::Error)]
+pub enum FloorMeasureError {
+    #[error(transparent)]
+    Floor(#[from] link::floor::FloorError),
+    #[error(transparent)]
+    Executable(#[from] crate::process::ProcessError),
+    #[error("cannot start floor follower {index}: {source}")]
+    Spawn {
+        index: usize,
+        source: std::io::Error,
+    },
+    #[error("floor follower {index} failed ({status})")]
+    Follower {
+        index: usize,
+        status: std::process::ExitStatus,
+    },
+}
+
+/// The floor's follower processes, killed and reaped when dropped before they ended.
+struct Followers(Vec<std::process::Child>);
+
+impl Drop for Followers {
+    fn drop(&mut self) {
+        for child in &mut self.0 {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// Measures the lockstep's floor at `robots` processes over `steps` ticks: spawns `robots`
+/// followers (`cogswarm floor-agent`), waits for their answers to the start line, and times the
+/// ticks after it.
+pub fn measure_floor(
+    robots: usize,
+    steps: u64,
+    round: usize,
+) -> Result<FloorRow, FloorMeasureError> {
+    use link::process::{PARENT_ENV, RUN_ID_ENV};
+    let exe = crate::process::executable()?;
+    let run_id = crate::process::new_run_id();
+    let leader = link::floor::FloorLeader::create(&run_id, robots)?;
+    let mut followers = Followers(Vec::with_capacity(robots));
+    for index in 0..robots {
+        let child = std::process::Command::new(&exe)
+            .arg("floor-agent")
+            .arg("--ticks")
+            .arg(steps.to_string())
+            .env(RUN_ID_ENV, &run_id)
+            .env(PARENT_ENV, std::process::id().to_string())
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .map_err(|source| FloorMeasureError::Spawn { index, source })?;
+        followers.0.push(child);
+    }
+    let times = leader.run(steps, FLOOR_WITHIN)?;
+    for (index, child) in std::mem::take(&mut followers.0).into_iter().enumerate() {
+        let mut child = child;
+        let status = child
+            .wait()
+            .map_err(|source| FloorMeasureError::Spawn { index, source })?;
+        if !status.success() {
+            return Err(FloorMeasureError::Follower { index, status });
+        }
+    }
+    let ticks_per_second = steps as f64 / times.ticks.as_secs_f64();
+    Ok(FloorRow {
+        robots,
+        steps,
+        round,
+        cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        cpu_model: cpu_model(),
+        startup_seconds: times.start_line.as_secs_f64(),
+        ticks_per_second,
+        ns_per_robot_tick: 1e9 / (ticks_per_second * robots as f64),
+    })
+}
+
+/// The floor's rows as a Markdown table, each beside the process engine's median ticks/s at its
+/// size when `rows` measured it.
+pub fn floor_markdown(floor: &[FloorRow], rows: &[BenchRow]) -> String {
+    let mut out = String::from(
+        "| robots | round | floor ticks/s | floor ns/robot-tick | start-up (s) | process engine ticks/s (median) | process : floor |\n|---|---|---|---|---|---|---|\n",
+    );
+    for f in floor {
+        let process: Vec<f64> = rows
+            .iter()
+            .filter(|r| r.engine == EngineKind::Process.name() && r.robots == f.robots)
+            .map(|r| r.ticks_per_second)
+            .collect();
+        let (process, ratio) = if process.is_empty() {
+            ("-".to_string(), "-".to_string())
+        } else {
+            let p = median(process);
+            (format!("{p:.0}"), format!("{:.2}", p / f.ticks_per_second))
+        };
+        out.push_str(&format!(
+            "| {} | {} | {:.0} | {:.0} | {:.2} | {process} | {ratio} |\n",
+            f.robots, f.round, f.ticks_per_second, f.ns_per_robot_tick, f.startup_seconds
+        ));
+    }
+    out
+}

@@ -46,6 +46,36 @@ enum Command {
     /// Start and supervise the agents of a range of robots on this host, joined over Zenoh to a
     /// world on another host (`cogswarm run --remote`).
     Agents(RemoteAgentsArgs),
+    /// One follower of `cogswarm bench --floor` (which starts it): answers the doorbell of a
+    /// floor run, nothing else.
+    #[command(hide = true)]
+    FloorAgent(FloorAgentArgs),
+}
+
+#[derive(clap::Args)]
+struct FloorAgentArgs {
+    /// Run id of the floor run (default: `COGSWARM_RUN_ID`, which `cogswarm bench` sets).
+    #[arg(long, env = link::process::RUN_ID_ENV, hide_env_values = true)]
+    run_id: String,
+    /// Answer the start line and this many ticks, then exit.
+    #[arg(long)]
+    ticks: u64,
+    /// Give up opening the run's doorbell after this long (s).
+    #[arg(long, default_value_t = 60)]
+    connect_timeout_s: u64,
+}
+
+/// `cogswarm floor-agent`: one follower of a floor run ([`link::floor::follow`]).
+fn floor_agent(args: &FloorAgentArgs) -> std::process::ExitCode {
+    link::process::start_process("floor-agent", "warn");
+    let timeout = std::time::Duration::from_secs(args.connect_timeout_s);
+    match link::floor::follow(&args.run_id, args.ticks, timeout) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("floor-agent: error: {e}");
+            std::process::ExitCode::FAILURE
+        }
+    }
 }
 
 /// Zenoh endpoints with their certificates: where the world listens for remote agents, or
@@ -364,6 +394,7 @@ fn main() -> std::process::ExitCode {
     match &cli.command {
         Command::World(args) => return world_server::hub::main_with(args),
         Command::Agent(args) => return robot_agent::agent::main_with(args),
+        Command::FloorAgent(args) => return floor_agent(args),
         _ => init_logging(),
     }
     let result = match cli.command {
@@ -374,7 +405,9 @@ fn main() -> std::process::ExitCode {
         Command::Replay(args) => commands::replay(args),
         Command::Agents(args) => agents(&args),
         Command::Clean(args) => commands::clean(args),
-        Command::World(_) | Command::Agent(_) => unreachable!("handled above"),
+        Command::World(_) | Command::Agent(_) | Command::FloorAgent(_) => {
+            unreachable!("handled above")
+        }
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -395,14 +428,9 @@ struct BenchArgs {
     /// Ticks per trial.
     #[arg(long, default_value_t = 3000)]
     steps: u64,
-    /// Engines to measure.
-    #[arg(
-        long,
-        value_parser = engine_parser(),
-        value_delimiter = ',',
-        default_value = "process,inproc"
-    )]
-    engines: Vec<EngineKind>,
+    /// Engines to measure [default: process,inproc; none with --floor].
+    #[arg(long, value_parser = engine_parser(), value_delimiter = ',')]
+    engines: Option<Vec<EngineKind>>,
     /// Also write the rows as JSON to this file.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -417,6 +445,15 @@ struct BenchArgs {
     /// Set iceoryx2 beside the socket peer: the same as `--engines process,sockets`.
     #[arg(long, conflicts_with = "engines")]
     peer: bool,
+    /// Also measure the lockstep's floor at each size: as many processes as robots that only
+    /// wake on the doorbell and answer it (no iceoryx2, no world, no brain), the fastest any
+    /// process-engine tick can be on this machine.
+    #[arg(long)]
+    floor: bool,
+    /// Change the scenario before it is scaled: KEY=VALUE or KEY+=VALUE (repeatable), as for
+    /// `cogswarm run --set`; e.g. `robots[0].kind=reactive` measures robots without a map.
+    #[arg(long = "set", value_name = "KEY=VALUE", value_parser = Override::parse)]
+    set: Vec<Override>,
 }
 
 fn density_parser() -> impl clap::builder::TypedValueParser<Value = orchestrator::bench::Density> {
@@ -432,20 +469,33 @@ fn density_parser() -> impl clap::builder::TypedValueParser<Value = orchestrator
 }
 
 fn bench(args: BenchArgs) -> Result<()> {
-    let scenario = match &args.scenario {
-        Some(path) => Scenario::from_file(path)?,
-        None => Scenario::paper(),
+    let (mut scenario, source) = match &args.scenario {
+        Some(path) => (Scenario::from_file(path)?, path.display().to_string()),
+        None => (Scenario::paper(), "<embedded paper scenario>".to_string()),
     };
+    if !args.set.is_empty() {
+        let label = format!("{source} (with --set)");
+        scenario = proto::overrides::apply(&scenario, &args.set)
+            .map_err(|e| anyhow!("{label}: {e}"))
+            .context("invalid bench settings")?;
+        scenario
+            .validate(&label)
+            .context("invalid bench settings")?;
+        scenario
+            .resolve_maps(Path::new("."), &label)
+            .context("invalid bench settings")?;
+    }
     if args.steps < 2 {
         bail!("--steps: a benchmark needs at least 2 ticks");
     }
     if args.rounds == 0 {
         bail!("--rounds: at least one round");
     }
-    let engines = if args.peer {
-        vec![EngineKind::Process, EngineKind::Sockets]
-    } else {
-        args.engines.clone()
+    let engines = match (&args.engines, args.peer, args.floor) {
+        (_, true, _) => vec![EngineKind::Process, EngineKind::Sockets],
+        (Some(engines), false, _) => engines.clone(),
+        (None, false, true) => Vec::new(),
+        (None, false, false) => vec![EngineKind::Process, EngineKind::Inproc],
     };
     if engines.contains(&EngineKind::Sockets) {
         if let Some(reason) =
@@ -455,11 +505,19 @@ fn bench(args: BenchArgs) -> Result<()> {
         }
     }
     let mut rows = Vec::new();
+    let mut floor = Vec::new();
     for &robots in &args.robots {
         if robots == 0 {
             bail!("--robots: a population needs at least one robot");
         }
         for round in 0..args.rounds {
+            if args.floor {
+                tracing::info!(robots, round, "measuring the floor");
+                floor.push(
+                    orchestrator::bench::measure_floor(robots, args.steps, round)
+                        .with_context(|| format!("the floor at {robots} robots"))?,
+                );
+            }
             for &engine in &engines {
                 tracing::info!(robots, round, engine = engine.name(), "measuring");
                 rows.push(orchestrator::bench::measure(
@@ -473,14 +531,24 @@ fn bench(args: BenchArgs) -> Result<()> {
             }
         }
     }
-    print!("{}", orchestrator::bench::markdown(&rows));
+    if !rows.is_empty() {
+        print!("{}", orchestrator::bench::markdown(&rows));
+    }
     let peer = orchestrator::bench::peer_rows(&rows);
     if !peer.is_empty() {
         println!();
         print!("{}", orchestrator::bench::peer_markdown(&peer));
     }
+    if !floor.is_empty() {
+        if !rows.is_empty() {
+            println!();
+        }
+        print!("{}", orchestrator::bench::floor_markdown(&floor, &rows));
+    }
     if let Some(path) = &args.json {
-        let json = serde_json::to_vec_pretty(&serde_json::json!({ "rows": rows, "peer": peer }))?;
+        let json = serde_json::to_vec_pretty(
+            &serde_json::json!({ "rows": rows, "peer": peer, "floor": floor }),
+        )?;
         cogswarm_analysis::run_dir::write_atomic(path, &json)
             .with_context(|| format!("{}: cannot write", path.display()))?;
     }

@@ -164,6 +164,47 @@ fn a_missing_file_and_bad_flags_are_refused() {
     }
 }
 
+/// `cogswarm bench` checks its `--set` overrides as `cogswarm run` does, before it measures
+/// anything, and a floor follower with no leader says so and exits non-zero.
+#[test]
+fn bench_settings_and_a_lone_floor_follower_are_refused() {
+    for (args, expect) in [
+        (
+            vec!["bench", "--set", "robots[0].kind=nonsense", "--robots", "3"],
+            vec!["invalid bench settings", "robots[0].kind", "nonsense"],
+        ),
+        (
+            vec!["bench", "--set", "body.speed=-1", "--robots", "3"],
+            vec!["invalid bench settings", "body.speed"],
+        ),
+        (
+            vec!["bench", "--floor", "--robots", "0"],
+            vec!["--robots", "at least one robot"],
+        ),
+        (
+            vec![
+                "floor-agent",
+                "--run-id",
+                "no-such-floor-run",
+                "--ticks",
+                "5",
+                "--connect-timeout-s",
+                "0",
+            ],
+            vec!["floor-agent: error", "doorbell", "cannot open"],
+        ),
+    ] {
+        let output = cogswarm(&args);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(!output.status.success(), "{args:?} was accepted");
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+        for e in expect {
+            assert!(stderr.contains(e), "{args:?}: no {e:?} in {stderr}");
+        }
+        assert!(output.stdout.is_empty(), "{args:?} measured something");
+    }
+}
+
 /// Runs `cogswarm run` with `args` on `engine`; returns (exit code, stderr) and checks that it
 /// neither panicked nor aborted.
 fn run_refused(engine: &str, args: &[&str], out: &Path) -> String {

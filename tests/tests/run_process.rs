@@ -150,6 +150,69 @@ fn bench_peer_sets_iceoryx2_beside_the_sockets() {
     }
 }
 
+/// `cogswarm bench --floor` starts as many follower processes as robots on a real doorbell and
+/// times their ticks; beside the process engine it gives the engine's share of the floor (the
+/// figures are the machine's: only their presence and consistency are checked). `--set` changes
+/// the scenario measured: here robots without a map.
+#[test]
+fn bench_floor_times_bare_processes_beside_the_process_engine() {
+    let dir = temp_dir();
+    let json = dir.path().join("bench.json");
+    let output = tests::cogswarm(&[
+        "bench",
+        "--floor",
+        "--engines",
+        "process",
+        "--set",
+        "robots[0].kind=reactive",
+        "--robots",
+        "4",
+        "--steps",
+        "300",
+        "--rounds",
+        "2",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(stdout.contains("process : floor"), "{stdout}");
+    let bench = read_json(&json);
+    assert_eq!(bench["rows"].as_array().unwrap().len(), 2);
+    let floor = bench["floor"].as_array().unwrap();
+    assert_eq!(floor.len(), 2);
+    for (round, row) in floor.iter().enumerate() {
+        assert_eq!(row["robots"], 4);
+        assert_eq!(row["steps"], 300);
+        assert_eq!(row["round"], round);
+        let rate = row["ticks_per_second"].as_f64().unwrap();
+        let ns = row["ns_per_robot_tick"].as_f64().unwrap();
+        assert!(rate > 0.0, "{row}");
+        assert!((ns * rate * 4.0 / 1e9 - 1.0).abs() < 1e-9, "{row}");
+    }
+
+    // The floor alone measures no engine, and leaves no follower behind.
+    let child = std::process::Command::new(tests::binary("cogswarm"))
+        .args(["bench", "--floor", "--robots", "2", "--steps", "50"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let bench = child.id();
+    let output = child.wait_with_output().unwrap();
+    assert!(output.status.success());
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        stdout.contains("floor ticks/s") && !stdout.contains("| engine |"),
+        "{stdout}"
+    );
+    assert_eq!(tests::children_of_orchestrator(bench), vec![]);
+}
+
 #[test]
 fn both_engines_agree_when_imitators_prefer_planning_robots() {
     // A threshold of 0.9 lets robots plan from about tick 220, so the preference, which reads

@@ -4,7 +4,8 @@
 //! - [`run`]: a run's isolated iceoryx2 configuration (prefix and root from the run id), nodes and
 //!   their liveness, the run's root with its owner file, clean-up of what runs leave behind;
 //! - [`ports`]: the run's services, each payload and size defined once for both sides;
-//! - [`doorbell`]: the lockstep's futex wake-ups;
+//! - [`doorbell`]: the lockstep's futex wake-ups; [`floor`]: the lockstep of processes that only
+//!   answer the doorbell, what a tick of N processes costs on a machine at the least;
 //! - [`agent`]: [`AgentLink`], what an agent process (or a bridge) calls to join and step;
 //! - [`hub`]: [`WorldHub`], its world-side twin: admission, the tick's exchange with deadlines,
 //!   fault requests to the supervisor, the event stream;
@@ -24,6 +25,7 @@ pub mod body;
 pub mod body_hub;
 pub mod clean;
 pub mod doorbell;
+pub mod floor;
 pub mod frames;
 pub mod hub;
 pub mod pace;
