@@ -123,6 +123,19 @@ pub struct AgentMessage {
     pub pose_publisher: [u64; 2],
 }
 
+impl AgentMessage {
+    /// The command and published pose of `robot` for `tick`, in the run tagged `tag`: what every
+    /// agent link sends each tick (a remote agent also names its node in `node_id`).
+    pub fn command(tag: u64, tick: u64, robot: u32, command: Command, pose: PeerPose) -> Self {
+        AgentMessage {
+            header: WireHeader::new(KIND_COMMAND, tag, tick, robot),
+            command,
+            pose,
+            ..AgentMessage::default()
+        }
+    }
+}
+
 /// A robot's pose as published to its peers.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 #[cfg_attr(

@@ -18,6 +18,14 @@ fn azimuth(dy: f64, dx: f64) -> f64 {
     wrap_angle(atan2(dy, dx))
 }
 
+/// [`azimuth`] of every pair, several at a time (`atan2_many`: the same bits as `atan2`).
+fn azimuths_many(dys: &[f64], dxs: &[f64], out: &mut [f64]) {
+    atan2_many(dys, dxs, out);
+    for az in out.iter_mut() {
+        *az = wrap_angle(*az);
+    }
+}
+
 pub(crate) fn perceive(world: &World, id: u32, out: &mut Perception) {
     out.tick = world.tick;
     out.robot_id = id;
@@ -76,7 +84,7 @@ pub(crate) fn perceive(world: &World, id: u32, out: &mut Perception) {
         in_range += 1;
     }
     let mut azimuths = [0.0; MAX_LANDMARKS];
-    atan2_many(
+    azimuths_many(
         &dys[..in_range],
         &dxs[..in_range],
         &mut azimuths[..in_range],
@@ -84,8 +92,6 @@ pub(crate) fn perceive(world: &World, id: u32, out: &mut Perception) {
     let mut n = 0;
     for (&j, &az) in near.iter().zip(&azimuths).take(in_range) {
         let (j, l) = (j as usize, &world.arena.landmarks[j as usize]);
-        // As `azimuth`: atan2 may give exactly pi, which becomes -pi.
-        let az = wrap_angle(az);
         if !in_view(az) {
             continue;
         }
@@ -191,9 +197,9 @@ pub(crate) fn perceive(world: &World, id: u32, out: &mut Perception) {
             (*dy, *dx) = (q[1] - p[1], q[0] - p[0]);
         }
         let mut azimuths = [0.0; MAX_VISIBLE_ROBOTS];
-        atan2_many(&dys[..seen], &dxs[..seen], &mut azimuths[..seen]);
+        azimuths_many(&dys[..seen], &dxs[..seen], &mut azimuths[..seen]);
         for (sighting, &az) in out.robots[..seen].iter_mut().zip(&azimuths) {
-            sighting.azimuth = wrap_angle(az);
+            sighting.azimuth = az;
         }
     }
     for (slot, h) in out.rays.iter_mut().zip(&hit).take(n_rays) {

@@ -28,7 +28,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use proto::wire::{
     split_id, AgentMessage, Control, DropCounts, PoseMessage, TickSlot, WireHeader, FLAG_STOP,
-    KIND_COMMAND, KIND_JOIN, KIND_PERCEPTION, KIND_POSE,
+    KIND_JOIN, KIND_PERCEPTION, KIND_POSE,
 };
 use proto::{Command, PeerPose, Perception, Scenario};
 use std::time::{Duration, Instant};
@@ -397,12 +397,9 @@ impl AgentLink {
         }
         self.ports
             .command_out
-            .send_copy(AgentMessage {
-                header: WireHeader::new(KIND_COMMAND, self.tag, tick, self.robot),
-                command,
-                pose,
-                ..AgentMessage::default()
-            })
+            .send_copy(AgentMessage::command(
+                self.tag, tick, self.robot, command, pose,
+            ))
             .map_err(iox("send the command"))?;
         self.doorbell.answer(tick);
         Ok(())

@@ -40,9 +40,7 @@ use crate::frames::{
 use crate::run::run_tag;
 use crate::{JoinError, Joined, TransportError};
 use hmac::{Hmac, Mac};
-use proto::wire::{
-    join_id, split_id, AgentMessage, DropCounts, WireHeader, KIND_COMMAND, KIND_JOIN,
-};
+use proto::wire::{join_id, split_id, AgentMessage, DropCounts, WireHeader, KIND_JOIN};
 use proto::{Command, PeerPose, Perception, Scenario};
 use sha2::{Digest, Sha256};
 use std::collections::HashSet;
@@ -327,8 +325,12 @@ fn zerr(what: &str) -> impl Fn(zenoh::Error) -> TransportError + '_ {
     move |e| TransportError::Protocol(format!("zenoh: {what}: {e}"))
 }
 
+fn up_prefix(run_id: &str) -> String {
+    format!("cogswarm/{run_id}/up/")
+}
+
 fn up_key(run_id: &str, robot: u32) -> String {
-    format!("cogswarm/{run_id}/up/{robot}")
+    format!("{}{robot}", up_prefix(run_id))
 }
 
 fn down_key(run_id: &str, robot: u32) -> String {
@@ -367,7 +369,8 @@ pub struct RemoteMessage {
 
 /// The world's side of the remote agents: one Zenoh session listening on the run's endpoints.
 pub struct RemoteGate {
-    run_id: String,
+    /// `cogswarm/<run>/up/`: what the key of every agent's message starts with, before its robot.
+    up_prefix: String,
     key: LinkKey,
     robots: Vec<u32>,
     down: Vec<Option<Publisher<'static>>>,
@@ -426,7 +429,7 @@ impl RemoteGate {
         }
         let capacity = 4 * remote.len().max(16);
         let up = session
-            .declare_subscriber(format!("cogswarm/{run_id}/up/*"))
+            .declare_subscriber(format!("{}*", up_prefix(run_id)))
             .with(FifoChannel::new(capacity))
             .wait()
             .map_err(zerr("subscribe to the agents"))?;
@@ -444,7 +447,7 @@ impl RemoteGate {
             .map_err(zerr("declare the world's liveliness"))?;
         tracing::info!(run_id, endpoints = ?endpoints.endpoints, remote = remote.len(), "serving remote agents over Zenoh");
         Ok(RemoteGate {
-            run_id: run_id.to_string(),
+            up_prefix: up_prefix(run_id),
             key: LinkKey::new(run_id, secret),
             robots: remote.to_vec(),
             told_dead: vec![false; robots],
@@ -475,7 +478,7 @@ impl RemoteGate {
         let key_robot = sample
             .key_expr()
             .as_str()
-            .strip_prefix(&format!("cogswarm/{}/up/", self.run_id))
+            .strip_prefix(self.up_prefix.as_str())
             .and_then(|k| k.parse::<u32>().ok());
         let Some(robot) = key_robot else {
             drops.wrong_robot += 1;
@@ -917,11 +920,8 @@ impl RemoteAgent {
         pose: PeerPose,
     ) -> Result<(), TransportError> {
         let message = AgentMessage {
-            header: WireHeader::new(KIND_COMMAND, self.tag, tick, self.robot),
-            command,
-            pose,
             node_id: split_id(self.node),
-            ..AgentMessage::default()
+            ..AgentMessage::command(self.tag, tick, self.robot, command, pose)
         };
         self.put(&message)
     }

@@ -191,12 +191,7 @@ impl SocketAgent {
         command: Command,
         pose: PeerPose,
     ) -> Result<(), TransportError> {
-        let message = AgentMessage {
-            header: WireHeader::new(KIND_COMMAND, self.tag, tick, self.robot),
-            command,
-            pose,
-            ..AgentMessage::default()
-        };
+        let message = AgentMessage::command(self.tag, tick, self.robot, command, pose);
         self.frame.clear();
         put(&mut self.frame, &message);
         self.stream
