@@ -470,10 +470,30 @@ pub enum FloorMeasureError {
         index: usize,
         status: std::process::ExitStatus,
     },
+    #[error("cannot wait for floor follower {index}: {source}")]
+    Wait {
+        index: usize,
+        source: std::io::Error,
+    },
 }
 
-/// The floor's follower processes, killed and reaped when dropped before they ended.
+/// The floor's follower processes, killed and reaped when dropped (both harmless on one that
+/// ended and was reaped already).
 struct Followers(Vec<std::process::Child>);
+
+impl Followers {
+    /// The first follower that ended, with its exit status, if one did.
+    fn first_gone(&mut self) -> Option<String> {
+        self.0
+            .iter_mut()
+            .enumerate()
+            .find_map(|(index, child)| match child.try_wait() {
+                Ok(Some(status)) => Some(format!("floor follower {index} exited ({status})")),
+                Ok(None) => None,
+                Err(e) => Some(format!("floor follower {index}: {e}")),
+            })
+    }
+}
 
 impl Drop for Followers {
     fn drop(&mut self) {
@@ -486,7 +506,9 @@ impl Drop for Followers {
 
 /// Measures the lockstep's floor at `robots` processes over `steps` ticks: spawns `robots`
 /// followers (`cogswarm floor-agent`), waits for their answers to the start line, and times the
-/// ticks after it.
+/// ticks after it. The followers share this process's group (a terminal's Ctrl-C reaches them)
+/// and die with it; a floor run killed before its end leaves its doorbell in /dev/shm, which
+/// `cogswarm clean` removes.
 pub fn measure_floor(
     robots: usize,
     steps: u64,
@@ -510,12 +532,12 @@ pub fn measure_floor(
             .map_err(|source| FloorMeasureError::Spawn { index, source })?;
         followers.0.push(child);
     }
-    let times = leader.run(steps, FLOOR_WITHIN)?;
-    for (index, child) in std::mem::take(&mut followers.0).into_iter().enumerate() {
-        let mut child = child;
+    let times = leader.run(steps, FLOOR_WITHIN, || followers.first_gone())?;
+    // Each answered the last tick and leaves: a failure now is its own (the guard reaps the rest).
+    for (index, child) in followers.0.iter_mut().enumerate() {
         let status = child
             .wait()
-            .map_err(|source| FloorMeasureError::Spawn { index, source })?;
+            .map_err(|source| FloorMeasureError::Wait { index, source })?;
         if !status.success() {
             return Err(FloorMeasureError::Follower { index, status });
         }

@@ -451,7 +451,8 @@ struct BenchArgs {
     #[arg(long)]
     floor: bool,
     /// Change the scenario before it is scaled: KEY=VALUE or KEY+=VALUE (repeatable), as for
-    /// `cogswarm run --set`; e.g. `robots[0].kind=reactive` measures robots without a map.
+    /// `cogswarm run --set`; e.g. `robots[0].kind=reactive` measures robots without a map. The
+    /// population and the ticks are --robots' and --steps' (the floor uses no scenario).
     #[arg(long = "set", value_name = "KEY=VALUE", value_parser = Override::parse)]
     set: Vec<Override>,
 }
@@ -469,22 +470,12 @@ fn density_parser() -> impl clap::builder::TypedValueParser<Value = orchestrator
 }
 
 fn bench(args: BenchArgs) -> Result<()> {
-    let (mut scenario, source) = match &args.scenario {
+    let (scenario, source) = match &args.scenario {
         Some(path) => (Scenario::from_file(path)?, path.display().to_string()),
         None => (Scenario::paper(), "<embedded paper scenario>".to_string()),
     };
-    if !args.set.is_empty() {
-        let label = format!("{source} (with --set)");
-        scenario = proto::overrides::apply(&scenario, &args.set)
-            .map_err(|e| anyhow!("{label}: {e}"))
-            .context("invalid bench settings")?;
-        scenario
-            .validate(&label)
-            .context("invalid bench settings")?;
-        scenario
-            .resolve_maps(Path::new("."), &label)
-            .context("invalid bench settings")?;
-    }
+    let label = format!("{source} (with --set)");
+    let scenario = with_settings(scenario, &label, &args.set, "invalid bench settings")?;
     if args.steps < 2 {
         bail!("--steps: a benchmark needs at least 2 ticks");
     }
@@ -567,7 +558,7 @@ fn init_logging() {
 
 /// The scenario named on the command line, with the flags applied and checked again.
 fn load_scenario(args: &RunArgs) -> Result<Scenario> {
-    let (mut scenario, source) = match &args.scenario {
+    let (scenario, source) = match &args.scenario {
         Some(path) => (Scenario::from_file(path)?, path.display().to_string()),
         None => (Scenario::paper(), "<embedded paper scenario>".to_string()),
     };
@@ -576,16 +567,27 @@ fn load_scenario(args: &RunArgs) -> Result<Scenario> {
         .overrides()
         .map_err(|e| anyhow!("{label}: {e}"))
         .context("invalid run settings")?;
+    with_settings(scenario, &label, &overrides, "invalid run settings")
+}
+
+/// `scenario` with `overrides` applied, checked as a whole (ranges, the maps named, their
+/// content), every error under `label` and `context`.
+fn with_settings(
+    mut scenario: Scenario,
+    label: &str,
+    overrides: &[Override],
+    context: &'static str,
+) -> Result<Scenario> {
     if !overrides.is_empty() {
-        scenario = proto::overrides::apply(&scenario, &overrides)
+        scenario = proto::overrides::apply(&scenario, overrides)
             .map_err(|e| anyhow!("{label}: {e}"))
-            .context("invalid run settings")?;
+            .context(context)?;
     }
-    scenario.validate(&label).context("invalid run settings")?;
+    scenario.validate(label).context(context)?;
     // A map named by `--set` is relative to the working directory; the file's were resolved.
     scenario
-        .resolve_maps(Path::new("."), &label)
-        .context("invalid run settings")?;
+        .resolve_maps(Path::new("."), label)
+        .context(context)?;
     robot_agent::maps::check_scenario(&scenario).context("a leader's map cannot be used")?;
     Ok(scenario)
 }

@@ -203,6 +203,22 @@ fn bench_settings_and_a_lone_floor_follower_are_refused() {
         }
         assert!(output.stdout.is_empty(), "{args:?} measured something");
     }
+
+    // A follower that ends before the floor does (here: an executable that is no cogswarm)
+    // stops the bench at once, named, instead of leaving it to wait out its bound.
+    let started = std::time::Instant::now();
+    let output = std::process::Command::new(tests::binary("cogswarm"))
+        .args(["bench", "--floor", "--robots", "3", "--steps", "10"])
+        .env("COGSWARM_EXE", "/bin/false")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success());
+    assert!(
+        stderr.contains("floor follower") && stderr.contains("exited") && stderr.contains("tick 0"),
+        "{stderr}"
+    );
+    assert!(started.elapsed() < std::time::Duration::from_secs(30));
 }
 
 /// Runs `cogswarm run` with `args` on `engine`; returns (exit code, stderr) and checks that it

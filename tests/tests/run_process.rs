@@ -153,7 +153,7 @@ fn bench_peer_sets_iceoryx2_beside_the_sockets() {
 /// `cogswarm bench --floor` starts as many follower processes as robots on a real doorbell and
 /// times their ticks; beside the process engine it gives the engine's share of the floor (the
 /// figures are the machine's: only their presence and consistency are checked). `--set` changes
-/// the scenario measured: here robots without a map.
+/// the scenario measured: here robots without a map, in a larger arena.
 #[test]
 fn bench_floor_times_bare_processes_beside_the_process_engine() {
     let dir = temp_dir();
@@ -165,6 +165,8 @@ fn bench_floor_times_bare_processes_beside_the_process_engine() {
         "process",
         "--set",
         "robots[0].kind=reactive",
+        "--set",
+        "arena.width=12.5",
         "--robots",
         "4",
         "--steps",
@@ -182,17 +184,33 @@ fn bench_floor_times_bare_processes_beside_the_process_engine() {
     let stdout = String::from_utf8_lossy(&output.stdout);
     assert!(stdout.contains("process : floor"), "{stdout}");
     let bench = read_json(&json);
-    assert_eq!(bench["rows"].as_array().unwrap().len(), 2);
+    let rows = bench["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    for row in rows {
+        assert_eq!(
+            row["arena"][0], 12.5,
+            "--set did not reach the trial: {row}"
+        );
+    }
     let floor = bench["floor"].as_array().unwrap();
     assert_eq!(floor.len(), 2);
     for (round, row) in floor.iter().enumerate() {
         assert_eq!(row["robots"], 4);
         assert_eq!(row["steps"], 300);
         assert_eq!(row["round"], round);
-        let rate = row["ticks_per_second"].as_f64().unwrap();
-        let ns = row["ns_per_robot_tick"].as_f64().unwrap();
-        assert!(rate > 0.0, "{row}");
-        assert!((ns * rate * 4.0 / 1e9 - 1.0).abs() < 1e-9, "{row}");
+        assert!(row["ticks_per_second"].as_f64().unwrap() > 0.0, "{row}");
+    }
+    // Each floor row is set beside the process engine's median at its size.
+    let floor_lines: Vec<&str> = stdout.lines().filter(|l| l.starts_with("| 4 |")).collect();
+    assert_eq!(floor_lines.len(), 2, "{stdout}");
+    for line in floor_lines {
+        let ratio = line
+            .trim_end_matches('|')
+            .rsplit('|')
+            .next()
+            .unwrap()
+            .trim();
+        assert!(ratio.parse::<f64>().is_ok_and(|r| r > 0.0), "{line}");
     }
 
     // The floor alone measures no engine, and leaves no follower behind.

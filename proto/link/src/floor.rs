@@ -19,6 +19,8 @@ use std::time::{Duration, Instant};
 
 /// How long a follower sleeps on the doorbell before it checks that its leader still lives.
 const LIVENESS_EVERY: Duration = Duration::from_millis(100);
+/// How long the leader sleeps on the answers before it asks whether its followers still live.
+const FOLLOWERS_EVERY: Duration = Duration::from_millis(50);
 
 /// The floor could not be measured.
 #[derive(Debug, thiserror::Error)]
@@ -34,6 +36,10 @@ pub enum FloorError {
     },
     #[error("the leader of floor run {run_id} is gone (at tick {tick})")]
     LeaderGone { run_id: String, tick: u64 },
+    #[error("{reason}, at tick {tick}")]
+    FollowerGone { tick: u64, reason: String },
+    #[error("the doorbell of floor run {run_id} was not armed for the start line: another leader, or one that gave up")]
+    NotArmed { run_id: String },
     #[error("a floor needs between 1 and {max} followers, not {followers}")]
     Followers { followers: usize, max: u32 },
 }
@@ -74,14 +80,21 @@ impl FloorLeader {
     }
 
     /// Waits until every follower answered the start line, then runs ticks `1..=ticks` and
-    /// says how long both took. `within` bounds the start line and each tick.
-    pub fn run(&self, ticks: u64, within: Duration) -> Result<FloorTimes, FloorError> {
-        self.await_answers(0, within)?;
+    /// says how long both took. `within` bounds the start line and each tick. While it waits
+    /// for answers it asks `gone` now and then whether a follower ended (the reason, if one
+    /// did), and stops with it rather than waiting out `within`.
+    pub fn run(
+        &self,
+        ticks: u64,
+        within: Duration,
+        mut gone: impl FnMut() -> Option<String>,
+    ) -> Result<FloorTimes, FloorError> {
+        self.await_answers(0, within, &mut gone)?;
         let started = Instant::now();
         for tick in 1..=ticks {
             self.doorbell.arm(tick, self.followers as usize);
             self.doorbell.ring();
-            self.await_answers(tick, within)?;
+            self.await_answers(tick, within, &mut gone)?;
         }
         Ok(FloorTimes {
             start_line: started - self.created,
@@ -89,12 +102,20 @@ impl FloorLeader {
         })
     }
 
-    fn await_answers(&self, tick: u64, within: Duration) -> Result<(), FloorError> {
+    fn await_answers(
+        &self,
+        tick: u64,
+        within: Duration,
+        gone: &mut impl FnMut() -> Option<String>,
+    ) -> Result<(), FloorError> {
         let until = Instant::now() + within;
         loop {
             let left = until.saturating_duration_since(Instant::now());
-            if self.doorbell.wait_answers(tick, left) {
+            if self.doorbell.wait_answers(tick, left.min(FOLLOWERS_EVERY)) {
                 return Ok(());
+            }
+            if let Some(reason) = gone() {
+                return Err(FloorError::FollowerGone { tick, reason });
             }
             if left.is_zero() {
                 return Err(FloorError::Silent {
@@ -123,7 +144,11 @@ pub fn follow(run_id: &str, ticks: u64, connect_timeout: Duration) -> Result<(),
     // No ring comes before every follower answered the start line, so the count read now is
     // the one that tick 1's ring moves past.
     let mut seen = doorbell.rings();
-    doorbell.answer(0);
+    if !doorbell.answer(0) {
+        return Err(FloorError::NotArmed {
+            run_id: run_id.to_string(),
+        });
+    }
     for tick in 1..=ticks {
         while !doorbell.wait_past(seen, LIVENESS_EVERY) {
             if doorbell.world_alive() == Some(false) {
@@ -157,7 +182,7 @@ mod tests {
                 std::thread::spawn(move || follow(&id, 200, Duration::from_secs(5)))
             })
             .collect();
-        let times = leader.run(200, Duration::from_secs(5)).unwrap();
+        let times = leader.run(200, Duration::from_secs(5), || None).unwrap();
         assert!(times.ticks > Duration::ZERO && times.start_line > Duration::ZERO);
         for f in followers {
             f.join().unwrap().unwrap();
@@ -172,7 +197,15 @@ mod tests {
             let id = id.clone();
             std::thread::spawn(move || follow(&id, 5, Duration::from_secs(5)))
         };
-        let e = leader.run(5, Duration::from_millis(300)).unwrap_err();
+        // Once the one follower answered the start line (however slow its thread is to start).
+        let until = Instant::now() + Duration::from_secs(30);
+        while leader.doorbell.awaited(0) != 1 {
+            assert!(Instant::now() < until, "the follower never answered");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let e = leader
+            .run(5, Duration::from_millis(300), || None)
+            .unwrap_err();
         assert!(
             matches!(
                 e,
@@ -189,6 +222,30 @@ mod tests {
         drop(leader);
         let e = one.join().unwrap().unwrap_err();
         assert!(matches!(e, FloorError::LeaderGone { tick: 1, .. }), "{e}");
+    }
+
+    #[test]
+    fn the_leader_stops_when_a_follower_is_gone() {
+        let leader = FloorLeader::create(&run_id("gone"), 2).unwrap();
+        let mut asked = 0;
+        let e = leader
+            .run(5, Duration::from_secs(30), || {
+                asked += 1;
+                (asked == 3).then(|| "follower 1 exited (signal 9)".to_string())
+            })
+            .unwrap_err();
+        assert!(matches!(e, FloorError::FollowerGone { tick: 0, .. }), "{e}");
+        assert_eq!(e.to_string(), "follower 1 exited (signal 9), at tick 0");
+    }
+
+    #[test]
+    fn a_follower_of_a_doorbell_not_armed_for_it_says_so() {
+        let id = run_id("unarmed");
+        let leader = FloorLeader::create(&id, 1).unwrap();
+        // The start line taken already: a second follower of a one-follower floor.
+        leader.doorbell.answer(0);
+        let e = follow(&id, 5, Duration::from_secs(5)).unwrap_err();
+        assert!(matches!(e, FloorError::NotArmed { .. }), "{e}");
     }
 
     #[test]
