@@ -103,32 +103,32 @@ fn the_socket_peer_refuses_faults_before_anything_starts() {
     }
 }
 
-/// `cogswarm bench --peer` measures both and sets them side by side (the figures themselves are
-/// the machine's: only their presence is checked).
-#[test]
-fn bench_peer_sets_iceoryx2_beside_the_sockets() {
+/// Runs `cogswarm bench` with `args` and `--json`; returns what it printed and what it wrote,
+/// after checking that it succeeded.
+fn bench_ok(args: &[&str]) -> (String, serde_json::Value) {
     let dir = temp_dir();
     let json = dir.path().join("bench.json");
-    let output = tests::cogswarm(&[
-        "bench",
-        "--peer",
-        "--robots",
-        "3,5",
-        "--steps",
-        "2000",
-        "--rounds",
-        "2",
-        "--json",
-        json.to_str().unwrap(),
-    ]);
+    let mut all = vec!["bench"];
+    all.extend_from_slice(args);
+    all.extend_from_slice(&["--json", json.to_str().unwrap()]);
+    let output = tests::cogswarm(&all);
     assert!(
         output.status.success(),
         "{}",
         String::from_utf8_lossy(&output.stderr)
     );
-    let stdout = String::from_utf8_lossy(&output.stdout);
+    let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+    (stdout, read_json(&json))
+}
+
+/// `cogswarm bench --peer` measures both and sets them side by side (the figures themselves are
+/// the machine's: only their presence is checked).
+#[test]
+fn bench_peer_sets_iceoryx2_beside_the_sockets() {
+    let (stdout, bench) = bench_ok(&[
+        "--peer", "--robots", "3,5", "--steps", "2000", "--rounds", "2",
+    ]);
     assert!(stdout.contains("iceoryx2 : sockets"), "{stdout}");
-    let bench = read_json(&json);
     let rows = bench["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 8);
     let engines: Vec<&str> = rows.iter().map(|r| r["engine"].as_str().unwrap()).collect();
@@ -156,10 +156,7 @@ fn bench_peer_sets_iceoryx2_beside_the_sockets() {
 /// the scenario measured: here robots without a map, in a larger arena.
 #[test]
 fn bench_floor_times_bare_processes_beside_the_process_engine() {
-    let dir = temp_dir();
-    let json = dir.path().join("bench.json");
-    let output = tests::cogswarm(&[
-        "bench",
+    let (stdout, bench) = bench_ok(&[
         "--floor",
         "--engines",
         "process",
@@ -173,17 +170,8 @@ fn bench_floor_times_bare_processes_beside_the_process_engine() {
         "300",
         "--rounds",
         "2",
-        "--json",
-        json.to_str().unwrap(),
     ]);
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
-    let stdout = String::from_utf8_lossy(&output.stdout);
     assert!(stdout.contains("process : floor"), "{stdout}");
-    let bench = read_json(&json);
     let rows = bench["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 2);
     for row in rows {
