@@ -470,10 +470,7 @@ fn density_parser() -> impl clap::builder::TypedValueParser<Value = orchestrator
 }
 
 fn bench(args: BenchArgs) -> Result<()> {
-    let (scenario, source) = match &args.scenario {
-        Some(path) => (Scenario::from_file(path)?, path.display().to_string()),
-        None => (Scenario::paper(), "<embedded paper scenario>".to_string()),
-    };
+    let (scenario, source) = file_or_paper(args.scenario.as_deref())?;
     let label = format!("{source} (with --set)");
     let scenario = with_settings(scenario, &label, &args.set, "invalid bench settings")?;
     if args.steps < 2 {
@@ -556,12 +553,18 @@ fn init_logging() {
         .init();
 }
 
-/// The scenario named on the command line, with the flags applied and checked again.
-fn load_scenario(args: &RunArgs) -> Result<Scenario> {
-    let (scenario, source) = match &args.scenario {
+/// The scenario in the file at `path`, or the embedded paper scenario without one, with the
+/// name of where it came from for error messages.
+fn file_or_paper(path: Option<&Path>) -> Result<(Scenario, String)> {
+    Ok(match path {
         Some(path) => (Scenario::from_file(path)?, path.display().to_string()),
         None => (Scenario::paper(), "<embedded paper scenario>".to_string()),
-    };
+    })
+}
+
+/// The scenario named on the command line, with the flags applied and checked again.
+fn load_scenario(args: &RunArgs) -> Result<Scenario> {
+    let (scenario, source) = file_or_paper(args.scenario.as_deref())?;
     let label = format!("{source} (with command-line flags)");
     let overrides = args
         .overrides()
