@@ -499,14 +499,26 @@ fn a_cogswarm_copied_alone_runs_the_process_engine() {
     let exe = alone.join("cogswarm");
     std::fs::copy(binary("cogswarm"), &exe).unwrap();
     let out = dir.path().join("run");
-    let output = Command::new(&exe)
-        .args(["run", "--robots", "4", "--steps", "200", "--quiet", "--out"])
+    let mut run = Command::new(&exe);
+    run.args(["run", "--robots", "4", "--steps", "200", "--quiet", "--out"])
         .arg(&out)
         .current_dir(dir.path())
         .env("COGSWARM_LOG", "warn")
-        .env_remove("COGSWARM_EXE")
-        .output()
-        .unwrap();
+        .env_remove("COGSWARM_EXE");
+    // A process that another test thread forked while the copy was open for writing holds that
+    // descriptor until it execs: until then the kernel refuses to run the copy ("Text file
+    // busy"). That is this test's race, not cogswarm's, and it passes within milliseconds.
+    let until = Instant::now() + Duration::from_secs(10);
+    let output = loop {
+        match run.output() {
+            Err(e)
+                if e.kind() == std::io::ErrorKind::ExecutableFileBusy && Instant::now() < until =>
+            {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            result => break result.unwrap(),
+        }
+    };
     assert!(
         output.status.success(),
         "{}",
