@@ -8,7 +8,7 @@
 //!
 //! It is pure: no transport, no processes, no logging set-up. The messages are `#[repr(C)]`; their
 //! iceoryx2 `ZeroCopySend` derives come only with the `zero-copy` feature, which the transport
-//! edge (`link`, in `proto/link/`) turns on. The brain lives in `robot-agent`, the world and the
+//! edge (`link`, in the top-level `link/`) turns on. The brain lives in `robot-agent`, the world and the
 //! lockstep in `world-server`.
 
 pub mod events;
