@@ -17,7 +17,9 @@ use proto::faults::{checkpoint_after, AgentStatus, CheckpointRecord, FaultRecord
 use proto::{Command, PeerPose, Perception, Scenario};
 use robot_agent::{checkpoint, maps, Brain};
 use std::time::Instant;
-use world_server::lockstep::{self, Agents, Interrupt, LockstepError, LostAgent, TickSink};
+use world_server::lockstep::{
+    self, AgentFaults, Agents, Interrupt, LockstepError, LostAgent, TickSink,
+};
 use world_server::World;
 
 /// One robot's brain and what it reads and writes in a tick.
@@ -48,7 +50,7 @@ impl Brains {
     }
 }
 
-impl Agents for Brains {
+impl AgentFaults for Brains {
     // A killed or stopped brain is simply not stepped (the lockstep expects no command from it).
     fn kill(&mut self, _tick: u64, _robot: u32) -> Result<Option<f64>, Interrupt> {
         Ok(None)
@@ -95,6 +97,12 @@ impl Agents for Brains {
 
     fn kill_world(&mut self, _tick: u64) -> Result<(), Interrupt> {
         Ok(())
+    }
+}
+
+impl Agents for Brains {
+    fn faults(&mut self) -> Option<&mut dyn AgentFaults> {
+        Some(self)
     }
 
     fn exchange(
@@ -234,6 +242,7 @@ pub fn run_attempt(
                 ))),
             })
         }
+        Err(LockstepError::Unsupported(why)) => return Err(TrialError::Unsupported(why)),
         Err(LockstepError::Failed(e)) => return Err(TrialError::Engine(e.to_string())),
     }
     let recorder = recording.recorder;

@@ -46,6 +46,9 @@ pub enum LockstepError {
     /// The fault plan killed the world (`faults.kill_world`) at the start of `tick`.
     #[error("the world was killed at tick {tick} by the fault plan (`faults.kill_world`)")]
     WorldKilled { tick: u64 },
+    /// The fault plan needs hands on the agents that this engine does not have.
+    #[error("{0}")]
+    Unsupported(String),
     #[error("{0}")]
     Failed(Box<dyn std::error::Error + Send + Sync>),
 }
@@ -61,27 +64,10 @@ pub struct Ended {
 
 pub use proto::faults::LostAgent;
 
-/// Where the brains are: the engine's side of the lockstep.
+/// Where the brains are: the engine's side of the lockstep. Its fault hands are a capability of
+/// their own ([`AgentFaults`]): an engine without them is refused before tick 0 when the fault
+/// plan needs them ([`LockstepError::Unsupported`]), never midway through a run.
 pub trait Agents {
-    /// Kills the agent of `robot` at the start of `tick`; returns how long it took from the fault
-    /// to the agent being seen gone (ms), where that is measured.
-    fn kill(&mut self, tick: u64, robot: u32) -> Result<Option<f64>, Interrupt>;
-    /// Stops (hangs) the agent of `robot`.
-    fn stop(&mut self, tick: u64, robot: u32) -> Result<(), Interrupt>;
-    /// Resumes the stopped agent of `robot`.
-    fn resume(&mut self, tick: u64, robot: u32) -> Result<(), Interrupt>;
-    /// Restarts the agent of `robot` from its last checkpoint (what it found goes into
-    /// `record`); returns whether the new agent took the body over.
-    fn restart(
-        &mut self,
-        tick: u64,
-        robot: u32,
-        restart: u32,
-        record: &mut FaultRecord,
-    ) -> Result<bool, Interrupt>;
-    /// The fault plan kills the world at `tick`; returns once the engine is ready to end the
-    /// trial as failed (a world process waits here to be killed).
-    fn kill_world(&mut self, tick: u64) -> Result<(), Interrupt>;
     /// One tick's exchange: every `expected` robot gets its perception of `tick` (from `world`)
     /// and the poses the robots published for the previous tick (`published`); its command and
     /// published pose for `tick` go into `commands` and `poses` (left `None` and default for the
@@ -115,6 +101,36 @@ pub trait Agents {
     ) -> Result<(), Interrupt> {
         Ok(())
     }
+    /// The engine's hands on its agents for the fault plan, or `None` (the default) for an
+    /// engine that has none: a run whose plan needs them (planned kills and hangs, the world
+    /// killed, lost agents restarted) is then refused before tick 0.
+    fn faults(&mut self) -> Option<&mut dyn AgentFaults> {
+        None
+    }
+}
+
+/// What the fault plan does to agents, as one engine carries it out: the process engine through
+/// its supervisor, the in-process engine on the brains it holds.
+pub trait AgentFaults {
+    /// Kills the agent of `robot` at the start of `tick`; returns how long it took from the fault
+    /// to the agent being seen gone (ms), where that is measured.
+    fn kill(&mut self, tick: u64, robot: u32) -> Result<Option<f64>, Interrupt>;
+    /// Stops (hangs) the agent of `robot`.
+    fn stop(&mut self, tick: u64, robot: u32) -> Result<(), Interrupt>;
+    /// Resumes the stopped agent of `robot`.
+    fn resume(&mut self, tick: u64, robot: u32) -> Result<(), Interrupt>;
+    /// Restarts the agent of `robot` from its last checkpoint (what it found goes into
+    /// `record`); returns whether the new agent took the body over.
+    fn restart(
+        &mut self,
+        tick: u64,
+        robot: u32,
+        restart: u32,
+        record: &mut FaultRecord,
+    ) -> Result<bool, Interrupt>;
+    /// The fault plan kills the world at `tick`; returns once the engine is ready to end the
+    /// trial as failed (a world process waits here to be killed).
+    fn kill_world(&mut self, tick: u64) -> Result<(), Interrupt>;
 }
 
 /// Where the records go.
@@ -140,6 +156,13 @@ pub fn run(
     agents: &mut impl Agents,
     sink: &mut impl TickSink,
 ) -> Result<Ended, LockstepError> {
+    if faults.needs_supervisor() && agents.faults().is_none() {
+        return Err(LockstepError::Unsupported(
+            "this engine cannot kill, stop or restart agents, and the fault plan needs it \
+             (planned kills or hangs, the world killed, or lost agents restarted)"
+                .into(),
+        ));
+    }
     let mut clock = Clock::new(world.robot_count());
     let stopped = |e: Interrupt| match e {
         Interrupt::Stopped => Ok(()),
@@ -165,7 +188,8 @@ pub fn run(
         // Agents still stopped at the end cannot see it: they are killed.
         for record in faults.finish() {
             if let Some(robot) = record.robot {
-                if let Err(Interrupt::Failed(e)) = agents.kill(ticks, robot) {
+                if let Err(Interrupt::Failed(e)) = hands(agents).and_then(|f| f.kill(ticks, robot))
+                {
                     tracing::warn!(robot, "cannot have the stopped agent killed: {e}");
                 }
             }
@@ -292,11 +316,19 @@ fn apply(
     match done {
         Ok(false) => Ok(()),
         Ok(true) => {
-            agents.kill_world(tick)?;
+            hands(agents)?.kill_world(tick)?;
             Err(Step::WorldKilled)
         }
         Err(e) => Err(e.into()),
     }
+}
+
+/// The engine's fault hands; `run` refused an engine without them before tick 0 when the plan
+/// needs them, so this fails only on a fault state that asked for more than it said it would.
+fn hands(agents: &mut impl Agents) -> Result<&mut dyn AgentFaults, Interrupt> {
+    agents.faults().ok_or_else(|| {
+        Interrupt::Failed("the engine has no hands on its agents for a fault".into())
+    })
 }
 
 /// Returns whether the world is to be killed.
@@ -311,7 +343,7 @@ fn apply_actions(
     for action in due.actions.clone() {
         match action {
             FaultAction::KillAgent { robot } => {
-                let detection_ms = agents.kill(tick, robot)?;
+                let detection_ms = hands(agents)?.kill(tick, robot)?;
                 if let Some(record) = due.records.iter_mut().rev().find(|r| {
                     r.robot == Some(robot)
                         && matches!(r.kind, FaultKind::Kill | FaultKind::Hang)
@@ -325,8 +357,8 @@ fn apply_actions(
                     }
                 }
             }
-            FaultAction::StopAgent { robot } => agents.stop(tick, robot)?,
-            FaultAction::ResumeAgent { robot } => agents.resume(tick, robot)?,
+            FaultAction::StopAgent { robot } => hands(agents)?.stop(tick, robot)?,
+            FaultAction::ResumeAgent { robot } => hands(agents)?.resume(tick, robot)?,
             FaultAction::CrashBody { robot } => {
                 if let Some(death) = world.crash(robot) {
                     deaths.push(death);
@@ -337,7 +369,7 @@ fn apply_actions(
                 restart,
                 record,
             } => {
-                if !agents.restart(tick, robot, restart, &mut due.records[record])? {
+                if !hands(agents)?.restart(tick, robot, restart, &mut due.records[record])? {
                     let crash = faults.restart_failed(robot, &mut due.records[record]);
                     if let FaultAction::CrashBody { robot } = crash {
                         if let Some(death) = world.crash(robot) {
@@ -369,9 +401,11 @@ mod tests {
         lose_at: Vec<(u64, u32)>,
         restarts_join: bool,
         stop_at: Option<(u64, std::sync::Arc<AtomicBool>)>,
+        /// An engine without fault hands (as the socket peer).
+        no_hands: bool,
     }
 
-    impl Agents for Scripted {
+    impl AgentFaults for Scripted {
         fn kill(&mut self, tick: u64, robot: u32) -> Result<Option<f64>, Interrupt> {
             self.calls.push(format!("kill {robot}@{tick}"));
             Ok(Some(1.5))
@@ -397,6 +431,16 @@ mod tests {
         fn kill_world(&mut self, tick: u64) -> Result<(), Interrupt> {
             self.calls.push(format!("kill world@{tick}"));
             Ok(())
+        }
+    }
+
+    impl Agents for Scripted {
+        fn faults(&mut self) -> Option<&mut dyn AgentFaults> {
+            if self.no_hands {
+                None
+            } else {
+                Some(self)
+            }
         }
         fn exchange(
             &mut self,
@@ -513,6 +557,31 @@ mod tests {
             .all(|(i, (t, given, _))| *t == i as u64 && *given == 4));
         assert_eq!(world.tick(), 30);
         assert_eq!(agents.calls, ["end after 30"]);
+    }
+
+    #[test]
+    fn an_engine_without_fault_hands_is_refused_before_tick_0_when_the_plan_needs_them() {
+        let plan = FaultPlan {
+            kill: vec![KillAt { robot: 1, tick: 5 }],
+            ..FaultPlan::default()
+        };
+        let s = scenario(3, 10, plan);
+        let mut agents = Scripted {
+            no_hands: true,
+            ..Scripted::default()
+        };
+        let (ended, records, _) = run_scripted(&s, &mut agents, &AtomicBool::new(false));
+        let err = ended.unwrap_err();
+        assert!(matches!(err, LockstepError::Unsupported(_)), "{err}");
+        assert!(err.to_string().contains("cannot kill"), "{err}");
+        // Nothing ran: no exchange, no record.
+        assert!(agents.calls.is_empty(), "{:?}", agents.calls);
+        assert!(records.ticks.is_empty());
+        // Without faults, the same engine runs.
+        let s = scenario(3, 10, FaultPlan::default());
+        let (ended, records, _) = run_scripted(&s, &mut agents, &AtomicBool::new(false));
+        assert!(ended.unwrap().complete);
+        assert_eq!(records.ticks.len(), 10);
     }
 
     #[test]
