@@ -1,6 +1,8 @@
-//! The world's side of the agent link: it creates the run's services (sized by
-//! [`ServiceLimits`]), admits one agent per robot ([`Admission`]), exchanges each tick's
-//! perceptions for commands with deadlines, asks its supervisor (the orchestrator) to act on
+//! The world's side of a run: it creates the run's services (sized by [`ServiceLimits`]),
+//! admits one agent per robot ([`Admission`]) and exchanges each tick's perceptions for
+//! commands over the run's routes to agents ([`crate::exchange`]: the local agents over
+//! iceoryx2, [`crate::local`], and the remote ones over Zenoh, [`crate::remote`]), carries the
+//! bridges' bodies ([`crate::body_hub`]), asks its supervisor (the orchestrator) to act on
 //! agents, and streams what happens to the recorder on `events`.
 //!
 //! It knows nothing of the world's physics: the caller fills each robot's perception through a
@@ -8,23 +10,23 @@
 
 use crate::body_hub::{BodyHub, BodyJoinDecision, BodyReading};
 use crate::doorbell::Doorbell;
-use crate::pace::Pacer;
+use crate::exchange::{Exchange, ExchangeOptions, Route};
+use crate::hosts::{HostGate, HostGateOptions};
+use crate::local::{ControlOut, LocalAgents};
 use crate::ports::{
-    self, BytesPublisher, BytesSubscriber, CommandListener, CommandSubscriber, PerceptionPublisher,
-    ServiceLimits, WorldServices,
+    self, BytesPublisher, BytesService, BytesSubscriber, PoseService, ServiceLimits, WorldServices,
 };
-use crate::remote::{RemoteEndpoints, RemoteGate, RemoteMessage};
+use crate::remote::RemoteEndpoints;
 use crate::run::{self, iox};
 use crate::TransportError;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
 use proto::faults::{FaultAction, FaultPlan, LostAgent, WaitBound};
 use proto::wire::{
-    codec, encode_control, join_id, AgentMessage, BodyCommand, BodyReport, ClockReport, Control,
-    ControlEnvelope, DropCounts, EventEnvelope, FaultReply, SupervisorEnvelope, TickSlot,
-    WireHeader, WorldEvent, FLAG_STOP, KIND_COMMAND, KIND_JOIN, KIND_PERCEPTION, PROTOCOL_VERSION,
+    codec, BodyCommand, BodyReport, ClockReport, Control, DropCounts, EventEnvelope, FaultReply,
+    SupervisorEnvelope, WorldEvent, PROTOCOL_VERSION,
 };
-use proto::{ClockMode, ClockParams, Command, PeerPose, Perception};
+use proto::{ClockParams, Command, PeerPose, Perception};
 use std::rc::Rc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -248,92 +250,51 @@ pub struct HubOptions {
     pub bridged: Vec<u32>,
     /// The lockstep, or the real-time clock (`[clock]`).
     pub clock: ClockParams,
-    /// Robots whose agents run on other hosts and join over Zenoh ([`crate::remote`]), with
-    /// the endpoints the world listens on. They join with `external_secret`.
+    /// Robots whose agents run on other hosts and join through their host's relay over Zenoh
+    /// ([`crate::hosts`]), with the endpoints the world listens on. They join with
+    /// `external_secret`.
     pub remote: Option<RemoteHubOptions>,
+    /// The robots whose agents join this hub (`None`: every robot): an agent host's relay
+    /// serves its host's robots only.
+    pub serves: Option<Vec<u32>>,
 }
 
-/// The remote agents of a run: which robots, and where the world listens for them.
+/// The remote agents of a run: which robots (each with the one host it must run on, if
+/// named: `--remote 30-59@hostb`), and where the world listens for their hosts.
 #[derive(Clone, Debug)]
 pub struct RemoteHubOptions {
     pub robots: Vec<u32>,
+    /// Per robot of `robots`: the host it must run on (`None`: any).
+    pub hosts: Vec<Option<String>>,
     pub endpoints: RemoteEndpoints,
 }
 
-/// The world's side of a run's services.
+/// The world's side of a run's services: admission and the tick's exchange over the run's
+/// routes to agents ([`Exchange`]: local agents over iceoryx2, remote ones over Zenoh), the
+/// bridges of external bodies, fault requests to the supervisor, and the event stream.
 pub struct WorldHub {
     options: HubOptions,
     tag: u64,
-    services: WorldServices,
-    doorbell: Doorbell,
-    admission: Admission,
-    drops: DropCounts,
-    join_tick: u64,
-    request_id: u64,
-    perception_out: PerceptionPublisher,
-    command_in: CommandInbox,
-    command_listener: CommandListener,
-    control_out: BytesPublisher,
+    exchange: Exchange,
+    control: Rc<ControlOut>,
     events: Rc<EventsOut>,
+    events_service: BytesService,
+    supervisor_service: BytesService,
     supervisor_in: BytesSubscriber,
+    request_id: u64,
     /// The bridges, in a run with bridged robots.
     bodies: Option<BodyHub>,
     /// Poses the bridges reported before the first tick asked for them.
     pending_poses: Vec<BodyReading>,
     body_joins: Vec<BodyJoinDecision>,
-    /// The real-time clock, in a real-time run.
-    pacer: Option<Pacer>,
-    /// Real-time runs: each robot's last command and pose (a late robot keeps them), and since
-    /// when it has been late.
-    held: Vec<Option<(Command, PeerPose)>>,
-    late_since: Vec<Option<Instant>>,
-    /// The remote agents' Zenoh gate, in a run with remote robots, and its buffers.
-    remote: Option<RemoteGate>,
-    remote_in: Vec<RemoteMessage>,
-    remote_perceptions: Vec<Perception>,
+    /// Robots whose agents are started by hand (external and remote) and whose join was refused
+    /// for the secret during admission: when every robot still missing is one, admission cannot
+    /// succeed and fails at once.
+    refused_at_admission: Vec<Option<String>>,
+    _pose: PoseService,
+    _control: BytesService,
     // Last: the node outlives every port and service of it.
     node: Node<ipc::Service>,
-}
-
-/// The world's subscribers of the command service's shards, read as one queue: each shard is
-/// drained in turn, starting where the last receive found nothing.
-struct CommandInbox {
-    shards: Vec<CommandSubscriber>,
-    /// The shard to look at first.
-    next: usize,
-    /// The run's population: robot ids below it have a shard.
-    robots: usize,
-}
-
-impl CommandInbox {
-    /// The next message of any shard, with its publisher's id. A message for a robot of the run
-    /// that came on another robot's shard is dropped and counted as `wrong_robot`: a robot's
-    /// agent sends on its own shard only.
-    fn receive(
-        &mut self,
-        drops: &mut DropCounts,
-    ) -> Result<Option<(AgentMessage, u128)>, iceoryx2::port::ReceiveError> {
-        let shards = self.shards.len();
-        let mut looked = 0;
-        while looked < shards {
-            let shard = self.next;
-            let Some(sample) = self.shards[shard].receive()? else {
-                self.next = (shard + 1) % shards;
-                looked += 1;
-                continue;
-            };
-            let message = *sample.payload();
-            let origin = sample.origin().value();
-            drop(sample);
-            let robot = message.header.robot_id;
-            if (robot as usize) < self.robots && ports::command_shard(robot) != shard {
-                drops.wrong_robot += 1;
-                continue;
-            }
-            return Ok(Some((message, origin)));
-        }
-        Ok(None)
-    }
 }
 
 impl WorldHub {
@@ -341,6 +302,7 @@ impl WorldHub {
     /// use fails at its first service, before it touches anything of the running one.
     pub fn create(options: HubOptions) -> Result<WorldHub, TransportError> {
         let run_id = options.run_id.clone();
+        let tag = run::run_tag(&run_id);
         let config = run::run_config(&run_id)?;
         let node = run::create_node(&config, "world")?;
         let limits = ServiceLimits::for_robots(options.robots)
@@ -350,37 +312,34 @@ impl WorldHub {
         // Once the run's first service is ours: a second world of this run id failed above and
         // cannot take the doorbell of this one.
         let doorbell = Doorbell::create(&run_id, options.robots)?;
-        let services = ports::create_rest(&node, &run_id, limits, perception)?;
+        let WorldServices {
+            limits,
+            perception,
+            command,
+            command_event,
+            pose,
+            control,
+            events,
+            supervisor,
+        } = ports::create_rest(&node, &run_id, limits, perception)?;
+        let control_out = Rc::new(ControlOut::new(
+            ports::fixed_bytes_publisher(
+                &control,
+                limits.control_message_bytes,
+                "control publisher",
+            )?,
+            tag,
+        ));
         // At once: an agent's join sent before the world subscribes would be lost.
-        let command_in = CommandInbox {
-            shards: services
-                .command
-                .iter()
-                .map(|shard| {
-                    shard
-                        .subscriber_builder()
-                        .create()
-                        .map_err(iox("command subscriber"))
-                })
-                .collect::<Result<_, _>>()?,
-            next: 0,
-            robots: options.robots,
-        };
-        let command_listener = services
-            .command_event
-            .listener_builder()
-            .create()
-            .map_err(iox("command listener"))?;
-        let perception_out = services
-            .perception
-            .publisher_builder()
-            .initial_max_slice_len(options.robots)
-            .create()
-            .map_err(iox("perception publisher"))?;
-        let control_out = ports::fixed_bytes_publisher(
-            &services.control,
-            limits.control_message_bytes,
-            "control publisher",
+        let local = LocalAgents::open(
+            options.robots,
+            tag,
+            node.config().clone(),
+            perception,
+            command,
+            command_event,
+            control_out.clone(),
+            doorbell,
         )?;
         // No overflow (the world waits for a slow recorder rather than lose a record), but no
         // wait without an end: past the recorder's bound a send fails.
@@ -388,8 +347,7 @@ impl WorldHub {
         let events_publisher = {
             let expired = recorder_expired.clone();
             let bound = options.bounds.recorder;
-            services
-                .events
+            events
                 .publisher_builder()
                 .initial_max_slice_len(limits.event_message_bytes)
                 .allocation_strategy(AllocationStrategy::PowerOfTwo)
@@ -404,23 +362,16 @@ impl WorldHub {
                 .create()
                 .map_err(iox("events publisher"))?
         };
-        let events = Rc::new(EventsOut {
+        let events_out = Rc::new(EventsOut {
             publisher: events_publisher,
-            tag: run::run_tag(&run_id),
+            tag,
             recorder_expired,
             recorder_bound: options.bounds.recorder,
         });
-        let supervisor_in = services
-            .supervisor
+        let supervisor_in = supervisor
             .subscriber_builder()
             .create()
             .map_err(iox("supervisor subscriber"))?;
-        let admission = Admission::new(
-            options.robots,
-            options.secret,
-            options.external_secret,
-            options.external.clone(),
-        );
         let bodies = if options.bridged.is_empty() {
             None
         } else {
@@ -433,46 +384,60 @@ impl WorldHub {
                 options.external_secret,
             )?)
         };
-        let pacer = (options.clock.mode == ClockMode::Realtime).then(|| Pacer::new(&options.clock));
-        let remote = match &options.remote {
-            Some(r) => Some(RemoteGate::open(
-                &run_id,
-                options.robots,
-                &r.robots,
-                &r.endpoints,
-                options.external_secret.ok_or_else(|| {
-                    TransportError::Protocol(
-                        "remote robots need the secret their agents join with (the \
-                         external secret)"
-                            .into(),
-                    )
-                })?,
-            )?),
-            None => None,
-        };
+        let mut others: Vec<(Box<dyn Route>, Vec<u32>)> = Vec::new();
+        if let Some(r) = &options.remote {
+            let secret = options.external_secret.ok_or_else(|| {
+                TransportError::Protocol(
+                    "remote robots need the secret their agents join with (the external secret)"
+                        .into(),
+                )
+            })?;
+            let gate = HostGate::open(HostGateOptions {
+                run_id: run_id.clone(),
+                robots: options.robots,
+                remote: r
+                    .robots
+                    .iter()
+                    .copied()
+                    .zip(r.hosts.iter().cloned().chain(std::iter::repeat(None)))
+                    .collect(),
+                endpoints: r.endpoints.clone(),
+                secret,
+                scenario_toml: options.scenario_toml.clone(),
+            })?;
+            others.push((Box::new(gate), r.robots.clone()));
+        }
+        let exchange = Exchange::new(
+            ExchangeOptions {
+                robots: options.robots,
+                tag,
+                scenario_toml: options.scenario_toml.clone(),
+                secret: options.secret,
+                external_secret: options.external_secret,
+                external: options.external.clone(),
+                deadline: options.deadline,
+                hang: options.hang,
+                clock: options.clock.clone(),
+                serves: options.serves.clone(),
+            },
+            Box::new(local),
+            others,
+        )?;
         Ok(WorldHub {
-            tag: run::run_tag(&run_id),
-            services,
-            doorbell,
-            admission,
-            drops: DropCounts::default(),
-            join_tick: 0,
-            request_id: 0,
-            perception_out,
-            command_in,
-            command_listener,
-            control_out,
-            events,
+            tag,
+            exchange,
+            control: control_out,
+            events: events_out,
+            events_service: events,
+            supervisor_service: supervisor,
             supervisor_in,
+            request_id: 0,
             bodies,
             pending_poses: Vec::new(),
             body_joins: Vec::new(),
-            pacer,
-            held: vec![None; options.robots],
-            late_since: vec![None; options.robots],
-            remote,
-            remote_in: Vec::new(),
-            remote_perceptions: Vec::new(),
+            refused_at_admission: vec![None; options.robots],
+            _pose: pose,
+            _control: control,
             options,
             node,
         })
@@ -485,7 +450,7 @@ impl WorldHub {
 
     /// What the hub dropped so far.
     pub fn drops(&self) -> &DropCounts {
-        &self.drops
+        self.exchange.drops()
     }
 
     pub fn options(&self) -> &HubOptions {
@@ -496,164 +461,12 @@ impl WorldHub {
         self.options.stop.load(Ordering::SeqCst)
     }
 
-    fn publish_control(&self, control: Control) -> Result<(), TransportError> {
-        let envelope = ControlEnvelope {
-            protocol: PROTOCOL_VERSION,
-            run_tag: self.tag,
-            control,
-        };
-        ports::send_bytes(&self.control_out, &encode_control(&envelope))
-    }
-
-    /// Answers a join: accepted when the robot may join now, with the right secret, and is not
-    /// driven by another agent.
-    fn answer_join(&mut self, message: &AgentMessage, origin: u128) -> Result<(), TransportError> {
-        let robot = message.header.robot_id;
-        let node = join_id(message.node_id);
-        // A remote robot joins over Zenoh only, a local one over iceoryx2 only.
-        if self.is_remote(robot as usize) {
-            self.drops.wrong_robot += 1;
-            return Ok(());
+    /// Publishes the joins the exchange refused as events.
+    fn report_refusals(&mut self) -> Result<(), TransportError> {
+        for (robot, reason) in self.exchange.take_refusals() {
+            self.events.publish(WorldEvent::Refused { robot, reason })?;
         }
-        let answered = match self.admission.decide(robot, message.secret, node, origin) {
-            Err(reason) => {
-                tracing::warn!(robot, %reason, "join refused");
-                self.publish_control(Control::JoinRefused {
-                    robot,
-                    node: message.node_id,
-                    reason: reason.clone(),
-                })?;
-                self.events.publish(WorldEvent::Refused { robot, reason })
-            }
-            Ok(()) => self.publish_control(Control::JoinAccepted {
-                robot,
-                node: message.node_id,
-                tick: self.join_tick,
-                scenario_toml: self.options.scenario_toml.clone(),
-            }),
-        };
-        // The agents of this robot sleep on its join word, not on the others' answers.
-        self.doorbell.answered_join(robot);
-        answered
-    }
-
-    /// Whether the agent of `robot` is remote (joins and steps over Zenoh).
-    fn is_remote(&self, robot: usize) -> bool {
-        self.remote.as_ref().is_some_and(|g| g.is_remote(robot))
-    }
-
-    /// Answers a remote agent's join over Zenoh, as [`WorldHub::answer_join`] does a local one's.
-    fn answer_remote_join(&mut self, m: &RemoteMessage) -> Result<(), TransportError> {
-        let robot = m.message.header.robot_id;
-        if !self.is_remote(robot as usize) {
-            self.drops.wrong_robot += 1;
-            return Ok(());
-        }
-        let gate = self.remote.as_mut().expect("a remote robot has a gate");
-        // A join is taken from a live agent only: one replayed from a dead agent admits nobody
-        // (the agent asks again every 200 ms, by when its token has come).
-        if !gate.alive(m.node) {
-            return Ok(());
-        }
-        // A sealed join proves the secret the remote robots join with; an unsealed one is from
-        // an agent holding another secret.
-        let decision = if m.sealed {
-            self.admission.decide(
-                robot,
-                self.options.external_secret.unwrap_or(0),
-                m.node,
-                m.node,
-            )
-        } else {
-            Err("the run's secret does not match (the join's seal)".to_string())
-        };
-        match decision {
-            Ok(()) => gate.answer_join(
-                robot,
-                m.node,
-                Ok((self.join_tick, &self.options.scenario_toml)),
-            ),
-            Err(reason) => {
-                tracing::warn!(robot, %reason, "remote join refused");
-                gate.answer_join(robot, m.node, Err(&reason))?;
-                self.events.publish(WorldEvent::Refused { robot, reason })
-            }
-        }
-    }
-
-    /// Takes the remote agents' messages: joins are answered, commands of `tick` for expected
-    /// robots go into `commands` and `poses` (returns how many); anything else is dropped and
-    /// counted.
-    fn receive_remote(
-        &mut self,
-        tick: Option<u64>,
-        expected: &[bool],
-        commands: &mut [Option<Command>],
-        poses: &mut [PeerPose],
-    ) -> Result<usize, TransportError> {
-        let Some(gate) = self.remote.as_mut() else {
-            return Ok(0);
-        };
-        let mut messages = std::mem::take(&mut self.remote_in);
-        gate.receive(&mut messages, &mut self.drops);
-        let mut filled = 0;
-        for m in messages.drain(..) {
-            let header = m.message.header;
-            if header.kind == KIND_JOIN && header.protocol == PROTOCOL_VERSION {
-                if self.drops.admit(&header, self.tag, KIND_JOIN) {
-                    self.answer_remote_join(&m)?;
-                }
-                continue;
-            }
-            if !self.drops.admit(&header, self.tag, KIND_COMMAND) {
-                continue;
-            }
-            if tick != Some(header.tick) || tick != Some(m.message.command.tick) {
-                self.drops.wrong_tick += 1;
-                continue;
-            }
-            if self.accept_command(&m.message, m.node, true, expected, commands, poses) {
-                filled += 1;
-            }
-        }
-        self.remote_in = messages;
-        Ok(filled)
-    }
-
-    /// Takes a command of this tick from the agent `origin` if it drives the robot it names, over
-    /// that robot's transport (`remote`: Zenoh, else iceoryx2), and that robot's command is still
-    /// awaited; returns whether it was taken.
-    fn accept_command(
-        &mut self,
-        message: &AgentMessage,
-        origin: u128,
-        remote: bool,
-        expected: &[bool],
-        commands: &mut [Option<Command>],
-        poses: &mut [PeerPose],
-    ) -> bool {
-        let robot = message.header.robot_id as usize;
-        if self.is_remote(robot) != remote
-            || self
-                .admission
-                .owner(robot)
-                .is_none_or(|a| a.command_publisher != origin)
-            || message.command.robot_id as usize != robot
-            || message.pose.robot_id as usize != robot
-        {
-            self.drops.wrong_robot += 1;
-            return false;
-        }
-        if commands[robot].is_some() || !expected[robot] {
-            return false;
-        }
-        commands[robot] = Some(message.command);
-        poses[robot] = message.pose;
-        if self.pacer.is_some() {
-            self.held[robot] = Some((message.command, message.pose));
-            self.late_since[robot] = None;
-        }
-        true
+        Ok(())
     }
 
     /// Takes the bridges' messages: answers their joins, keeps their poses in `poses`.
@@ -665,18 +478,18 @@ impl WorldHub {
             self.node.config(),
             poses,
             &mut self.body_joins,
-            &mut self.drops,
+            self.exchange.drops_mut(),
         )?;
         for join in std::mem::take(&mut self.body_joins) {
             match join.decision {
-                Ok(()) => self.publish_control(Control::BodyAccepted {
+                Ok(()) => self.control.publish(Control::BodyAccepted {
                     robot: join.robot,
                     node: join.node,
-                    tick: self.join_tick,
+                    tick: self.exchange.join_tick(),
                     scenario_toml: self.options.scenario_toml.clone(),
                 })?,
                 Err(reason) => {
-                    self.publish_control(Control::JoinRefused {
+                    self.control.publish(Control::JoinRefused {
                         robot: join.robot,
                         node: join.node,
                         reason: reason.clone(),
@@ -693,9 +506,7 @@ impl WorldHub {
 
     /// The start of `tick`: in a real-time run, waits for its slot (an overrun is counted).
     pub fn begin_tick(&mut self, tick: u64) {
-        if let Some(pacer) = self.pacer.as_mut() {
-            pacer.begin(tick);
-        }
+        self.exchange.begin_tick(tick);
     }
 
     /// What the bridges reported since the last call (the oldest first), their joins answered
@@ -713,28 +524,18 @@ impl WorldHub {
         }
     }
 
-    /// Receives pending joins (anything else is dropped and counted).
+    /// Receives pending joins over every route and answers them (anything else is dropped and
+    /// counted).
     fn receive_joins(&mut self) -> Result<(), TransportError> {
-        while let Some((message, origin)) = self
-            .command_in
-            .receive(&mut self.drops)
-            .map_err(iox("receive a join"))?
-        {
-            if message.header.kind == KIND_COMMAND && message.header.protocol == PROTOCOL_VERSION {
-                self.drops.wrong_tick += 1;
-                continue;
-            }
-            if self.drops.admit(&message.header, self.tag, KIND_JOIN) {
-                self.answer_join(&message, origin)?;
-            }
-        }
-        self.receive_remote(None, &[], &mut [], &mut [])?;
-        Ok(())
+        self.exchange.take_joins()?;
+        self.report_refusals()
     }
 
     /// Admission: one agent per robot, every port connected, the recorder listening (and, for a
     /// run that injects faults, the supervisor). Joins are answered during the run too: a second
-    /// claim of a robot is refused.
+    /// claim of a robot is refused. Admission fails at once when it cannot succeed: every robot
+    /// still without an agent is one whose agents are started by hand, and its join was refused
+    /// for the run's secret.
     pub fn admit(&mut self) -> Result<(), HubError> {
         let n = self.options.robots;
         let started = Instant::now();
@@ -743,7 +544,14 @@ impl WorldHub {
             if self.stopped() {
                 return Err(HubError::Stopped);
             }
-            self.receive_joins()?;
+            self.exchange.take_joins()?;
+            for (robot, reason) in self.exchange.take_refusals() {
+                let by_hand = self.options.external.contains(&robot);
+                if by_hand && reason.contains("secret does not match") {
+                    self.refused_at_admission[robot as usize] = Some(reason.clone());
+                }
+                self.events.publish(WorldEvent::Refused { robot, reason })?;
+            }
             let mut poses = std::mem::take(&mut self.pending_poses);
             self.poll_bodies(&mut poses)?;
             // Before tick 0 only the newest poses matter.
@@ -753,32 +561,27 @@ impl WorldHub {
             }
             self.pending_poses = poses;
             let bridges = self.bodies.as_ref().is_none_or(BodyHub::all_joined);
-            let joined = self.admission.joined();
-            let local = n - self.remote.as_ref().map_or(0, |g| g.robots().len());
-            let connected = self
-                .services
-                .perception
-                .dynamic_config()
-                .number_of_subscribers()
-                >= local;
+            let joined = self.exchange.joined();
+            let all_joined = self.exchange.missing().is_empty();
+            let connected = self.exchange.connected();
             let supervised = self.options.supervised;
-            let recorder = !supervised
-                || self
-                    .services
-                    .events
-                    .dynamic_config()
-                    .number_of_subscribers()
-                    >= 1;
+            let recorder =
+                !supervised || self.events_service.dynamic_config().number_of_subscribers() >= 1;
             let supervisor_ready = !supervised
                 || !self.options.needs_supervisor
                 || self
-                    .services
-                    .supervisor
+                    .supervisor_service
                     .dynamic_config()
                     .number_of_publishers()
                     >= 1;
-            if joined == n && connected && recorder && supervisor_ready && bridges {
+            if all_joined && connected && recorder && supervisor_ready && bridges {
                 break;
+            }
+            if let Some(reason) = self.cannot_succeed() {
+                let _ = self.events.publish(WorldEvent::Failed {
+                    reason: reason.clone(),
+                });
+                return Err(TransportError::Protocol(reason).into());
             }
             if started.elapsed() > self.options.connect_timeout {
                 let missing_bridges = self
@@ -787,10 +590,11 @@ impl WorldHub {
                     .map(BodyHub::missing)
                     .unwrap_or_default();
                 let reason = format!(
-                    "after {} s (the admission bound, {}) only {joined} of {n} agents joined \
+                    "after {} s (the admission bound, {}) only {joined} of {} agents joined \
                      (recorder connected: {recorder}, supervisor connected: {supervisor_ready}{})",
                     self.options.connect_timeout.as_secs_f64(),
                     expired(WaitBound::ADMISSION, self.options.connect_timeout),
+                    self.exchange.served(),
                     if missing_bridges.is_empty() {
                         String::new()
                     } else {
@@ -802,11 +606,9 @@ impl WorldHub {
                 });
                 return Err(TransportError::Protocol(reason).into());
             }
-            let _ = self
-                .command_listener
-                .timed_wait(|_| {}, Duration::from_millis(5));
+            self.exchange.wait_joins(Duration::from_millis(5));
         }
-        self.admission.accept_only(None);
+        self.exchange.accept_only(None, 0);
         self.events
             .publish(WorldEvent::Started { robots: n as u32 })?;
         tracing::info!(
@@ -817,8 +619,35 @@ impl WorldHub {
         Ok(())
     }
 
+    /// Why admission cannot succeed any more, if it cannot: every robot still without an agent
+    /// had its join refused for the secret (its agents, started by hand, hold another one).
+    fn cannot_succeed(&self) -> Option<String> {
+        let missing = self.exchange.missing();
+        if missing.is_empty()
+            || missing
+                .iter()
+                .any(|&k| self.refused_at_admission[k as usize].is_none())
+        {
+            return None;
+        }
+        let reason = self.refused_at_admission[missing[0] as usize]
+            .clone()
+            .unwrap_or_default();
+        Some(format!(
+            "admission cannot succeed: the joins of robots {} were refused ({reason}), and no \
+             other robot is awaited; the agents started by hand must be given the run's \
+             COGSWARM_RUN_SECRET",
+            robot_ranges(&missing)
+        ))
+    }
+
     /// Asks the supervisor to act and waits for its answer.
     pub fn ask(&mut self, tick: u64, action: FaultAction) -> Result<FaultReply, HubError> {
+        // An agent on another host: its host's relay does it.
+        if let Some(reply) = self.exchange.act(action, self.options.bounds.supervisor) {
+            tracing::info!(tick, ?action, "asked the agent's host");
+            return Ok(reply?);
+        }
         self.request_id += 1;
         let id = self.request_id;
         self.events
@@ -831,16 +660,17 @@ impl WorldHub {
                 .receive()
                 .map_err(iox("receive from the supervisor"))?
             {
+                let drops = self.exchange.drops_mut();
                 match codec::decode::<SupervisorEnvelope>(sample.payload()) {
-                    Ok(e) if e.protocol != PROTOCOL_VERSION => self.drops.wrong_protocol += 1,
-                    Ok(e) if e.run_tag != self.tag => self.drops.wrong_run += 1,
+                    Ok(e) if e.protocol != PROTOCOL_VERSION => drops.wrong_protocol += 1,
+                    Ok(e) if e.run_tag != self.tag => drops.wrong_run += 1,
                     Ok(e) if Some(e.secret) != self.options.secret => {
                         tracing::warn!("a supervisor message without the run's secret dropped");
-                        self.drops.wrong_robot += 1;
+                        drops.wrong_robot += 1;
                     }
                     Ok(e) if e.reply.id == id => return Ok(e.reply),
-                    Ok(_) => self.drops.wrong_tick += 1,
-                    Err(_) => self.drops.malformed += 1,
+                    Ok(_) => drops.wrong_tick += 1,
+                    Err(_) => drops.malformed += 1,
                 }
             }
             if self.stopped() {
@@ -859,49 +689,33 @@ impl WorldHub {
         }
     }
 
-    /// Waits until the node of the agent of `robot` is no longer alive (its resources cleaned);
-    /// returns whether it is gone. The robot's agent is forgotten either way.
+    /// Waits until the agent of `robot` is no longer alive (its resources cleaned); returns
+    /// whether it is gone. The robot's agent is forgotten either way.
     pub fn confirm_gone(&mut self, robot: usize, within: Duration) -> bool {
-        let Some(agent) = self.admission.owner(robot) else {
-            return true;
-        };
-        let until = Instant::now() + within;
-        let gone = loop {
-            if let Some(gate) = self.remote.as_mut().filter(|g| g.is_remote(robot)) {
-                if !gate.alive(agent.node) {
-                    break true;
-                }
-            } else if let Some(alive) = run::live_nodes(self.node.config()) {
-                if !alive.contains(&agent.node) {
-                    break true;
-                }
-            }
-            if Instant::now() > until {
-                break false;
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        };
-        self.admission.forget(robot);
-        gone
+        self.exchange.confirm_gone(robot, within)
+    }
+
+    /// The agent driving `robot` (a relay forwards its agents' joins with their nodes).
+    pub fn agent_of(&self, robot: usize) -> Option<AgentId> {
+        self.exchange.owner(robot)
     }
 
     /// Waits, the clock paused, until a new agent of `robot` joined (at most the rejoin bound,
     /// [`HubBounds::rejoin`]); returns whether one did.
     pub fn wait_join(&mut self, robot: usize, tick: u64) -> Result<bool, HubError> {
-        self.admission.accept_only(Some(robot));
-        self.join_tick = tick;
+        self.exchange.accept_only(Some(robot), tick);
         let bound = self.options.bounds.rejoin;
         let until = Instant::now() + bound;
         let joined = loop {
             if let Err(e) = self.receive_joins() {
-                self.admission.accept_only(None);
+                self.exchange.accept_only(None, tick);
                 return Err(e.into());
             }
-            if self.admission.owner(robot).is_some() {
+            if self.exchange.owner(robot).is_some() {
                 break true;
             }
             if self.stopped() {
-                self.admission.accept_only(None);
+                self.exchange.accept_only(None, tick);
                 return Err(HubError::Stopped);
             }
             if Instant::now() > until {
@@ -914,11 +728,9 @@ impl WorldHub {
                 );
                 break false;
             }
-            let _ = self
-                .command_listener
-                .timed_wait(|_| {}, Duration::from_millis(5));
+            self.exchange.wait_joins(Duration::from_millis(5));
         };
-        self.admission.accept_only(None);
+        self.exchange.accept_only(None, tick);
         Ok(joined)
     }
 
@@ -946,292 +758,57 @@ impl WorldHub {
         ))
     }
 
-    /// One tick's exchange: sends every robot's perception (filled by `perceive`) with the poses
-    /// the robots published for the previous tick, then gathers the command and published pose of
-    /// every `expected` robot into `commands` and `poses`. An agent that misses the deadline is
-    /// checked: dead, or alive but silent past the hang bound (then killed through the
-    /// supervisor), it is given up and listed in `lost`.
+    /// One tick's exchange ([`Exchange::exchange`] over the run's routes): every robot's
+    /// perception (filled by `perceive`) out, with the poses the robots published for the
+    /// previous tick, and the command and published pose of every `expected` robot into
+    /// `commands` and `poses`. An agent that misses the deadline is checked: dead, or alive but
+    /// silent past the hang bound (then killed through the supervisor), it is given up and
+    /// listed in `lost`.
     #[allow(clippy::too_many_arguments)]
     pub fn exchange(
         &mut self,
         tick: u64,
         expected: &mut [bool],
-        mut perceive: impl FnMut(usize, &mut Perception),
+        perceive: impl FnMut(usize, &mut Perception),
         goal_types: u32,
         published: &[PeerPose],
         commands: &mut [Option<Command>],
         poses: &mut [PeerPose],
         lost: &mut Vec<LostAgent>,
     ) -> Result<(), HubError> {
-        let n = self.options.robots;
-        let mut missing = expected.iter().filter(|&&e| e).count();
-        let mut remote_missing = match &self.remote {
-            Some(gate) => gate
-                .robots()
-                .iter()
-                .filter(|&&k| expected[k as usize])
-                .count(),
-            None => 0,
-        };
-        let mut batch = self
-            .perception_out
-            .loan_slice_uninit(n)
-            .map_err(iox("loan a perception batch"))?;
-        *batch.user_header_mut() = WireHeader::new(KIND_PERCEPTION, self.tag, tick, u32::MAX);
-        // Armed before the batch goes out: an agent may take it before the ring. Remote agents
-        // answer over Zenoh, not on the doorbell.
-        self.doorbell.arm(tick, missing - remote_missing);
-        let batch = batch.write_from_fn(|i| {
-            let mut perception = Perception::empty(i as u32, goal_types);
-            perceive(i, &mut perception);
-            TickSlot {
-                perception,
-                published_pose: published[i],
-                expected: u32::from(expected[i]),
-                _pad: 0,
-            }
-        });
-        if let Some(gate) = &self.remote {
-            // The remote robots' perceptions, sent over Zenoh once the local batch is out: those
-            // expected, and a body's death once.
-            self.remote_perceptions.clear();
-            for &k in gate.robots() {
-                let slot = &batch.payload()[k as usize];
-                if expected[k as usize]
-                    || (slot.perception.alive == 0 && self.admission.owner(k as usize).is_some())
-                {
-                    self.remote_perceptions.push(slot.perception);
-                }
-            }
-        }
-        batch.send().map_err(iox("send the perceptions"))?;
-        self.doorbell.ring();
-        if let Some(gate) = self.remote.as_mut() {
-            for perception in &self.remote_perceptions {
-                gate.send_tick(perception, published)?;
-            }
-        }
-
-        commands.iter_mut().for_each(|c| *c = None);
-        poses.iter_mut().for_each(|p| *p = PeerPose::default());
-        let deadline = self.options.deadline;
-        let hang = self.options.hang;
-        let tick_started = Instant::now();
-        let window_end = self.pacer.as_ref().map(|p| p.window_end(tick));
-        let mut next_check = deadline;
-        let mut poll = Duration::from_micros(50);
-        while missing > 0 {
-            while let Some((message, origin)) = self
-                .command_in
-                .receive(&mut self.drops)
-                .map_err(iox("receive a command"))?
-            {
-                if message.header.kind == KIND_JOIN && message.header.protocol == PROTOCOL_VERSION {
-                    if self.drops.admit(&message.header, self.tag, KIND_JOIN) {
-                        self.answer_join(&message, origin)?;
-                    }
-                    continue;
-                }
-                if !self.drops.admit(&message.header, self.tag, KIND_COMMAND) {
-                    continue;
-                }
-                if message.header.tick != tick || message.command.tick != tick {
-                    self.drops.wrong_tick += 1;
-                    continue;
-                }
-                if self.accept_command(&message, origin, false, expected, commands, poses) {
-                    missing -= 1;
-                }
-            }
-            // Drained every round, awaited or not: a full queue would block Zenoh's receiver.
-            if self.remote.is_some() {
-                let got = self.receive_remote(Some(tick), expected, commands, poses)?;
-                missing -= got;
-                remote_missing -= got;
-            }
-            if missing == 0 {
-                break;
-            }
-            if window_end.is_some_and(|end| Instant::now() >= end) {
-                self.close_window(tick, tick_started, expected, commands, poses, lost)?;
-                break;
-            }
-            let waited = tick_started.elapsed();
-            if waited >= next_check {
-                // A missed deadline: is the agent dead (a crash) or silent (a stall)?
-                let alive = run::live_nodes(self.node.config());
-                for robot in 0..n {
-                    if !expected[robot] || commands[robot].is_some() {
-                        continue;
-                    }
-                    let dead = self.agent_dead(robot, alive.as_deref());
-                    let stalled = !dead && waited >= hang;
-                    if !dead && !stalled {
-                        continue;
-                    }
-                    if self.is_remote(robot) {
-                        remote_missing -= 1;
-                    }
-                    self.give_up(robot, tick, dead, stalled, tick_started, expected, lost)?;
-                    missing -= 1;
-                }
-                next_check = tick_started.elapsed() + deadline;
+        let first = lost.len();
+        self.exchange.exchange(
+            tick, expected, perceive, goal_types, published, commands, poses, lost,
+        )?;
+        for i in first..lost.len() {
+            let robot = lost[i].robot;
+            // A hung agent is killed; one its route settled (killed on its host) is forgotten.
+            if !lost[i].stalled || self.exchange.owner(robot as usize).is_none() {
                 continue;
             }
-            let to_window = window_end.map_or(Duration::MAX, |end| {
-                end.saturating_duration_since(Instant::now())
-            });
-            let wait = (next_check - waited).min(deadline).min(to_window);
-            if self.doorbell.awaited(tick) != 0 {
-                self.doorbell.wait_answers(tick, wait);
-            } else if remote_missing > 0 && missing == remote_missing {
-                // Only remote agents are still awaited: wait for their commands over Zenoh.
-                if let Some(gate) = self.remote.as_mut() {
-                    gate.wait(wait, &mut self.drops);
+            if self.options.supervised {
+                let reply = self.ask(tick, FaultAction::KillAgent { robot })?;
+                if let Some(e) = reply.error {
+                    tracing::warn!(robot, %e, "the supervisor could not kill the hung agent");
                 }
+                self.exchange
+                    .confirm_gone(robot as usize, self.options.deadline);
             } else {
-                // Every awaited agent said it answered, yet a command is missing (it was dropped
-                // as invalid, or someone else answered): poll, backing off, until the deadline's
-                // check.
-                std::thread::sleep(poll.min(to_window));
-                poll = (poll * 2).min(Duration::from_millis(2));
+                self.exchange.forget(robot as usize);
             }
         }
-        Ok(())
-    }
-
-    /// Gives up the agent of `robot` at `tick`: dead, or alive but silent past the hang bound
-    /// (`stalled`: then killed through the supervisor when there is one). Its robot is no longer
-    /// expected and goes into `lost`.
-    #[allow(clippy::too_many_arguments)]
-    fn give_up(
-        &mut self,
-        robot: usize,
-        tick: u64,
-        dead: bool,
-        stalled: bool,
-        tick_started: Instant,
-        expected: &mut [bool],
-        lost: &mut Vec<LostAgent>,
-    ) -> Result<(), HubError> {
-        tracing::warn!(
-            robot,
-            tick,
-            dead,
-            waited_ms = tick_started.elapsed().as_secs_f64() * 1e3,
-            "agent lost"
-        );
-        if stalled && self.options.supervised {
-            let reply = self.ask(
-                tick,
-                FaultAction::KillAgent {
-                    robot: robot as u32,
-                },
-            )?;
-            if let Some(e) = reply.error {
-                tracing::warn!(robot, %e, "the supervisor could not kill the hung agent");
-            }
-            self.confirm_gone(robot, self.options.deadline);
-        }
-        self.admission.forget(robot);
-        self.held[robot] = None;
-        self.late_since[robot] = None;
-        expected[robot] = false;
-        // Its answer will not come: the others' last one wakes the world.
-        if !self.is_remote(robot) {
-            self.doorbell.answer(tick);
-        }
-        lost.push(LostAgent {
-            robot: robot as u32,
-            stalled,
-            detection_ms: tick_started.elapsed().as_secs_f64() * 1e3,
-        });
-        Ok(())
-    }
-
-    /// Whether the agent of `robot` is gone: none drives it, or its node is not among the
-    /// `alive` (unknown when the nodes could not be listed: then not dead).
-    fn agent_dead(&mut self, robot: usize, alive: Option<&[u128]>) -> bool {
-        if let Some(gate) = self.remote.as_mut().filter(|g| g.is_remote(robot)) {
-            return self
-                .admission
-                .owner(robot)
-                .is_none_or(|agent| !gate.alive(agent.node));
-        }
-        match (self.admission.owner(robot), alive) {
-            (None, _) => true,
-            (Some(agent), Some(alive)) => !alive.contains(&agent.node),
-            (Some(_), None) => false,
-        }
-    }
-
-    /// The end of a real-time tick's window: each robot still without a command is dead (given
-    /// up), late past the hang bound (given up as stalled), or late: it keeps its previous
-    /// command and pose, counted.
-    fn close_window(
-        &mut self,
-        tick: u64,
-        tick_started: Instant,
-        expected: &mut [bool],
-        commands: &mut [Option<Command>],
-        poses: &mut [PeerPose],
-        lost: &mut Vec<LostAgent>,
-    ) -> Result<(), HubError> {
-        let alive = run::live_nodes(self.node.config());
-        for robot in 0..self.options.robots {
-            if !expected[robot] || commands[robot].is_some() {
-                continue;
-            }
-            let dead = self.agent_dead(robot, alive.as_deref());
-            let since = *self.late_since[robot].get_or_insert(tick_started);
-            let stalled = !dead && since.elapsed() >= self.options.hang;
-            if dead || stalled {
-                self.give_up(robot, tick, dead, stalled, tick_started, expected, lost)?;
-                continue;
-            }
-            if let Some(pacer) = self.pacer.as_mut() {
-                pacer.late(robot);
-            }
-            if let Some((command, pose)) = self.held[robot] {
-                commands[robot] = Some(command);
-                poses[robot] = pose;
-            }
-        }
+        self.report_refusals()?;
         Ok(())
     }
 
     /// How the clock kept time so far.
     pub fn clock_report(&self) -> ClockReport {
-        match &self.pacer {
-            Some(pacer) => pacer.report().clone(),
-            None => ClockReport {
-                mode: ClockMode::Lockstep.name().to_string(),
-                tick_ms: self.options.clock.tick_ms,
-                ..ClockReport::default()
-            },
-        }
+        self.exchange.clock_report()
     }
 
     /// Tells every agent the run is over (a batch flagged STOP, after `ticks_done` ticks).
     pub fn stop_agents(&mut self, ticks_done: u64, goal_types: u32) -> Result<(), TransportError> {
-        let mut batch = self
-            .perception_out
-            .loan_slice_uninit(0)
-            .map_err(iox("loan the stop message"))?;
-        let mut header = WireHeader::new(KIND_PERCEPTION, self.tag, ticks_done, u32::MAX);
-        header.flags = FLAG_STOP;
-        *batch.user_header_mut() = header;
-        let batch = batch.write_from_fn(|i| TickSlot {
-            perception: Perception::empty(i as u32, goal_types),
-            published_pose: PeerPose::default(),
-            expected: 0,
-            _pad: 0,
-        });
-        batch.send().map_err(iox("send the stop message"))?;
-        self.doorbell.ring();
-        if let Some(gate) = self.remote.as_mut() {
-            gate.send_end(ticks_done)?;
-        }
+        self.exchange.end(ticks_done, goal_types)?;
         if let Some(bodies) = &self.bodies {
             bodies.stop(ticks_done)?;
         }
@@ -1246,13 +823,14 @@ impl WorldHub {
         complete: bool,
         bodies: Vec<BodyReport>,
     ) -> Result<(), TransportError> {
-        if self.drops.total() > 0 {
-            tracing::warn!(drops = ?self.drops, "messages dropped");
+        let dropped = self.exchange.drops().clone();
+        if dropped.total() > 0 {
+            tracing::warn!(drops = ?dropped, "messages dropped");
         }
         self.events.publish(WorldEvent::Finished {
             ticks,
             complete,
-            dropped: self.drops.clone(),
+            dropped,
             clock: self.clock_report(),
             bodies,
         })?;
@@ -1260,18 +838,34 @@ impl WorldHub {
         let until = Instant::now() + self.options.bounds.recorder_linger;
         while self.options.supervised
             && !self.stopped()
-            && self
-                .services
-                .events
-                .dynamic_config()
-                .number_of_subscribers()
-                > 0
+            && self.events_service.dynamic_config().number_of_subscribers() > 0
             && Instant::now() < until
         {
             std::thread::sleep(Duration::from_millis(1));
         }
         Ok(())
     }
+}
+
+/// Robot ids as ranges (`0-3, 7, 30-59`), for messages.
+pub fn robot_ranges(robots: &[u32]) -> String {
+    let mut parts = Vec::new();
+    let mut i = 0;
+    while i < robots.len() {
+        let start = robots[i];
+        let mut end = start;
+        while i + 1 < robots.len() && robots[i + 1] == end + 1 {
+            i += 1;
+            end = robots[i];
+        }
+        parts.push(if start == end {
+            start.to_string()
+        } else {
+            format!("{start}-{end}")
+        });
+        i += 1;
+    }
+    parts.join(", ")
 }
 
 #[cfg(test)]

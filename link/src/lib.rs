@@ -7,14 +7,18 @@
 //! - [`doorbell`]: the lockstep's futex wake-ups; [`floor`]: the lockstep of processes that only
 //!   answer the doorbell, what a tick of N processes costs on a machine at the least;
 //! - [`agent`]: [`AgentLink`], what an agent process (or a bridge) calls to join and step;
-//! - [`hub`]: [`WorldHub`], its world-side twin: admission, the tick's exchange with deadlines,
-//!   fault requests to the supervisor, the event stream;
+//! - [`exchange`]: the world's side of a tick, written once ([`exchange::Exchange`]) over the seam
+//!   [`exchange::Route`], one implementation per way of reaching agents: [`local::LocalAgents`]
+//!   (iceoryx2 and the doorbell), [`socket::SocketRoute`] (the socket peer),
+//!   [`remote::RemoteGate`] (agents on other hosts, over Zenoh);
+//! - [`hub`]: [`WorldHub`], the world process's side of a run: its services, admission, the
+//!   exchange over its routes, fault requests to the supervisor, the event stream;
 //! - [`body`]: [`body::BodyLink`], what a bridge calls to carry a robot's body (its measured pose
 //!   in, the world's command out); [`body_hub`]: the world's side of the bridges;
 //! - [`pace`]: the real-time clock (`clock.mode = "realtime"`);
 //! - [`supervisor`]: [`SupervisorLink`], the recorder's and supervisor's side;
 //! - [`socket`]: the same lockstep over Unix domain sockets, the peer iceoryx2 is measured
-//!   against ([`socket::SocketAgent`], [`socket::SocketHub`]);
+//!   against ([`socket::SocketAgent`], [`socket::SocketRoute`]);
 //! - [`secret`]: the run's secret; [`process`]: start-up and logging of every run process;
 //! - [`clean`]: `cogswarm clean`, what dead runs of this user left behind, removed.
 //!
@@ -25,9 +29,12 @@ pub mod body;
 pub mod body_hub;
 pub mod clean;
 pub mod doorbell;
+pub mod exchange;
 pub mod floor;
 pub mod frames;
+pub mod hosts;
 pub mod hub;
+pub mod local;
 pub mod pace;
 pub mod ports;
 pub mod process;

@@ -11,26 +11,26 @@
 //!   peers it needs: those in sight and its imitation target, as they published them for the
 //!   previous tick), or the end.
 //!
-//! Blocking I/O, sequential: the world writes every perception, then reads every command in
-//! robot-id order with the deadline as a read timeout. An agent whose stream closes is lost
-//! (dead); one silent past the hang bound is lost (stalled). There is no supervisor: the engine
-//! that hosts [`SocketHub`] owns the agent processes.
+//! The world's side is a [`Route`] of [`crate::exchange`], [`SocketRoute`]: it writes every
+//! perception (blocking writes), then the exchange gathers the commands as for any route, the
+//! route reading without blocking (`MSG_DONTWAIT`) and waiting in `poll(2)` on the streams still
+//! awaited. An agent whose stream closes is lost (dead); one silent past the hang bound is lost
+//! (stalled). There is no supervisor: the engine that hosts the route owns the agent processes.
 
+use crate::exchange::{Arrival, JoinAnswer, Proof, Route};
 use crate::frames::{
     begin, put, read_tick, seal, sized, take, write_tick, FRAME_END, FRAME_JOINED, FRAME_REFUSED,
     FRAME_TICK, MAX_FRAME,
 };
-use crate::hub::{Admission, HubError};
+use crate::hub::AgentId;
 use crate::run::run_tag;
 use crate::TransportError;
-use proto::faults::LostAgent;
 use proto::wire::{AgentMessage, DropCounts, WireHeader, KIND_COMMAND, KIND_JOIN};
 use proto::{Command, PeerPose, Perception, Scenario};
 use std::io::{ErrorKind, Read, Write};
+use std::os::fd::AsRawFd;
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 fn io(what: &str, e: std::io::Error) -> TransportError {
@@ -200,297 +200,329 @@ impl SocketAgent {
     }
 }
 
-/// How a socket hub is set up.
-pub struct SocketHubOptions {
-    /// The socket file (in a directory only this user may enter).
-    pub path: PathBuf,
-    pub run_id: String,
-    pub robots: usize,
-    /// The scenario each accepted agent builds its brain from.
-    pub scenario_toml: String,
-    pub secret: Option<u64>,
-    /// How long to wait for a robot's command before looking again (and checking `stop`).
-    pub deadline: Duration,
-    /// A live agent silent for this long is declared hung.
-    pub hang: Duration,
-    /// How long to wait for every agent to join.
-    pub connect_timeout: Duration,
-    /// Set by a signal handler: every wait ends with [`HubError::Stopped`].
-    pub stop: Arc<AtomicBool>,
+/// One agent's stream, as the world holds it: reads never block (`MSG_DONTWAIT`), writes do.
+struct Conn {
+    stream: UnixStream,
+    /// The connection's number: the agent's identity (node and origin) for the exchange.
+    id: u128,
+    /// A message read in part.
+    partial: Vec<u8>,
+    /// Its agent closed the stream (or it broke): the agent is dead.
+    closed: bool,
 }
 
-/// The world's side of the socket peer.
-pub struct SocketHub {
-    options: SocketHubOptions,
-    tag: u64,
-    listener: UnixListener,
-    streams: Vec<Option<UnixStream>>,
-    admission: Admission,
-    drops: DropCounts,
-    frame: Vec<u8>,
-    message: Vec<u8>,
-}
-
-/// How a read of one message ended.
+/// How one non-blocking read of a stream ended.
 enum Got {
     Message,
+    Nothing,
     Closed,
-    Silent,
 }
 
-/// Reads one whole `buf` from `stream`, waiting past read timeouts once part of it came; `Silent`
-/// when nothing came before the stream's read timeout.
-fn read_message(stream: &mut UnixStream, buf: &mut [u8]) -> std::io::Result<Got> {
-    let mut filled = 0;
-    while filled < buf.len() {
-        match stream.read(&mut buf[filled..]) {
-            Ok(0) => return Ok(Got::Closed),
-            Ok(k) => filled += k,
-            Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
-                if filled == 0 {
-                    return Ok(Got::Silent);
-                }
-            }
-            Err(e) if e.kind() == ErrorKind::Interrupted => {}
-            Err(e) if e.kind() == ErrorKind::ConnectionReset => return Ok(Got::Closed),
-            Err(e) => return Err(e),
+impl Conn {
+    fn new(stream: UnixStream, id: u128) -> Conn {
+        Conn {
+            stream,
+            id,
+            partial: Vec::with_capacity(sized::<AgentMessage>()),
+            closed: false,
         }
     }
-    Ok(Got::Message)
+
+    /// Reads what is there, without waiting; a whole message lands in `message`.
+    fn read(&mut self, message: &mut [u8]) -> Got {
+        let want = message.len();
+        while self.partial.len() < want {
+            let mut buf = [0u8; 512];
+            let room = (want - self.partial.len()).min(buf.len());
+            // SAFETY: the buffer is valid for `room` bytes; the descriptor is the stream's.
+            let got = unsafe {
+                libc::recv(
+                    self.stream.as_raw_fd(),
+                    buf.as_mut_ptr().cast(),
+                    room,
+                    libc::MSG_DONTWAIT,
+                )
+            };
+            match got {
+                0 => {
+                    self.closed = true;
+                    return Got::Closed;
+                }
+                k if k > 0 => self.partial.extend_from_slice(&buf[..k as usize]),
+                _ => match std::io::Error::last_os_error().kind() {
+                    ErrorKind::WouldBlock => return Got::Nothing,
+                    ErrorKind::Interrupted => {}
+                    _ => {
+                        self.closed = true;
+                        return Got::Closed;
+                    }
+                },
+            }
+        }
+        message.copy_from_slice(&self.partial);
+        self.partial.clear();
+        Got::Message
+    }
 }
 
-impl SocketHub {
-    /// Binds the listener at `options.path` (a file left there is replaced).
-    pub fn bind(options: SocketHubOptions) -> Result<SocketHub, TransportError> {
-        let _ = std::fs::remove_file(&options.path);
-        let listener = UnixListener::bind(&options.path)
-            .map_err(|e| io(&format!("bind {}", options.path.display()), e))?;
+/// The world's side of the socket peer, a [`Route`]: one listener, one stream per agent.
+pub struct SocketRoute {
+    path: PathBuf,
+    listener: UnixListener,
+    /// Each robot's agent's stream, once its join was accepted.
+    streams: Vec<Option<Conn>>,
+    /// Connections whose join has not been answered yet.
+    joining: Vec<Conn>,
+    /// Robots whose command of the current tick is still to be read.
+    awaiting: Vec<bool>,
+    /// The current tick.
+    tick: u64,
+    connections: u128,
+    frame: Vec<u8>,
+    message: Vec<u8>,
+    polled: Vec<libc::pollfd>,
+}
+
+impl SocketRoute {
+    /// Binds the listener at `path` (a file left there is replaced), for a run of `robots`.
+    pub fn bind(path: &Path, robots: usize) -> Result<SocketRoute, TransportError> {
+        let _ = std::fs::remove_file(path);
+        let listener =
+            UnixListener::bind(path).map_err(|e| io(&format!("bind {}", path.display()), e))?;
         listener
             .set_nonblocking(true)
             .map_err(|e| io("make the listener non-blocking", e))?;
-        Ok(SocketHub {
-            tag: run_tag(&options.run_id),
-            streams: (0..options.robots).map(|_| None).collect(),
-            admission: Admission::new(options.robots, options.secret, None, Vec::new()),
-            drops: DropCounts::default(),
+        Ok(SocketRoute {
+            path: path.to_path_buf(),
+            listener,
+            streams: (0..robots).map(|_| None).collect(),
+            joining: Vec::new(),
+            awaiting: vec![false; robots],
+            tick: 0,
+            connections: 0,
             frame: Vec::new(),
             message: vec![0; sized::<AgentMessage>()],
-            listener,
-            options,
+            polled: Vec::new(),
         })
     }
 
-    /// What the hub dropped so far.
-    pub fn drops(&self) -> &DropCounts {
-        &self.drops
-    }
-
-    fn stopped(&self) -> bool {
-        self.options.stop.load(Ordering::SeqCst)
-    }
-
-    /// Admission: one stream per robot, each with a join showing the secret. `check` is called
-    /// while waiting (the engine fails admission when one of its agents died).
-    pub fn admit(
-        &mut self,
-        mut check: impl FnMut() -> Result<(), TransportError>,
-    ) -> Result<(), HubError> {
-        let n = self.options.robots;
-        let started = Instant::now();
-        let mut connections = 0u128;
-        while self.admission.joined() < n {
-            if self.stopped() {
-                return Err(HubError::Stopped);
-            }
-            let mut stream = match self.listener.accept() {
-                Ok((stream, _)) => stream,
-                Err(e) if e.kind() == ErrorKind::WouldBlock => {
-                    if started.elapsed() > self.options.connect_timeout {
-                        return Err(TransportError::Protocol(format!(
-                            "after {} s only {} of {n} agents joined over the unix socket",
-                            self.options.connect_timeout.as_secs(),
-                            self.admission.joined()
-                        ))
-                        .into());
-                    }
-                    check()?;
-                    std::thread::sleep(Duration::from_millis(1));
-                    continue;
-                }
-                Err(e) => return Err(io("accept an agent", e).into()),
-            };
-            connections += 1;
-            stream
-                .set_nonblocking(false)
-                .and_then(|()| stream.set_read_timeout(Some(self.options.deadline)))
-                .map_err(|e| io("set up an agent's stream", e))?;
-            let got = read_message(&mut stream, &mut self.message);
-            let Ok(Got::Message) = got else {
-                tracing::warn!("a connection sent no join: dropped");
-                self.drops.malformed += 1;
-                continue;
-            };
-            let join: AgentMessage = take(&self.message).expect("sized");
-            if !self.drops.admit(&join.header, self.tag, KIND_JOIN) {
-                continue;
-            }
-            let robot = join.header.robot_id;
-            match self
-                .admission
-                .decide(robot, join.secret, connections, connections)
-            {
-                Ok(()) => {
-                    begin(&mut self.frame, FRAME_JOINED);
-                    self.frame.extend_from_slice(&0u64.to_le_bytes());
-                    self.frame
-                        .extend_from_slice(self.options.scenario_toml.as_bytes());
-                    seal(&mut self.frame);
-                    stream
-                        .write_all(&self.frame)
-                        .map_err(|e| io("answer a join", e))?;
-                    self.streams[robot as usize] = Some(stream);
-                }
-                Err(reason) => {
-                    tracing::warn!(robot, %reason, "join refused");
-                    begin(&mut self.frame, FRAME_REFUSED);
-                    self.frame.extend_from_slice(reason.as_bytes());
-                    seal(&mut self.frame);
-                    let _ = stream.write_all(&self.frame);
-                }
+    /// Waits up to `timeout` until one of the awaited streams (or, with `listener`, the
+    /// listener or a joining stream) has something to read.
+    fn poll(&mut self, timeout: Duration, listener: bool) {
+        self.polled.clear();
+        let event = |fd| libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        for (robot, conn) in self.streams.iter().enumerate() {
+            if let Some(conn) = conn.as_ref().filter(|c| self.awaiting[robot] && !c.closed) {
+                self.polled.push(event(conn.stream.as_raw_fd()));
             }
         }
-        tracing::info!(
-            robots = n,
-            seconds = started.elapsed().as_secs_f64(),
-            "every agent joined over the unix socket"
-        );
-        Ok(())
+        if listener {
+            self.polled.push(event(self.listener.as_raw_fd()));
+            for conn in &self.joining {
+                self.polled.push(event(conn.stream.as_raw_fd()));
+            }
+        }
+        if self.polled.is_empty() {
+            std::thread::sleep(timeout);
+            return;
+        }
+        let ms = timeout.as_micros().div_ceil(1000).min(i32::MAX as u128) as i32;
+        // SAFETY: `polled` is a valid array of `len` pollfd structures.
+        unsafe {
+            libc::poll(
+                self.polled.as_mut_ptr(),
+                self.polled.len() as libc::nfds_t,
+                ms,
+            );
+        }
+    }
+}
+
+impl Route for SocketRoute {
+    fn name(&self) -> &'static str {
+        "socket"
     }
 
-    /// One tick's exchange, as `WorldHub::exchange`: every live stream gets its robot's
-    /// perception (filled by `perceive`) with the poses it needs from `published`; then the
-    /// command and pose of every `expected` robot are read into `commands` and `poses`. A robot
-    /// whose body died gets its last perception (alive 0) and its stream is closed.
-    #[allow(clippy::too_many_arguments)]
-    pub fn exchange(
+    /// Every live stream gets its robot's perception with the poses it needs from `published`;
+    /// a robot whose body died gets its last perception (alive 0) and its stream is closed.
+    fn send_tick(
         &mut self,
         tick: u64,
-        expected: &mut [bool],
-        mut perceive: impl FnMut(usize, &mut Perception),
+        _mine: &[bool],
+        expected: &[bool],
+        _awaited: usize,
+        perceive: &mut dyn FnMut(usize, &mut Perception),
         goal_types: u32,
         published: &[PeerPose],
-        commands: &mut [Option<Command>],
-        poses: &mut [PeerPose],
-        lost: &mut Vec<LostAgent>,
-    ) -> Result<(), HubError> {
-        let n = self.options.robots;
-        let started = Instant::now();
-        for i in 0..n {
-            commands[i] = None;
-            poses[i] = PeerPose::default();
-            if self.streams[i].is_none() {
-                expected[i] = false;
+    ) -> Result<(), TransportError> {
+        self.tick = tick;
+        for i in 0..self.streams.len() {
+            self.awaiting[i] = false;
+            let Some(conn) = self.streams[i].as_mut() else {
                 continue;
-            }
+            };
             let mut perception = Perception::empty(i as u32, goal_types);
             perceive(i, &mut perception);
             if !expected[i] && perception.alive != 0 {
                 continue;
             }
             write_tick(&mut self.frame, &perception, published);
-            let sent = self.streams[i]
-                .as_mut()
-                .expect("checked")
-                .write_all(&self.frame);
+            if conn.stream.write_all(&self.frame).is_err() {
+                conn.closed = true;
+            }
             if perception.alive == 0 {
                 // Told its body died: nothing more to say to it.
                 self.streams[i] = None;
                 continue;
             }
-            if sent.is_err() {
-                self.lose(i, false, started, expected, lost);
+            self.awaiting[i] = expected[i];
+        }
+        Ok(())
+    }
+
+    fn receive(
+        &mut self,
+        out: &mut Vec<Arrival>,
+        drops: &mut DropCounts,
+    ) -> Result<(), TransportError> {
+        loop {
+            match self.listener.accept() {
+                Ok((stream, _)) => {
+                    stream
+                        .set_nonblocking(false)
+                        .map_err(|e| io("set up an agent's stream", e))?;
+                    self.connections += 1;
+                    self.joining.push(Conn::new(stream, self.connections));
+                }
+                Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                Err(e) => return Err(io("accept an agent", e)),
             }
         }
-        for i in 0..n {
-            if !expected[i] {
+        let mut i = 0;
+        while i < self.joining.len() {
+            match self.joining[i].read(&mut self.message) {
+                Got::Nothing => i += 1,
+                Got::Closed => {
+                    tracing::warn!("a connection sent no join: dropped");
+                    drops.malformed += 1;
+                    self.joining.swap_remove(i);
+                }
+                Got::Message => {
+                    let message: AgentMessage = take(&self.message).expect("sized");
+                    let id = self.joining[i].id;
+                    out.push(Arrival::Join {
+                        message,
+                        node: id,
+                        origin: id,
+                        proof: Proof::Secret(message.secret),
+                    });
+                    i += 1;
+                }
+            }
+        }
+        for robot in 0..self.streams.len() {
+            if !self.awaiting[robot] {
                 continue;
             }
-            let stream = self.streams[i]
-                .as_mut()
-                .expect("expected robots have a stream");
-            loop {
-                match read_message(stream, &mut self.message) {
-                    Ok(Got::Message) => {}
-                    Ok(Got::Silent) => {
-                        if self.options.stop.load(Ordering::SeqCst) {
-                            return Err(HubError::Stopped);
-                        }
-                        if started.elapsed() >= self.options.hang {
-                            self.lose(i, true, started, expected, lost);
-                            break;
-                        }
-                        continue;
-                    }
-                    Ok(Got::Closed) | Err(_) => {
-                        self.lose(i, false, started, expected, lost);
-                        break;
-                    }
-                }
+            let Some(conn) = self.streams[robot].as_mut() else {
+                continue;
+            };
+            while let Got::Message = conn.read(&mut self.message) {
                 let message: AgentMessage = take(&self.message).expect("sized");
-                if !self.drops.admit(&message.header, self.tag, KIND_COMMAND) {
-                    continue;
+                out.push(Arrival::Command {
+                    message,
+                    origin: conn.id,
+                });
+                // A late answer to an earlier tick is dropped by the exchange; this tick's ends
+                // the wait on this stream.
+                if message.header.kind == KIND_COMMAND && message.header.tick == self.tick {
+                    self.awaiting[robot] = false;
+                    break;
                 }
-                if message.header.tick != tick || message.command.tick != tick {
-                    self.drops.wrong_tick += 1;
-                    continue;
-                }
-                if message.header.robot_id as usize != i
-                    || message.command.robot_id as usize != i
-                    || message.pose.robot_id as usize != i
-                {
-                    self.drops.wrong_robot += 1;
-                    continue;
-                }
-                commands[i] = Some(message.command);
-                poses[i] = message.pose;
-                break;
             }
         }
         Ok(())
     }
 
-    fn lose(
-        &mut self,
-        robot: usize,
-        stalled: bool,
-        started: Instant,
-        expected: &mut [bool],
-        lost: &mut Vec<LostAgent>,
-    ) {
-        tracing::warn!(robot, stalled, "agent lost over the unix socket");
+    fn wait(&mut self, _tick: u64, timeout: Duration, _drops: &mut DropCounts) -> bool {
+        self.poll(timeout, false);
+        true
+    }
+
+    fn wait_joins(&mut self, timeout: Duration) {
+        self.poll(timeout, true);
+    }
+
+    /// Nothing to look at: a stream whose agent died reads as closed in `receive`.
+    fn refresh_liveness(&mut self) {}
+
+    fn alive(&self, agent: AgentId) -> Option<bool> {
+        Some(
+            self.streams
+                .iter()
+                .flatten()
+                .any(|c| c.id == agent.node && !c.closed),
+        )
+    }
+
+    fn gave_up(&mut self, robot: usize, _tick: u64) {
         self.streams[robot] = None;
-        self.admission.forget(robot);
-        expected[robot] = false;
-        lost.push(LostAgent {
-            robot: robot as u32,
-            stalled,
-            detection_ms: started.elapsed().as_secs_f64() * 1e3,
-        });
+        self.awaiting[robot] = false;
+    }
+
+    fn answer_join(
+        &mut self,
+        message: &AgentMessage,
+        node: u128,
+        answer: JoinAnswer<'_>,
+    ) -> Result<(), TransportError> {
+        let Some(at) = self.joining.iter().position(|c| c.id == node) else {
+            return Ok(());
+        };
+        let mut conn = self.joining.swap_remove(at);
+        match answer {
+            JoinAnswer::Accepted {
+                tick,
+                scenario_toml,
+            } => {
+                begin(&mut self.frame, FRAME_JOINED);
+                self.frame.extend_from_slice(&tick.to_le_bytes());
+                self.frame.extend_from_slice(scenario_toml.as_bytes());
+                seal(&mut self.frame);
+                conn.stream
+                    .write_all(&self.frame)
+                    .map_err(|e| io("answer a join", e))?;
+                let robot = message.header.robot_id as usize;
+                self.streams[robot] = Some(conn);
+            }
+            JoinAnswer::Refused(reason) => {
+                begin(&mut self.frame, FRAME_REFUSED);
+                self.frame.extend_from_slice(reason.as_bytes());
+                seal(&mut self.frame);
+                let _ = conn.stream.write_all(&self.frame);
+            }
+        }
+        Ok(())
     }
 
     /// Tells every agent still connected that the run is over after `ticks` ticks.
-    pub fn end(&mut self, ticks: u64) {
+    fn end(&mut self, ticks: u64, _goal_types: u32) -> Result<(), TransportError> {
         begin(&mut self.frame, FRAME_END);
         self.frame.extend_from_slice(&ticks.to_le_bytes());
         seal(&mut self.frame);
-        for stream in self.streams.iter_mut().flatten() {
-            let _ = stream.write_all(&self.frame);
+        for conn in self.streams.iter_mut().flatten() {
+            let _ = conn.stream.write_all(&self.frame);
         }
+        Ok(())
     }
 }
 
-impl Drop for SocketHub {
+impl Drop for SocketRoute {
     fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.options.path);
+        let _ = std::fs::remove_file(&self.path);
     }
 }

@@ -43,6 +43,7 @@ fn an_agent_joins_with_the_secret_steps_one_tick_and_sees_the_end() {
                 bridged: Vec::new(),
                 clock: proto::ClockParams::default(),
                 remote: None,
+                serves: None,
             })
             .expect("the world's services");
             hub.admit().expect("the agent joins");

@@ -13,7 +13,7 @@ pub mod inproc;
 pub mod plan_check;
 pub mod process;
 pub mod recorder;
-pub mod remote_agents;
+pub mod relay;
 pub mod sockets;
 pub mod sweep;
 mod team;

@@ -43,8 +43,8 @@ enum Command {
     World(world_server::hub::WorldArgs),
     /// Drive one robot of a run with its brain (what the process engine starts; also by hand).
     Agent(robot_agent::agent::AgentArgs),
-    /// Start and supervise the agents of a range of robots on this host, joined over Zenoh to a
-    /// world on another host (`cogswarm run --remote`).
+    /// Be this host's relay for a range of robots of a run whose world is on another host
+    /// (`cogswarm run --remote`): start their agents here and relay every tick over Zenoh.
     Agents(RemoteAgentsArgs),
     /// One follower of `cogswarm bench --floor` (which starts it): answers the doorbell of a
     /// floor run, nothing else.
@@ -137,16 +137,40 @@ struct RemoteAgentsArgs {
     /// Checkpoints of the agents' brains (a restarted agent resumes from its own).
     #[arg(long, value_name = "DIR")]
     checkpoint_dir: Option<PathBuf>,
-    /// Restart a crashed agent at most this many times (0: never, as `faults.restart =
-    /// "never"`).
+    /// This host's name: the world admits it for the robots given to this name
+    /// (`--remote 30-59@NAME`) and its certificate names it (default: the machine's name).
+    #[arg(long, value_name = "NAME", value_parser = host_name)]
+    host: Option<String>,
+    /// Restart an agent of this host at most this many times when the world asks (the run's
+    /// `faults.restart = "on-failure"` decides when; 0: never).
     #[arg(long, default_value_t = 3)]
     max_restarts: u32,
-    /// How long a restarted agent asks to join again (s).
-    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..=3600))]
-    rejoin_for_s: u64,
-    /// How long an agent tries to join at its start (s).
+    /// How long the relay tries to join the world (s).
     #[arg(long, default_value_t = 60, value_parser = clap::value_parser!(u64).range(1..=3600))]
     connect_timeout_s: u64,
+}
+
+fn host_name(text: &str) -> Result<String, String> {
+    link::hosts::check_host_name(text).map(|()| text.to_string())
+}
+
+/// Robots given to other hosts, as one `--remote` value: ids and ranges, and after an `@` the
+/// one host that may serve them (`30-59@hostb`).
+#[derive(Clone, Debug)]
+struct RemoteRobots {
+    robots: Vec<u32>,
+    host: Option<String>,
+}
+
+fn parse_remote_robots(text: &str) -> Result<RemoteRobots, String> {
+    let (list, host) = match text.split_once('@') {
+        Some((list, host)) => (list, Some(host_name(host)?)),
+        None => (text, None),
+    };
+    Ok(RemoteRobots {
+        robots: orchestrator::relay::parse_robot_list(list)?,
+        host,
+    })
 }
 
 /// Robot ids and ranges, as one flag's value (`30-59`, `0,4,7-9`).
@@ -154,7 +178,7 @@ struct RemoteAgentsArgs {
 struct RobotList(Vec<u32>);
 
 fn robot_list(text: &str) -> Result<RobotList, String> {
-    orchestrator::remote_agents::parse_robot_list(text).map(RobotList)
+    orchestrator::relay::parse_robot_list(text).map(RobotList)
 }
 
 /// Robot ids written back as ranges (`3-5,9`).
@@ -191,8 +215,12 @@ fn agents(args: &RemoteAgentsArgs) -> Result<()> {
         ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst))
             .context("cannot install the signal handler")?;
     }
-    let options = orchestrator::remote_agents::RemoteAgentsOptions {
+    let options = orchestrator::relay::RelayOptions {
         run_id: args.run_id.clone(),
+        host: args
+            .host
+            .clone()
+            .unwrap_or_else(link::hosts::default_host_name),
         robots: args.robots.0.clone(),
         endpoints: args.zenoh.endpoints(&args.connect, "--connect")?,
         secret,
@@ -202,15 +230,15 @@ fn agents(args: &RemoteAgentsArgs) -> Result<()> {
             .unwrap_or_else(|| PathBuf::from(format!("agents-{}", args.run_id))),
         checkpoint_dir: args.checkpoint_dir.clone(),
         max_restarts: args.max_restarts,
-        rejoin_for: std::time::Duration::from_secs(args.rejoin_for_s),
         connect_timeout: std::time::Duration::from_secs(args.connect_timeout_s),
         stop,
     };
-    let outcomes = orchestrator::remote_agents::supervise(&options)?;
+    let outcomes = orchestrator::relay::serve(&options)?;
     let failed: Vec<_> = outcomes.iter().filter(|o| o.failure.is_some()).collect();
     let restarts: u32 = outcomes.iter().map(|o| o.restarts).sum();
     println!(
-        "cogswarm agents: {} robots, {} ended, {} failed, {restarts} restarts; logs in {}",
+        "cogswarm agents: host {}, {} robots, {} ended, {} failed, {restarts} restarts; logs in {}",
+        options.host,
         outcomes.len(),
         outcomes.len() - failed.len(),
         failed.len(),
@@ -294,11 +322,12 @@ struct RunArgs {
     /// `robot-agent --run-id ID --id K` started by hand drives them. Repeatable.
     #[arg(long, value_name = "K")]
     external: Vec<u32>,
-    /// Robots whose agents run on other hosts (ids and ranges, `30-59`; process engine): the
-    /// world serves them over Zenoh on --listen, and `cogswarm agents` on each host starts
-    /// them. They join with the secret in `COGSWARM_RUN_SECRET`, which must be set.
-    #[arg(long, value_name = "ROBOTS", value_parser = robot_list, requires_all = ["listen", "run_id"])]
-    remote: Vec<RobotList>,
+    /// Robots whose agents run on other hosts (ids and ranges, `30-59`, repeatable; process
+    /// engine), `30-59@hostb` for the one host named `hostb`: the world serves them over Zenoh on
+    /// --listen, and `cogswarm agents` on each host is its relay. Hosts join with the secret in
+    /// `COGSWARM_RUN_SECRET`, which must be set.
+    #[arg(long, value_name = "ROBOTS[@HOST]", value_parser = parse_remote_robots, requires_all = ["listen", "run_id"])]
+    remote: Vec<RemoteRobots>,
     /// Where the world listens for remote agents (repeatable): `tls/ADDRESS:PORT` with the
     /// certificates, or `tcp/127.0.0.1:PORT` on loopback.
     #[arg(long, value_name = "ENDPOINT")]
@@ -413,7 +442,20 @@ fn main() -> std::process::ExitCode {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("cogswarm: error: {e:#}");
-            std::process::ExitCode::FAILURE
+            // A relay the world refused ends as a refused agent does.
+            let refused = e
+                .downcast_ref::<orchestrator::relay::RelayError>()
+                .is_some_and(|e| {
+                    matches!(
+                        e,
+                        orchestrator::relay::RelayError::Join(link::JoinError::Refused { .. })
+                    )
+                });
+            if refused {
+                std::process::ExitCode::from(robot_agent::agent::EXIT_REFUSED)
+            } else {
+                std::process::ExitCode::FAILURE
+            }
         }
     }
 }
@@ -614,8 +656,13 @@ fn run(args: RunArgs) -> Result<()> {
     if !args.external.is_empty() && args.engine != EngineKind::Process {
         bail!("--external needs the process engine (--engine process)");
     }
-    let mut remote_robots: Vec<u32> = args.remote.iter().flat_map(|l| l.0.clone()).collect();
-    remote_robots.sort_unstable();
+    let mut assigned: Vec<(u32, Option<String>)> = args
+        .remote
+        .iter()
+        .flat_map(|r| r.robots.iter().map(|&k| (k, r.host.clone())))
+        .collect();
+    assigned.sort_unstable();
+    let remote_robots: Vec<u32> = assigned.iter().map(|(k, _)| *k).collect();
     if let Some(pair) = remote_robots.windows(2).find(|w| w[0] == w[1]) {
         bail!("--remote names robot {} twice", pair[0]);
     }
@@ -637,28 +684,10 @@ fn run(args: RunArgs) -> Result<()> {
         if let Some(k) = remote_robots.iter().find(|k| args.external.contains(k)) {
             bail!("robot {k} is given to both --remote and --external");
         }
-        let planned = scenario
-            .faults
-            .kill
-            .iter()
-            .map(|k| k.robot)
-            .chain(scenario.faults.hang.iter().map(|h| h.robot));
-        if let Some(k) = planned.into_iter().find(|k| remote_robots.contains(k)) {
-            bail!(
-                "robot {k} is remote: the fault plan's kills and hangs (`faults.kill`, \
-                 `faults.hang`) act on local agents only (kill a remote agent on its host)"
-            );
-        }
         if scenario.faults.kill_world.is_some() {
             bail!(
                 "`faults.kill_world` retries the trial under a new run id, which the remote \
                  agents do not know: use it without --remote"
-            );
-        }
-        if scenario.faults.kill_rate > 0.0 {
-            bail!(
-                "`faults.kill_rate` kills random agents, and remote agents cannot be killed from \
-                 here: use it without --remote"
             );
         }
         if std::env::var_os(link::secret::SECRET_ENV).is_none() {
@@ -671,7 +700,7 @@ fn run(args: RunArgs) -> Result<()> {
         let endpoints = args.zenoh.endpoints(&args.listen, "--listen")?;
         if !args.quiet {
             eprintln!(
-                "cogswarm: waiting for the remote agents of robots {}; on their host: \
+                "cogswarm: waiting for the agent hosts of robots {}; on each host: \
                  COGSWARM_RUN_SECRET=... cogswarm agents --run-id {} --robots {} --connect {}",
                 robot_ranges(&remote_robots),
                 args.run_id.as_deref().unwrap_or_default(),
@@ -680,6 +709,7 @@ fn run(args: RunArgs) -> Result<()> {
             );
         }
         Some(link::hub::RemoteHubOptions {
+            hosts: assigned.iter().map(|(_, h)| h.clone()).collect(),
             robots: remote_robots,
             endpoints,
         })

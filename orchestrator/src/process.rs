@@ -429,27 +429,29 @@ impl Drop for RunCleanup {
 /// The world's command-line flags for the remote agents of a run.
 fn remote_world_args(remote: &link::hub::RemoteHubOptions) -> Vec<String> {
     let mut args = Vec::new();
-    for k in &remote.robots {
-        args.extend(["--remote".to_string(), k.to_string()]);
+    for (i, k) in remote.robots.iter().enumerate() {
+        let value = match remote.hosts.get(i).cloned().flatten() {
+            Some(host) => format!("{k}@{host}"),
+            None => k.to_string(),
+        };
+        args.extend(["--remote".to_string(), value]);
     }
-    args.extend(crate::remote_agents::zenoh_flags(
-        "--listen",
-        &remote.endpoints,
-    ));
+    args.extend(crate::relay::zenoh_flags("--listen", &remote.endpoints));
     args
 }
 
-/// What the supervisor needs to act for the world.
-struct Supervision<'a> {
-    /// The robots whose agents run on other hosts: their own `cogswarm agents` restarts them.
-    remote: &'a [u32],
-    exe: PathBuf,
-    logs: &'a Path,
-    place: RunPlace<'a>,
-    secret: u64,
-    maps_dir: Option<PathBuf>,
-    save_maps: Option<PathBuf>,
-    checkpoint_dir: Option<PathBuf>,
+/// What a supervisor of agent processes needs to start them and act on them for the world:
+/// `cogswarm run`'s for the agents of the world's host, an agent host's relay's for its own.
+pub(crate) struct Supervision<'a> {
+    /// The robots whose agents run on other hosts: their hosts' relays act on them.
+    pub remote: &'a [u32],
+    pub exe: PathBuf,
+    pub logs: &'a Path,
+    pub place: RunPlace<'a>,
+    pub secret: u64,
+    pub maps_dir: Option<PathBuf>,
+    pub save_maps: Option<PathBuf>,
+    pub checkpoint_dir: Option<PathBuf>,
 }
 
 impl Supervision<'_> {
@@ -477,7 +479,7 @@ impl Supervision<'_> {
         self.logs.join(format!("robot-{robot}.log"))
     }
 
-    fn spawn_agent(&self, robot: usize, resume: bool) -> Result<Child, ProcessError> {
+    pub(crate) fn spawn_agent(&self, robot: usize, resume: bool) -> Result<Child, ProcessError> {
         let log = log_file(&self.agent_log(robot), resume)?;
         spawn_role(
             &self.exe,
@@ -490,8 +492,14 @@ impl Supervision<'_> {
         )
     }
 
-    /// Carries out one of the world's fault requests on the swarm.
-    fn act(&self, swarm: &mut Swarm, tick: u64, action: FaultAction) -> FaultReply {
+    /// Carries out one of the world's fault requests on the agents (by robot id; `None`: not
+    /// started here).
+    pub(crate) fn act(
+        &self,
+        agents: &mut [Option<Child>],
+        tick: u64,
+        action: FaultAction,
+    ) -> FaultReply {
         let mut reply = FaultReply {
             id: 0,
             error: None,
@@ -512,32 +520,26 @@ impl Supervision<'_> {
             |robot: u32| format!("robot {robot}'s agent is external: cogswarm did not start it");
         let robot = action_robot(action);
         if self.remote.contains(&(robot as u32)) {
-            // Its host's `cogswarm agents` restarts a remote agent that died: the world waits
-            // for it to join again. Nothing else can be done to it from here.
-            reply.error = match action {
-                FaultAction::RestartAgent { .. } => {
-                    tracing::info!(robot, tick, "a remote agent: its host restarts it");
-                    None
-                }
-                _ => Some(format!(
-                    "robot {robot}'s agent is remote: cogswarm cannot signal it ({action:?})"
-                )),
-            };
+            // The world asks its host's relay (`link::hosts`), never this supervisor: a request
+            // for a remote agent here is refused.
+            reply.error = Some(format!(
+                "robot {robot}'s agent is remote: its host's relay acts on it ({action:?})"
+            ));
             return reply;
         }
         if robot != usize::MAX
-            && robot >= swarm.agents.len()
+            && robot >= agents.len()
             && !matches!(action, FaultAction::CrashBody { .. })
         {
             // A request the world would never make (a forged one): refused, never a panic.
             reply.error = Some(format!(
                 "no robot {robot}: the robots are 0..{}",
-                swarm.agents.len()
+                agents.len()
             ));
             return reply;
         }
         let result: Result<(), String> = match action {
-            FaultAction::KillAgent { robot } => match swarm.agents[robot as usize].as_mut() {
+            FaultAction::KillAgent { robot } => match agents[robot as usize].as_mut() {
                 Some(child) => {
                     if matches!(child.try_wait(), Ok(None)) {
                         let _ = child.kill();
@@ -546,20 +548,20 @@ impl Supervision<'_> {
                 }
                 None => Err(external(robot)),
             },
-            FaultAction::StopAgent { robot } => match swarm.agents[robot as usize].as_mut() {
+            FaultAction::StopAgent { robot } => match agents[robot as usize].as_mut() {
                 Some(child) => signal(child, libc::SIGSTOP).map(|()| wait_stopped(child.id())),
                 None => Err(external(robot)),
             },
-            FaultAction::ResumeAgent { robot } => match swarm.agents[robot as usize].as_mut() {
+            FaultAction::ResumeAgent { robot } => match agents[robot as usize].as_mut() {
                 Some(child) => signal(child, libc::SIGCONT),
                 None => Err(external(robot)),
             },
-            FaultAction::RestartAgent { .. } if swarm.agents[action_robot(action)].is_none() => {
+            FaultAction::RestartAgent { .. } if agents[action_robot(action)].is_none() => {
                 Err(external(action_robot(action) as u32))
             }
             FaultAction::RestartAgent { robot, restart, .. } => {
                 let r = robot as usize;
-                if let Some(old) = swarm.agents[r].as_mut() {
+                if let Some(old) = agents[r].as_mut() {
                     if matches!(old.try_wait(), Ok(None)) {
                         let _ = old.kill();
                     }
@@ -583,7 +585,7 @@ impl Supervision<'_> {
                 tracing::info!(robot, tick, restart, checkpoint = ?reply.checkpoint, "restarting the agent");
                 match self.spawn_agent(r, true) {
                     Ok(child) => {
-                        swarm.agents[r] = Some(child);
+                        agents[r] = Some(child);
                         Ok(())
                     }
                     Err(e) => Err(e.to_string()),
@@ -776,7 +778,7 @@ fn run_in(
             tracing::info!(
                 robot = id,
                 run_id,
-                "waiting for a remote agent to join over Zenoh"
+                "waiting for a remote agent to join through its host's relay"
             );
             swarm.agents.push(None);
             continue;
@@ -898,7 +900,7 @@ fn run_in(
                                 checkpoint_error: None,
                             }
                         } else {
-                            supervision.act(&mut swarm, tick, action)
+                            supervision.act(&mut swarm.agents, tick, action)
                         };
                     reply.id = id;
                     if let Some(e) = &reply.error {

@@ -4,9 +4,8 @@
 //! user would write instead of shared memory, kept so that `cogswarm bench` measures iceoryx2
 //! against it. Its results equal the other engines' field for field.
 //!
-//! It has no supervisor: a scenario with faults (or lost agents restarted) is refused before
-//! anything starts, and the lockstep's kill, stop, resume and restart end the run with "not
-//! supported by the socket peer". Unlike the process engine's separate world process and event
+//! It has no supervisor, and so no fault hands (`lockstep::AgentFaults`): a scenario with faults
+//! (or lost agents restarted) is refused before anything starts, here and by the lockstep itself. Unlike the process engine's separate world process and event
 //! stream to the recorder, the world records in this process: the peer is not charged for that.
 
 use crate::inproc::Recording;
@@ -16,11 +15,13 @@ use crate::process::{
 };
 use crate::recorder::Recorder;
 use crate::trial::{EngineKind, TrialError, TrialOptions, TrialOutput};
+use link::exchange::{Exchange, ExchangeOptions};
 use link::hub::HubError;
+use link::run::run_tag;
 use link::secret::fresh_secret;
-use link::socket::{SocketHub, SocketHubOptions};
+use link::socket::SocketRoute;
 use link::TransportError;
-use proto::faults::{FaultRecord, FaultState, RestartPolicy};
+use proto::faults::{FaultState, RestartPolicy};
 use proto::{Command, PeerPose, Scenario};
 use std::path::Path;
 use std::process::Child;
@@ -30,13 +31,9 @@ use world_server::World;
 
 /// The socket peer's agent processes, by robot id; killed and reaped when dropped.
 struct SocketAgents {
-    hub: SocketHub,
+    exchange: Exchange,
     children: Vec<Child>,
     goal_types: u32,
-}
-
-fn unsupported(what: &str) -> Interrupt {
-    Interrupt::Failed(format!("{what} is not supported by the socket peer").into())
 }
 
 fn hub_interrupt(e: HubError) -> Interrupt {
@@ -47,32 +44,8 @@ fn hub_interrupt(e: HubError) -> Interrupt {
 }
 
 impl Agents for SocketAgents {
-    fn kill(&mut self, _tick: u64, _robot: u32) -> Result<Option<f64>, Interrupt> {
-        Err(unsupported("killing an agent"))
-    }
-
-    fn stop(&mut self, _tick: u64, _robot: u32) -> Result<(), Interrupt> {
-        Err(unsupported("stopping an agent"))
-    }
-
-    fn resume(&mut self, _tick: u64, _robot: u32) -> Result<(), Interrupt> {
-        Err(unsupported("resuming an agent"))
-    }
-
-    fn restart(
-        &mut self,
-        _tick: u64,
-        _robot: u32,
-        _restart: u32,
-        _record: &mut FaultRecord,
-    ) -> Result<bool, Interrupt> {
-        Err(unsupported("restarting an agent"))
-    }
-
-    fn kill_world(&mut self, _tick: u64) -> Result<(), Interrupt> {
-        Err(unsupported("killing the world"))
-    }
-
+    // No fault hands (`Agents::faults` is `None`): a plan that needs them is refused before
+    // tick 0.
     fn exchange(
         &mut self,
         tick: u64,
@@ -84,7 +57,7 @@ impl Agents for SocketAgents {
         lost: &mut Vec<LostAgent>,
     ) -> Result<(), Interrupt> {
         let first = lost.len();
-        self.hub
+        self.exchange
             .exchange(
                 tick,
                 expected,
@@ -100,13 +73,14 @@ impl Agents for SocketAgents {
             if l.stalled {
                 // Hung: this process owns it.
                 let _ = self.children[l.robot as usize].kill();
+                self.exchange.forget(l.robot as usize);
             }
         }
         Ok(())
     }
 
     fn end(&mut self, ticks: u64, _world: &World) -> Result<(), Interrupt> {
-        self.hub.end(ticks);
+        self.exchange.end(ticks, self.goal_types)?;
         Ok(())
     }
 }
@@ -176,6 +150,49 @@ pub fn refusal(scenario: &Scenario, options: &TrialOptions) -> Option<String> {
     None
 }
 
+/// Admission: one stream per robot, each with a join showing the secret; fails when an agent
+/// exits meanwhile or the admission bound passes.
+fn admit(
+    agents: &mut SocketAgents,
+    logs: &Path,
+    stop: &std::sync::atomic::AtomicBool,
+    plan: &proto::faults::FaultPlan,
+) -> Result<(), TrialError> {
+    let n = agents.children.len();
+    let bound = proto::faults::WaitBound::ADMISSION.duration(plan);
+    let started = Instant::now();
+    let failed = |e: TransportError| TrialError::from(crate::process::ProcessError::from(e));
+    while agents.exchange.joined() < n {
+        if stop.load(std::sync::atomic::Ordering::SeqCst) {
+            return Err(TrialError::Interrupted { tick: 0 });
+        }
+        agents.exchange.take_joins().map_err(failed)?;
+        for (robot, child) in agents.children.iter_mut().enumerate() {
+            if let Ok(Some(status)) = child.try_wait() {
+                return Err(failed(TransportError::Protocol(format!(
+                    "robot {robot}'s agent exited ({status}) during admission; see {}",
+                    logs.join(format!("robot-{robot}.log")).display()
+                ))));
+            }
+        }
+        if started.elapsed() > bound {
+            return Err(failed(TransportError::Protocol(format!(
+                "after {} s only {} of {n} agents joined over the unix socket",
+                bound.as_secs(),
+                agents.exchange.joined()
+            ))));
+        }
+        agents.exchange.wait_joins(Duration::from_millis(1));
+    }
+    agents.exchange.accept_only(None, 0);
+    tracing::info!(
+        robots = n,
+        seconds = started.elapsed().as_secs_f64(),
+        "every agent joined over the unix socket"
+    );
+    Ok(())
+}
+
 /// Runs attempt `attempt` of one trial on the socket peer.
 pub fn run_attempt(
     scenario: &Scenario,
@@ -215,25 +232,31 @@ pub fn run_attempt(
     );
     let secret = fresh_secret();
     let deadline = Duration::from_millis(scenario.faults.deadline_ms);
-    let hub = SocketHub::bind(SocketHubOptions {
-        path: scratch.join("world.sock"),
-        run_id: run_id.clone(),
-        robots: n,
-        scenario_toml: scenario.to_toml_string(),
-        secret: Some(secret),
-        deadline,
-        hang: deadline * scenario.faults.hang_ticks_to_crash,
-        connect_timeout: proto::faults::WaitBound::ADMISSION.duration(&scenario.faults),
-        stop: options.stop.clone(),
-    })
+    let socket = scratch.join("world.sock");
+    let route = SocketRoute::bind(&socket, n).map_err(crate::process::ProcessError::from)?;
+    let exchange = Exchange::new(
+        ExchangeOptions {
+            robots: n,
+            tag: run_tag(&run_id),
+            scenario_toml: scenario.to_toml_string(),
+            secret: Some(secret),
+            external_secret: None,
+            external: Vec::new(),
+            deadline,
+            hang: deadline * scenario.faults.hang_ticks_to_crash,
+            clock: scenario.clock.clone(),
+            serves: None,
+        },
+        Box::new(route),
+        Vec::new(),
+    )
     .map_err(crate::process::ProcessError::from)?;
     let mut agents = SocketAgents {
-        hub,
+        exchange,
         children: Vec::with_capacity(n),
         goal_types: world.goal_types(),
     };
     let exe = executable()?;
-    let socket = scratch.join("world.sock");
     let place = RunPlace {
         run_id: &run_id,
         secret,
@@ -262,23 +285,7 @@ pub fn run_attempt(
         )?;
         agents.children.push(child);
     }
-    let children = &mut agents.children;
-    let admitted = agents.hub.admit(|| {
-        for (robot, child) in children.iter_mut().enumerate() {
-            if let Ok(Some(status)) = child.try_wait() {
-                return Err(TransportError::Protocol(format!(
-                    "robot {robot}'s agent exited ({status}) during admission; see {}",
-                    logs.join(format!("robot-{robot}.log")).display()
-                )));
-            }
-        }
-        Ok(())
-    });
-    match admitted {
-        Ok(()) => {}
-        Err(HubError::Stopped) => return Err(TrialError::Interrupted { tick: 0 }),
-        Err(HubError::Transport(e)) => return Err(crate::process::ProcessError::from(e).into()),
-    }
+    admit(&mut agents, &logs, &options.stop, &scenario.faults)?;
 
     let mut recording = Recording {
         recorder: Recorder::new(scenario, options.trajectory_every),
@@ -293,13 +300,11 @@ pub fn run_attempt(
         &mut recording,
     );
     agents.wind_down(EXIT_GRACE);
-    let dropped = agents.hub.drops().clone();
+    let dropped = agents.exchange.drops().clone();
     match ended {
         Ok(_) => {}
-        Err(LockstepError::WorldKilled { .. }) => {
-            return Err(TrialError::Unsupported(
-                "the socket peer cannot kill its world".into(),
-            ))
+        Err(e @ (LockstepError::Unsupported(_) | LockstepError::WorldKilled { .. })) => {
+            return Err(TrialError::Unsupported(format!("the socket peer: {e}")))
         }
         Err(LockstepError::Failed(e)) => return Err(TrialError::Engine(e.to_string())),
     }

@@ -6,15 +6,15 @@
 //! `faults.checkpoint_every` ticks, before it sends the command of that tick (so the world holds
 //! the command only once the checkpoint is whole); with `resume` it starts from that checkpoint
 //! (a corrupt or foreign one is refused with the reason, and the brain starts with an empty map).
-//! With `--socket` it joins over a Unix domain socket instead (the socket peer, `link::socket`):
-//! with `--connect` it joins a world on another host over Zenoh (`link::remote`); one loop,
-//! [`drive`], steps the brain over any of these links ([`TickLink`]).
+//! With `--socket` it joins over a Unix domain socket instead (the socket peer, `link::socket`);
+//! one loop, [`drive`], steps the brain over either link ([`TickLink`]). An agent on another
+//! host than the world's is an ordinary agent of its host's relay (`cogswarm agents`), on
+//! iceoryx2 like any other.
 //!
 //! The `robot-agent` binary and `cogswarm agent` are thin commands over [`run`].
 
 use crate::{checkpoint, maps, Brain, StepOutput};
 use link::frames::FrameNext;
-use link::remote::{RemoteAgent, RemoteEndpoints, RemoteJoin, TlsFiles};
 use link::socket::SocketAgent;
 use link::{AgentLink, JoinError, JoinOptions, Next, TransportError};
 use proto::{Command, PeerPose, Scenario};
@@ -53,44 +53,8 @@ pub struct AgentArgs {
     pub resume: bool,
     /// Join over this Unix domain socket instead of iceoryx2 (the socket peer of `cogswarm
     /// bench`; the run id still tags the messages).
-    #[arg(long, value_name = "PATH", conflicts_with = "connect")]
+    #[arg(long, value_name = "PATH")]
     pub socket: Option<PathBuf>,
-    /// Join over Zenoh at this endpoint of the world (an agent on another host; repeatable):
-    /// `tcp/127.0.0.1:PORT` on loopback, `tls/HOST:PORT` with the certificates otherwise. The
-    /// agent shows the secret in `COGSWARM_RUN_SECRET`.
-    #[arg(long, value_name = "ENDPOINT")]
-    pub connect: Vec<String>,
-    /// TLS: the CA certificate (PEM) that signed the world's and this agent's certificates.
-    #[arg(long, value_name = "FILE")]
-    pub tls_ca: Option<PathBuf>,
-    /// TLS: this agent's certificate (PEM).
-    #[arg(long, value_name = "FILE")]
-    pub tls_cert: Option<PathBuf>,
-    /// TLS: this agent's private key (PEM).
-    #[arg(long, value_name = "FILE")]
-    pub tls_key: Option<PathBuf>,
-    /// The Zenoh lease (ms): how soon a world that drops off the network is seen gone.
-    #[arg(long, value_name = "MS", default_value_t = link::remote::DEFAULT_LEASE_MS)]
-    pub lease_ms: u64,
-    /// With --connect: a refused join is asked again for this long (ms; a restarted agent whose
-    /// world has not yet seen its predecessor's crash). 0: a refusal is final.
-    #[arg(long, value_name = "MS", default_value_t = 0, requires = "connect")]
-    pub rejoin_for_ms: u64,
-}
-
-impl AgentArgs {
-    /// The Zenoh endpoints of `--connect` with their TLS files and lease, checked.
-    pub fn remote_endpoints(&self) -> Result<RemoteEndpoints, TransportError> {
-        let tls = TlsFiles::from_flags(
-            self.tls_ca.clone(),
-            self.tls_cert.clone(),
-            self.tls_key.clone(),
-        )?;
-        let mut endpoints = RemoteEndpoints::new(self.connect.clone(), tls);
-        endpoints.lease_ms = self.lease_ms;
-        endpoints.check()?;
-        Ok(endpoints)
-    }
 }
 
 /// What an agent's link gave for the next tick, the brain stepped on it.
@@ -161,12 +125,11 @@ macro_rules! frame_tick_link {
 }
 
 frame_tick_link!(SocketAgent);
-frame_tick_link!(RemoteAgent);
 
 /// Exit code of an agent whose join was refused.
 pub const EXIT_REFUSED: u8 = 2;
-/// Exit code of an agent that found its world gone (a remote agent: the run is over or failed,
-/// restarting it is of no use).
+/// Exit code of an agent that found its world gone (the run is over or failed: restarting it
+/// is of no use).
 pub const EXIT_WORLD_GONE: u8 = 3;
 
 /// Why an agent stopped before the end of the run.
@@ -210,24 +173,6 @@ pub fn run(args: &AgentArgs) -> Result<(), AgentError> {
     if let Some(path) = &args.socket {
         let secret = link::secret::secret_from_env(link::secret::SECRET_ENV)?.unwrap_or(0);
         let (link, joined) = SocketAgent::join(path, &args.run_id, id, secret, connect_timeout)?;
-        return drive(link, &joined.scenario, args);
-    }
-    if !args.connect.is_empty() {
-        let secret = link::secret::secret_from_env(link::secret::SECRET_ENV)?.ok_or(
-            TransportError::Secret {
-                var: link::secret::SECRET_ENV,
-                reason: "unset: a remote agent shows the run's secret to join".into(),
-            },
-        )?;
-        let (link, joined) = RemoteAgent::join(&RemoteJoin {
-            run_id: args.run_id.clone(),
-            robot: id,
-            secret,
-            endpoints: args.remote_endpoints()?,
-            connect_timeout,
-            world_timeout: Duration::from_millis(args.world_timeout_ms),
-            rejoin_for: Duration::from_millis(args.rejoin_for_ms),
-        })?;
         return drive(link, &joined.scenario, args);
     }
     let mut options = JoinOptions::new(&args.run_id, id);

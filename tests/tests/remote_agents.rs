@@ -1,9 +1,11 @@
-//! Agents on another host, end to end: `cogswarm run --remote` serves some robots over Zenoh and
-//! `cogswarm agents` drives them from another "host". As root, each host is its own network
-//! namespace joined by a veth pair, and the link is mutual TLS with certificates made here by
-//! `openssl`; otherwise (no root, or no `ip netns`) the hosts share 127.0.0.1 with plain TCP,
-//! and the tests that need a cut link say why they are skipped. The remote agents never touch
-//! iceoryx2: no shared memory is shared with the world.
+//! Agents on other hosts, end to end: `cogswarm run --remote` serves some robots over Zenoh and
+//! `cogswarm agents` on another "host" is that host's relay: it joins once for its robots and
+//! runs their agents on its own iceoryx2 services. As root, the world's host and the agents' host
+//! are network namespaces joined by a veth pair, and the link is mutual TLS with certificates made
+//! here by `openssl` (one per host, named for it); otherwise (no root, or no `ip netns`) the hosts
+//! share 127.0.0.1 with plain TCP, and the tests that need a cut link or certificates say why they
+//! are skipped. No shared memory is shared between the world and a relay (each has its own run
+//! key), and none is left behind by either.
 //!
 //! Zenoh's multicast scouting is off (the link's configuration); every address is the veth's or
 //! loopback.
@@ -230,6 +232,8 @@ impl Certificates {
         for (name, ca, san) in [
             ("world", "ca", format!("IP:{world_ip},IP:127.0.0.1")),
             ("agent", "ca", "DNS:agent".to_string()),
+            ("hostb", "ca", "DNS:hostb".to_string()),
+            ("hostc", "ca", "DNS:hostc".to_string()),
             ("rogue", "rogue-ca", "DNS:agent".to_string()),
         ] {
             let mut args = strings(&["req"]);
@@ -271,7 +275,7 @@ impl Certificates {
         }
     }
 
-    /// `--tls-ca --tls-cert --tls-key` of `name` (`world`, `agent`, `rogue`).
+    /// `--tls-ca --tls-cert --tls-key` of `name` (`world`, `agent`, `hostb`, `hostc`, `rogue`).
     fn flags(&self, name: &str) -> Vec<String> {
         let ca = if name == "rogue" { "rogue-ca" } else { "ca" };
         let p = |f: String| self.dir.join(f).display().to_string();
@@ -305,34 +309,78 @@ fn start_run(hosts: &Hosts, out: &Path, run_id: &str, port: u16, extra: &[&str])
     )
 }
 
-/// `cogswarm agents` on the agents' host for `robots`.
+/// `cogswarm agents` on the agents' host for `robots`, as the host named `agent` (with the
+/// `agent` certificate).
 fn start_agents(hosts: &Hosts, dir: &Path, run_id: &str, port: u16, robots: &str) -> Reaped {
+    start_relay(hosts, dir, run_id, port, robots, "agent", hosts.tls(true))
+}
+
+/// `cogswarm agents` on the agents' host for `robots` as host `host`, with the TLS flags `tls`;
+/// its agents' logs and checkpoints under `dir`/`host`-logs and `dir`/`host`-checkpoints.
+fn start_relay(
+    hosts: &Hosts,
+    dir: &Path,
+    run_id: &str,
+    port: u16,
+    robots: &str,
+    host: &str,
+    tls: Vec<String>,
+) -> Reaped {
+    Reaped(
+        relay_command(hosts, dir, run_id, port, robots, host, tls)
+            .args(["--connect-timeout-s", "20"])
+            .spawn()
+            .expect("cogswarm agents starts"),
+    )
+}
+
+fn relay_command(
+    hosts: &Hosts,
+    dir: &Path,
+    run_id: &str,
+    port: u16,
+    robots: &str,
+    host: &str,
+    tls: Vec<String>,
+) -> Command {
     let mut args = strings(&[
         "agents",
         "--run-id",
         run_id,
         "--robots",
         robots,
+        "--host",
+        host,
         "--connect",
     ]);
     args.push(hosts.endpoint(port));
-    args.extend(hosts.tls(true));
+    args.extend(tls);
     args.extend([
         "--log-dir".into(),
-        dir.join("agent-logs").display().to_string(),
+        dir.join(format!("{host}-logs")).display().to_string(),
     ]);
     args.extend([
         "--checkpoint-dir".into(),
-        dir.join("agent-checkpoints").display().to_string(),
+        dir.join(format!("{host}-checkpoints"))
+            .display()
+            .to_string(),
     ]);
-    Reaped(
-        hosts
-            .cogswarm(true, &args)
-            // Each agent's log says when it joined.
-            .env("COGSWARM_LOG", "warn,link::remote=info")
-            .spawn()
-            .expect("cogswarm agents starts"),
-    )
+    let mut c = hosts.cogswarm(true, &args);
+    // Each agent's log says when it joined; the relay's, what it ignored.
+    c.env("COGSWARM_LOG", "warn,link::agent=info");
+    c
+}
+
+/// The shared-memory files of iceoryx2 and Zenoh in /dev/shm.
+fn shm_files() -> std::collections::BTreeSet<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with("csw") || n.ends_with(".zenoh"))
+                .collect()
+        })
+        .unwrap_or_default()
 }
 
 fn finish(run: &mut Reaped, within: Duration) -> (std::process::ExitStatus, String) {
@@ -348,8 +396,8 @@ fn finish(run: &mut Reaped, within: Duration) -> (std::process::ExitStatus, Stri
 /// Runs 20 robots for `steps` (seed 11) with robots 10-19 on the agents' host, with
 /// `zenoh-rogue` beside them if `rogue`; checks that the results are the in-process engine's
 /// (summary field for field, `robots.csv` and `modes.csv` byte for byte) and returns the run's
-/// `transport.json`, what the rogue said it sent and the test's folder (the remote agents' logs
-/// are in its `agent-logs`).
+/// `transport.json`, what the rogue said it sent, the relay's stderr and the test's folder (the
+/// agents' logs are in its `agent-logs`).
 fn remote_run_equals_inproc(
     name: &str,
     steps: &str,
@@ -357,6 +405,28 @@ fn remote_run_equals_inproc(
 ) -> (
     serde_json::Value,
     Option<serde_json::Value>,
+    String,
+    tempfile::TempDir,
+) {
+    let (transport, sent, mut relays, dir) =
+        split_run_equals_inproc(name, steps, rogue, &[("10-19", "agent")], false);
+    (transport, sent, relays.remove(0), dir)
+}
+
+/// Runs 20 robots for `steps` (seed 11) with each range of `split` served by the relay of its
+/// host (`--remote RANGE@HOST` when `named`, else `--remote RANGE`), and `zenoh-rogue` beside
+/// the first if `rogue`; checks the results against the in-process engine's, and that neither
+/// the world nor a relay left shared memory behind.
+fn split_run_equals_inproc(
+    name: &str,
+    steps: &str,
+    rogue: bool,
+    split: &[(&str, &str)],
+    named: bool,
+) -> (
+    serde_json::Value,
+    Option<serde_json::Value>,
+    Vec<String>,
     tempfile::TempDir,
 ) {
     let hosts = Hosts::new();
@@ -365,15 +435,43 @@ fn remote_run_equals_inproc(
     let port = hosts.port();
     let common = ["--robots", "20", "--steps", steps, "--seed", "11"];
     let out = dir.path().join("remote");
-    let mut extra = vec!["--remote", "10-19"];
+    let shm_before = shm_files();
+    let remote: Vec<String> = split
+        .iter()
+        .map(|(range, host)| {
+            if named {
+                format!("{range}@{host}")
+            } else {
+                range.to_string()
+            }
+        })
+        .collect();
+    let mut extra: Vec<&str> = Vec::new();
+    for r in &remote {
+        extra.extend(["--remote", r.as_str()]);
+    }
     extra.extend(common);
     let mut run = start_run(&hosts, &out, &run_id, port, &extra);
-    let mut agents = start_agents(&hosts, dir.path(), &run_id, port, "10-19");
-    let rogue = rogue.then(|| start_rogue(&hosts, &run_id, port));
+    let mut relays: Vec<Reaped> = split
+        .iter()
+        .map(|(range, host)| {
+            let tls = match &hosts.certs {
+                Some(c) => c.flags(host),
+                None => Vec::new(),
+            };
+            start_relay(&hosts, dir.path(), &run_id, port, range, host, tls)
+        })
+        .collect();
+    let first_robot = split[0].0.split(['-', ',']).next().unwrap().to_string();
+    let rogue = rogue.then(|| start_rogue(&hosts, &run_id, split[0].1, &first_robot, port));
     let (status, stderr) = finish(&mut run, Duration::from_secs(120));
     assert!(status.success(), "cogswarm run --remote failed: {stderr}");
-    let (status, stderr) = finish(&mut agents, Duration::from_secs(30));
-    assert!(status.success(), "cogswarm agents failed: {stderr}");
+    let mut relay_logs = Vec::new();
+    for relay in &mut relays {
+        let (status, stderr) = finish(relay, Duration::from_secs(30));
+        assert!(status.success(), "cogswarm agents failed: {stderr}");
+        relay_logs.push(stderr);
+    }
     let sent = rogue.map(rogue_sent);
 
     let inproc = run_ok(
@@ -390,9 +488,23 @@ fn remote_run_equals_inproc(
             "{file} differs from the in-process engine's"
         );
     }
+    // Nothing of this run's, world or relays, is left in /dev/shm (other tests' files may come
+    // and go meanwhile: only the new ones of this run's keys, and any Zenoh segment, count).
+    let mut keys = vec![link::run::shm_prefix(&run_id)];
+    for (_, host) in split {
+        keys.push(link::run::shm_prefix(&link::hosts::local_run_id(
+            &run_id, host,
+        )));
+    }
+    let left: Vec<String> = shm_files()
+        .difference(&shm_before)
+        .filter(|f| f.ends_with(".zenoh") || keys.iter().any(|k| f.starts_with(k.as_str())))
+        .cloned()
+        .collect();
+    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
     let transport = read_json(&out.join("transport.json"));
     eprintln!("transport.json: {transport}");
-    (transport, sent, dir)
+    (transport, sent, relay_logs, dir)
 }
 
 #[test]
@@ -400,12 +512,12 @@ fn remote_agents_on_another_host_give_the_in_process_summary_field_for_field() {
     remote_run_equals_inproc("eq", "800", false);
 }
 
-/// `zenoh-rogue` on the agents' host, with the agents' certificate but not the secret: commands
-/// in robot 12's agent's name, frames to robot 13's agent.
-fn start_rogue(hosts: &Hosts, run_id: &str, port: u16) -> Child {
+/// `zenoh-rogue` on the agents' host, with the agents' certificate but not the secret: answers
+/// with a command for `robot` in the name of `host`'s relay, frames to that relay.
+fn start_rogue(hosts: &Hosts, run_id: &str, host: &str, robot: &str, port: u16) -> Child {
     let mut rogue = hosts.on_host(true, &binary("zenoh-rogue"));
     rogue
-        .args([run_id, "12", "13", &hosts.endpoint(port)])
+        .args([run_id, host, robot, &hosts.endpoint(port)])
         .args(hosts.tls(true))
         .args(["--for-s", "120"])
         .stdout(Stdio::piped())
@@ -428,14 +540,15 @@ fn rogue_sent(rogue: Child) -> serde_json::Value {
 }
 
 /// A party inside the run's network (on the agents' host, with the agents' certificate) but
-/// without the secret reads robot 12's node (from its liveliness token) and the ticks (from
-/// robot 13's frames), and every tick sends the world a command in robot 12's agent's name (bare
-/// and with a made-up seal) and robot 13's agent a made-up frame and a replayed one. The world
-/// takes no command (each is counted), no forged frame reaches the agent (the world's access
-/// control refuses them on arrival), and the run is the in-process engine's, field for field.
+/// without the secret reads the relay's node (from its liveliness token) and the ticks (from the
+/// host's frames), and every tick sends the world an answers frame in the relay's name with a
+/// command for robot 10 (bare and with a made-up seal), and the relay a made-up frame and a
+/// replayed one. The world takes no command (each is counted), no forged frame reaches the relay
+/// (the world's access control refuses them on arrival), and the run is the in-process engine's,
+/// field for field.
 #[test]
 fn a_party_with_the_certificate_but_not_the_secret_can_neither_drive_nor_mislead_a_robot() {
-    let (transport, sent, dir) = remote_run_equals_inproc("rogue", "1500", true);
+    let (transport, sent, relay_log, dir) = remote_run_equals_inproc("rogue", "1500", true);
     let sent = sent.expect("the rogue ran");
     assert!(sent["commands"].as_u64().unwrap() >= 20, "{sent}");
     assert!(sent["replays"].as_u64().unwrap() >= 10, "{sent}");
@@ -445,11 +558,110 @@ fn a_party_with_the_certificate_but_not_the_secret_can_neither_drive_nor_mislead
     assert!(dropped["unsealed"].as_u64().unwrap() >= 10, "{dropped}");
     assert!(dropped["malformed"].as_u64().unwrap() >= 10, "{dropped}");
     let log = std::fs::read_to_string(dir.path().join("agent-logs/robot-13.log")).unwrap();
-    assert!(log.contains("joined over Zenoh"), "{log}");
+    assert!(log.contains("joined"), "{log}");
     assert!(
-        !log.contains("ignored"),
-        "a forged frame reached the agent: {log}"
+        !relay_log.contains("ignored"),
+        "a forged frame reached the relay: {relay_log}"
     );
+}
+
+/// Two agent hosts, each named for the robots given to it (`--remote 0-4@hostb --remote
+/// 10-14@hostc`), each relay with its own certificate: the run equals the in-process run.
+#[test]
+fn two_agent_hosts_give_the_in_process_results() {
+    split_run_equals_inproc(
+        "two",
+        "600",
+        false,
+        &[("0-4", "hostb"), ("10-14", "hostc")],
+        true,
+    );
+}
+
+/// A host that asks for robots given to another host is refused, naming the host they are given
+/// to; and with certificates, a relay that calls itself `hostb` but holds `hostc`'s certificate
+/// is never heard (the world's access control keeps each named host's certificate to its own
+/// host's keys).
+#[test]
+fn a_host_asking_for_another_hosts_robots_is_refused() {
+    let hosts = Hosts::new();
+    let dir = temp_dir();
+    let run_id = format!("t-remote-other-{}", std::process::id());
+    let port = hosts.port();
+    let out = dir.path().join("run");
+    let mut run = start_run(
+        &hosts,
+        &out,
+        &run_id,
+        port,
+        &[
+            "--remote",
+            "2-3@hostb",
+            "--remote",
+            "1@hostc",
+            "--robots",
+            "4",
+            "--steps",
+            "300",
+        ],
+    );
+    let tls = |name: &str| hosts.certs.as_ref().map_or(Vec::new(), |c| c.flags(name));
+    let other = relay_command(
+        &hosts,
+        dir.path(),
+        &run_id,
+        port,
+        "2-3",
+        "hostc",
+        tls("hostc"),
+    )
+    .args(["--connect-timeout-s", "20"])
+    .output()
+    .expect("cogswarm agents runs");
+    let stderr = String::from_utf8_lossy(&other.stderr);
+    assert_eq!(other.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("given to host \"hostb\""), "{stderr}");
+    if hosts.certs.is_some() {
+        let mut posing = relay_command(
+            &hosts,
+            dir.path(),
+            &run_id,
+            port,
+            "2-3",
+            "hostb",
+            tls("hostc"),
+        );
+        posing.args(["--connect-timeout-s", "5"]);
+        let posing = posing.output().expect("cogswarm agents runs");
+        let stderr = String::from_utf8_lossy(&posing.stderr);
+        assert!(!posing.status.success(), "{stderr}");
+        assert!(stderr.contains("no answer"), "{stderr}");
+    }
+    // The right hosts serve them, and the run completes.
+    let mut c = start_relay(
+        &hosts,
+        dir.path(),
+        &run_id,
+        port,
+        "1",
+        "hostc",
+        tls("hostc"),
+    );
+    let mut right = start_relay(
+        &hosts,
+        dir.path(),
+        &run_id,
+        port,
+        "2-3",
+        "hostb",
+        tls("hostb"),
+    );
+    let (status, stderr) = finish(&mut run, Duration::from_secs(60));
+    assert!(status.success(), "cogswarm run failed: {stderr}");
+    for relay in [&mut right, &mut c] {
+        let (status, stderr) = finish(relay, Duration::from_secs(30));
+        assert!(status.success(), "cogswarm agents failed: {stderr}");
+    }
 }
 
 /// The pid of the remote agent of `robot` among the children of `cogswarm agents` `parent`.
@@ -500,7 +712,7 @@ fn a_killed_remote_agent_is_seen_dead_and_restarted_on_its_host() {
     assert!(
         eventually(Duration::from_secs(20), || remote_agent_pid(parent, 6)
             .is_some_and(|p| p != victim)),
-        "cogswarm agents starts robot 6 again"
+        "its relay starts robot 6 again when the world asks"
     );
     let (status, stderr) = finish(&mut run, Duration::from_secs(180));
     assert!(status.success(), "cogswarm run failed: {stderr}");
@@ -571,7 +783,7 @@ fn a_remote_host_cut_off_ends_in_crashed_robots_and_a_complete_run() {
     // ones join within milliseconds), and admission ends with the last join.
     let joined = |k: u32| {
         std::fs::read_to_string(dir.path().join(format!("agent-logs/robot-{k}.log")))
-            .is_ok_and(|log| log.contains("joined over Zenoh"))
+            .is_ok_and(|log| log.contains("joined"))
     };
     assert!(
         eventually(Duration::from_secs(60), || (3..6).all(joined)),
@@ -600,17 +812,20 @@ fn a_remote_host_cut_off_ends_in_crashed_robots_and_a_complete_run() {
     for (k, r) in robots.iter().enumerate().skip(3) {
         assert_eq!(r["fate"], "crashed", "remote robot {k} crashed: {r}");
     }
-    // The agents on the cut host cannot reach anyone: `cogswarm agents` restarts the ones that
-    // failed and each gives up after its connect timeout. Not waited for here (the guard kills
-    // and reaps them).
+    // The relay on the cut host finds the world gone when its lease expires, and ends its
+    // agents. Not waited for here (the guard kills and reaps it).
     let ended = eventually(Duration::from_secs(5), || {
         agents.0.try_wait().ok().flatten().is_some()
     });
     eprintln!("cogswarm agents on the cut host ended within 5 s of the run: {ended}");
 }
 
+/// A relay without the right certificate never reaches the world, and one without any is
+/// refused before it sends anything; the world is not disturbed and the right relay serves the
+/// robot. A relay with the wrong secret is refused, and since nobody else can serve its robots,
+/// the world fails admission at once (not after the admission bound), naming them.
 #[test]
-fn a_remote_agent_without_the_certificate_or_the_secret_is_refused() {
+fn a_host_without_the_certificate_or_the_secret_is_refused() {
     let hosts = Hosts::new();
     let dir = temp_dir();
     let run_id = format!("t-remote-refuse-{}", std::process::id());
@@ -623,42 +838,26 @@ fn a_remote_agent_without_the_certificate_or_the_secret_is_refused() {
         port,
         &["--remote", "1", "--robots", "2", "--steps", "300"],
     );
-    let agent = |tls: Vec<String>, secret: &str| {
-        let mut args = strings(&[
-            "agent",
-            "--run-id",
-            &run_id,
-            "--id",
-            "1",
-            "--connect-timeout-s",
-            "6",
-            "--connect",
-        ]);
-        args.push(hosts.endpoint(port));
-        args.extend(tls);
-        let mut c = hosts.cogswarm(true, &args);
+    let relay = |tls: Vec<String>, secret: &str| {
+        let mut c = relay_command(&hosts, dir.path(), &run_id, port, "1", "agent", tls);
+        c.args(["--connect-timeout-s", "6"]);
         c.env("COGSWARM_RUN_SECRET", secret);
-        c.output().expect("cogswarm agent runs")
+        c.output().expect("cogswarm agents runs")
     };
-    // The wrong secret: refused by the world, naming it.
-    let wrong = agent(hosts.tls(true), "777");
-    let stderr = String::from_utf8_lossy(&wrong.stderr);
-    assert_eq!(wrong.status.code(), Some(2), "{stderr}");
-    assert!(stderr.contains("secret does not match"), "{stderr}");
     if let Some(certs) = &hosts.certs {
         // A certificate of another CA: the TLS handshake fails, the join is never heard.
-        let rogue = agent(certs.flags("rogue"), SECRET);
+        let rogue = relay(certs.flags("rogue"), SECRET);
         let stderr = String::from_utf8_lossy(&rogue.stderr);
         assert!(!rogue.status.success(), "{stderr}");
         assert!(stderr.contains("cannot reach the world"), "{stderr}");
         // No certificate at all over the network: refused before anything is sent.
-        let naked = agent(Vec::new(), SECRET);
+        let naked = relay(Vec::new(), SECRET);
         let stderr = String::from_utf8_lossy(&naked.stderr);
         assert!(!naked.status.success(), "{stderr}");
         assert!(stderr.contains("--tls-ca"), "{stderr}");
     }
-    // The world was not disturbed: the right agent joins and the run completes.
-    let right = agent(hosts.tls(true), SECRET);
+    // The world was not disturbed: the right relay joins and the run completes.
+    let right = relay(hosts.tls(true), SECRET);
     assert!(
         right.status.success(),
         "{}",
@@ -668,6 +867,50 @@ fn a_remote_agent_without_the_certificate_or_the_secret_is_refused() {
     assert!(status.success(), "cogswarm run failed: {stderr}");
     let summary = read_json(&out.join("summary.json"));
     assert_eq!(summary["complete"], true);
+
+    // The wrong secret: the relay is refused (exit 2, naming the secret), and the world fails
+    // admission at once.
+    let run_id = format!("t-remote-secret-{}", std::process::id());
+    let out = dir.path().join("wrong");
+    let started = Instant::now();
+    let mut run = start_run(
+        &hosts,
+        &out,
+        &run_id,
+        port + 1,
+        &["--remote", "2-3", "--robots", "4", "--steps", "300"],
+    );
+    let mut c = relay_command(
+        &hosts,
+        dir.path(),
+        &run_id,
+        port + 1,
+        "2-3",
+        "agent",
+        hosts.tls(true),
+    );
+    c.args(["--connect-timeout-s", "20"]);
+    c.env("COGSWARM_RUN_SECRET", "777");
+    let wrong = c.output().expect("cogswarm agents runs");
+    let stderr = String::from_utf8_lossy(&wrong.stderr);
+    assert_eq!(wrong.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("secret does not match"), "{stderr}");
+    let (status, stderr) = finish(&mut run, Duration::from_secs(30));
+    let took = started.elapsed();
+    assert!(
+        !status.success(),
+        "the run went on without its remote robots"
+    );
+    assert!(stderr.contains("robots 2-3"), "{stderr}");
+    assert!(stderr.contains("secret does not match"), "{stderr}");
+    assert!(
+        took < Duration::from_secs(30),
+        "admission failed after {took:?}: the admission bound is 60 s"
+    );
+    eprintln!(
+        "a wrong secret failed admission {:.1} s after the start",
+        took.as_secs_f64()
+    );
 }
 
 /// Remote settings that cannot work are refused before anything starts, each naming what is
@@ -723,9 +966,9 @@ fn remote_settings_that_cannot_work_are_refused_up_front() {
         "--tls-ca",
     );
     refused(
-        &[&["--remote", "1", "--kill", "1@10"][..], &listen].concat(),
+        &[&["--remote", "1@Host_B"][..], &listen].concat(),
         true,
-        "robot 1 is remote",
+        "host name",
     );
     refused(
         &[

@@ -5,7 +5,7 @@
 //! thin commands over [`serve`].
 
 use crate::external::ExternalBodies;
-use crate::lockstep::{self, Agents, Interrupt, LockstepError, TickSink};
+use crate::lockstep::{self, AgentFaults, Agents, Interrupt, LockstepError, TickSink};
 use crate::World;
 use link::body_hub::BodyReading;
 use link::hub::{EventsOut, HubBounds, HubError, HubOptions, RemoteHubOptions, WorldHub};
@@ -57,10 +57,11 @@ pub struct WorldArgs {
     /// `COGSWARM_EXTERNAL_SECRET`, which admits no other robot.
     #[arg(long, value_name = "K")]
     pub external: Vec<u32>,
-    /// A robot whose agent runs on another host and joins over Zenoh (repeatable), with the
-    /// secret in `COGSWARM_EXTERNAL_SECRET`.
-    #[arg(long, value_name = "K", requires = "listen")]
-    pub remote: Vec<u32>,
+    /// A robot whose agent runs on another host and joins through that host's relay over Zenoh
+    /// (repeatable), with the secret in `COGSWARM_EXTERNAL_SECRET`; `K@HOST`: only the host
+    /// named HOST (its certificate's name) may serve it.
+    #[arg(long, value_name = "K[@HOST]", requires = "listen", value_parser = remote_robot)]
+    pub remote: Vec<(u32, Option<String>)>,
     /// A Zenoh endpoint to serve remote agents on (repeatable): `tcp/127.0.0.1:PORT` on
     /// loopback, `tls/ADDRESS:PORT` with the certificates otherwise.
     #[arg(long, value_name = "ENDPOINT")]
@@ -79,6 +80,21 @@ pub struct WorldArgs {
     pub lease_ms: u64,
 }
 
+/// A `--remote` value: a robot, and the host it must run on after an `@`.
+fn remote_robot(text: &str) -> Result<(u32, Option<String>), String> {
+    let (robot, host) = match text.split_once('@') {
+        Some((r, h)) => {
+            link::hosts::check_host_name(h)?;
+            (r, Some(h.to_string()))
+        }
+        None => (text, None),
+    };
+    let robot = robot
+        .parse::<u32>()
+        .map_err(|e| format!("{robot:?} is not a robot id: {e}"))?;
+    Ok((robot, host))
+}
+
 impl WorldArgs {
     pub fn options(&self) -> Result<ServeOptions, TransportError> {
         let remote = if self.remote.is_empty() {
@@ -93,7 +109,8 @@ impl WorldArgs {
             endpoints.lease_ms = self.lease_ms;
             endpoints.check()?;
             Some(RemoteHubOptions {
-                robots: self.remote.clone(),
+                robots: self.remote.iter().map(|(k, _)| *k).collect(),
+                hosts: self.remote.iter().map(|(_, h)| h.clone()).collect(),
                 endpoints,
             })
         };
@@ -218,7 +235,7 @@ impl HubAgents {
     }
 }
 
-impl Agents for HubAgents {
+impl AgentFaults for HubAgents {
     fn kill(&mut self, tick: u64, robot: u32) -> Result<Option<f64>, Interrupt> {
         let started = self.stopped_at[robot as usize]
             .take()
@@ -298,6 +315,12 @@ impl Agents for HubAgents {
 
     fn kill_world(&mut self, tick: u64) -> Result<(), Interrupt> {
         Err(self.hub.await_own_death(tick).into())
+    }
+}
+
+impl Agents for HubAgents {
+    fn faults(&mut self) -> Option<&mut dyn AgentFaults> {
+        Some(self)
     }
 
     fn exchange(
@@ -493,6 +516,7 @@ pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeE
         bridged: scenario.bridge.robots.clone(),
         clock: scenario.clock.clone(),
         remote: options.remote.clone(),
+        serves: None,
     })?;
     match hub.admit() {
         Ok(()) => {}

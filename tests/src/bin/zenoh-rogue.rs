@@ -1,36 +1,40 @@
 //! `zenoh-rogue`: a party inside a run's Zenoh network (it holds a certificate the world trusts)
-//! that does not hold the run's secret, for the remote-agents tests. It learns the node of robot
-//! K's agent from its liveliness token and the tick from the world's frames on `down/F` (robot
-//! F's), as any such party can, then on every frame it sees:
-//! - sends the world a command for that tick in robot K's agent's name, once bare and once with
-//!   a seal it had to make up (the world must drop both, and count the second as unsealed);
-//! - sends robot F's agent a tick frame for the next tick (a made-up seal), and the frame of the
-//!   tick before (a genuine frame, replayed): the world's access control must refuse both on
-//!   arrival, and the agent would ignore them.
+//! that does not hold the run's secret, for the agent-host tests. It learns the node of host
+//! H's relay from its liveliness token and the tick from the world's frames on H's `down` key,
+//! as any such party can, then on every tick frame it sees:
+//! - sends the world an answers frame for that tick in the relay's name, with a command for
+//!   robot K, once bare and once with a seal it had to make up (the world must drop both, and
+//!   count the second as unsealed);
+//! - sends the relay a tick frame for the next tick (a made-up seal), and the frame of the tick
+//!   before (a genuine frame, replayed): the world's access control must refuse both on arrival,
+//!   and the relay would ignore them.
 //!
 //! It ends when the world's liveliness token goes, or after `--for-s`, and prints what it sent as
 //! one JSON line: `{"commands": N, "frames": N, "replays": N}`.
 //!
-//! usage: zenoh-rogue RUN_ID K F ENDPOINT [--tls-ca CA --tls-cert CERT --tls-key KEY] [--for-s S]
+//! usage: zenoh-rogue RUN_ID HOST K ENDPOINT [--tls-ca CA --tls-cert CERT --tls-key KEY] [--for-s S]
 
-use link::frames::agent_message_bytes;
 use link::remote::{RemoteEndpoints, TlsFiles, SEAL_LEN};
 use link::run::run_tag;
-use proto::wire::{AgentMessage, WireHeader, KIND_COMMAND};
+use proto::wire::AgentMessage;
 use std::time::{Duration, Instant};
 use zenoh::sample::{Locality, SampleKind};
 use zenoh::Wait;
 
+/// The kinds of `link::hosts`' frames this party forges: a tick frame (world to host) and an
+/// answers frame (host to world).
+const HOST_TICK: u8 = 25;
+const HOST_ANSWERS: u8 = 26;
+
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let usage = "usage: zenoh-rogue RUN_ID K F ENDPOINT [--tls-ca CA --tls-cert CERT \
+    let usage = "usage: zenoh-rogue RUN_ID HOST K ENDPOINT [--tls-ca CA --tls-cert CERT \
                  --tls-key KEY] [--for-s S]";
-    let [run_id, robot, framed, endpoint, rest @ ..] = &args[..] else {
+    let [run_id, host, robot, endpoint, rest @ ..] = &args[..] else {
         eprintln!("{usage}");
         std::process::exit(2);
     };
     let robot: u32 = robot.parse().expect("a robot id");
-    let framed: u32 = framed.parse().expect("a robot id");
     let flag = |name: &str| {
         rest.iter()
             .position(|a| a == name)
@@ -51,17 +55,17 @@ fn main() {
     let session = zenoh::open(config).wait().expect("the world's network");
     let until = Instant::now() + run_for;
 
-    // The agent's node, from its liveliness token.
+    // The relay's node, from its liveliness token.
     let alive = session
         .liveliness()
-        .declare_subscriber(format!("cogswarm/{run_id}/alive/{robot}/*"))
+        .declare_subscriber(format!("cogswarm/{run_id}/host/{host}/alive/*"))
         .history(true)
         .wait()
         .expect("a liveliness subscriber");
     let node = loop {
         assert!(
             Instant::now() < until,
-            "robot {robot}'s agent never showed itself"
+            "host {host}'s relay never showed itself"
         );
         if let Ok(Some(sample)) = alive.recv_timeout(Duration::from_millis(200)) {
             let key = sample.key_expr().as_str();
@@ -77,19 +81,17 @@ fn main() {
         .history(true)
         .wait()
         .expect("the world's liveliness");
-    let down_key = format!("cogswarm/{run_id}/down/{framed}");
-    let up_key = format!("cogswarm/{run_id}/up/{robot}");
+    let down_key = format!("cogswarm/{run_id}/host/{host}/down");
+    let up_key = format!("cogswarm/{run_id}/host/{host}/up");
     // The world's frames only: not the rogue's own puts on that key.
     let down = session
         .declare_subscriber(&down_key)
         .allowed_origin(Locality::Remote)
         .wait()
-        .expect("a subscriber on the agent's key");
+        .expect("a subscriber on the host's key");
     let tag = run_tag(run_id);
-    let node_id = [(node >> 64) as u64, node as u64];
     let (mut commands, mut frames, mut replays) = (0u64, 0u64, 0u64);
     let mut previous: Option<Vec<u8>> = None;
-    let mut bytes = Vec::new();
     while Instant::now() < until {
         if let Ok(Some(sample)) = world.try_recv() {
             if sample.kind() == SampleKind::Delete {
@@ -100,28 +102,45 @@ fn main() {
             continue;
         };
         let sealed = sample.payload().to_bytes().into_owned();
-        // [u32 length][u8 kind][body][seal]: a tick frame (kind 3) starts its body with the tick.
-        if sealed.len() < 5 + 8 + SEAL_LEN || sealed[4] != 3 {
+        // [u32 length][u8 kind][body][seal]: a tick frame's body starts with the tick.
+        if sealed.len() < 5 + 8 + SEAL_LEN || sealed[4] != HOST_TICK {
             continue;
         }
         let tick = u64::from_le_bytes(sealed[5..13].try_into().expect("8 bytes"));
-        let mut message = AgentMessage {
-            header: WireHeader::new(KIND_COMMAND, tag, tick, robot),
-            node_id,
-            ..AgentMessage::default()
+        let command = proto::Command {
+            robot_id: robot,
+            tick,
+            heading: 3.0,
+            speed: 1.0,
+            ..proto::Command::default()
         };
-        message.command.robot_id = robot;
-        message.command.tick = tick;
-        message.command.heading = 3.0;
-        message.command.speed = 1.0;
-        message.pose.robot_id = robot;
-        message.pose.tick = tick;
-        message.pose.alive = 1;
-        message.pose.imitation_target = -1;
-        agent_message_bytes(&mut bytes, &message);
-        let bare = bytes.clone();
-        bytes.extend_from_slice(&[0x5a; SEAL_LEN]);
-        for forged in [bare, bytes.clone()] {
+        let pose = proto::PeerPose {
+            robot_id: robot,
+            tick,
+            alive: 1,
+            imitation_target: -1,
+            ..proto::PeerPose::default()
+        };
+        let message = AgentMessage::command(tag, tick, robot, command, pose);
+        // [len][kind][relay node][tick][1 command][the message][0 lost]
+        let mut frame = vec![0, 0, 0, 0, HOST_ANSWERS];
+        frame.extend_from_slice(&node.to_le_bytes());
+        frame.extend_from_slice(&tick.to_le_bytes());
+        frame.extend_from_slice(&1u32.to_le_bytes());
+        // SAFETY: `AgentMessage` is `#[repr(C)]` plain data without padding (the contract's
+        // frames send it as its bytes).
+        frame.extend_from_slice(unsafe {
+            std::slice::from_raw_parts(
+                (&message as *const AgentMessage).cast::<u8>(),
+                std::mem::size_of::<AgentMessage>(),
+            )
+        });
+        frame.extend_from_slice(&0u32.to_le_bytes());
+        let len = (frame.len() - 4) as u32;
+        frame[..4].copy_from_slice(&len.to_le_bytes());
+        let bare = frame.clone();
+        frame.extend_from_slice(&[0x5a; SEAL_LEN]);
+        for forged in [bare, frame] {
             session.put(&up_key, forged).wait().expect("a put");
             commands += 1;
         }
