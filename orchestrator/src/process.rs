@@ -806,9 +806,14 @@ fn run_in(
     let mut stop_deadline = None;
     let mut finished = false;
     let mut last_reap = Instant::now();
+    // Tick 0 of a bridged run may wait for first poses (`bridge.first_pose_timeout_ms`).
+    let first_pose = match scenario.bridge.robots.is_empty() {
+        true => Duration::ZERO,
+        false => Duration::from_millis(scenario.bridge.first_pose_timeout_ms) + WATCHDOG_SLACK,
+    };
     let watchdog = options
         .watchdog
-        .unwrap_or_else(|| default_watchdog(&scenario.faults));
+        .unwrap_or_else(|| default_watchdog(&scenario.faults).max(first_pose));
     let mut last_event = Instant::now();
     let mut ticking = false;
     while !finished {

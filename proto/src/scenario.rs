@@ -137,6 +137,11 @@ pub struct BridgeParams {
     /// `clock.tick_ms`) since the last accepted one is refused as implausible.
     #[serde(default = "defaults::max_speed_factor")]
     pub max_speed_factor: f64,
+    /// Tick 0 waits this long at most for a first accepted pose of every bridged robot (ms):
+    /// a bridged body is never placed anywhere the world did not measure it. Expired, the run
+    /// fails naming the robots without one.
+    #[serde(default = "defaults::first_pose_timeout_ms")]
+    pub first_pose_timeout_ms: u64,
 }
 
 impl Default for BridgeParams {
@@ -145,6 +150,7 @@ impl Default for BridgeParams {
             robots: Vec::new(),
             pose_timeout_ms: defaults::pose_timeout_ms(),
             max_speed_factor: defaults::max_speed_factor(),
+            first_pose_timeout_ms: defaults::first_pose_timeout_ms(),
         }
     }
 }
@@ -425,6 +431,11 @@ mod defaults {
     pub fn max_speed_factor() -> f64 {
         3.0
     }
+
+    /// Time to start a robot's ROS stack and its tracker after the bridge joined.
+    pub fn first_pose_timeout_ms() -> u64 {
+        30_000
+    }
 }
 
 /// Lays `over` on `base`: a table present in both is laid over recursively, key by key; any
@@ -603,6 +614,12 @@ impl Scenario {
             return Err(bad(
                 "bridge.pose_timeout_ms",
                 format!("must lie in 1..=600000, got {}", b.pose_timeout_ms),
+            ));
+        }
+        if !(100..=3_600_000).contains(&b.first_pose_timeout_ms) {
+            return Err(bad(
+                "bridge.first_pose_timeout_ms",
+                format!("must lie in 100..=3600000, got {}", b.first_pose_timeout_ms),
             ));
         }
         if !(b.max_speed_factor.is_finite() && (1.0..=1000.0).contains(&b.max_speed_factor)) {
@@ -1028,6 +1045,10 @@ mod tests {
                 "`bridge.robots[1]`",
             ),
             ("[clock]\ntick_ms = 0\n", "`clock.tick_ms`"),
+            (
+                "[bridge]\nfirst_pose_timeout_ms = 50\n",
+                "`bridge.first_pose_timeout_ms`",
+            ),
             (
                 "[bridge]\nmax_speed_factor = 0.5\n",
                 "`bridge.max_speed_factor`",

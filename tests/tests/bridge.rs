@@ -3,7 +3,8 @@
 //! its own rmw_zenoh CDR over Zenoh) for `mock-robot` (a differential-drive stand-in for a ROS 2
 //! robot, speaking through `hiroz`), on 127.0.0.1 with multicast scouting off. Midway the mock is
 //! killed, then restarted: the bridge stops the robot, the world holds it, and it moves again
-//! without restarting the run.
+//! without restarting the run. The mock starts last: tick 0 waits for its first pose, so robot 3
+//! is never anywhere the robot was not (not at its simulated spawn, no jump to its real place).
 
 use std::process::{Command, Stdio};
 use std::time::Duration;
@@ -45,6 +46,52 @@ fn mock(port: u16, x: &str, y: &str) -> Reaped {
     )
 }
 
+/// The swarm's settings beside the bridge's (the spawn depends on them alone).
+const SWARM: [&str; 6] = [
+    "--set",
+    "imitation.eta=0.5",
+    "--set",
+    "perception.robot_sight_range=8.0",
+    "--set",
+    "perception.occlusion=false",
+];
+
+/// Robot `id`'s points `(tick, x, y)` in a run's trajectories.csv.
+fn points_of(out: &std::path::Path, id: &str) -> Vec<(u64, f64, f64)> {
+    let csv = std::fs::read_to_string(out.join("trajectories.csv")).unwrap();
+    csv.lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[1] == id).then(|| {
+                (
+                    f[0].parse().unwrap(),
+                    f[2].parse().unwrap(),
+                    f[3].parse().unwrap(),
+                )
+            })
+        })
+        .collect()
+}
+
+/// Where the world would have placed robot 3 had it been simulated: its point at tick 0 of the
+/// same swarm run in process for one tick (one move, at most 0.05 m, from the spawn).
+fn simulated_spawn(dir: &std::path::Path) -> (f64, f64) {
+    let out = dir.join("spawn");
+    let status = Command::new(binary("cogswarm"))
+        .args(["run", "--engine", "inproc", "--quiet", "--out"])
+        .arg(&out)
+        .args(["--robots", "4", "--steps", "1", "--trajectory-every", "1"])
+        .args(SWARM)
+        .env("COGSWARM_LOG", "warn")
+        .stdout(Stdio::null())
+        .status()
+        .expect("cogswarm starts");
+    assert!(status.success());
+    let (_, x, y) = points_of(&out, "3")[0];
+    (x, y)
+}
+
 #[test]
 fn a_mock_robot_through_the_bridge_moves_learns_is_imitated_and_survives_a_link_fault() {
     let dir = temp_dir();
@@ -68,13 +115,7 @@ fn a_mock_robot_through_the_bridge_moves_learns_is_imitated_and_survives_a_link_
             .args(["--clock", "realtime", "--tick-ms", &TICK_MS.to_string()])
             .args(["--trajectory-every", "1"])
             // Imitation often, and robots in sight across the arena.
-            .args([
-                "--set",
-                "imitation.eta=0.5",
-                "--set",
-                "perception.robot_sight_range=8.0",
-            ])
-            .args(["--set", "perception.occlusion=false"])
+            .args(SWARM)
             .env("COGSWARM_RUN_SECRET", SECRET)
             .env("COGSWARM_LOG", "warn")
             .stdout(Stdio::null())
@@ -149,22 +190,32 @@ fn a_mock_robot_through_the_bridge_moves_learns_is_imitated_and_survives_a_link_
 
     // Robot 3's trajectory is in the outputs, and it moved in each half (before the fault and
     // after the restart).
-    let csv = std::fs::read_to_string(out.join("trajectories.csv")).unwrap();
-    let points: Vec<(u64, f64, f64)> = csv
-        .lines()
-        .skip(1)
-        .filter_map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            (f[1] == "3").then(|| {
-                (
-                    f[0].parse().unwrap(),
-                    f[2].parse().unwrap(),
-                    f[3].parse().unwrap(),
-                )
-            })
-        })
-        .collect();
+    let points = points_of(&out, "3");
     assert!(points.len() as u64 > steps / 2, "{} points", points.len());
+
+    // No phantom: from tick 0 robot 3 stands where the mock is (0.5, -3), far from the spawn
+    // the world would have given it, and it never jumps there (the first 50 ticks come before
+    // the mock is killed, whatever the start-up took).
+    let spawn = simulated_spawn(dir.path());
+    let from = |p: (f64, f64), q: (f64, f64)| (p.0 - q.0).hypot(p.1 - q.1);
+    assert!(
+        from(spawn, (0.5, -3.0)) > 2.0,
+        "the test needs a spawn away from the mock: {spawn:?}"
+    );
+    let (t0, x0, y0) = points[0];
+    assert_eq!(t0, 0, "robot 3 is in the trajectory from tick 0");
+    assert!(
+        from((x0, y0), (0.5, -3.0)) < 0.3,
+        "robot 3 starts where the robot is, not at its spawn {spawn:?}: ({x0}, {y0})"
+    );
+    for w in points.windows(2).take_while(|w| w[1].0 < 50) {
+        let step = from((w[0].1, w[0].2), (w[1].1, w[1].2));
+        assert!(step < 0.35, "robot 3 jumped {step} m at tick {}", w[1].0);
+        assert!(
+            from((w[1].1, w[1].2), spawn) > 1.0,
+            "robot 3 at its spawn: {w:?}"
+        );
+    }
     let path = |from: u64, to: u64| -> f64 {
         let part: Vec<_> = points
             .iter()

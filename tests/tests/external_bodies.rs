@@ -262,3 +262,72 @@ fn a_late_agent_keeps_its_previous_command_and_the_late_ticks_are_counted() {
     // 60 ticks of 50 ms: the run took at least 3 s of ticking.
     assert!(summary["timing"]["wall_seconds"].as_f64().unwrap() >= 3.0);
 }
+
+/// Tick 0 waits for a first accepted pose of the bridged body: a first pose outside the arena is
+/// refused like any other (counted), and when no good one comes within
+/// `bridge.first_pose_timeout_ms` the run fails naming the robot and what became of its poses,
+/// never having placed it anywhere.
+#[test]
+fn a_bridged_body_without_an_accepted_first_pose_is_never_placed_and_the_run_says_which() {
+    let dir = temp_dir();
+    let out = dir.path().join("run");
+    let run_id = format!("firstpose-{}", std::process::id());
+    let mut run = Command::new(binary("cogswarm"))
+        .args(["run", "--run-id", &run_id, "--out"])
+        .arg(&out)
+        .args(["--robots", "3", "--steps", "50", "--bridged", "1"])
+        .args([
+            "--clock",
+            "realtime",
+            "--tick-ms",
+            "40",
+            "--trajectory-every",
+            "1",
+        ])
+        .args(["--set", "bridge.first_pose_timeout_ms=1500"])
+        .env("COGSWARM_RUN_SECRET", SECRET)
+        .env("COGSWARM_LOG", "warn")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("cogswarm starts");
+    let mut options = BodyJoinOptions::new(&run_id, 1);
+    options.secret = Some(SECRET.parse().unwrap());
+    options.connect_timeout = Duration::from_secs(30);
+    let (mut link, _) = BodyLink::join(options).expect("the bridge joins");
+    link.report_pose(BodyPose {
+        stamp_ns: 1_000_000_000,
+        x: 40.0,
+        y: 0.0,
+        heading: 0.0,
+    })
+    .unwrap();
+    let mut commands = 0;
+    let until = Instant::now() + Duration::from_secs(20);
+    while run.try_wait().unwrap().is_none() {
+        match link.next_command(Duration::from_millis(5)) {
+            Ok(BodyNext::Command(_)) => commands += 1,
+            Ok(BodyNext::End) | Err(_) => break,
+            Ok(BodyNext::Idle) => {}
+        }
+        assert!(Instant::now() < until, "the run never ended");
+    }
+    let status = wait_exit(&mut run, Duration::from_secs(30));
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut run.stderr.take().unwrap(), &mut stderr).unwrap();
+    assert!(!status.success(), "the run must fail: {stderr}");
+    assert_eq!(commands, 0, "no tick ran, so no command came");
+    for part in [
+        "first_pose_timeout_ms",
+        "robot 1",
+        "0 poses accepted",
+        "outside the arena 1",
+    ] {
+        assert!(stderr.contains(part), "the error names {part:?}: {stderr}");
+    }
+    let trajectories = std::fs::read_to_string(out.join("trajectories.csv")).unwrap_or_default();
+    assert!(
+        trajectories.lines().nth(1).is_none(),
+        "no robot was ever placed: {trajectories}"
+    );
+}

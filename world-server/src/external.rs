@@ -91,6 +91,34 @@ impl ExternalBodies {
         self.bodies.is_empty()
     }
 
+    /// The bodies the world has accepted no pose of yet: they have never been placed, and tick 0
+    /// waits for them (`bridge.first_pose_timeout_ms`).
+    pub fn without_a_pose(&self) -> Vec<u32> {
+        self.bodies
+            .iter()
+            .filter(|b| b.last.is_none())
+            .map(|b| b.robot)
+            .collect()
+    }
+
+    /// What became of `robot`'s poses so far, in words (for an error naming the robot).
+    pub fn describe(&self, robot: u32) -> String {
+        let Some(b) = self.bodies.iter().find(|b| b.robot == robot) else {
+            return format!("robot {robot} is not bridged");
+        };
+        let r = &b.report.poses_refused;
+        format!(
+            "robot {robot}: {} poses accepted, {} refused (not finite {}, outside the arena {}, \
+             out of order {}, implausible speed {})",
+            b.report.poses_accepted,
+            r.total(),
+            r.non_finite,
+            r.outside_arena,
+            r.out_of_order,
+            r.implausible_speed
+        )
+    }
+
     fn tracked(&mut self, robot: u32) -> Option<&mut Tracked> {
         self.bodies.iter_mut().find(|b| b.robot == robot)
     }

@@ -209,6 +209,70 @@ impl HubAgents {
         self.epoch.elapsed().as_nanos() as u64
     }
 
+    /// Takes what the bridges reported since the last call: each pose and scan checked, accepted
+    /// or refused (counted by reason).
+    fn take_readings(&mut self, tick: u64) -> Result<(), TransportError> {
+        self.hub.receive_bodies(&mut self.body_readings)?;
+        let now = self.now_ns();
+        for reading in self.body_readings.drain(..) {
+            let (robot, verdict) = match reading {
+                BodyReading::Pose { robot, pose } => (robot, self.external.offer(robot, pose, now)),
+                BodyReading::Scan { robot, rays, count } => (
+                    robot,
+                    self.external
+                        .offer_scan(robot, &rays[..count.min(rays.len())], now),
+                ),
+            };
+            if let Err(refusal) = verdict {
+                tracing::debug!(robot, tick, %refusal, "reading refused");
+            }
+        }
+        Ok(())
+    }
+
+    /// Before tick 0: waits, at most `bound`, until the world has accepted a first pose of every
+    /// bridged body (checked like any other: finite, inside the arena), so that no bridged
+    /// robot is ever seen, avoided or perceived at its simulated spawn. Expired, the error names
+    /// each robot without a pose and what became of its bridge's poses.
+    fn await_first_poses(&mut self, bound: Duration, stop: &AtomicBool) -> Result<(), ServeError> {
+        if self.external.is_empty() {
+            return Ok(());
+        }
+        let started = Instant::now();
+        tracing::info!(
+            robots = ?self.external.without_a_pose(),
+            "tick 0 waits for a first pose of every bridged robot"
+        );
+        loop {
+            self.take_readings(0)?;
+            let missing = self.external.without_a_pose();
+            if missing.is_empty() {
+                tracing::info!(
+                    waited_ms = started.elapsed().as_secs_f64() * 1e3,
+                    "every bridged robot has its first pose"
+                );
+                return Ok(());
+            }
+            if stop.load(std::sync::atomic::Ordering::SeqCst) {
+                return Err(ServeError::Refused(
+                    "stopped before every bridged robot reported a first pose".into(),
+                ));
+            }
+            if started.elapsed() > bound {
+                let each: Vec<String> =
+                    missing.iter().map(|&r| self.external.describe(r)).collect();
+                return Err(ServeError::Refused(format!(
+                    "no accepted first pose within {} ms (`bridge.first_pose_timeout_ms`) of \
+                     bridged robot{} {missing:?}: {}",
+                    bound.as_millis(),
+                    if missing.len() == 1 { "" } else { "s" },
+                    each.join("; ")
+                )));
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
     fn ask(
         &mut self,
         tick: u64,
@@ -343,21 +407,8 @@ impl Agents for HubAgents {
         if self.external.is_empty() {
             return Ok(());
         }
-        self.hub.receive_bodies(&mut self.body_readings)?;
+        self.take_readings(tick)?;
         let now = self.now_ns();
-        for reading in self.body_readings.drain(..) {
-            let (robot, verdict) = match reading {
-                BodyReading::Pose { robot, pose } => (robot, self.external.offer(robot, pose, now)),
-                BodyReading::Scan { robot, rays, count } => (
-                    robot,
-                    self.external
-                        .offer_scan(robot, &rays[..count.min(rays.len())], now),
-                ),
-            };
-            if let Err(refusal) = verdict {
-                tracing::debug!(robot, tick, %refusal, "reading refused");
-            }
-        }
         self.external.apply(world, now);
         Ok(())
     }
@@ -513,6 +564,13 @@ pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeE
         epoch: Instant::now(),
         hub,
     };
+    let first_pose = Duration::from_millis(scenario.bridge.first_pose_timeout_ms);
+    if let Err(e) = agents.await_first_poses(first_pose, &stop) {
+        let _ = events.publish(WorldEvent::Failed {
+            reason: e.to_string(),
+        });
+        return Err(e);
+    }
     let ended = match lockstep::run(
         &mut world,
         &mut faults,
