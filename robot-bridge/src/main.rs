@@ -12,6 +12,7 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use link::body::{BodyJoinOptions, BodyLink, BodyNext};
 use proto::wire::{BodyCommand, BodyPose};
+use robot_bridge::keys::{EndpointKind, RosDistro};
 use robot_bridge::units::{command_to_twist, scan_to_rays, BodyLimits, CmdVel};
 use robot_bridge::{PoseSource, RosConfig, RosRobot, ZenohMode};
 use serde::Serialize;
@@ -55,6 +56,11 @@ struct Args {
     /// ROS_DOMAIN_ID.
     #[arg(long, default_value_t = 0)]
     domain_id: u32,
+    /// The robot's ROS 2 distribution: `humble` (keys with `TypeHashNotSupported`), `jazzy`,
+    /// `kilted` or `rolling` (`RIHS01_` type hashes), or `auto`: the hash the robot's own
+    /// `cmd_vel` subscription declares in the ROS graph (Jazzy's while none is seen).
+    #[arg(long, default_value = "auto", value_parser = RosDistro::parse)]
+    ros_distro: RosDistro,
     /// Zenoh mode.
     #[arg(long, value_enum, default_value = "peer")]
     mode: Mode,
@@ -122,6 +128,7 @@ fn ros_config(args: &Args) -> RosConfig {
         .unwrap_or_else(|| format!("/robot{}", args.robot));
     let mut cfg = RosConfig::new(&namespace);
     cfg.domain_id = args.domain_id;
+    cfg.ros_distro = args.ros_distro;
     cfg.cmd_vel_topic = args.cmd_vel_topic.clone();
     cfg.pose_source = match &args.tracker_topic {
         Some(topic) => PoseSource::Tracker {
@@ -151,6 +158,38 @@ fn ros_config(args: &Args) -> RosConfig {
     cfg
 }
 
+/// Logs what the ROS graph shows of the robot once the bridge has joined the run: who publishes
+/// the pose (and scan) topic and who subscribes to the commands, with types and hashes.
+fn log_graph(ros: &RosRobot) {
+    let (cmd, pose, scan) = ros.topics();
+    let graph = ros.graph();
+    let find = |topic: &str, kind| -> Vec<String> {
+        graph
+            .iter()
+            .filter(|e| e.topic == topic && e.kind == kind)
+            .map(|e| format!("{} ({} {})", e.node, e.dds_type, e.type_hash))
+            .collect()
+    };
+    let pose_publishers = find(pose, EndpointKind::Publisher);
+    let cmd_subscribers = find(cmd, EndpointKind::Subscription);
+    let scan_publishers = scan.map(|t| find(t, EndpointKind::Publisher));
+    tracing::info!(
+        %pose,
+        ?pose_publishers,
+        %cmd,
+        ?cmd_subscribers,
+        ?scan_publishers,
+        hashes = ?ros.cmd_hashes(),
+        "the robot in the ROS graph at start"
+    );
+    if pose_publishers.is_empty() {
+        tracing::warn!(topic = %pose, "nobody in the ROS graph publishes the robot's pose yet");
+    }
+    if cmd_subscribers.is_empty() {
+        tracing::warn!(topic = %cmd, "nobody in the ROS graph subscribes to the commands yet");
+    }
+}
+
 fn run(args: &Args) -> Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     {
@@ -163,6 +202,7 @@ fn run(args: &Args) -> Result<()> {
     let mut options = BodyJoinOptions::new(&args.run_id, args.robot);
     options.connect_timeout = Duration::from_secs(args.connect_timeout_s);
     let (mut link, joined) = BodyLink::join(options).context("cannot join the run")?;
+    log_graph(&ros);
     let scenario = joined.scenario;
     let tick = Duration::from_millis(scenario.clock.tick_ms);
     let dt_s = tick.as_secs_f64();

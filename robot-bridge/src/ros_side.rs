@@ -8,7 +8,15 @@
 //! newest acceptable pose and scan are kept (one slot each, so a flood cannot grow memory). The
 //! caller reads them with [`RosRobot::latest_pose`] and [`RosRobot::latest_scan`] whenever it
 //! wants, and counts what was refused with [`RosRobot::rejections`].
+//!
+//! The session also follows the ROS graph (every liveliness token of the domain): the robot's
+//! publishers and subscriptions on the bridge's topics are logged as they appear and go, with
+//! their types and type hashes, and the commands go out on the key the robot's own `cmd_vel`
+//! subscription declares (Humble's `TypeHashNotSupported` or a `RIHS01_` hash; with
+//! [`RosDistro::Auto`]), or on the one `--ros-distro` names. While nobody subscribes to the
+//! commands, a warning names the topic.
 
+use std::collections::HashMap;
 use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
@@ -21,7 +29,7 @@ use crate::filter::{
     StampedPose,
 };
 use crate::keys::{
-    self, Attachment, EndpointKind, HashMatch, MessageType, NameError, NodeIdentity,
+    self, Attachment, EndpointKind, HashMatch, MessageType, NameError, NodeIdentity, RosDistro,
 };
 use crate::msgs::{CdrMessage, Twist, Vector3};
 
@@ -75,6 +83,8 @@ pub struct RosConfig {
     pub multicast_scouting: bool,
     /// How subscriptions match the type hash of the publisher's key.
     pub hash_match: HashMatch,
+    /// Which distribution's type-hash chunk the commands go out with.
+    pub ros_distro: RosDistro,
     /// Largest payload decoded; longer ones are counted as oversized.
     pub max_message_bytes: usize,
     /// Most messages a second taken per subscribed topic; the excess is counted as flood.
@@ -111,6 +121,7 @@ impl RosConfig {
             listen: Vec::new(),
             multicast_scouting: false,
             hash_match: HashMatch::Any,
+            ros_distro: RosDistro::Auto,
             max_message_bytes: 64 * 1024,
             max_rate_hz: 200.0,
         }
@@ -201,14 +212,81 @@ struct Inbox {
 /// One robot, seen and driven over ROS 2 (module doc).
 pub struct RosRobot {
     session: zenoh::Session,
-    cmd_vel: zenoh::pubsub::Publisher<'static>,
+    /// The command publishers by the hash chunk of their key, each with its liveliness token
+    /// and GID (declared as the graph asks for them).
+    cmd_vel: HashMap<HashMatch, CmdPublisher>,
+    node: NodeIdentity,
+    domain_id: u32,
+    distro: RosDistro,
+    graph: Arc<Mutex<Graph>>,
+    /// When the bridge last warned that nobody subscribes to its commands.
+    warned_unheard: Option<Instant>,
     inbox: Arc<Inbox>,
     sequence: AtomicI64,
-    gid: [u8; 16],
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    _graph_subscriber: zenoh::pubsub::Subscriber<()>,
     _tokens: Vec<zenoh::liveliness::LivelinessToken>,
     /// Fully qualified names: cmd_vel, pose, scan.
     topics: (String, String, Option<String>),
+}
+
+struct CmdPublisher {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    gid: [u8; 16],
+    _token: zenoh::liveliness::LivelinessToken,
+}
+
+/// A publisher or subscription of another node, from its liveliness token.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct GraphEndpoint {
+    pub kind: EndpointKind,
+    /// The node's fully qualified name.
+    pub node: String,
+    /// The fully qualified topic.
+    pub topic: String,
+    /// `pkg::msg::dds_::Name_`.
+    pub dds_type: String,
+    /// `RIHS01_...` or `TypeHashNotSupported`.
+    pub type_hash: String,
+}
+
+impl GraphEndpoint {
+    /// Reads an endpoint token (`MP` or `MS`) as rmw_zenoh writes it (liveliness_utils.cpp: 13
+    /// chunks, `/` in names written `%`); a node token or anything else is `None`.
+    pub fn from_token(key: &str) -> Option<(String, GraphEndpoint)> {
+        let parts: Vec<&str> = key.split('/').collect();
+        if parts.len() != 13 || parts[0] != keys::ADMIN_SPACE {
+            return None;
+        }
+        let kind = match parts[5] {
+            "MP" => EndpointKind::Publisher,
+            "MS" => EndpointKind::Subscription,
+            _ => return None,
+        };
+        let demangle = |s: &str| s.replace('%', "/");
+        let ns = demangle(parts[7]);
+        let node = if ns == "/" {
+            format!("/{}", parts[8])
+        } else {
+            format!("{ns}/{}", parts[8])
+        };
+        Some((
+            parts[2].to_owned(),
+            GraphEndpoint {
+                kind,
+                node,
+                topic: demangle(parts[9]),
+                dds_type: parts[10].to_owned(),
+                type_hash: parts[11].to_owned(),
+            },
+        ))
+    }
+}
+
+/// The other nodes' endpoints on the bridge's topics, by token.
+#[derive(Default)]
+struct Graph {
+    endpoints: HashMap<String, GraphEndpoint>,
 }
 
 /// Locks, recovering from a poisoned lock (a panicking callback must not wedge the bridge).
@@ -220,29 +298,18 @@ impl RosRobot {
     /// Opens the session, announces the node and its endpoints, and subscribes (module doc). It
     /// does not wait for any peer: an endpoint that is not up yet is retried in the background.
     pub fn open(cfg: &RosConfig) -> Result<RosRobot, BridgeError> {
-        keys::validate_name(&cfg.namespace)?;
-        keys::validate_name(&cfg.node_name)?;
-        if cfg.node_name.contains('/') {
-            return Err(BridgeError::Config(format!(
-                "node name {:?} must not contain '/'",
-                cfg.node_name
-            )));
-        }
-        let cmd_topic = keys::fully_qualified(&cfg.namespace, &cfg.cmd_vel_topic)?;
+        let namespace = keys::normalize_namespace(&cfg.namespace)?;
+        keys::validate_node_name(&cfg.node_name)?;
+        let fq = |topic: &str| keys::fully_qualified(&namespace, &cfg.node_name, topic);
+        let cmd_topic = fq(&cfg.cmd_vel_topic)?;
         let (pose_topic, pose_type, kind) = match &cfg.pose_source {
-            PoseSource::Odometry { topic } => (
-                keys::fully_qualified(&cfg.namespace, topic)?,
-                keys::ODOMETRY,
-                PoseKind::Odometry,
-            ),
-            PoseSource::Tracker { topic } => (
-                keys::fully_qualified(&cfg.namespace, topic)?,
-                keys::POSE_STAMPED,
-                PoseKind::PoseStamped,
-            ),
+            PoseSource::Odometry { topic } => (fq(topic)?, keys::ODOMETRY, PoseKind::Odometry),
+            PoseSource::Tracker { topic } => {
+                (fq(topic)?, keys::POSE_STAMPED, PoseKind::PoseStamped)
+            }
         };
         let scan_topic = match &cfg.scan_topic {
-            Some(t) => Some(keys::fully_qualified(&cfg.namespace, t)?),
+            Some(t) => Some(fq(t)?),
             None => None,
         };
 
@@ -252,12 +319,61 @@ impl RosRobot {
             domain_id: cfg.domain_id,
             session_id: zid.to_string(),
             node_id: 0,
-            namespace: cfg.namespace.clone(),
+            namespace,
             name: cfg.node_name.clone(),
         };
-        let mut gid = zid.to_le_bytes();
-        gid[15] ^= 1; // the publisher is entity 1 of the node
         let qos = keys::qos_chunk(true, 10);
+        let own = zid.to_string();
+        let graph = Arc::new(Mutex::new(Graph::default()));
+        let graph_subscriber = {
+            let graph = Arc::clone(&graph);
+            let ours = [
+                Some(cmd_topic.clone()),
+                Some(pose_topic.clone()),
+                scan_topic.clone(),
+            ];
+            session
+                .liveliness()
+                .declare_subscriber(format!("{}/{}/**", keys::ADMIN_SPACE, cfg.domain_id))
+                .history(true)
+                .callback(move |sample| {
+                    let key = sample.key_expr().as_str();
+                    let Some((zid, endpoint)) = GraphEndpoint::from_token(key) else {
+                        return;
+                    };
+                    if zid == own || !ours.iter().flatten().any(|t| *t == endpoint.topic) {
+                        return;
+                    }
+                    let verb = match endpoint.kind {
+                        EndpointKind::Publisher => "publishes",
+                        EndpointKind::Subscription => "subscribes to",
+                    };
+                    let mut graph = lock(&graph);
+                    if sample.kind() == zenoh::sample::SampleKind::Delete {
+                        if graph.endpoints.remove(key).is_some() {
+                            tracing::info!(
+                                node = %endpoint.node,
+                                topic = %endpoint.topic,
+                                "ROS graph: the node no longer {verb} the topic"
+                            );
+                        }
+                    } else if graph
+                        .endpoints
+                        .insert(key.to_owned(), endpoint.clone())
+                        .is_none()
+                    {
+                        tracing::info!(
+                            node = %endpoint.node,
+                            topic = %endpoint.topic,
+                            r#type = %endpoint.dds_type,
+                            hash = %endpoint.type_hash,
+                            "ROS graph: the node {verb} the topic"
+                        );
+                    }
+                })
+                .wait()
+                .map_err(zerr)?
+        };
         let mut tokens = Vec::new();
         let mut token = |key: String| -> Result<(), BridgeError> {
             tracing::debug!(%key, "liveliness token");
@@ -270,21 +386,17 @@ impl RosRobot {
             );
             Ok(())
         };
+        // A subscription with `*` announces the hash of the distribution asked for (Jazzy's when
+        // it is found from the graph).
+        let announced = cfg.ros_distro.default_hash();
         token(keys::node_token(&node))?;
-        token(keys::endpoint_token(
-            &node,
-            1,
-            EndpointKind::Publisher,
-            &cmd_topic,
-            &keys::TWIST,
-            &qos,
-        ))?;
         token(keys::endpoint_token(
             &node,
             2,
             EndpointKind::Subscription,
             &pose_topic,
             &pose_type,
+            announced,
             &qos,
         ))?;
         if let Some(t) = &scan_topic {
@@ -294,15 +406,10 @@ impl RosRobot {
                 EndpointKind::Subscription,
                 t,
                 &keys::LASER_SCAN,
+                announced,
                 &qos,
             ))?;
         }
-
-        let cmd_key = keys::topic_key(cfg.domain_id, &cmd_topic, &keys::TWIST, HashMatch::Exact);
-        let cmd_vel = session
-            .declare_publisher(cmd_key.clone())
-            .wait()
-            .map_err(zerr)?;
         let inbox = Arc::new(Inbox::default());
 
         let mut subscribers = Vec::new();
@@ -338,17 +445,115 @@ impl RosRobot {
                 |inbox, scan| *lock(&inbox.scan) = Some(scan),
             )?);
         }
-        tracing::info!(%cmd_key, pose = %pose_topic, scan = ?scan_topic, zid = %zid, "ROS side open");
-        Ok(RosRobot {
+        tracing::info!(
+            cmd_vel = %cmd_topic,
+            pose = %pose_topic,
+            scan = ?scan_topic,
+            zid = %zid,
+            distro = ?cfg.ros_distro,
+            "ROS side open"
+        );
+        let mut robot = RosRobot {
             session,
-            cmd_vel,
+            cmd_vel: HashMap::new(),
+            node,
+            domain_id: cfg.domain_id,
+            distro: cfg.ros_distro,
+            graph,
+            warned_unheard: None,
             inbox,
             sequence: AtomicI64::new(0),
-            gid,
             _subscribers: subscribers,
+            _graph_subscriber: graph_subscriber,
             _tokens: tokens,
             topics: (cmd_topic, pose_topic, scan_topic),
-        })
+        };
+        robot.cmd_publisher(announced)?;
+        Ok(robot)
+    }
+
+    /// The command publisher of hash chunk `hash`, declared (with its liveliness token) on first
+    /// use.
+    fn cmd_publisher(&mut self, hash: HashMatch) -> Result<&CmdPublisher, BridgeError> {
+        if !self.cmd_vel.contains_key(&hash) {
+            let entity = match hash {
+                HashMatch::NotSupported => 4,
+                _ => 1,
+            };
+            let key = keys::topic_key(self.domain_id, &self.topics.0, &keys::TWIST, hash);
+            let token = keys::endpoint_token(
+                &self.node,
+                entity,
+                EndpointKind::Publisher,
+                &self.topics.0,
+                &keys::TWIST,
+                hash,
+                &keys::qos_chunk(true, 10),
+            );
+            tracing::info!(%key, "commands go out on this key");
+            let publisher = self.session.declare_publisher(key).wait().map_err(zerr)?;
+            let token = self
+                .session
+                .liveliness()
+                .declare_token(token)
+                .wait()
+                .map_err(zerr)?;
+            let mut gid = self.session.zid().to_le_bytes();
+            gid[15] ^= entity as u8;
+            self.cmd_vel.insert(
+                hash,
+                CmdPublisher {
+                    publisher,
+                    gid,
+                    _token: token,
+                },
+            );
+        }
+        Ok(&self.cmd_vel[&hash])
+    }
+
+    /// Every other node's publisher or subscription on the bridge's topics, as the graph
+    /// shows them now.
+    pub fn graph(&self) -> Vec<GraphEndpoint> {
+        let mut v: Vec<_> = lock(&self.graph).endpoints.values().cloned().collect();
+        v.sort_by(|a, b| (&a.topic, &a.node).cmp(&(&b.topic, &b.node)));
+        v
+    }
+
+    /// The subscriptions of the command topic in the graph.
+    pub fn cmd_subscribers(&self) -> Vec<GraphEndpoint> {
+        self.graph()
+            .into_iter()
+            .filter(|e| e.kind == EndpointKind::Subscription && e.topic == self.topics.0)
+            .collect()
+    }
+
+    /// The hash chunks the commands go out with now: those of the robot's `cmd_vel`
+    /// subscriptions of type Twist (with [`RosDistro::Auto`]; the Jazzy hash while none is
+    /// seen), or the one of the distribution asked for.
+    pub fn cmd_hashes(&self) -> Vec<HashMatch> {
+        if self.distro != RosDistro::Auto {
+            return vec![self.distro.default_hash()];
+        }
+        let mut hashes = Vec::new();
+        for e in self.cmd_subscribers() {
+            let hash = if e.dds_type != keys::TWIST.dds_name {
+                None
+            } else if e.type_hash == keys::TYPE_HASH_NOT_SUPPORTED {
+                Some(HashMatch::NotSupported)
+            } else if e.type_hash == keys::TWIST.type_hash {
+                Some(HashMatch::Exact)
+            } else {
+                None
+            };
+            if let Some(h) = hash.filter(|h| !hashes.contains(h)) {
+                hashes.push(h);
+            }
+        }
+        if hashes.is_empty() {
+            hashes.push(HashMatch::Exact);
+        }
+        hashes
     }
 
     /// The newest acceptable pose received so far (it stays the same, `received` included, while
@@ -383,16 +588,66 @@ impl RosRobot {
                 z: angular_z,
             },
         };
-        let attachment = Attachment {
-            sequence_number: self.sequence.fetch_add(1, Ordering::Relaxed) + 1,
-            source_timestamp_ns: now_ns(),
-            source_gid: self.gid,
-        };
-        self.cmd_vel
-            .put(twist.to_cdr())
-            .attachment(attachment.to_bytes().to_vec())
-            .wait()
-            .map_err(zerr)
+        self.warn_if_unheard();
+        let sequence_number = self.sequence.fetch_add(1, Ordering::Relaxed) + 1;
+        let payload = twist.to_cdr();
+        for hash in self.cmd_hashes() {
+            let p = self.cmd_publisher(hash)?;
+            let attachment = Attachment {
+                sequence_number,
+                source_timestamp_ns: now_ns(),
+                source_gid: p.gid,
+            };
+            p.publisher
+                .put(payload.clone())
+                .attachment(attachment.to_bytes().to_vec())
+                .wait()
+                .map_err(zerr)?;
+        }
+        Ok(())
+    }
+
+    /// Warns, at most every 5 s, while no subscription of the command topic that the bridge
+    /// can reach (of type Twist, a hash it speaks) is in the graph.
+    fn warn_if_unheard(&mut self) {
+        let subscribers = self.cmd_subscribers();
+        let reached = subscribers.iter().any(|e| {
+            e.dds_type == keys::TWIST.dds_name
+                && match self.distro {
+                    RosDistro::Humble => e.type_hash == keys::TYPE_HASH_NOT_SUPPORTED,
+                    RosDistro::Hashed => e.type_hash == keys::TWIST.type_hash,
+                    RosDistro::Auto => {
+                        e.type_hash == keys::TYPE_HASH_NOT_SUPPORTED
+                            || e.type_hash == keys::TWIST.type_hash
+                    }
+                }
+        });
+        if reached {
+            if self.warned_unheard.take().is_some() {
+                tracing::info!(topic = %self.topics.0, "the commands have a subscriber again");
+            }
+            return;
+        }
+        if self
+            .warned_unheard
+            .is_some_and(|at| at.elapsed() < std::time::Duration::from_secs(5))
+        {
+            return;
+        }
+        self.warned_unheard = Some(Instant::now());
+        if subscribers.is_empty() {
+            tracing::warn!(
+                topic = %self.topics.0,
+                "nobody in the ROS graph subscribes to the commands the bridge sends"
+            );
+        } else {
+            tracing::warn!(
+                topic = %self.topics.0,
+                found = ?subscribers,
+                distro = ?self.distro,
+                "the command topic's subscribers expect another type or type hash"
+            );
+        }
     }
 
     /// How many poses were accepted so far (each replaced the one before).

@@ -134,3 +134,39 @@ fn bad_input_is_counted_and_never_returned() {
     assert!(robot.send_cmd_vel(0.1, 0.0).is_ok());
     assert!(robot.send_cmd_vel(f64::NAN, 0.0).is_err());
 }
+
+/// A name ROS 2 would refuse stops `robot-bridge` before anything opens, exit status 1, the
+/// message naming the name and the rule; so does an unknown `--ros-distro` (exit status 2).
+#[test]
+fn names_ros_2_refuses_and_an_unknown_distribution_are_refused_naming_the_rule() {
+    for (flag, value, rule) in [
+        ("--namespace", "robot//1", "repeated '/'"),
+        ("--namespace", "/3d", "digit"),
+        ("--odom-topic", "odom/", "end with '/'"),
+        ("--cmd-vel-topic", "cmd-vel", "only letters"),
+        ("--cmd-vel-topic", "a~b", "'~'"),
+    ] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_robot-bridge"))
+            .args(["--run-id", "nobody", "--robot", "1", flag, value])
+            .env("COGSWARM_LOG", "off")
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{flag} {value}: {stderr}");
+        assert!(
+            stderr.contains(&format!("{value:?}")) && stderr.contains(rule),
+            "{flag} {value}: {stderr}"
+        );
+        assert!(!stderr.contains("panicked"), "{stderr}");
+    }
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_robot-bridge"))
+        .args(["--run-id", "nobody", "--robot", "1", "--ros-distro", "iron"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("iron") && stderr.contains("humble"),
+        "{stderr}"
+    );
+}

@@ -120,7 +120,7 @@ fn attachment_bytes_equal_the_reference() {
 
 #[test]
 fn key_expressions_equal_the_reference() {
-    let fq = |t| keys::fully_qualified("/robot1", t).unwrap();
+    let fq = |t| keys::fully_qualified("/robot1", "cogswarm_bridge", t).unwrap();
     assert_eq!(
         keys::topic_key(0, &fq("cmd_vel"), &keys::TWIST, HashMatch::Exact),
         fixture_key("cmd_vel")
@@ -163,6 +163,7 @@ fn key_expressions_equal_the_reference() {
             EndpointKind::Publisher,
             &fq("cmd_vel"),
             &keys::TWIST,
+            HashMatch::Exact,
             &qos
         ),
         fixture_key("publisher_token")
@@ -174,6 +175,7 @@ fn key_expressions_equal_the_reference() {
             EndpointKind::Subscription,
             &fq("odom"),
             &keys::ODOMETRY,
+            HashMatch::Exact,
             &qos
         ),
         fixture_key("subscription_token")
