@@ -134,10 +134,26 @@ fn ensure_private_dir(path: &std::path::Path, uid: u32) -> Result<(), TransportE
     })
 }
 
+/// The short temporary directory the runs fall back to when `TMPDIR` (and the runtime
+/// directory) would make iceoryx2's socket paths too long.
+pub const SHORT_TMP: &str = "/tmp";
+
+/// The longest unix socket path that a run root in `dir` (`dir/<run key>`) asks of iceoryx2 for
+/// `uid`: root, `/`, the shared-memory prefix, a listener id of up to 39 digits, `.event`.
+fn socket_path_need(dir: &std::path::Path, uid: u32) -> usize {
+    let key = 12;
+    let prefix = format!("csw{uid}-").len() + key + 1;
+    dir.as_os_str().len() + 1 + key + 1 + prefix + 39 + ".event".len()
+}
+
 /// Where this user's runs live, given the runtime directory (`$XDG_RUNTIME_DIR`), the temporary
 /// directory and the uid: `<runtime dir>/cogswarm` when the runtime directory is an absolute
-/// path to this user's directory that only they may enter, else `<tmp>/cogswarm-<uid>`. Created
-/// 0700 if missing, checked if present (owned by `uid`, not a symlink, no group or other bits).
+/// path to this user's directory that only they may enter, else `<tmp>/cogswarm-<uid>`; when
+/// that is too long for iceoryx2's socket paths (a cluster job's `TMPDIR` such as
+/// `/var/tmp/job.12345`), the short `/tmp/cogswarm-<uid>`, and only when even that is too long,
+/// an error. The choice depends on the environment alone, so every process of a run makes it
+/// alike. Created 0700 if missing, checked if present (owned by `uid`, not a symlink, no group or
+/// other bits).
 pub fn private_runs_dir(
     runtime_dir: Option<&std::ffi::OsStr>,
     tmp: &std::path::Path,
@@ -151,12 +167,36 @@ pub fn private_runs_dir(
             std::fs::metadata(dir)
                 .is_ok_and(|m| m.is_dir() && m.uid() == uid && m.permissions().mode() & 0o077 == 0)
         });
-    let dir = match runtime {
-        Some(runtime) => runtime.join("cogswarm"),
-        None => tmp.join(format!("cogswarm-{uid}")),
+    let short = std::path::Path::new(SHORT_TMP).join(format!("cogswarm-{uid}"));
+    let candidates: Vec<PathBuf> = runtime
+        .map(|runtime| runtime.join("cogswarm"))
+        .into_iter()
+        .chain([tmp.join(format!("cogswarm-{uid}")), short])
+        .collect();
+    let Some(dir) = candidates
+        .iter()
+        .find(|dir| socket_path_need(dir, uid) <= MAX_SOCKET_PATH)
+    else {
+        return Err(TransportError::RunRoot {
+            path: candidates[0].display().to_string(),
+            reason: format!(
+                "too long: iceoryx2's sockets in it would need {} bytes, a unix socket path \
+                 holds {MAX_SOCKET_PATH}, and {} is too long as well",
+                socket_path_need(&candidates[0], uid),
+                candidates[candidates.len() - 1].display()
+            ),
+        });
     };
-    ensure_private_dir(&dir, uid)?;
-    Ok(dir)
+    if *dir != candidates[0] {
+        tracing::debug!(
+            too_long = %candidates[0].display(),
+            runs = %dir.display(),
+            "the temporary directory is too long for iceoryx2's sockets: the runs live in a \
+             short one"
+        );
+    }
+    ensure_private_dir(dir, uid)?;
+    Ok(dir.clone())
 }
 
 /// This user's directory of runs (see [`private_runs_dir`]): every process of a run, started by
@@ -626,12 +666,12 @@ mod tests {
         assert_ne!(run_key("run-a"), run_key("run-b"));
     }
 
-    /// A scratch directory of this test, removed when dropped.
+    /// A scratch directory of this test, removed when dropped: short, so that the runs'
+    /// directory in it is not too long for iceoryx2's sockets (it would fall back to /tmp).
     struct Scratch(PathBuf);
     impl Scratch {
         fn new(name: &str) -> Scratch {
-            let dir =
-                std::env::temp_dir().join(format!("cogswarm-{name}-test-{}", std::process::id()));
+            let dir = Path::new(SHORT_TMP).join(format!("c{name}{}", std::process::id()));
             let _ = std::fs::remove_dir_all(&dir);
             std::fs::create_dir_all(&dir).unwrap();
             Scratch(dir)
@@ -657,7 +697,7 @@ mod tests {
     #[test]
     fn the_users_directory_of_runs_is_private_and_a_planted_one_is_refused() {
         use std::os::unix::fs::PermissionsExt;
-        let tmp = Scratch::new("userdir");
+        let tmp = Scratch::new("u");
         let me = current_uid();
         let dir = private_runs_dir(None, &tmp.0, me).unwrap();
         assert_eq!(dir, tmp.0.join(format!("cogswarm-{me}")));
@@ -713,6 +753,35 @@ mod tests {
         std::fs::write(&dir, "x").unwrap();
         let e = private_runs_dir(None, &tmp.0, me).unwrap_err().to_string();
         assert!(e.contains("not a directory"), "{e}");
+    }
+
+    /// A cluster job's TMPDIR (18 characters and more) is too long for iceoryx2's sockets: the
+    /// runs go to the short /tmp/cogswarm-<uid> instead, and a root there fits any run id.
+    #[test]
+    fn a_long_tmpdir_falls_back_to_a_short_private_directory() {
+        let me = current_uid();
+        let short = Path::new(SHORT_TMP).join(format!("cogswarm-{me}"));
+        // The issue's TMPDIRs of 18 characters are too long for uid 1000 (112 bytes).
+        for long in ["/tmp/slurm-1234567", "/var/tmp/job.12345"] {
+            let need = socket_path_need(&Path::new(long).join("cogswarm-1000"), 1000);
+            assert_eq!(need, 112, "{long}");
+        }
+        // Too long for any uid (this test may run as root, whose uid is short).
+        for long in [
+            "/var/tmp/slurm-job-12345678".to_owned(),
+            format!("/scratch/{}", "d".repeat(80)),
+        ] {
+            assert!(socket_path_need(&Path::new(&long).join(format!("cogswarm-{me}")), me) > 107);
+            let got = private_runs_dir(None, Path::new(&long), me).unwrap();
+            assert_eq!(got, short, "{long}");
+            let runtime = Path::new(&long).join("runtime");
+            let got = private_runs_dir(Some(runtime.as_os_str()), Path::new(&long), me).unwrap();
+            assert_eq!(got, short, "{long}");
+        }
+        let id = "x".repeat(MAX_RUN_ID_LEN);
+        assert!(check_root_length(&short.join(run_key(&id)), &id).is_ok());
+        // uid 1000 in /tmp: the ordinary case fits as it did.
+        assert!(socket_path_need(Path::new("/tmp/cogswarm-1000"), 1000) <= MAX_SOCKET_PATH);
     }
 
     /// Shared memory of the run's name that another user made is refused by every process of
