@@ -153,6 +153,13 @@ struct RemoteAgentsArgs {
 #[derive(Clone, Debug)]
 struct RobotList(Vec<u32>);
 
+/// `--run-id`, checked with the other flags (not only when the trial starts).
+fn run_id_flag(text: &str) -> Result<String, String> {
+    link::run::check_run_id(text)
+        .map(|()| text.to_owned())
+        .map_err(|e| e.to_string())
+}
+
 fn robot_list(text: &str) -> Result<RobotList, String> {
     orchestrator::remote_agents::parse_robot_list(text).map(RobotList)
 }
@@ -288,7 +295,7 @@ struct RunArgs {
     trajectory_every: u64,
     /// Run id of the process engine (a-z, 0-9, '-'; default: a fresh one): lets other processes
     /// (a bridge, a viewer) find the run's services.
-    #[arg(long)]
+    #[arg(long, value_parser = run_id_flag)]
     run_id: Option<String>,
     /// Robot ids whose agent cogswarm does not start (process engine): a bridge or a
     /// `robot-agent --run-id ID --id K` started by hand drives them. Repeatable.

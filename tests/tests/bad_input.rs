@@ -162,6 +162,18 @@ fn a_missing_file_and_bad_flags_are_refused() {
         assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
         assert!(!stderr.trim().is_empty(), "{args:?}: no message");
     }
+
+    // A run id with a capital letter is refused with the flags, naming the flag and the rule,
+    // before anything starts (no output directory).
+    let out = dir.path().join("run-id");
+    let output = cogswarm(&["run", "--run-id", "Demo", "--out", out.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("--run-id") && stderr.contains("\"Demo\"") && stderr.contains("a-z"),
+        "{stderr}"
+    );
+    assert!(!out.exists(), "nothing was started");
 }
 
 /// `cogswarm bench` checks its `--set` overrides as `cogswarm run` does, before it measures
