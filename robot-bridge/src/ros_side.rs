@@ -174,6 +174,10 @@ pub fn zenoh_config(
     // -1 and no exit: connect in the background and keep retrying (zenoh's peer default).
     set(&mut c, "connect/timeout_ms", "-1".to_owned())?;
     set(&mut c, "connect/exit_on_failure", "false".to_owned())?;
+    // No shared memory with the robot: the bridge and the robot's computer share none, and with
+    // the feature compiled in (a workspace build turns it on) Zenoh's segments stayed in
+    // /dev/shm after the bridge exited.
+    set(&mut c, "transport/shared_memory/enabled", "false".to_owned())?;
     Ok(c)
 }
 
