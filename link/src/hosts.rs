@@ -20,8 +20,8 @@
 //! | `cogswarm/<run>/host/<host>/alive/<node>` | the relay | liveliness token: the relay lives |
 //! | `cogswarm/<run>/world` | the world | liveliness token: the world lives |
 //!
-//! Every frame is sealed with the run's key ([`LinkKey`], as in [`crate::remote`]) over the
-//! direction and the host's name: a frame sealed for one host does not open as another's. A
+//! Every frame is sealed with the run's key ([`LinkKey`], [`crate::remote`]) over the direction
+//! and the host's name: a frame sealed for one host does not open as another's. A
 //! host is seen gone when its token is withdrawn (its relay exits, or the Zenoh lease expires
 //! when its link is cut); all its robots are then lost at once.
 
@@ -250,7 +250,7 @@ impl HostGate {
         }
         let run_id = options.run_id.clone();
         let mut config = options.endpoints.config(true, Duration::ZERO)?;
-        let acl = access_control(&run_id, &options.remote, options.endpoints.tls.is_some());
+        let acl = access_control(&run_id);
         config
             .insert_json5("access_control", &acl)
             .map_err(|e| TransportError::Protocol(format!("zenoh access control {acl}: {e}")))?;
@@ -1263,72 +1263,30 @@ impl HostLink {
     }
 }
 
-/// The world's access control for a run served by agent hosts. Whatever a connected party puts
+/// The world's access control for a run served by agent hosts: whatever a connected party puts
 /// on a host's `down` key, or a `world` token it declares, is refused on arrival (only the world
-/// speaks to hosts); a host's `up` messages go to the world alone. With TLS, each host whose
-/// robots are given to it by name (`--remote 30-59@hostb`) is a subject of its own, its
-/// certificate's common name: it may put only on its own `up` key and read only its own `down`
-/// key, so that one host's certificate can neither serve another host's robots nor read their
-/// frames.
-fn access_control(run_id: &str, remote: &[(u32, Option<String>)], tls: bool) -> String {
-    let mut named: Vec<&str> = remote.iter().filter_map(|(_, h)| h.as_deref()).collect();
-    named.sort_unstable();
-    named.dedup();
-    let mut rules = vec![
-        format!(
-            r#"{{ id: "frames-from-the-world-only", permission: "deny", flows: ["ingress"],
-       messages: ["put", "delete"], key_exprs: ["cogswarm/{run_id}/host/*/down"] }}"#
-        ),
-        format!(
-            r#"{{ id: "the-world-token-is-the-worlds", permission: "deny", flows: ["ingress"],
-       messages: ["liveliness_token"], key_exprs: ["cogswarm/{run_id}/world"] }}"#
-        ),
-        format!(
-            r#"{{ id: "hosts-speak-to-the-world-only", permission: "deny", flows: ["egress"],
-       messages: ["put", "delete"], key_exprs: ["cogswarm/{run_id}/host/*/up"] }}"#
-        ),
-    ];
-    let mut subjects = vec![r#"{ id: "every-connected-party" }"#.to_string()];
-    let mut policies = vec![
-        r#"{ rules: ["frames-from-the-world-only", "the-world-token-is-the-worlds",
-            "hosts-speak-to-the-world-only"], subjects: ["every-connected-party"] }"#
-            .to_string(),
-    ];
-    if tls {
-        for (i, host) in named.iter().enumerate() {
-            let others: Vec<String> = named
-                .iter()
-                .filter(|h| *h != host)
-                .flat_map(|h| {
-                    [
-                        format!("\"cogswarm/{run_id}/host/{h}/up\""),
-                        format!("\"cogswarm/{run_id}/host/{h}/down\""),
-                        format!("\"cogswarm/{run_id}/host/{h}/alive/**\""),
-                    ]
-                })
-                .collect();
-            if others.is_empty() {
-                continue;
-            }
-            let others = others.join(", ");
-            rules.push(format!(
-                r#"{{ id: "not-another-hosts-{i}", permission: "deny", flows: ["ingress", "egress"],
-       messages: ["put", "delete", "declare_subscriber", "liveliness_token"],
-       key_exprs: [{others}] }}"#
-            ));
-            subjects.push(format!(
-                r#"{{ id: "host-{i}", cert_common_names: ["{host}"] }}"#
-            ));
-            policies.push(format!(
-                r#"{{ rules: ["not-another-hosts-{i}"], subjects: ["host-{i}"] }}"#
-            ));
-        }
-    }
+/// speaks to hosts); a host's `up` messages go to the world alone. The seals make a forgery
+/// useless; this keeps it from reaching anyone.
+fn access_control(run_id: &str) -> String {
     format!(
-        "{{\n  enabled: true,\n  default_permission: \"allow\",\n  rules: [{}],\n  subjects: [{}],\n  policies: [{}],\n}}",
-        rules.join(",\n    "),
-        subjects.join(", "),
-        policies.join(",\n    ")
+        r#"{{
+  enabled: true,
+  default_permission: "allow",
+  rules: [
+    {{ id: "frames-from-the-world-only", permission: "deny", flows: ["ingress"],
+       messages: ["put", "delete"], key_exprs: ["cogswarm/{run_id}/host/*/down"] }},
+    {{ id: "the-world-token-is-the-worlds", permission: "deny", flows: ["ingress"],
+       messages: ["liveliness_token"], key_exprs: ["cogswarm/{run_id}/world"] }},
+    {{ id: "hosts-speak-to-the-world-only", permission: "deny", flows: ["egress"],
+       messages: ["put", "delete"], key_exprs: ["cogswarm/{run_id}/host/*/up"] }},
+  ],
+  subjects: [{{ id: "every-connected-party" }}],
+  policies: [{{
+    rules: ["frames-from-the-world-only", "the-world-token-is-the-worlds",
+            "hosts-speak-to-the-world-only"],
+    subjects: ["every-connected-party"],
+  }}],
+}}"#
     )
 }
 
@@ -1369,23 +1327,10 @@ mod tests {
     }
 
     #[test]
-    fn the_access_control_names_each_named_host_apart() {
-        let remote = vec![
-            (1, Some("hostb".to_string())),
-            (2, Some("hostc".to_string())),
-        ];
-        let acl = access_control("r1", &remote, true);
-        assert!(acl.contains(r#"cert_common_names: ["hostb"]"#), "{acl}");
-        assert!(acl.contains("cogswarm/r1/host/hostc/down"), "{acl}");
-        // Parsed by Zenoh itself.
+    fn the_worlds_access_control_is_a_valid_zenoh_configuration() {
         let mut config = zenoh::Config::default();
         config
-            .insert_json5("access_control", &acl)
-            .expect("a valid access control");
-        let plain = access_control("r1", &remote, false);
-        assert!(!plain.contains("cert_common_names"));
-        config
-            .insert_json5("access_control", &plain)
-            .expect("valid");
+            .insert_json5("access_control", &access_control("t-1"))
+            .expect("zenoh takes it");
     }
 }

@@ -177,7 +177,11 @@ pub fn zenoh_config(
     // No shared memory with the robot: the bridge and the robot's computer share none, and with
     // the feature compiled in (a workspace build turns it on) Zenoh's segments stayed in
     // /dev/shm after the bridge exited.
-    set(&mut c, "transport/shared_memory/enabled", "false".to_owned())?;
+    set(
+        &mut c,
+        "transport/shared_memory/enabled",
+        "false".to_owned(),
+    )?;
     Ok(c)
 }
 
