@@ -363,8 +363,11 @@ pub fn scenario_tree(scenario: &Scenario) -> toml::Value {
 /// Reads a tree back as a scenario: unknown keys and values of the wrong type are errors (the
 /// message); value ranges are not checked (see [`Scenario::validate`]).
 pub fn read_tree(tree: &toml::Value) -> Result<Scenario, String> {
-    tree.clone()
-        .try_into()
+    let mut tree = tree.clone();
+    if let toml::Value::Table(t) = &mut tree {
+        crate::scenario::fold_arena_scale(t)?;
+    }
+    tree.try_into()
         .map_err(|e: toml::de::Error| e.message().trim_end().to_string())
 }
 

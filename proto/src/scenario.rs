@@ -440,6 +440,72 @@ pub fn lay_over(base: &mut toml::Table, over: toml::Table) {
     }
 }
 
+/// The key that scales an arena about the origin (see [`fold_arena_scale`]).
+pub const ARENA_SCALE_KEY: &str = "arena.scale";
+/// Largest `arena.scale`.
+pub const MAX_ARENA_SCALE: f64 = 100.0;
+
+/// Folds `arena.scale = s` into a scenario's TOML tree and removes the key: the outer box's
+/// width and height, every inner wall's ends, every landmark, the landmark ring's radius, every
+/// goal's centre and radius are multiplied by `s` (a similarity about the origin, so that every
+/// place keeps the landmark azimuths it had: a map learned in the arena at one scale is a map
+/// of it at any other). Bodies, speeds and perception ranges keep their sizes. A scenario read
+/// back holds the scaled geometry and no `scale`, so scaling twice needs the key twice.
+pub fn fold_arena_scale(tree: &mut toml::Table) -> Result<(), String> {
+    let Some(toml::Value::Table(arena)) = tree.get_mut("arena") else {
+        return Ok(());
+    };
+    let Some(value) = arena.remove("scale") else {
+        return Ok(());
+    };
+    let s = match value {
+        toml::Value::Float(f) => f,
+        toml::Value::Integer(i) => i as f64,
+        other => return Err(format!("{ARENA_SCALE_KEY}: must be a number, got {other}")),
+    };
+    if !(s.is_finite() && s > 0.0 && s <= MAX_ARENA_SCALE) {
+        return Err(format!(
+            "{ARENA_SCALE_KEY}: must lie in (0, {MAX_ARENA_SCALE}], got {s}"
+        ));
+    }
+    fn scale(v: &mut toml::Value, s: f64) {
+        match v {
+            toml::Value::Float(f) => *f *= s,
+            toml::Value::Integer(i) => {
+                let scaled = *i as f64 * s;
+                *v = toml::Value::Float(scaled);
+            }
+            toml::Value::Array(a) => a.iter_mut().for_each(|x| scale(x, s)),
+            _ => {}
+        }
+    }
+    for key in ["width", "height", "walls", "landmarks"] {
+        if let Some(v) = arena.get_mut(key) {
+            scale(v, s);
+        }
+    }
+    if let Some(toml::Value::Table(ring)) = arena.get_mut("landmark_ring") {
+        if let Some(r) = ring.get_mut("radius") {
+            scale(r, s);
+        }
+    }
+    if let Some(toml::Value::Array(goals)) = tree.get_mut("goal") {
+        for g in goals {
+            if let toml::Value::Table(g) = g {
+                // A goal that leaves its radius out has the default one, scaled like the rest.
+                g.entry("radius")
+                    .or_insert(toml::Value::Float(defaults::goal_radius()));
+                for key in ["x", "y", "radius"] {
+                    if let Some(v) = g.get_mut(key) {
+                        scale(v, s);
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Checks a name that becomes part of file names (a scenario's, a sweep's): non-empty, letters,
 /// digits, '-' and '_' only. The error says what is wrong with it.
 pub fn check_name(name: &str) -> Result<(), String> {
@@ -526,6 +592,7 @@ impl Scenario {
         let mut tree: toml::Table =
             toml::from_str(PAPER_SCENARIO_TOML).expect("the embedded paper scenario is TOML");
         lay_over(&mut tree, user);
+        fold_arena_scale(&mut tree).map_err(parse_error)?;
         let scenario: Scenario = toml::Value::Table(tree)
             .try_into()
             .map_err(|e: toml::de::Error| parse_error(e.to_string()))?;
@@ -945,6 +1012,47 @@ mod tests {
         );
         assert_eq!(s.robot_kinds(), vec![RobotKind::Leader]);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn arena_scale_multiplies_the_geometry_about_the_origin_once() {
+        let paper = Scenario::paper();
+        let half =
+            Scenario::from_toml_str("name = \"t\"\n[arena]\nscale = 0.5\n", "t.toml").unwrap();
+        assert_eq!(half.arena.width, paper.arena.width * 0.5);
+        assert_eq!(half.arena.height, paper.arena.height * 0.5);
+        for (a, b) in half.arena.walls.iter().zip(&paper.arena.walls) {
+            assert_eq!(*a, b.map(|v| v * 0.5));
+        }
+        let ring = |s: &Scenario| s.arena.landmark_ring.as_ref().unwrap().radius;
+        assert_eq!(ring(&half), ring(&paper) * 0.5);
+        for (a, b) in half.goals.iter().zip(&paper.goals) {
+            assert_eq!((a.x, a.y, a.radius), (b.x * 0.5, b.y * 0.5, b.radius * 0.5));
+        }
+        assert_eq!(
+            (half.body.radius, half.body.speed),
+            (paper.body.radius, paper.body.speed)
+        );
+        // Every landmark keeps its azimuth from every scaled place.
+        let (p, q) = (paper.landmark_positions(), half.landmark_positions());
+        for (a, b) in p.iter().zip(&q) {
+            let from = |l: &[f64; 2], at: [f64; 2]| (l[1] - at[1]).atan2(l[0] - at[0]);
+            assert!((from(a, [1.0, -2.0]) - from(b, [0.5, -1.0])).abs() < 1e-12);
+        }
+        // Written back, the scenario holds the scaled geometry and no scale.
+        let text = half.to_toml_string();
+        assert!(!text.contains("scale"));
+        assert_eq!(Scenario::from_toml_str(&text, "t.toml").unwrap(), half);
+        // Bad values name the key.
+        for bad in ["0", "-1", "1000", "\"big\""] {
+            let e = Scenario::from_toml_str(
+                &format!("name = \"t\"\n[arena]\nscale = {bad}\n"),
+                "t.toml",
+            )
+            .unwrap_err()
+            .to_string();
+            assert!(e.contains("t.toml") && e.contains("arena.scale"), "{e}");
+        }
     }
 
     #[test]

@@ -1374,3 +1374,160 @@ impl Figure for ForestFigure {
         Ok(())
     }
 }
+
+// ---- lines with intervals -------------------------------------------------------------------
+
+/// One series of a [`LinesFigure`]: points `(x, mean, interval)`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct IntervalSeries {
+    pub label: String,
+    pub points: Vec<(f64, f64, Option<(f64, f64)>)>,
+}
+
+/// Series of means with their intervals against x, and optional horizontal reference lines.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LinesFigure {
+    pub title: String,
+    pub x_label: String,
+    pub y_label: String,
+    pub series: Vec<IntervalSeries>,
+    /// `(y, label)`: dashed horizontal lines (a value of the paper's).
+    pub references: Vec<(f64, String)>,
+    /// Draw y on a log scale (every value must then be positive).
+    pub log_y: bool,
+}
+
+impl LinesFigure {
+    fn ranges(&self) -> ((f64, f64), (f64, f64)) {
+        let xs = self
+            .series
+            .iter()
+            .flat_map(|s| s.points.iter().map(|p| p.0));
+        let ys = self
+            .series
+            .iter()
+            .flat_map(|s| {
+                s.points.iter().flat_map(|p| {
+                    let (lo, hi) = p.2.unwrap_or((p.1, p.1));
+                    [p.1, lo, hi]
+                })
+            })
+            .chain(self.references.iter().map(|r| r.0))
+            .filter(|y| y.is_finite() && (!self.log_y || *y > 0.0));
+        let (x0, x1) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+            (a.min(x), b.max(x))
+        });
+        let (y0, y1) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| {
+            (a.min(y), b.max(y))
+        });
+        let (x0, x1) = if x0.is_finite() { (x0, x1) } else { (0.0, 1.0) };
+        let (y0, y1) = if y0.is_finite() { (y0, y1) } else { (0.1, 1.0) };
+        let pad = (x1 - x0).max(1e-9) * 0.05;
+        let (y0, y1) = if self.log_y {
+            (y0 / 1.3, y1 * 1.3)
+        } else {
+            (y0.min(0.0), y1 * 1.1 + 1e-9)
+        };
+        ((x0 - pad, x1 + pad), (y0, y1))
+    }
+}
+
+impl Figure for LinesFigure {
+    fn size(&self) -> (u32, u32) {
+        (820, 520)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult
+    where
+        DB::ErrorType: 'static,
+    {
+        root.fill(&WHITE)?;
+        let ((x0, x1), (y0, y1)) = self.ranges();
+        let colour = |i: usize| arm_colour(i, self.series.len());
+        macro_rules! body {
+            ($chart:expr, $clip:expr) => {{
+                let chart = &mut $chart;
+                chart
+                    .configure_mesh()
+                    .x_desc(self.x_label.as_str())
+                    .y_desc(self.y_label.as_str())
+                    .label_style((FONT, 13))
+                    .axis_desc_style((FONT, 13))
+                    .light_line_style(WHITE.mix(0.0))
+                    .draw()?;
+                for (value, label) in &self.references {
+                    let v = *value;
+                    chart
+                        .draw_series(DashedLineSeries::new(
+                            vec![(x0, v), (x1, v)],
+                            6,
+                            4,
+                            BLACK.mix(0.6).stroke_width(1),
+                        ))?
+                        .label(label.clone())
+                        .legend(move |(x, y)| {
+                            PathElement::new(vec![(x, y), (x + 18, y)], BLACK.mix(0.6))
+                        });
+                }
+                for (i, s) in self.series.iter().enumerate() {
+                    let c = colour(i);
+                    let clip = $clip;
+                    let points: Vec<(f64, f64)> = s
+                        .points
+                        .iter()
+                        .filter(|p| clip(p.1))
+                        .map(|p| (p.0, p.1))
+                        .collect();
+                    chart.draw_series(LineSeries::new(points.clone(), c.stroke_width(2)))?;
+                    chart
+                        .draw_series(points.iter().map(|&p| Circle::new(p, 4, c.filled())))?
+                        .label(s.label.clone())
+                        .legend(move |(x, y)| Circle::new((x + 9, y), 4, c.filled()));
+                    for p in &s.points {
+                        if let Some((lo, hi)) = p.2 {
+                            let (lo, hi) = (lo.max(y0), hi.min(y1));
+                            if clip(lo) && clip(hi) {
+                                chart.draw_series(std::iter::once(PathElement::new(
+                                    vec![(p.0, lo), (p.0, hi)],
+                                    c.mix(0.7).stroke_width(1),
+                                )))?;
+                            }
+                        }
+                    }
+                }
+                chart
+                    .configure_series_labels()
+                    .position(SeriesLabelPosition::UpperLeft)
+                    .label_font((FONT, 12))
+                    .background_style(WHITE.mix(0.85))
+                    .border_style(BLACK.mix(0.3))
+                    .draw()?;
+            }};
+        }
+        let mut builder = ChartBuilder::on(root);
+        builder
+            .caption(self.title.as_str(), (FONT, 18))
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(56);
+        if self.log_y {
+            let mut chart = builder.build_cartesian_2d(x0..x1, (y0..y1).log_scale())?;
+            body!(chart, |y: f64| y > 0.0 && y.is_finite());
+        } else {
+            let mut chart = builder.build_cartesian_2d(x0..x1, y0..y1)?;
+            body!(chart, |y: f64| y.is_finite());
+        }
+        Ok(())
+    }
+}
+
+/// Draws a [`LinesFigure`] as `dir/name.svg|png`.
+pub fn draw_lines(
+    figure: &LinesFigure,
+    dir: &Path,
+    name: &str,
+    title: &str,
+    caption: String,
+) -> Result<FigureFile, FigureError> {
+    render(figure, dir, name, title, caption)
+}

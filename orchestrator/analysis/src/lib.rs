@@ -19,11 +19,14 @@
 //! The imports form no cycle: `figures` and `replay` never import `report`, and nothing but
 //! `readers` reads a file of a run or sweep directory (writes go through `run_dir::write_file`).
 
+pub mod extras_md;
 pub mod figures;
+pub mod map_shape;
 pub mod readers;
 pub mod replay;
 pub mod report;
 pub mod run_dir;
+pub mod section_six;
 pub mod stats;
 pub mod sweep_dir;
 pub mod sweep_stats;

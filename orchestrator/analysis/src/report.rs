@@ -10,10 +10,13 @@
 //! Nothing here depends on the clock or on the order the trials ran in: the same trials give the
 //! same files, byte for byte.
 
-use crate::figures::{draw_all, FigureError, FigureFile};
+use crate::extras_md::{map_shape_md, section_six_md};
+use crate::figures::{draw_all, draw_lines, FigureError, FigureFile, IntervalSeries, LinesFigure};
+use crate::map_shape::{MapShapeAnalysis, Robots, DISTANCE_BIN};
 use crate::readers::{ReadError, SweepData};
 use crate::replay::{write_replay, ReplayError};
 use crate::run_dir::{write_file, WriteError};
+use crate::section_six::{SectionSix, PAPER_RATIO};
 use crate::stats::{Difference, MannWhitney, MeanCi, PMethod};
 use crate::sweep_dir::show_value;
 use crate::sweep_stats::{
@@ -36,6 +39,130 @@ pub enum ReportError {
     Figure(#[from] FigureError),
     #[error(transparent)]
     Replay(#[from] ReplayError),
+}
+
+/// The report's sections that read more than the summaries (the dumped maps).
+#[derive(Clone, Debug, Default)]
+pub struct Extras {
+    /// The maps' shape, when some trial dumped its maps.
+    pub map_shape: Option<MapShapeAnalysis>,
+    /// Section VI, when every trial has one reactive robot.
+    pub section_six: Option<SectionSix>,
+}
+
+impl Extras {
+    /// Reads what the extra sections need from the sweep's files.
+    pub fn of(data: &SweepData) -> Result<Extras, ReadError> {
+        Ok(Extras {
+            map_shape: MapShapeAnalysis::of(data)?,
+            section_six: SectionSix::of(data)?,
+        })
+    }
+}
+
+/// The extra sections' figures.
+fn draw_extras(extras: &Extras, dir: &Path) -> Result<Vec<FigureFile>, FigureError> {
+    let mut out = Vec::new();
+    if let Some(m) = &extras.map_shape {
+        if let Some(cell) = m.pooled.iter().find(|c| c.robots == Robots::Survivors) {
+            let series: Vec<IntervalSeries> = cell
+                .arms
+                .iter()
+                .map(|arm| IntervalSeries {
+                    label: format!("{} (mean of trials, 95 % CI)", arm.label),
+                    points: arm
+                        .by_distance
+                        .iter()
+                        .enumerate()
+                        .filter_map(|(b, m)| {
+                            let m = (*m)?;
+                            Some(((b as f64 + 0.5) * DISTANCE_BIN, m.mean, m.lo.zip(m.hi)))
+                        })
+                        .collect(),
+                })
+                .filter(|s| !s.points.is_empty())
+                .collect();
+            if !series.is_empty() {
+                let fig = LinesFigure {
+                    title: "Planned path against straight-line distance (survivors' maps)".into(),
+                    x_label: "straight-line distance from the place to the goal (m)".into(),
+                    y_label: "transitions of the planned path".into(),
+                    series,
+                    references: Vec::new(),
+                    log_y: false,
+                };
+                out.push(draw_lines(
+                    &fig,
+                    dir,
+                    "map-shape",
+                    "The maps' shape: planned path length against distance (section V)",
+                    format!(
+                        "For every place of every surviving robot's map and every goal type it \
+                         tagged: the transitions of the plan the robot's rule makes from that \
+                         place, against the straight-line distance from where the place was \
+                         recruited to the goal, in bins of {DISTANCE_BIN} m; per trial the mean \
+                         over its plans in the bin, then the mean of trials and its 95 % \
+                         t-interval, by arm."
+                    ),
+                )?);
+            }
+        }
+    }
+    if let Some(s) = &extras.section_six {
+        // Per inner-wall setting and arm other than the first: the ratio against the width.
+        let mut series: Vec<IntervalSeries> = Vec::new();
+        for cell in &s.cells {
+            for arm in cell.arms.iter().skip(1) {
+                let Some(r) = arm.ratio_both else { continue };
+                let label = format!(
+                    "{} inner walls, {} against {}",
+                    cell.inner_walls, arm.label, cell.arms[0].label
+                );
+                let rest = &cell.other_factors;
+                let label = if rest == "base" {
+                    label
+                } else {
+                    format!("{label} ({rest})")
+                };
+                let point = (cell.arena_width, r.ratio, Some((r.lo, r.hi)));
+                match series.iter_mut().find(|x| x.label == label) {
+                    Some(x) => x.points.push(point),
+                    None => series.push(IntervalSeries {
+                        label,
+                        points: vec![point],
+                    }),
+                }
+            }
+        }
+        for x in &mut series {
+            x.points.sort_by(|a, b| a.0.total_cmp(&b.0));
+        }
+        if series.iter().any(|x| x.points.len() >= 2) {
+            let fig = LinesFigure {
+                title: "Section VI: time to both goals, ratio against arena size".into(),
+                x_label: "arena width (m)".into(),
+                y_label: "ratio of times to both goals (log scale)".into(),
+                series,
+                references: vec![
+                    (PAPER_RATIO, format!("the paper: {PAPER_RATIO:.1}")),
+                    (1.0, "no effect: 1".into()),
+                ],
+                log_y: true,
+            };
+            out.push(draw_lines(
+                &fig,
+                dir,
+                "section-vi-ratio",
+                "Section VI: the ratio alone / beside the leaders against the arena's size",
+                "Ratio of the reactive robot's geometric mean time to find both goals in the \
+                 first arm (alone) to the other arm's, with the exponentiated Welch 95 % interval \
+                 of the difference of mean log times, against the arena's width; dashed: the \
+                 paper's 4.4 and no effect."
+                    .into(),
+            )?);
+        }
+    }
+    Ok(out)
 }
 
 /// Which replays the report writes.
@@ -67,10 +194,20 @@ pub fn write_report(dir: &Path, options: &ReportOptions) -> Result<Analysis, Rep
     put("robots.csv", robots_csv(&data).as_bytes())?;
     let json = serde_json::to_vec_pretty(&analysis).expect("analyses serialise");
     put("report.json", &json)?;
-    let figures = draw_all(&data, &analysis, &dir.join("figures"))?;
+    let mut figures = draw_all(&data, &analysis, &dir.join("figures"))?;
+    let extras = Extras::of(&data)?;
+    if let Some(m) = &extras.map_shape {
+        let json = serde_json::to_vec_pretty(m).expect("analyses serialise");
+        put("map-shape.json", &json)?;
+    }
+    if let Some(s) = &extras.section_six {
+        let json = serde_json::to_vec_pretty(s).expect("analyses serialise");
+        put("section-vi.json", &json)?;
+    }
+    figures.extend(draw_extras(&extras, &dir.join("figures"))?);
     put(
         "report.md",
-        report_md(&data, &analysis, &figures).as_bytes(),
+        report_md(&data, &analysis, &extras, &figures).as_bytes(),
     )?;
     if options.replays != Replays::None {
         if let Some(trial) = data.showcase_trial(true) {
@@ -560,7 +697,12 @@ fn crowding_sentence(arms: &[ArmStats]) -> Option<String> {
 }
 
 /// The markdown report.
-pub fn report_md(data: &SweepData, a: &Analysis, figures: &[FigureFile]) -> String {
+pub fn report_md(
+    data: &SweepData,
+    a: &Analysis,
+    extras: &Extras,
+    figures: &[FigureFile],
+) -> String {
     let mut md = String::new();
     let plan = &data.plan;
     let _ = writeln!(
@@ -725,6 +867,12 @@ pub fn report_md(data: &SweepData, a: &Analysis, figures: &[FigureFile]) -> Stri
     }
 
     leaders_md(&mut md, a);
+    if let Some(s) = &extras.section_six {
+        section_six_md(&mut md, s);
+    }
+    if let Some(m) = &extras.map_shape {
+        map_shape_md(&mut md, m);
+    }
     discovery_md(&mut md, a);
     crowding_md(&mut md, a);
 
