@@ -1090,3 +1090,181 @@ imitation.enabled = [false, true]
 /// The file-size limit of the test above (KiB): above every file of a plain trial and the plan,
 /// below a detailed trial's trajectories.
 const LIMIT_KB: u64 = 40;
+
+/// The maps' shape comes from the dumped maps of every detailed trial: the place cells and
+/// transitions the report gives per arm (survivors) are those of robots.csv, the mean over
+/// trials of the mean over each trial's survivors.
+#[test]
+fn the_maps_shape_section_reads_every_dumped_map() {
+    let tmp = temp_dir();
+    let sweep = write_sweep(
+        tmp.path(),
+        &SWEEP.replace("trials = 3", "trials = 3\ndetail_trials = [0, 1, 2]"),
+    );
+    let out = tmp.path().join("out");
+    run_ok(&[
+        "sweep",
+        sweep.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let text = std::fs::read_to_string(out.join("robots.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (condition, trial, fate, cells, transitions) = (
+        col("condition"),
+        col("trial"),
+        col("fate"),
+        col("place_cells"),
+        col("transition_cells"),
+    );
+    // Per imitation arm (pooled over populations), per trial: survivors' cells and transitions.
+    let mut per_trial: BTreeMap<(bool, String, String), Vec<(f64, f64)>> = BTreeMap::new();
+    for line in lines {
+        let f: Vec<&str> = line.split(',').collect();
+        if f[fate] != "survived" {
+            continue;
+        }
+        let on = f[condition].contains("imitation.enabled=true");
+        per_trial
+            .entry((on, f[condition].to_string(), f[trial].to_string()))
+            .or_default()
+            .push((f[cells].parse().unwrap(), f[transitions].parse().unwrap()));
+    }
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("map-shape.json")).unwrap()).unwrap();
+    assert_eq!(json["trials_with_maps"], 12);
+    let pooled = &json["pooled"][0];
+    assert_eq!(pooled["robots"], "survivors");
+    for (a, on) in [(0, false), (1, true)] {
+        let trials: Vec<&Vec<(f64, f64)>> = per_trial
+            .iter()
+            .filter(|((o, _, _), _)| *o == on)
+            .map(|(_, v)| v)
+            .collect();
+        let mean = |pick: fn(&(f64, f64)) -> f64| {
+            trials
+                .iter()
+                .map(|v| v.iter().map(pick).sum::<f64>() / v.len() as f64)
+                .sum::<f64>()
+                / trials.len() as f64
+        };
+        let arm = &pooled["arms"][a];
+        let measure = |name: &str| {
+            arm["measures"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|m| m[0] == name)
+                .unwrap()[1]["mean"]
+                .as_f64()
+                .unwrap()
+        };
+        assert!(
+            (measure("place cells") - mean(|p| p.0)).abs() < 1e-9,
+            "arm {a}"
+        );
+        assert!(
+            (measure("transitions") - mean(|p| p.1)).abs() < 1e-9,
+            "arm {a}"
+        );
+        assert!(measure("planned path, transitions") > 0.0);
+    }
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("## The maps' shape (the paper's section V)"));
+    assert!(out.join("figures/map-shape.svg").exists());
+}
+
+/// Section VI from `sweeps/section-vi.toml`'s own scenario, small: two arena sizes, alone and
+/// beside one leader, three trials of 600 ticks. Each arm's counts of reactive robots that found
+/// their first goal and both are those of robots.csv; the ratio figure is drawn; re-running the
+/// sweep resumes (nothing left to run).
+#[test]
+fn section_vi_reports_first_and_second_goal_and_the_ratio_from_the_sweep_files() {
+    let tmp = temp_dir();
+    let scenarios = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/section-vi.toml");
+    let sweep = tmp.path().join("vi.toml");
+    std::fs::write(
+        &sweep,
+        format!(
+            "name = \"vi\"\nbase = \"{}\"\ntrials = 3\nsteps = 600\ncontrast = \"robots[1].count\"\n\
+             detail_trials = [0]\ntrajectory_every = 5\n[crossed]\n\"arena.scale\" = [0.25, 0.5]\n\
+             \"robots[1].count\" = [0, 1]\n",
+            scenarios.display()
+        ),
+    )
+    .unwrap();
+    let out = tmp.path().join("out");
+    let args = [
+        "sweep",
+        sweep.to_str().unwrap(),
+        "--engine",
+        "inproc",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    run_ok(&args);
+    let again = run_ok(&args);
+    assert_eq!(counts(&again).0, 0, "a re-run resumes: {again}");
+    let text = std::fs::read_to_string(out.join("robots.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (condition, kind, all_goals_at) = (col("condition"), col("kind"), col("all_goals_at"));
+    let firsts: Vec<usize> = header
+        .iter()
+        .enumerate()
+        .filter(|(_, h)| h.starts_with("discovered_at_"))
+        .map(|(i, _)| i)
+        .collect();
+    assert_eq!(firsts.len(), 2, "{header:?}");
+    let mut by: BTreeMap<String, [usize; 3]> = BTreeMap::new();
+    for line in lines {
+        let f: Vec<&str> = line.split(',').collect();
+        if f[kind] != "reactive" {
+            continue;
+        }
+        let n = by.entry(f[condition].to_string()).or_default();
+        n[0] += 1;
+        n[1] += usize::from(firsts.iter().any(|&i| !f[i].is_empty()));
+        n[2] += usize::from(!f[all_goals_at].is_empty());
+    }
+    assert_eq!(by.len(), 4);
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("section-vi.json")).unwrap()).unwrap();
+    let cells = json["cells"].as_array().unwrap();
+    assert_eq!(cells.len(), 2);
+    let mut seen = 0;
+    for cell in cells {
+        let arms = cell["arms"].as_array().unwrap();
+        assert_eq!(arms.len(), 2);
+        assert_eq!(
+            (arms[0]["leaders"].as_u64(), arms[1]["leaders"].as_u64()),
+            (Some(0), Some(1))
+        );
+        assert!(arms[0]["ratio_both"].is_null() && arms[1]["ratio_both"].is_object());
+        assert!(arms[1]["leaders_did"].is_object() && arms[0]["leaders_did"].is_null());
+        for (c, [n, first, both]) in &by {
+            let scale = if cell["arena_width"] == 2.5 {
+                "0.25"
+            } else {
+                "0.5"
+            };
+            let count = if c.ends_with("count=0") { 0 } else { 1 };
+            if c.contains(&format!("arena.scale={scale}")) {
+                let arm = &arms[count];
+                assert_eq!(arm["trials"].as_u64(), Some(*n as u64), "{c}");
+                assert_eq!(arm["found_first"].as_u64(), Some(*first as u64), "{c}");
+                assert_eq!(arm["found_both"].as_u64(), Some(*both as u64), "{c}");
+                seen += 1;
+            }
+        }
+    }
+    assert_eq!(seen, 4);
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("## Section VI: the reactive robot, alone and beside leaders"));
+    assert!(md.contains("### What the leaders do"));
+    let svg = std::fs::read_to_string(out.join("figures/section-vi-ratio.svg")).unwrap();
+    assert!(roxmltree::Document::parse(&svg).is_ok());
+}
