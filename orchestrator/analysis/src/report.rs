@@ -114,10 +114,17 @@ fn draw_extras(extras: &Extras, dir: &Path) -> Result<Vec<FigureFile>, FigureErr
         for cell in &s.cells {
             for arm in cell.arms.iter().skip(1) {
                 let Some(r) = arm.ratio_both else { continue };
-                let label = format!(
-                    "{} inner walls, {} against {}",
-                    cell.inner_walls, arm.label, cell.arms[0].label
-                );
+                let label = if cell.arms[0].leaders == 0 && arm.leaders > 0 {
+                    format!(
+                        "{} inner walls: alone / beside {} leaders",
+                        cell.inner_walls, arm.leaders
+                    )
+                } else {
+                    format!(
+                        "{} inner walls: {} / {}",
+                        cell.inner_walls, cell.arms[0].label, arm.label
+                    )
+                };
                 let rest = &cell.other_factors;
                 let label = if rest == "base" {
                     label
