@@ -1377,11 +1377,14 @@ impl Figure for ForestFigure {
 
 // ---- lines with intervals -------------------------------------------------------------------
 
+/// A point of an [`IntervalSeries`]: `(x, mean, interval)`.
+pub type IntervalPoint = (f64, f64, Option<(f64, f64)>);
+
 /// One series of a [`LinesFigure`]: points `(x, mean, interval)`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct IntervalSeries {
     pub label: String,
-    pub points: Vec<(f64, f64, Option<(f64, f64)>)>,
+    pub points: Vec<IntervalPoint>,
 }
 
 /// Series of means with their intervals against x, and optional horizontal reference lines.

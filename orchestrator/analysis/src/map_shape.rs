@@ -252,8 +252,11 @@ impl TrialMapShape {
     }
 }
 
+/// How a measure is read from a trial.
+pub type TrialMeasure = fn(&TrialMapShape) -> Option<f64>;
+
 /// The measures the report compares, by name, with how to read each from a trial.
-pub const MEASURES: [(&str, fn(&TrialMapShape) -> Option<f64>); 5] = [
+pub const MEASURES: [(&str, TrialMeasure); 5] = [
     ("place cells", |t| t.place_cells),
     ("transitions", |t| t.transitions),
     ("transitions per cell", |t| t.transitions_per_cell),

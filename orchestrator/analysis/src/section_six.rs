@@ -206,6 +206,9 @@ fn touching(goals: &[(u32, f64, f64, f64)], x: f64, y: f64, radius: f64) -> Opti
         .map(|g| g.0)
 }
 
+/// A leader at a tick: where it is, and the type of the next goal it touches from then on.
+type LeaderSample = (f64, f64, Option<u32>);
+
 /// Per trial from its trajectories: (trips per leader, imitating ticks, useful imitating ticks).
 #[allow(clippy::too_many_arguments)]
 pub fn leaders_in_trial(
@@ -220,7 +223,7 @@ pub fn leaders_in_trial(
 ) -> (f64, f64, f64) {
     // Per leader, by tick: where it is and the type of the next goal it touches (from then on).
     let mut trips = 0usize;
-    let mut by_tick: Vec<HashMap<u64, (f64, f64, Option<u32>)>> = Vec::new();
+    let mut by_tick: Vec<HashMap<u64, LeaderSample>> = Vec::new();
     for &l in leaders {
         let samples: Vec<&TrajectoryPoint> = rows.iter().filter(|p| p.id == l).collect();
         let mut last: Option<u32> = None;
