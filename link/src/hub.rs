@@ -780,10 +780,14 @@ impl WorldHub {
         self.exchange.exchange(
             tick, expected, perceive, goal_types, published, commands, poses, lost,
         )?;
-        for i in first..lost.len() {
-            let robot = lost[i].robot;
+        let hung: Vec<u32> = lost[first..]
+            .iter()
+            .filter(|l| l.stalled)
+            .map(|l| l.robot)
+            .collect();
+        for robot in hung {
             // A hung agent is killed; one its route settled (killed on its host) is forgotten.
-            if !lost[i].stalled || self.exchange.owner(robot as usize).is_none() {
+            if self.exchange.owner(robot as usize).is_none() {
                 continue;
             }
             if self.options.supervised {

@@ -360,14 +360,14 @@ impl Route for SocketRoute {
         published: &[PeerPose],
     ) -> Result<(), TransportError> {
         self.tick = tick;
-        for i in 0..self.streams.len() {
+        for (i, &expect) in expected.iter().enumerate().take(self.streams.len()) {
             self.awaiting[i] = false;
             let Some(conn) = self.streams[i].as_mut() else {
                 continue;
             };
             let mut perception = Perception::empty(i as u32, goal_types);
             perceive(i, &mut perception);
-            if !expected[i] && perception.alive != 0 {
+            if !expect && perception.alive != 0 {
                 continue;
             }
             write_tick(&mut self.frame, &perception, published);
@@ -379,7 +379,7 @@ impl Route for SocketRoute {
                 self.streams[i] = None;
                 continue;
             }
-            self.awaiting[i] = expected[i];
+            self.awaiting[i] = expect;
         }
         Ok(())
     }
