@@ -5,8 +5,7 @@
 //! There is one per way of reaching agents:
 //! - [`crate::local::LocalAgents`]: agents on the world's host, over iceoryx2 and the doorbell;
 //! - [`crate::socket::SocketRoute`]: the socket peer, over Unix domain streams;
-//! - [`crate::hosts::HostGate`]: agents on other hosts, over Zenoh, one relay per host;
-//! - [`crate::remote::RemoteGate`]: agents on other hosts, over Zenoh, one session per agent.
+//! - [`crate::hosts::HostGate`]: agents on other hosts, over Zenoh, one relay per host.
 //!
 //! [`Exchange`] drives the routes of a run: it owns the [`Admission`] (who may drive which
 //! robot, over which route), answers joins, sends each tick, gathers the commands, checks them,

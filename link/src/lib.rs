@@ -1,5 +1,5 @@
-//! `link` owns cogswarm's transport edge on one host: everything that makes the brain and the
-//! world, pure libraries, into processes of a run.
+//! `link` owns cogswarm's transport edge, on one host and across hosts: everything that makes the
+//! brain and the world, pure libraries, into processes of a run.
 //!
 //! - [`run`]: a run's isolated iceoryx2 configuration (prefix and root from the run id), nodes and
 //!   their liveness, the run's root with its owner file, clean-up of what runs leave behind;
@@ -10,7 +10,8 @@
 //! - [`exchange`]: the world's side of a tick, written once ([`exchange::Exchange`]) over the seam
 //!   [`exchange::Route`], one implementation per way of reaching agents: [`local::LocalAgents`]
 //!   (iceoryx2 and the doorbell), [`socket::SocketRoute`] (the socket peer),
-//!   [`remote::RemoteGate`] (agents on other hosts, over Zenoh);
+//!   [`hosts::HostGate`] (agent hosts over Zenoh, a relay each; [`hosts::HostLink`] is a
+//!   relay's side); [`remote`]: the Zenoh endpoints, TLS and the seal;
 //! - [`hub`]: [`WorldHub`], the world process's side of a run: its services, admission, the
 //!   exchange over its routes, fault requests to the supervisor, the event stream;
 //! - [`body`]: [`body::BodyLink`], what a bridge calls to carry a robot's body (its measured pose
