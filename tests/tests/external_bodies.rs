@@ -259,8 +259,11 @@ fn a_late_agent_keeps_its_previous_command_and_the_late_ticks_are_counted() {
     let summary = read_json(&out.join("summary.json"));
     assert_eq!(summary["complete"], true);
     assert_eq!(summary["crashed"], 0, "a late agent is not lost: {summary}");
-    // 60 ticks of 50 ms: the run took at least 3 s of ticking.
-    assert!(summary["timing"]["wall_seconds"].as_f64().unwrap() >= 3.0);
+    // 60 ticks of 50 ms: tick 59 starts 59 periods after tick 0, so the run took at least
+    // 2.95 s (it was `>= 3.0`, which counted on start-up taking 50 ms: a fresh-clone run of the
+    // suite once started faster and failed).
+    let wall = summary["timing"]["wall_seconds"].as_f64().unwrap();
+    assert!(wall >= 2.95, "60 ticks of 50 ms in {wall} s");
 }
 
 /// Tick 0 waits for a first accepted pose of the bridged body: a first pose outside the arena is
