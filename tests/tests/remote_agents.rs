@@ -548,7 +548,9 @@ fn rogue_sent(rogue: Child) -> serde_json::Value {
 /// field for field.
 #[test]
 fn a_party_with_the_certificate_but_not_the_secret_can_neither_drive_nor_mislead_a_robot() {
-    let (transport, sent, relay_log, dir) = remote_run_equals_inproc("rogue", "1500", true);
+    // Long enough for the rogue to see tens of ticks once it found the relay (a run of 1500
+    // ticks through a relay was over after 9 of them in a fresh-clone CI run).
+    let (transport, sent, relay_log, dir) = remote_run_equals_inproc("rogue", "6000", true);
     let sent = sent.expect("the rogue ran");
     assert!(sent["commands"].as_u64().unwrap() >= 20, "{sent}");
     assert!(sent["replays"].as_u64().unwrap() >= 10, "{sent}");
