@@ -281,11 +281,6 @@ impl Exchange {
         &mut self.drops
     }
 
-    /// The robots reached by route `route` (0: the first).
-    pub fn robots_of(&self, route: usize) -> impl Iterator<Item = usize> + '_ {
-        (0..self.robots).filter(move |&k| self.route_of[k] == route)
-    }
-
     /// How many robots have an agent.
     pub fn joined(&self) -> usize {
         self.admission.joined()
@@ -760,10 +755,5 @@ impl Exchange {
             }
         }
         result
-    }
-
-    /// Route `index`, for what only its owner knows to ask of it.
-    pub fn route(&mut self, index: usize) -> &mut dyn Route {
-        self.routes[index].as_mut()
     }
 }

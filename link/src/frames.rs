@@ -176,19 +176,6 @@ pub enum FrameNext {
     BodyDead { tick: u64 },
 }
 
-/// An [`AgentMessage`] as its bytes.
-pub fn agent_message_bytes(out: &mut Vec<u8>, message: &AgentMessage) {
-    out.clear();
-    put(out, message);
-}
-
-/// The [`AgentMessage`] in `bytes` (None when they are not exactly one).
-pub fn agent_message(bytes: &[u8]) -> Option<AgentMessage> {
-    (bytes.len() == sized::<AgentMessage>())
-        .then(|| take(bytes))
-        .flatten()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -203,7 +203,6 @@ pub struct HostGate {
     /// Per robot: whether it is remote, and the host it must run on.
     remote: Vec<bool>,
     assigned: Vec<Option<String>>,
-    robots: Vec<u32>,
     hosts: Vec<Host>,
     /// Per robot: the index of the host serving it.
     host_of: Vec<Option<usize>>,
@@ -281,7 +280,6 @@ impl HostGate {
             tag: run_tag(&run_id),
             key: LinkKey::new(&run_id, options.secret),
             scenario_toml: options.scenario_toml,
-            robots: options.remote.iter().map(|(k, _)| *k).collect(),
             remote,
             assigned,
             hosts: Vec::new(),
@@ -300,11 +298,6 @@ impl HostGate {
             session,
             run_id,
         })
-    }
-
-    /// The remote robots.
-    pub fn robots(&self) -> &[u32] {
-        &self.robots
     }
 
     fn take_liveliness(&mut self) {
@@ -1082,11 +1075,6 @@ impl HostLink {
                 _ => {}
             }
         }
-    }
-
-    /// This host's name.
-    pub fn host(&self) -> &str {
-        &self.host
     }
 
     /// Sends a frame of `kind` with `payload` (after the relay's node), sealed.

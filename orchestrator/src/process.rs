@@ -165,25 +165,7 @@ impl Swarm {
 
     /// Waits up to `grace` for every child to exit, then kills and reaps the rest.
     fn wind_down(&mut self, grace: Duration) {
-        let until = Instant::now() + grace;
-        loop {
-            let mut running = 0;
-            for child in self.all() {
-                if matches!(child.try_wait(), Ok(None)) {
-                    running += 1;
-                }
-            }
-            if running == 0 || Instant::now() >= until {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        for child in self.all() {
-            if matches!(child.try_wait(), Ok(None)) {
-                let _ = child.kill();
-            }
-            let _ = child.wait();
-        }
+        wind_down(&mut self.all().collect::<Vec<_>>(), grace);
     }
 
     /// The first agent (by robot id) that has exited, with its status.
@@ -257,6 +239,29 @@ impl Swarm {
         }
         exits.killed = running.len();
         exits
+    }
+}
+
+/// Waits up to `grace` for every one of `children` to exit, then kills and reaps the rest.
+pub(crate) fn wind_down(children: &mut [&mut Child], grace: Duration) {
+    let until = Instant::now() + grace;
+    loop {
+        let mut running = 0;
+        for child in children.iter_mut() {
+            if matches!(child.try_wait(), Ok(None)) {
+                running += 1;
+            }
+        }
+        if running == 0 || Instant::now() >= until {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for child in children.iter_mut() {
+        if matches!(child.try_wait(), Ok(None)) {
+            let _ = child.kill();
+        }
+        let _ = child.wait();
     }
 }
 

@@ -24,7 +24,7 @@ use std::path::PathBuf;
 use std::process::Child;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// How an agent host's relay is set up.
 #[derive(Clone, Debug)]
@@ -91,23 +91,10 @@ impl Agents {
 
     /// Waits up to `grace` for every agent to exit, then kills and reaps the rest.
     fn wind_down(&mut self, grace: Duration) {
-        let until = Instant::now() + grace;
-        loop {
-            let mut running = 0;
-            for child in self.children.iter_mut().flatten() {
-                if matches!(child.try_wait(), Ok(None)) {
-                    running += 1;
-                }
-            }
-            if running == 0 || Instant::now() >= until {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        for child in self.children.iter_mut().flatten() {
-            let _ = child.kill();
-            let _ = child.wait();
-        }
+        crate::process::wind_down(
+            &mut self.children.iter_mut().flatten().collect::<Vec<_>>(),
+            grace,
+        );
     }
 }
 

@@ -88,21 +88,7 @@ impl Agents for SocketAgents {
 impl SocketAgents {
     /// Waits up to `grace` for every agent to exit (they write their maps), then kills the rest.
     fn wind_down(&mut self, grace: Duration) {
-        let until = Instant::now() + grace;
-        while Instant::now() < until
-            && self
-                .children
-                .iter_mut()
-                .any(|c| matches!(c.try_wait(), Ok(None)))
-        {
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        for child in &mut self.children {
-            if matches!(child.try_wait(), Ok(None)) {
-                let _ = child.kill();
-            }
-            let _ = child.wait();
-        }
+        crate::process::wind_down(&mut self.children.iter_mut().collect::<Vec<_>>(), grace);
     }
 }
 
