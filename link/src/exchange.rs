@@ -474,6 +474,13 @@ impl Exchange {
         Some(robot)
     }
 
+    /// The clock was held between ticks: the real-time schedule starts again.
+    pub fn resume_clock(&mut self) {
+        if let Some(pacer) = self.pacer.as_mut() {
+            pacer.restart();
+        }
+    }
+
     /// The start of `tick`: in a real-time run, waits for its slot (an overrun is counted).
     pub fn begin_tick(&mut self, tick: u64) {
         if let Some(pacer) = self.pacer.as_mut() {

@@ -509,6 +509,12 @@ impl WorldHub {
         self.exchange.begin_tick(tick);
     }
 
+    /// The clock was held (a viewer's pause): a real-time schedule starts again at the next
+    /// tick, without counting the hold as an overrun.
+    pub fn resume_clock(&mut self) {
+        self.exchange.resume_clock();
+    }
+
     /// What the bridges reported since the last call (the oldest first), their joins answered
     /// on the way.
     pub fn receive_bodies(&mut self, poses: &mut Vec<BodyReading>) -> Result<(), TransportError> {

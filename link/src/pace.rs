@@ -76,6 +76,12 @@ impl Pacer {
         }
     }
 
+    /// The clock was held (a viewer's pause): the schedule starts again from the next tick,
+    /// which is not late.
+    pub fn restart(&mut self) {
+        self.anchor = None;
+    }
+
     /// When the gathering of `tick`'s commands ends.
     pub fn window_end(&self, tick: u64) -> Instant {
         self.slot(tick) + self.period * WINDOW_PERCENT / 100

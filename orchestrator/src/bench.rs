@@ -99,6 +99,8 @@ pub struct BenchRow {
     pub wall_seconds: f64,
     /// Which round of the bench this row is (0-based; `--rounds`).
     pub round: usize,
+    /// The live view was served, with one viewer taking its frames (`--view`).
+    pub view: bool,
     /// Peak resident set of one robot-agent process (KiB), process engines only.
     pub agent_rss_kib: Option<u64>,
     /// Mean resident set of the agent processes while the run ticks (KiB; the largest of the
@@ -195,6 +197,7 @@ pub fn measure(
     steps: u64,
     density: Density,
     round: usize,
+    view: bool,
 ) -> Result<BenchRow, TrialError> {
     let mut scenario = scaled(scenario, robots, density);
     scenario.steps = steps;
@@ -213,10 +216,28 @@ pub fn measure(
             done.store(ticks_done, Ordering::Relaxed);
         })
     };
+    let plan = view
+        .then(|| {
+            let args = crate::live::ViewArgs {
+                view: true,
+                view_addr: "127.0.0.1:0".parse().expect("a valid address"),
+                view_rate: 20,
+            };
+            args.plan()
+        })
+        .transpose()
+        .map_err(|e| TrialError::Engine(format!("the bench's view: {e:#}")))?
+        .flatten();
     let options = TrialOptions {
         progress: Some(progress),
+        view: plan.clone(),
         ..TrialOptions::default()
     };
+    let viewing = Arc::new(AtomicBool::new(true));
+    let viewer = plan.map(|plan| {
+        let viewing = viewing.clone();
+        std::thread::spawn(move || crate::live::follow(&plan, &viewing))
+    });
     let peaks = Arc::new(Mutex::new(MemoryPeaks::default()));
     let process = engine != EngineKind::Inproc;
     let world_here = engine == EngineKind::Sockets;
@@ -249,7 +270,17 @@ pub fn measure(
     let output = run_trial(&scenario, engine, &options);
     let wall = started.elapsed().as_secs_f64();
     sampling.store(false, Ordering::Relaxed);
+    viewing.store(false, Ordering::Relaxed);
     let _ = sampler.join();
+    let frames = viewer.map(|v| v.join().unwrap_or(0));
+    if let Some(frames) = frames {
+        tracing::info!(frames, "the bench's viewer took frames");
+        if frames == 0 {
+            return Err(TrialError::Engine(
+                "the bench's viewer took no frame of the live view".into(),
+            ));
+        }
+    }
     output?;
     let (first, last) = *ticks.lock().expect("not poisoned");
     let startup = first.map_or(wall, |f| (f - started).as_secs_f64());
@@ -276,6 +307,7 @@ pub fn measure(
         ticks_per_second,
         wall_seconds: wall,
         round,
+        view,
         // A sample that saw no agent (a run shorter than the sampler) measured none.
         agent_rss_kib: (memory && peaks.agent_rss > 0).then_some(peaks.agent_rss),
         agent_rss_mean_kib: (memory && peaks.agent_rss > 0).then_some(peaks.agent_rss_mean),
@@ -368,7 +400,7 @@ pub fn peer_rows(rows: &[BenchRow]) -> Vec<PeerRow> {
         .filter_map(|robots| {
             let of = |engine: EngineKind| -> Vec<&BenchRow> {
                 rows.iter()
-                    .filter(|r| r.robots == robots && r.engine == engine.name())
+                    .filter(|r| r.robots == robots && r.engine == engine.name() && !r.view)
                     .collect()
             };
             let (ice, sock) = (of(EngineKind::Process), of(EngineKind::Sockets));
@@ -427,6 +459,65 @@ pub fn peer_markdown(rows: &[PeerRow]) -> String {
             mib(r.sockets_swarm_rss_kib),
             mib(r.iceoryx2_swarm_pss_kib),
             mib(r.sockets_swarm_pss_kib),
+        ));
+    }
+    out
+}
+
+/// One engine at one size with the live view off and on (one viewer): medians over rounds.
+#[derive(Clone, Debug, Serialize)]
+pub struct ViewRow {
+    pub engine: String,
+    pub robots: usize,
+    pub rounds: usize,
+    pub off_ticks_per_second: f64,
+    pub on_ticks_per_second: f64,
+    /// on : off (1: the view costs nothing).
+    pub ratio: f64,
+}
+
+/// Every engine and size measured both with the view and without, side by side.
+pub fn view_rows(rows: &[BenchRow]) -> Vec<ViewRow> {
+    let mut keys: Vec<(String, usize)> =
+        rows.iter().map(|r| (r.engine.clone(), r.robots)).collect();
+    keys.dedup();
+    keys.sort();
+    keys.dedup();
+    keys.into_iter()
+        .filter_map(|(engine, robots)| {
+            let tps = |view: bool| -> Vec<f64> {
+                rows.iter()
+                    .filter(|r| r.engine == engine && r.robots == robots && r.view == view)
+                    .map(|r| r.ticks_per_second)
+                    .collect()
+            };
+            let (off, on) = (tps(false), tps(true));
+            if off.is_empty() || on.is_empty() {
+                return None;
+            }
+            let rounds = off.len().min(on.len());
+            let (off, on) = (median(off), median(on));
+            Some(ViewRow {
+                engine,
+                robots,
+                rounds,
+                off_ticks_per_second: off,
+                on_ticks_per_second: on,
+                ratio: on / off,
+            })
+        })
+        .collect()
+}
+
+/// The view rows as a Markdown table.
+pub fn view_markdown(rows: &[ViewRow]) -> String {
+    let mut out = String::from(
+        "| engine | robots | rounds | view off ticks/s | view on ticks/s | on : off |\n|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        out.push_str(&format!(
+            "| {} | {} | {} | {:.0} | {:.0} | {:.3} |\n",
+            r.engine, r.robots, r.rounds, r.off_ticks_per_second, r.on_ticks_per_second, r.ratio
         ));
     }
     out

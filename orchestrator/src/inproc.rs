@@ -18,7 +18,7 @@ use proto::{Command, PeerPose, Perception, Scenario};
 use robot_agent::{checkpoint, maps, Brain};
 use std::time::Instant;
 use world_server::lockstep::{
-    self, AgentFaults, Agents, Interrupt, LockstepError, LostAgent, TickSink,
+    self, AgentFaults, Agents, Interrupt, LockstepError, LostAgent, MapSketch, TickSink,
 };
 use world_server::World;
 
@@ -144,6 +144,11 @@ impl Agents for Brains {
     fn end(&mut self, _ticks: u64, _world: &World) -> Result<(), Interrupt> {
         Ok(())
     }
+
+    fn sketch_map(&mut self, robot: u32) -> Option<MapSketch> {
+        let brain = &self.robots.get(robot as usize)?.brain;
+        Some(crate::live::sketch(&brain.dump(), brain.current_place()))
+    }
 }
 
 /// The recorder of a trial in this process, with its progress callback.
@@ -220,13 +225,15 @@ pub fn run_attempt(
         recorder: Recorder::new(scenario, options.trajectory_every),
         progress: options.progress.as_ref(),
     };
-    match lockstep::run(
+    let mut watching = crate::live::watching(options.view.as_ref(), scenario, EngineKind::Inproc)?;
+    match lockstep::run_observed(
         &mut world,
         &mut faults,
         scenario.steps,
         &options.stop,
         &mut brains,
         &mut recording,
+        &mut watching,
     ) {
         Ok(_) => {}
         Err(LockstepError::WorldKilled { tick }) => {

@@ -10,6 +10,7 @@
 
 pub mod bench;
 pub mod inproc;
+pub mod live;
 pub mod plan_check;
 pub mod process;
 pub mod recorder;

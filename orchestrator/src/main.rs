@@ -40,7 +40,7 @@ enum Command {
     /// Remove what dead runs of this user left behind (never a live run's files).
     Clean(commands::CleanArgs),
     /// Serve one world of a run over iceoryx2 (what the process engine starts; also by hand).
-    World(world_server::hub::WorldArgs),
+    World(WorldCommand),
     /// Drive one robot of a run with its brain (what the process engine starts; also by hand).
     Agent(robot_agent::agent::AgentArgs),
     /// Be this host's relay for a range of robots of a run whose world is on another host
@@ -50,6 +50,14 @@ enum Command {
     /// floor run, nothing else.
     #[command(hide = true)]
     FloorAgent(FloorAgentArgs),
+}
+
+#[derive(clap::Args)]
+struct WorldCommand {
+    #[command(flatten)]
+    world: world_server::hub::WorldArgs,
+    #[command(flatten)]
+    view: orchestrator::live::WorldViewArgs,
 }
 
 #[derive(clap::Args)]
@@ -359,6 +367,8 @@ struct RunArgs {
     /// Print nothing but errors.
     #[arg(long, short)]
     quiet: bool,
+    #[command(flatten)]
+    view: orchestrator::live::ViewArgs,
     /// Process engine: end the run (failure.json) when the world sends nothing for this many
     /// seconds (default: longer than any wait the world makes; see docs/faults.md).
     #[arg(long, value_name = "SECONDS", value_parser = clap::value_parser!(u64).range(1..=604_800))]
@@ -428,7 +438,11 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     // The run's own processes log as such (and die with the cogswarm that started them).
     match &cli.command {
-        Command::World(args) => return world_server::hub::main_with(args),
+        Command::World(args) => {
+            return world_server::hub::main_observed(&args.world, || {
+                orchestrator::live::world_observer(&args.view).map_err(|e| format!("{e:#}"))
+            })
+        }
         Command::Agent(args) => return robot_agent::agent::main_with(args),
         Command::FloorAgent(args) => return floor_agent(args),
         _ => init_logging(),
@@ -504,6 +518,10 @@ struct BenchArgs {
     /// population and the ticks are --robots' and --steps' (the floor uses no scenario).
     #[arg(long = "set", value_name = "KEY=VALUE", value_parser = Override::parse)]
     set: Vec<Override>,
+    /// Also measure every engine with the live view served and one viewer taking its frames
+    /// (20 a second), alternating with the view off; prints on : off.
+    #[arg(long)]
+    view: bool,
 }
 
 fn density_parser() -> impl clap::builder::TypedValueParser<Value = orchestrator::bench::Density> {
@@ -556,20 +574,34 @@ fn bench(args: BenchArgs) -> Result<()> {
                 );
             }
             for &engine in &engines {
-                tracing::info!(robots, round, engine = engine.name(), "measuring");
-                rows.push(orchestrator::bench::measure(
-                    &scenario,
-                    engine,
-                    robots,
-                    args.steps,
-                    args.density,
-                    round,
-                )?);
+                // With --view, off and on alternate, the order turning every round.
+                let order: &[bool] = match (args.view, round % 2) {
+                    (false, _) => &[false],
+                    (true, 0) => &[false, true],
+                    (true, _) => &[true, false],
+                };
+                for &view in order {
+                    tracing::info!(robots, round, engine = engine.name(), view, "measuring");
+                    rows.push(orchestrator::bench::measure(
+                        &scenario,
+                        engine,
+                        robots,
+                        args.steps,
+                        args.density,
+                        round,
+                        view,
+                    )?);
+                }
             }
         }
     }
     if !rows.is_empty() {
         print!("{}", orchestrator::bench::markdown(&rows));
+    }
+    let views = orchestrator::bench::view_rows(&rows);
+    if !views.is_empty() {
+        println!();
+        print!("{}", orchestrator::bench::view_markdown(&views));
     }
     let peer = orchestrator::bench::peer_rows(&rows);
     if !peer.is_empty() {
@@ -584,7 +616,7 @@ fn bench(args: BenchArgs) -> Result<()> {
     }
     if let Some(path) = &args.json {
         let json = serde_json::to_vec_pretty(
-            &serde_json::json!({ "rows": rows, "peer": peer, "floor": floor }),
+            &serde_json::json!({ "rows": rows, "peer": peer, "floor": floor, "view": views }),
         )?;
         cogswarm_analysis::run_dir::write_atomic(path, &json)
             .with_context(|| format!("{}: cannot write", path.display()))?;
@@ -735,6 +767,11 @@ fn run(args: RunArgs) -> Result<()> {
             out.display()
         );
     }
+    let view = args.view.plan()?;
+    if let Some(plan) = &view {
+        // Printed whatever --quiet says: it is the one way in.
+        eprintln!("cogswarm: watch the run at {}", plan.url());
+    }
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
@@ -785,6 +822,7 @@ fn run(args: RunArgs) -> Result<()> {
         stop: stop.clone(),
         progress,
         watchdog: args.watchdog.map(std::time::Duration::from_secs),
+        view: view.clone(),
     };
     // Nothing gathered is lost: what the trial gathered is written whatever ended it (a failure
     // that kept it, a signal), as far as the disk allows, and `failure.json` names the cause and

@@ -457,6 +457,9 @@ pub(crate) struct Supervision<'a> {
     pub maps_dir: Option<PathBuf>,
     pub save_maps: Option<PathBuf>,
     pub checkpoint_dir: Option<PathBuf>,
+    /// Where the agents write checkpoints for a live view when the scenario makes none (no
+    /// restart reads them).
+    pub view_maps: Option<PathBuf>,
 }
 
 impl Supervision<'_> {
@@ -476,6 +479,9 @@ impl Supervision<'_> {
             if resume {
                 args.push("--resume".into());
             }
+        } else if let Some(dir) = &self.view_maps {
+            args.push("--checkpoint-dir".into());
+            args.push(self.place.arg(dir));
         }
         args
     }
@@ -687,7 +693,14 @@ fn run_in(
         .faults
         .checkpoints()
         .then(|| scratch.join("checkpoints"));
-    if let Some(dir) = &checkpoint_dir {
+    // A watched run's agents write checkpoints for the view's maps; where the scenario makes
+    // none, they go to a folder of their own that no restart reads.
+    let view_maps = match (&options.view, &checkpoint_dir) {
+        (None, _) => None,
+        (Some(_), Some(dir)) => Some(dir.clone()),
+        (Some(_), None) => Some(scratch.join("view-maps")),
+    };
+    for dir in checkpoint_dir.iter().chain(&view_maps) {
         std::fs::create_dir_all(dir).map_err(|source| ProcessError::Io {
             path: dir.display().to_string(),
             source,
@@ -714,17 +727,28 @@ fn run_in(
     if let Some(remote) = &options.remote {
         world_args.extend(remote_world_args(remote));
     }
-    let external_secret: Vec<(&str, String)> = user_secret
+    let mut world_env: Vec<(&str, String)> = user_secret
         .map(|s| (EXTERNAL_SECRET_ENV, s.to_string()))
         .into_iter()
         .collect();
+    if let (Some(plan), Some(dir)) = (&options.view, &view_maps) {
+        world_args.extend([
+            "--view-addr".into(),
+            plan.addr.to_string(),
+            "--view-rate".into(),
+            plan.rate.to_string(),
+            "--view-maps".into(),
+            place.arg(dir),
+        ]);
+        world_env.push((crate::live::VIEW_TOKEN_ENV, plan.token.clone()));
+    }
     let world = spawn_role(
         &exe,
         &place,
         "world",
         &world_args,
         log_file(&world_log, false)?,
-        &external_secret,
+        &world_env,
         "the world".into(),
     )?;
     let mut swarm = Swarm {
@@ -745,6 +769,7 @@ fn run_in(
         maps_dir: options.dump_maps.then(|| maps_dir.clone()),
         save_maps: options.save_maps.clone(),
         checkpoint_dir: checkpoint_dir.clone(),
+        view_maps: view_maps.clone(),
     };
     // The recorder connects before the world starts its clock: the world waits for it.
     let mut world_exit: Option<String> = None;
@@ -842,6 +867,9 @@ fn run_in(
                 }
                 WorldEvent::Refused { robot, reason } => {
                     tracing::warn!(robot, %reason, "the world refused an agent");
+                }
+                WorldEvent::Held { tick } => {
+                    tracing::debug!(tick, "a viewer holds the clock");
                 }
                 WorldEvent::Tick(record) => {
                     recorder.record_tick(

@@ -196,6 +196,7 @@ pub fn serve(options: &RelayOptions) -> Result<Vec<AgentOutcome>, RelayError> {
         source,
     })?;
     let supervision = Supervision {
+        view_maps: None,
         remote: &[],
         exe: executable()?,
         logs: &options.log_dir,

@@ -277,13 +277,15 @@ pub fn run_attempt(
         recorder: Recorder::new(scenario, options.trajectory_every),
         progress: options.progress.as_ref(),
     };
-    let ended = lockstep::run(
+    let mut watching = crate::live::watching(options.view.as_ref(), scenario, EngineKind::Sockets)?;
+    let ended = lockstep::run_observed(
         &mut world,
         &mut faults,
         scenario.steps,
         &options.stop,
         &mut agents,
         &mut recording,
+        &mut watching,
     );
     agents.wind_down(EXIT_GRACE);
     let dropped = agents.exchange.drops().clone();

@@ -66,6 +66,9 @@ pub struct TrialOptions {
     /// fault request) for this long is ended with a failure naming it (default:
     /// [`crate::process::default_watchdog`], longer than every wait the world may make).
     pub watchdog: Option<std::time::Duration>,
+    /// Serve a live view of the run (`--view`): where the lockstep runs, in this process or in
+    /// the world process.
+    pub view: Option<crate::live::ViewPlan>,
 }
 
 impl Default for TrialOptions {
@@ -81,6 +84,7 @@ impl Default for TrialOptions {
             stop: Arc::new(AtomicBool::new(false)),
             progress: None,
             watchdog: None,
+            view: None,
         }
     }
 }

@@ -482,6 +482,9 @@ pub enum WorldEvent {
         tick: u64,
         action: FaultAction,
     },
+    /// A viewer holds the clock before tick `tick` (`cogswarm run --view`, paused); sent about
+    /// once a second while it lasts, so that the supervisor knows the world lives.
+    Held { tick: u64 },
 }
 
 /// The supervisor's answer to a [`WorldEvent::FaultRequest`].

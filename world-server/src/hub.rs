@@ -5,7 +5,7 @@
 //! thin commands over [`serve`].
 
 use crate::external::ExternalBodies;
-use crate::lockstep::{self, AgentFaults, Agents, Interrupt, LockstepError, TickSink};
+use crate::lockstep::{self, AgentFaults, Agents, Interrupt, LockstepError, Observer, TickSink};
 use crate::World;
 use link::body_hub::BodyReading;
 use link::hub::{EventsOut, HubBounds, HubError, HubOptions, RemoteHubOptions, WorldHub};
@@ -131,6 +131,15 @@ impl WorldArgs {
 /// Runs a world process: logging, signals (SIGINT, SIGTERM and SIGHUP stop the run in order),
 /// [`serve`]. The exit code: 0 when the run ended, 1 on an error (printed).
 pub fn main_with(args: &WorldArgs) -> std::process::ExitCode {
+    main_observed(args, || Ok(None))
+}
+
+/// [`main_with`], the run watched by the observer `observe` makes (an error there is the
+/// process's, as a bad flag's).
+pub fn main_observed(
+    args: &WorldArgs,
+    observe: impl FnOnce() -> Result<Option<MakeObserver>, String>,
+) -> std::process::ExitCode {
     link::process::start_process("world-server", "info");
     let stop = Arc::new(AtomicBool::new(false));
     let handler = {
@@ -148,7 +157,14 @@ pub fn main_with(args: &WorldArgs) -> std::process::ExitCode {
             return std::process::ExitCode::FAILURE;
         }
     };
-    match serve(&options, stop) {
+    let observe = match observe() {
+        Ok(observe) => observe,
+        Err(e) => {
+            eprintln!("world-server: error: {e}");
+            return std::process::ExitCode::FAILURE;
+        }
+    };
+    match serve_observed(&options, stop, observe) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             tracing::error!("{e}");
@@ -425,6 +441,10 @@ impl Agents for HubAgents {
         Ok(())
     }
 
+    fn resume_clock(&mut self, _tick: u64) {
+        self.hub.resume_clock();
+    }
+
     fn begin_tick(&mut self, tick: u64, world: &mut World) -> Result<(), Interrupt> {
         self.hub.begin_tick(tick);
         if self.external.is_empty() {
@@ -475,9 +495,23 @@ impl TickSink for EventSink {
     }
 }
 
+/// Makes the observer of a run (a live view) once the scenario is read; it is given a heartbeat
+/// to call while it holds the clock, which tells the supervisor that the world lives.
+pub type MakeObserver =
+    Box<dyn FnOnce(&Scenario, Box<dyn FnMut(u64)>) -> Result<Box<dyn Observer>, ServeError>>;
+
 /// Serves one world for one run: admission, the lockstep, the end. Returns once the run is over
 /// (or `stop` was set: a signal).
 pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeError> {
+    serve_observed(options, stop, None)
+}
+
+/// [`serve`], watched by the observer `observe` makes.
+pub fn serve_observed(
+    options: &ServeOptions,
+    stop: Arc<AtomicBool>,
+    observe: Option<MakeObserver>,
+) -> Result<(), ServeError> {
     let scenario = Scenario::from_file(&options.scenario)?;
     let mut world = World::new(&scenario)?;
     let n = world.robot_count();
@@ -595,13 +629,26 @@ pub fn serve(options: &ServeOptions, stop: Arc<AtomicBool>) -> Result<(), ServeE
         });
         return Err(e);
     }
-    let ended = match lockstep::run(
+    let mut observer: Box<dyn Observer> = match observe {
+        Some(make) => {
+            let events = events.clone();
+            make(
+                &scenario,
+                Box::new(move |tick| {
+                    let _ = events.publish(WorldEvent::Held { tick });
+                }),
+            )?
+        }
+        None => Box::new(()),
+    };
+    let ended = match lockstep::run_observed(
         &mut world,
         &mut faults,
         scenario.steps,
         &stop,
         &mut agents,
         &mut sink,
+        observer.as_mut(),
     ) {
         Ok(ended) => ended,
         Err(e) => {

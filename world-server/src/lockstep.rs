@@ -13,7 +13,12 @@
 //! 3. the world steps on the commands in robot-id order; crash deaths come first among the
 //!    tick's deaths;
 //!    then the engine hands the external bodies their commands ([`Agents::after_step`]);
-//! 4. the [`TickSink`] records the tick.
+//! 4. the [`TickSink`] records the tick, and the [`Observer`] (a live view; none by default)
+//!    sees it.
+//!
+//! Before each tick the observer may hold the clock ([`Observer::hold`]: a viewer's pause or
+//! step). A hold is between ticks, so it changes no result; a real-time engine is told
+//! ([`Agents::resume_clock`]) so that its schedule starts again after it.
 //!
 //! The in-process engine (brains in threads of one process) and the world-server (brains in
 //! agent processes over iceoryx2) are two implementations of [`Agents`]: the same decisions at
@@ -101,6 +106,14 @@ pub trait Agents {
     ) -> Result<(), Interrupt> {
         Ok(())
     }
+    /// The learned map of `robot` as it stands, for an observer that asks between ticks, or
+    /// `None` (the default) when the engine cannot see it (the brains are in other processes).
+    fn sketch_map(&mut self, _robot: u32) -> Option<MapSketch> {
+        None
+    }
+    /// The clock was held (an observer's pause) before `tick`: a real-time engine starts its
+    /// schedule again from it. Default: nothing.
+    fn resume_clock(&mut self, _tick: u64) {}
     /// The engine's hands on its agents for the fault plan, or `None` (the default) for an
     /// engine that has none: a run whose plan needs them (planned kills and hangs, the world
     /// killed, lost agents restarted) is then refused before tick 0.
@@ -147,6 +160,92 @@ pub trait TickSink {
     fn record_fault(&mut self, record: FaultRecord) -> Result<(), Interrupt>;
 }
 
+/// A robot's learned map as an observer draws it: its place cells where they were recruited
+/// (the world's frame), its transitions, and the cell it is in.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct MapSketch {
+    /// The tick the map stands at.
+    pub tick: u64,
+    /// Per place cell: its id, where it was recruited (x, y), and the goal types it is tagged
+    /// with (bit k-1 for type k).
+    pub cells: Vec<(u32, f64, f64, u32)>,
+    /// Per transition: from, to, and its weight relative to the strongest (0..=1).
+    pub edges: Vec<(u32, u32, f64)>,
+    /// The place cell the robot is in, if any.
+    pub current: Option<u32>,
+}
+
+/// Who watches the run while it goes (a live view): it sees each tick after it is recorded and
+/// may hold the clock between ticks. It only reads: what it does changes no result. Every
+/// method has a no-op default, so `()` is the observer of a run nobody watches.
+pub trait Observer {
+    /// Before `tick`: may wait (a pause) until it lets the tick go; `stop` set while waiting
+    /// ends the run as stopped. `world` and `published` are where the clock stands (the poses
+    /// published for the previous tick); `maps` gives a robot's map while the clock is held.
+    /// Returns whether the clock was held.
+    fn hold(
+        &mut self,
+        _tick: u64,
+        _world: &World,
+        _published: &[PeerPose],
+        _stop: &AtomicBool,
+        _maps: &mut dyn FnMut(u32) -> Option<MapSketch>,
+    ) -> Result<bool, Interrupt> {
+        Ok(false)
+    }
+    /// After `tick` was stepped and recorded: the world as it now stands, the poses the robots
+    /// published for it, the tick's events; `maps` gives a robot's map.
+    fn watch(
+        &mut self,
+        _tick: u64,
+        _world: &World,
+        _poses: &[PeerPose],
+        _events: &TickEvents,
+        _maps: &mut dyn FnMut(u32) -> Option<MapSketch>,
+    ) {
+    }
+    /// A fault and what was decided about it (a restart, a kill), as it is recorded.
+    fn fault(&mut self, _record: &FaultRecord) {}
+}
+
+impl Observer for () {}
+
+/// An observer that may be there: `None` watches nothing.
+impl<O: Observer> Observer for Option<O> {
+    fn hold(
+        &mut self,
+        tick: u64,
+        world: &World,
+        published: &[PeerPose],
+        stop: &AtomicBool,
+        maps: &mut dyn FnMut(u32) -> Option<MapSketch>,
+    ) -> Result<bool, Interrupt> {
+        match self {
+            Some(o) => o.hold(tick, world, published, stop, maps),
+            None => Ok(false),
+        }
+    }
+
+    fn watch(
+        &mut self,
+        tick: u64,
+        world: &World,
+        poses: &[PeerPose],
+        events: &TickEvents,
+        maps: &mut dyn FnMut(u32) -> Option<MapSketch>,
+    ) {
+        if let Some(o) = self {
+            o.watch(tick, world, poses, events, maps);
+        }
+    }
+
+    fn fault(&mut self, record: &FaultRecord) {
+        if let Some(o) = self {
+            o.fault(record);
+        }
+    }
+}
+
 /// Runs the lockstep over `world` for `steps` ticks (fewer if `stop` is set), driving `faults`.
 pub fn run(
     world: &mut World,
@@ -156,6 +255,21 @@ pub fn run(
     agents: &mut impl Agents,
     sink: &mut impl TickSink,
 ) -> Result<Ended, LockstepError> {
+    run_observed(world, faults, steps, stop, agents, sink, &mut ())
+}
+
+/// [`run`], watched by `observer`.
+pub fn run_observed(
+    world: &mut World,
+    faults: &mut FaultState,
+    steps: u64,
+    stop: &AtomicBool,
+    agents: &mut impl Agents,
+    sink: &mut impl TickSink,
+    observer: &mut dyn Observer,
+) -> Result<Ended, LockstepError> {
+    let mut sink = Watched { sink, observer };
+    let sink = &mut sink;
     if faults.needs_supervisor() && agents.faults().is_none() {
         return Err(LockstepError::Unsupported(
             "this engine cannot kill, stop or restart agents, and the fault plan needs it \
@@ -172,6 +286,18 @@ pub fn run(
     for tick in 0..steps {
         if stop.load(Ordering::SeqCst) {
             break;
+        }
+        match sink
+            .observer
+            .hold(tick, world, &clock.published, stop, &mut |r| {
+                agents.sketch_map(r)
+            }) {
+            Ok(true) => agents.resume_clock(tick),
+            Ok(false) => {}
+            Err(e) => {
+                stopped(e)?;
+                break;
+            }
         }
         match clock.tick(tick, world, faults, agents, sink) {
             Ok(()) => ticks = tick + 1,
@@ -239,7 +365,7 @@ impl Clock {
         world: &mut World,
         faults: &mut FaultState,
         agents: &mut impl Agents,
-        sink: &mut impl TickSink,
+        sink: &mut Watched<'_, impl TickSink>,
     ) -> Result<(), Step> {
         self.crash_deaths.clear();
         agents.begin_tick(tick, world)?;
@@ -293,8 +419,35 @@ impl Clock {
             std::mem::swap(&mut events.deaths, &mut self.crash_deaths);
         }
         sink.record_tick(tick, &self.commands, &self.poses, &events)?;
+        sink.observer
+            .watch(tick, world, &self.poses, &events, &mut |r| {
+                agents.sketch_map(r)
+            });
         std::mem::swap(&mut self.published, &mut self.poses);
         Ok(())
+    }
+}
+
+/// The run's sink with its observer: every fault recorded is also shown to the observer.
+struct Watched<'a, S> {
+    sink: &'a mut S,
+    observer: &'a mut dyn Observer,
+}
+
+impl<S: TickSink> TickSink for Watched<'_, S> {
+    fn record_tick(
+        &mut self,
+        tick: u64,
+        commands: &[Option<Command>],
+        poses: &[PeerPose],
+        events: &TickEvents,
+    ) -> Result<(), Interrupt> {
+        self.sink.record_tick(tick, commands, poses, events)
+    }
+
+    fn record_fault(&mut self, record: FaultRecord) -> Result<(), Interrupt> {
+        self.observer.fault(&record);
+        self.sink.record_fault(record)
     }
 }
 
