@@ -239,9 +239,12 @@ pub fn sketch(dump: &CognitiveMapDump, current: Option<u32>) -> MapSketch {
 }
 
 /// A viewer as a browser is one: takes the view's frames as fast as they come until `going` is
-/// unset or the run is over; returns how many frames it took (`cogswarm bench --view`).
+/// unset or the run is over; returns how many frames it took (`cogswarm bench --view`). It runs
+/// on idle cores only (`SCHED_IDLE`), as the view's server does: what the bench then measures
+/// is the view's cost to the run, not the viewer's own work (a browser on another machine).
 pub fn follow(plan: &ViewPlan, going: &std::sync::atomic::AtomicBool) -> u64 {
     use std::sync::atomic::Ordering;
+    view::idle_priority();
     let agent = ureq::AgentBuilder::new()
         .timeout(std::time::Duration::from_secs(5))
         .build();

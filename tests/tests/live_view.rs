@@ -185,8 +185,14 @@ fn pause_step_resume(engine: &str) {
     assert_eq!(status, 200, "{robot}");
     assert_eq!(robot["id"], 3);
     let (_, scene) = run.call("GET", "/api/scene");
-    let k = scene["goal_types"].as_u64().expect("the scene names its goal types");
-    assert_eq!(robot["essential"].as_array().unwrap().len() as u64, k, "{robot}");
+    let k = scene["goal_types"]
+        .as_u64()
+        .expect("the scene names its goal types");
+    assert_eq!(
+        robot["essential"].as_array().unwrap().len() as u64,
+        k,
+        "{robot}"
+    );
     assert!(robot["map"].is_object(), "a map or why not: {robot}");
     if engine == "inproc" {
         let cells = robot["map"]["cells"].as_array().expect("the brain's map");
@@ -244,7 +250,7 @@ fn screenshot(url: &str, frames: u32, png: &Path) -> Vec<u8> {
             "--disable-background-networking",
             "--no-first-run",
             "--hide-scrollbars",
-            "--window-size=1100,760",
+            "--window-size=1240,820",
             &format!("--user-data-dir={}", profile.path().display()),
             "--virtual-time-budget=5000",
             &format!("--screenshot={}", png.display()),

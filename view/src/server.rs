@@ -62,27 +62,46 @@ pub struct ViewServer {
 }
 
 impl ViewServer {
-    /// Serves the view of `shared` on `addr` with `token`.
+    /// Serves the view of `shared` on `addr` with `token`. The server's threads (and those
+    /// its HTTP library starts, which inherit it) run under `SCHED_IDLE`: they take only what
+    /// the run leaves of the cores, so a viewer never slows a tick down.
     pub fn start(
         addr: SocketAddr,
         token: String,
         shared: Arc<Shared>,
     ) -> Result<ViewServer, ViewError> {
-        let server = Server::http(addr).map_err(|e| ViewError::Bind {
-            addr,
-            reason: e.to_string(),
-        })?;
-        let bound = server.server_addr().to_ip().unwrap_or(addr);
-        let server = Arc::new(server);
-        let accept = server.clone();
+        let (started, bound) = std::sync::mpsc::channel();
         let key = token.clone();
         let thread = std::thread::Builder::new()
             .name("view-server".into())
-            .spawn(move || accept_loop(&accept, &key, &shared))
+            .spawn(move || {
+                idle_priority();
+                match Server::http(addr) {
+                    Ok(server) => {
+                        let server = Arc::new(server);
+                        let _ = started.send(Ok(server.clone()));
+                        accept_loop(&server, &key, &shared);
+                    }
+                    Err(e) => {
+                        let _ = started.send(Err(e.to_string()));
+                    }
+                }
+            })
             .map_err(|e| ViewError::Bind {
                 addr,
                 reason: format!("cannot start its thread: {e}"),
             })?;
+        let server = match bound.recv() {
+            Ok(Ok(server)) => server,
+            Ok(Err(reason)) => return Err(ViewError::Bind { addr, reason }),
+            Err(_) => {
+                return Err(ViewError::Bind {
+                    addr,
+                    reason: "its thread ended before it listened".into(),
+                })
+            }
+        };
+        let bound = server.server_addr().to_ip().unwrap_or(addr);
         Ok(ViewServer {
             server,
             addr: bound,
@@ -108,6 +127,19 @@ impl Drop for ViewServer {
         if let Some(thread) = self.thread.take() {
             let _ = thread.join();
         }
+    }
+}
+
+/// This thread, and every thread it starts, runs only on cores the run leaves idle
+/// (`SCHED_IDLE`, Linux); where that is refused, it stays as it is.
+pub fn idle_priority() {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: sched_setscheduler(2) on the calling thread (pid 0) with a valid parameter.
+    if unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) } != 0 {
+        tracing::debug!(
+            "the view's threads keep their priority: {}",
+            std::io::Error::last_os_error()
+        );
     }
 }
 
