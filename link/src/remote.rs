@@ -58,6 +58,27 @@ pub struct RemoteEndpoints {
 }
 
 impl RemoteEndpoints {
+    /// The command-line flags that hand these endpoints to a child process (`cogswarm world`
+    /// given `--listen`): each endpoint after `endpoint_flag`, the TLS files and the lease, as
+    /// the flags of [`crate::remote`]'s users read them back.
+    pub fn child_flags(&self, endpoint_flag: &str) -> Vec<String> {
+        let mut args = Vec::new();
+        for e in &self.endpoints {
+            args.extend([endpoint_flag.to_string(), e.clone()]);
+        }
+        if let Some(tls) = &self.tls {
+            for (flag, path) in [
+                ("--tls-ca", &tls.ca),
+                ("--tls-cert", &tls.certificate),
+                ("--tls-key", &tls.key),
+            ] {
+                args.extend([flag.to_string(), path.display().to_string()]);
+            }
+        }
+        args.extend(["--lease-ms".to_string(), self.lease_ms.to_string()]);
+        args
+    }
+
     pub fn new(endpoints: Vec<String>, tls: Option<TlsFiles>) -> RemoteEndpoints {
         RemoteEndpoints {
             endpoints,

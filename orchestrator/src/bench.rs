@@ -13,7 +13,8 @@
 //! counted as its world (with the recorder and this bench in it). With both `process` and
 //! `sockets` measured, [`peer_rows`] sets them side by side at each size (medians over rounds).
 
-use crate::trial::{run_trial, EngineKind, TrialError, TrialOptions};
+use crate::engine::run_trial;
+use crate::trial::{EngineKind, TrialError, TrialOptions};
 use proto::Scenario;
 use serde::Serialize;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -550,7 +551,7 @@ pub enum FloorMeasureError {
     #[error(transparent)]
     Floor(#[from] link::floor::FloorError),
     #[error(transparent)]
-    Executable(#[from] crate::process::ProcessError),
+    Executable(#[from] crate::trial::ProcessError),
     #[error("cannot start floor follower {index}: {source}")]
     Spawn {
         index: usize,
@@ -606,8 +607,8 @@ pub fn measure_floor(
     round: usize,
 ) -> Result<FloorRow, FloorMeasureError> {
     use link::process::{PARENT_ENV, RUN_ID_ENV};
-    let exe = crate::process::executable()?;
-    let run_id = crate::process::new_run_id();
+    let exe = crate::children::executable()?;
+    let run_id = crate::children::new_run_id();
     let leader = link::floor::FloorLeader::create(&run_id, robots)?;
     let mut followers = Followers(Vec::with_capacity(robots));
     for index in 0..robots {

@@ -9,16 +9,15 @@
 //! encoded and decoded exactly as the agents write and read theirs; so both engines give the same
 //! result on a faulty run too.
 
-use crate::recorder::Recorder;
+use crate::recorder::{Recorder, Recording};
 use crate::team::Team;
-use crate::trial::{EngineKind, Progress, TrialError, TrialOptions, TrialOutput};
-use proto::events::TickEvents;
+use crate::trial::{EngineKind, TrialError, TrialOptions, TrialOutput};
 use proto::faults::{checkpoint_after, AgentStatus, CheckpointRecord, FaultRecord, FaultState};
 use proto::{Command, PeerPose, Perception, Scenario};
 use robot_agent::{checkpoint, maps, Brain};
 use std::time::Instant;
 use world_server::lockstep::{
-    self, AgentFaults, Agents, Interrupt, LockstepError, LostAgent, MapSketch, TickSink,
+    self, AgentFaults, Agents, Interrupt, LockstepError, LostAgent, MapSketch,
 };
 use world_server::World;
 
@@ -151,36 +150,44 @@ impl Agents for Brains {
     }
 }
 
-/// The recorder of a trial in this process, with its progress callback.
-pub(crate) struct Recording<'a> {
-    pub(crate) recorder: Recorder,
-    pub(crate) progress: Option<&'a Progress>,
-}
+/// The in-process engine: the world and every brain in this process.
+pub struct InprocEngine;
 
-impl TickSink for Recording<'_> {
-    fn record_tick(
-        &mut self,
-        tick: u64,
-        commands: &[Option<Command>],
-        poses: &[PeerPose],
-        events: &TickEvents,
-    ) -> Result<(), Interrupt> {
-        self.recorder.record_tick(tick, commands, poses, events);
-        if let Some(progress) = self.progress {
-            progress(tick + 1);
-        }
-        Ok(())
+impl crate::trial::Engine for InprocEngine {
+    fn kind(&self) -> EngineKind {
+        EngineKind::Inproc
     }
 
-    fn record_fault(&mut self, record: FaultRecord) -> Result<(), Interrupt> {
-        self.recorder.record_fault(record);
-        Ok(())
+    fn refusal(&self, scenario: &Scenario, _options: &TrialOptions) -> Option<String> {
+        if scenario.clock.mode == proto::ClockMode::Realtime {
+            return Some(
+                "the real-time clock (`clock.mode = \"realtime\"`) needs the process engine \
+                 (--engine process)"
+                    .into(),
+            );
+        }
+        if !scenario.bridge.robots.is_empty() {
+            return Some(
+                "bridged robots (`bridge.robots`) need the process engine (--engine process)"
+                    .into(),
+            );
+        }
+        None
+    }
+
+    fn run_attempt(
+        &self,
+        scenario: &Scenario,
+        options: &TrialOptions,
+        attempt: u32,
+    ) -> Result<TrialOutput, TrialError> {
+        run_attempt(scenario, options, attempt)
     }
 }
 
 /// Runs attempt `attempt` of one trial of `scenario` in this process, on this thread and the
 /// team's helpers.
-pub fn run_attempt(
+fn run_attempt(
     scenario: &Scenario,
     options: &TrialOptions,
     attempt: u32,

@@ -9,6 +9,8 @@
 //! figures and the replay are `cogswarm_analysis`'s (orchestrator/analysis), which runs nothing.
 
 pub mod bench;
+mod children;
+pub mod engine;
 pub mod inproc;
 pub mod live;
 pub mod plan_check;
@@ -21,4 +23,5 @@ mod team;
 pub mod trial;
 
 pub use cogswarm_analysis::{ModeCounts, RobotDetail, Summary};
-pub use trial::{run_trial, EngineKind, TrialError, TrialOptions, TrialOutput};
+pub use engine::{run_trial, Engine};
+pub use trial::{EngineKind, TrialError, TrialOptions, TrialOutput};

@@ -16,6 +16,7 @@ use std::net::{SocketAddr, TcpListener};
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
+pub use view::ViewPlan;
 use view::{LiveView, Scene, Shared, ViewServer};
 use world_server::lockstep::{Interrupt, MapSketch, Observer};
 use world_server::World;
@@ -39,20 +40,6 @@ pub struct ViewArgs {
     #[arg(long, value_name = "N", default_value_t = 20, requires = "view",
           value_parser = clap::value_parser!(u32).range(1..=60))]
     pub view_rate: u32,
-}
-
-/// A run's view: where, with which token, at which rate.
-#[derive(Clone, Debug)]
-pub struct ViewPlan {
-    pub addr: SocketAddr,
-    pub token: String,
-    pub rate: u32,
-}
-
-impl ViewPlan {
-    pub fn url(&self) -> String {
-        format!("http://{}/?token={}", self.addr, self.token)
-    }
 }
 
 impl ViewArgs {

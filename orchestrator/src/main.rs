@@ -553,8 +553,8 @@ fn bench(args: BenchArgs) -> Result<()> {
         (None, false, false) => vec![EngineKind::Process, EngineKind::Inproc],
     };
     if engines.contains(&EngineKind::Sockets) {
-        if let Some(reason) =
-            orchestrator::sockets::refusal(&scenario, &orchestrator::TrialOptions::default())
+        if let Some(reason) = orchestrator::engine::engine(EngineKind::Sockets)
+            .refusal(&scenario, &orchestrator::TrialOptions::default())
         {
             bail!("--engines sockets: {reason}");
         }
@@ -753,13 +753,10 @@ fn run(args: RunArgs) -> Result<()> {
             endpoints,
         })
     };
-    if args.engine == EngineKind::Inproc {
-        if scenario.clock.mode == proto::ClockMode::Realtime {
-            bail!("the real-time clock (`clock.mode = \"realtime\"`) needs the process engine (--engine process)");
-        }
-        if !scenario.bridge.robots.is_empty() {
-            bail!("bridged robots (`bridge.robots`) need the process engine (--engine process)");
-        }
+    if let Some(why) =
+        orchestrator::engine::engine(args.engine).refusal(&scenario, &TrialOptions::default())
+    {
+        bail!("{why}");
     }
     if out.join("summary.json").exists() {
         bail!(

@@ -2,13 +2,14 @@
 //! (the commands' modes, the world's events, the robots' published poses), so that both engines
 //! write the same summary.
 
-use crate::trial::{EngineKind, TrialOutput};
+use crate::trial::{EngineKind, Progress, TrialOutput};
 use cogswarm_analysis::run_dir::{
     mean_and_median, FaultCounts, ModeCounts, RobotDetail, Summary, Timing, TrajectoryPoint,
     SUMMARY_SCHEMA,
 };
 use proto::faults::{FaultKind, FaultOutcome, FaultRecord};
 use proto::{Command, Mode, PeerPose, RobotKind, Scenario};
+use world_server::lockstep::{Interrupt, TickSink};
 use world_server::{Fate, TickEvents};
 
 /// Per-robot and per-tick measurements of one trial.
@@ -340,5 +341,32 @@ impl Recorder {
                 },
             },
         }
+    }
+}
+
+/// The recorder of a trial in this process, with its progress callback.
+pub(crate) struct Recording<'a> {
+    pub(crate) recorder: Recorder,
+    pub(crate) progress: Option<&'a Progress>,
+}
+
+impl TickSink for Recording<'_> {
+    fn record_tick(
+        &mut self,
+        tick: u64,
+        commands: &[Option<Command>],
+        poses: &[PeerPose],
+        events: &TickEvents,
+    ) -> Result<(), Interrupt> {
+        self.recorder.record_tick(tick, commands, poses, events);
+        if let Some(progress) = self.progress {
+            progress(tick + 1);
+        }
+        Ok(())
+    }
+
+    fn record_fault(&mut self, record: FaultRecord) -> Result<(), Interrupt> {
+        self.recorder.record_fault(record);
+        Ok(())
     }
 }

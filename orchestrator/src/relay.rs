@@ -11,7 +11,8 @@
 //!
 //! Every child is reaped; a signal (Ctrl-C, SIGTERM, SIGHUP) kills and reaps them all.
 
-use crate::process::{executable, ProcessError, RunPlace, Supervision, EXIT_GRACE};
+use crate::children::{executable, RunPlace, Supervision, EXIT_GRACE};
+use crate::trial::ProcessError;
 use link::hosts::{local_run_id, HostJoin, HostLink, HostNext};
 use link::hub::{HubBounds, HubError, HubOptions, WorldHub};
 use link::remote::RemoteEndpoints;
@@ -56,26 +57,6 @@ pub struct AgentOutcome {
     pub failure: Option<String>,
 }
 
-/// The command-line flags that hand `endpoints` to a child (`cogswarm world` with `--listen`):
-/// each endpoint, the TLS files and the lease.
-pub(crate) fn zenoh_flags(endpoint_flag: &str, endpoints: &RemoteEndpoints) -> Vec<String> {
-    let mut args = Vec::new();
-    for e in &endpoints.endpoints {
-        args.extend([endpoint_flag.to_string(), e.clone()]);
-    }
-    if let Some(tls) = &endpoints.tls {
-        for (flag, path) in [
-            ("--tls-ca", &tls.ca),
-            ("--tls-cert", &tls.certificate),
-            ("--tls-key", &tls.key),
-        ] {
-            args.extend([flag.to_string(), path.display().to_string()]);
-        }
-    }
-    args.extend(["--lease-ms".to_string(), endpoints.lease_ms.to_string()]);
-    args
-}
-
 /// The relay's agent processes, by robot id; killed and reaped when dropped.
 struct Agents {
     children: Vec<Option<Child>>,
@@ -91,7 +72,7 @@ impl Agents {
 
     /// Waits up to `grace` for every agent to exit, then kills and reaps the rest.
     fn wind_down(&mut self, grace: Duration) {
-        crate::process::wind_down(
+        crate::children::wind_down(
             &mut self.children.iter_mut().flatten().collect::<Vec<_>>(),
             grace,
         );

@@ -8,12 +8,11 @@
 //! (or lost agents restarted) is refused before anything starts, here and by the lockstep itself. Unlike the process engine's separate world process and event
 //! stream to the recorder, the world records in this process: the peer is not charged for that.
 
-use crate::inproc::Recording;
-use crate::process::{
+use crate::children::{
     executable, log_file, new_run_id, private_dir, read_maps, scratch_base, spawn_role, RunPlace,
     EXIT_GRACE,
 };
-use crate::recorder::Recorder;
+use crate::recorder::{Recorder, Recording};
 use crate::trial::{EngineKind, TrialError, TrialOptions, TrialOutput};
 use link::exchange::{Exchange, ExchangeOptions};
 use link::hub::HubError;
@@ -88,7 +87,7 @@ impl Agents for SocketAgents {
 impl SocketAgents {
     /// Waits up to `grace` for every agent to exit (they write their maps), then kills the rest.
     fn wind_down(&mut self, grace: Duration) {
-        crate::process::wind_down(&mut self.children.iter_mut().collect::<Vec<_>>(), grace);
+        crate::children::wind_down(&mut self.children.iter_mut().collect::<Vec<_>>(), grace);
     }
 }
 
@@ -147,7 +146,7 @@ fn admit(
     let n = agents.children.len();
     let bound = proto::faults::WaitBound::ADMISSION.duration(plan);
     let started = Instant::now();
-    let failed = |e: TransportError| TrialError::from(crate::process::ProcessError::from(e));
+    let failed = |e: TransportError| TrialError::from(crate::trial::ProcessError::from(e));
     while agents.exchange.joined() < n {
         if stop.load(std::sync::atomic::Ordering::SeqCst) {
             return Err(TrialError::Interrupted { tick: 0 });
@@ -179,18 +178,37 @@ fn admit(
     Ok(())
 }
 
+/// The socket peer: the world in this process, one agent process per robot over Unix sockets.
+pub struct SocketPeer;
+
+impl crate::trial::Engine for SocketPeer {
+    fn kind(&self) -> EngineKind {
+        EngineKind::Sockets
+    }
+
+    fn refusal(&self, scenario: &Scenario, options: &TrialOptions) -> Option<String> {
+        refusal(scenario, options)
+    }
+
+    fn run_attempt(
+        &self,
+        scenario: &Scenario,
+        options: &TrialOptions,
+        attempt: u32,
+    ) -> Result<TrialOutput, TrialError> {
+        run_attempt(scenario, options, attempt)
+    }
+}
+
 /// Runs attempt `attempt` of one trial on the socket peer.
-pub fn run_attempt(
+fn run_attempt(
     scenario: &Scenario,
     options: &TrialOptions,
     attempt: u32,
 ) -> Result<TrialOutput, TrialError> {
-    if let Some(reason) = refusal(scenario, options) {
-        return Err(TrialError::Unsupported(reason));
-    }
     let started = Instant::now();
     let run_id = options.run_id.clone().unwrap_or_else(new_run_id);
-    link::run::check_run_id(&run_id).map_err(crate::process::ProcessError::from)?;
+    link::run::check_run_id(&run_id).map_err(crate::trial::ProcessError::from)?;
     let scratch = scratch_base()?.join(&run_id);
     private_dir(&scratch, &run_id)?;
     let _cleanup = ScratchCleanup(scratch.clone());
@@ -200,7 +218,7 @@ pub fn run_attempt(
         .unwrap_or_else(|| scratch.join("logs"));
     let maps_dir = scratch.join("maps");
     for dir in [&logs, &maps_dir] {
-        std::fs::create_dir_all(dir).map_err(|source| crate::process::ProcessError::Io {
+        std::fs::create_dir_all(dir).map_err(|source| crate::trial::ProcessError::Io {
             path: dir.display().to_string(),
             source,
         })?;
@@ -219,7 +237,7 @@ pub fn run_attempt(
     let secret = fresh_secret();
     let deadline = Duration::from_millis(scenario.faults.deadline_ms);
     let socket = scratch.join("world.sock");
-    let route = SocketRoute::bind(&socket, n).map_err(crate::process::ProcessError::from)?;
+    let route = SocketRoute::bind(&socket, n).map_err(crate::trial::ProcessError::from)?;
     let exchange = Exchange::new(
         ExchangeOptions {
             robots: n,
@@ -236,7 +254,7 @@ pub fn run_attempt(
         Box::new(route),
         Vec::new(),
     )
-    .map_err(crate::process::ProcessError::from)?;
+    .map_err(crate::trial::ProcessError::from)?;
     let mut agents = SocketAgents {
         exchange,
         children: Vec::with_capacity(n),

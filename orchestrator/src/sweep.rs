@@ -24,7 +24,8 @@
 //! and validated, so every scenario key can be varied and a wrong key or value is an error naming
 //! the sweep file and the key.
 
-use crate::trial::{run_trial_retrying, EngineKind, TrialError, TrialOptions, WriteFailure};
+use crate::engine::run_trial_retrying;
+use crate::trial::{EngineKind, TrialError, TrialOptions, WriteFailure};
 use cogswarm_analysis::readers::{read_plan, ReadError, RunDir};
 use cogswarm_analysis::run_dir::{write_atomic, Summary, WriteError, FAILURE_FILE};
 use cogswarm_analysis::sweep_dir::{

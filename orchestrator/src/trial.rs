@@ -1,4 +1,6 @@
-//! One trial, whichever engine runs it: options, output, and writing the run directory.
+//! One trial, whichever engine runs it: its options, its output and writing the run directory,
+//! and how it fails. Every engine speaks this vocabulary; the dispatch to them is
+//! [`crate::engine`]'s.
 
 use cogswarm_analysis::run_dir::{
     modes_csv, robots_csv, trajectories_csv, write_atomic, ModeCounts, Summary, TrajectoryPoint,
@@ -38,6 +40,25 @@ impl EngineKind {
     }
 }
 
+/// A way of running a trial: where the world and the brains are.
+pub trait Engine: Sync {
+    /// Which engine this is.
+    fn kind(&self) -> EngineKind;
+    /// Why this engine cannot run `scenario` with `options`, found before anything starts;
+    /// `None` (the default) when it can.
+    fn refusal(&self, _scenario: &Scenario, _options: &TrialOptions) -> Option<String> {
+        None
+    }
+    /// Runs attempt `attempt` of one trial (1 for a retry, which leaves out
+    /// `faults.kill_world`).
+    fn run_attempt(
+        &self,
+        scenario: &Scenario,
+        options: &TrialOptions,
+        attempt: u32,
+    ) -> Result<TrialOutput, TrialError>;
+}
+
 /// A progress callback, called with the number of ticks done.
 pub type Progress = Box<dyn Fn(u64) + Send + Sync>;
 
@@ -68,7 +89,7 @@ pub struct TrialOptions {
     pub watchdog: Option<std::time::Duration>,
     /// Serve a live view of the run (`--view`): where the lockstep runs, in this process or in
     /// the world process.
-    pub view: Option<crate::live::ViewPlan>,
+    pub view: Option<view::ViewPlan>,
 }
 
 impl Default for TrialOptions {
@@ -138,13 +159,67 @@ impl std::fmt::Display for AgentExits {
     }
 }
 
+/// What went wrong in a process run.
+#[derive(Debug, thiserror::Error)]
+pub enum ProcessError {
+    #[error("cannot find the cogswarm executable that runs the world and the agents (looked for {0}); set COGSWARM_EXE to its path")]
+    MissingExecutable(String),
+    #[error("cannot start {what}: {source}")]
+    Spawn {
+        what: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Transport(#[from] link::TransportError),
+    #[error("the world failed: {0}")]
+    WorldFailed(String),
+    #[error(
+        "the world exited ({status}) at tick {tick}, before the run finished; {agents}; see {log}"
+    )]
+    WorldDied {
+        status: String,
+        log: String,
+        /// Ticks recorded before it died.
+        tick: u64,
+        agents: Box<AgentExits>,
+        /// What was gathered until then (marked incomplete).
+        gathered: Option<Box<TrialOutput>>,
+    },
+    #[error("robot {robot}'s agent exited ({status}) before the run started, during admission; see {log}")]
+    AgentDiedAtAdmission {
+        robot: usize,
+        status: String,
+        log: String,
+    },
+    #[error(
+        "the world sent nothing for {} s (the progress watchdog) after tick {tick}: it was killed; {agents}; see {log}",
+        after.as_secs_f64()
+    )]
+    Stalled {
+        after: std::time::Duration,
+        log: String,
+        /// Ticks recorded before the world stalled.
+        tick: u64,
+        agents: Box<AgentExits>,
+        /// What was gathered until then (marked incomplete).
+        gathered: Option<Box<TrialOutput>>,
+    },
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
 /// Why a trial could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum TrialError {
     #[error(transparent)]
     World(#[from] world_server::WorldError),
     #[error(transparent)]
-    Process(#[from] crate::process::ProcessError),
+    Process(#[from] ProcessError),
     /// Files of the run directory that could not be written (every one that failed; the others
     /// were written).
     #[error("{dir}: {} of the run's files could not be written: {}", failed.len(), failed.iter().map(|f| format!("{}: {}", f.path, f.reason)).collect::<Vec<_>>().join("; "))]
@@ -191,8 +266,8 @@ impl TrialError {
             self,
             TrialError::WorldKilled { .. }
                 | TrialError::Process(
-                    crate::process::ProcessError::WorldDied { .. }
-                        | crate::process::ProcessError::WorldFailed(_)
+                    ProcessError::WorldDied { .. }
+                        | ProcessError::WorldFailed(_)
                 )
         )
     }
@@ -214,10 +289,10 @@ impl TrialError {
                 value["world_killed_at"] = serde_json::json!(tick);
                 agents.as_deref().cloned()
             }
-            TrialError::Process(crate::process::ProcessError::WorldDied { agents, .. }) => {
+            TrialError::Process(ProcessError::WorldDied { agents, .. }) => {
                 Some(agents.as_ref().clone())
             }
-            TrialError::Process(crate::process::ProcessError::Stalled {
+            TrialError::Process(ProcessError::Stalled {
                 agents, after, ..
             }) => {
                 value["watchdog_s"] = serde_json::json!(after.as_secs_f64());
@@ -242,7 +317,6 @@ impl TrialError {
     /// What the trial gathered before it failed, if its engine kept it (a world that died,
     /// was killed or was ended by the watchdog), to be written marked incomplete.
     pub fn take_gathered(&mut self) -> Option<TrialOutput> {
-        use crate::process::ProcessError;
         let gathered = match self {
             TrialError::WorldKilled { gathered, .. }
             | TrialError::Process(
@@ -252,51 +326,6 @@ impl TrialError {
         };
         gathered.map(|g| *g)
     }
-}
-
-/// Runs one trial and, if its world dies under it (see [`TrialError::is_world_failure`]), runs it
-/// once more from scratch, as attempt 1 (which leaves out `faults.kill_world`). For sweeps.
-pub fn run_trial_retrying(
-    scenario: &Scenario,
-    engine: EngineKind,
-    options: &TrialOptions,
-) -> Result<TrialOutput, TrialError> {
-    match run_attempt(scenario, engine, options, 0) {
-        Err(e)
-            if e.is_world_failure() && !options.stop.load(std::sync::atomic::Ordering::Relaxed) =>
-        {
-            tracing::warn!(
-                scenario = %scenario.name,
-                trial = scenario.trial,
-                "the trial failed ({e}); retrying it from scratch once"
-            );
-            run_attempt(scenario, engine, options, 1)
-        }
-        other => other,
-    }
-}
-
-/// Runs attempt `attempt` of one trial on the chosen engine.
-pub fn run_attempt(
-    scenario: &Scenario,
-    engine: EngineKind,
-    options: &TrialOptions,
-    attempt: u32,
-) -> Result<TrialOutput, TrialError> {
-    match engine {
-        EngineKind::Inproc => crate::inproc::run_attempt(scenario, options, attempt),
-        EngineKind::Process => crate::process::run_attempt(scenario, options, attempt),
-        EngineKind::Sockets => crate::sockets::run_attempt(scenario, options, attempt),
-    }
-}
-
-/// Runs one trial on the chosen engine.
-pub fn run_trial(
-    scenario: &Scenario,
-    engine: EngineKind,
-    options: &TrialOptions,
-) -> Result<TrialOutput, TrialError> {
-    run_attempt(scenario, engine, options, 0)
 }
 
 impl TrialOutput {

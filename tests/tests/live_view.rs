@@ -335,3 +335,39 @@ fn the_page_draws_the_moving_swarm_in_headless_chromium() {
     let status = wait_exit(&mut run.child, Duration::from_secs(60));
     assert!(status.code().is_some(), "the run ends on Ctrl-C: {status}");
 }
+
+/// Under the real-time clock a pause and a step restart the schedule: no tick is counted late.
+#[test]
+fn a_pause_under_the_real_time_clock_counts_no_overrun() {
+    let dir = temp_dir();
+    let out = dir.path().join("run");
+    let mut run = Watched::start(
+        &out,
+        &[
+            "--robots",
+            "6",
+            "--steps",
+            "250",
+            "--clock",
+            "realtime",
+            "--tick-ms",
+            "20",
+        ],
+    );
+    run.frame_until(Duration::from_secs(60), |f| tick_of(f) > 20);
+    assert_eq!(run.call("POST", "/api/control?do=pause").0, 200);
+    let held = run.frame_until(Duration::from_secs(10), |f| f["paused"] == true);
+    std::thread::sleep(Duration::from_millis(1200));
+    assert_eq!(run.call("POST", "/api/control?do=step&ticks=3").0, 200);
+    run.frame_until(Duration::from_secs(10), |f| {
+        tick_of(f) == tick_of(&held) + 3
+    });
+    std::thread::sleep(Duration::from_millis(600));
+    assert_eq!(run.call("POST", "/api/control?do=resume").0, 200);
+    let status = wait_exit(&mut run.child, Duration::from_secs(60));
+    assert!(status.success(), "{status}");
+    let clock = &read_json(&out.join("transport.json"))["clock"];
+    assert_eq!(clock["mode"], "realtime");
+    assert_eq!(clock["overruns"], 0, "{clock}");
+    assert_eq!(clock["late_commands"], 0, "{clock}");
+}

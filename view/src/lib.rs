@@ -17,4 +17,4 @@ mod live;
 mod server;
 
 pub use live::{Frame, LiveView, RobotFrame, Scene, Shared, ViewEvent};
-pub use server::{idle_priority, new_token, ViewError, ViewServer};
+pub use server::{idle_priority, new_token, ViewError, ViewPlan, ViewServer};

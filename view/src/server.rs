@@ -37,6 +37,21 @@ pub enum ViewError {
     Bind { addr: SocketAddr, reason: String },
 }
 
+/// A run's view: where it listens, the token every request needs, the most frames a second.
+#[derive(Clone, Debug)]
+pub struct ViewPlan {
+    pub addr: SocketAddr,
+    pub token: String,
+    pub rate: u32,
+}
+
+impl ViewPlan {
+    /// The page's URL, token included.
+    pub fn url(&self) -> String {
+        format!("http://{}/?token={}", self.addr, self.token)
+    }
+}
+
 /// A fresh token: 128 bits from the kernel, as hex.
 pub fn new_token() -> String {
     let mut bytes = [0u8; 16];
