@@ -26,12 +26,12 @@
 //! when its link is cut); all its robots are then lost at once.
 
 use crate::exchange::{Arrival, JoinAnswer, Proof, Route};
-use crate::frames::{begin, put, seal, sized, take};
 use crate::hub::AgentId;
 use crate::remote::{zerr, LinkKey, RemoteEndpoints, TO_AGENT, TO_WORLD};
 use crate::run::run_tag;
 use crate::{JoinError, Joined, TransportError};
 use proto::faults::{FaultAction, LostAgent};
+use proto::frames::{begin, put, seal, sized, take};
 use proto::wire::{codec, AgentMessage, DropCounts, FaultReply, WireHeader, KIND_JOIN};
 use proto::{PeerPose, Perception, Scenario};
 use std::collections::{HashMap, HashSet};
@@ -105,13 +105,7 @@ pub fn local_run_id(run_id: &str, host: &str) -> String {
     id
 }
 
-fn host_key(run_id: &str, host: &str, what: &str) -> String {
-    format!("cogswarm/{run_id}/host/{host}/{what}")
-}
-
-fn world_key(run_id: &str) -> String {
-    format!("cogswarm/{run_id}/world")
-}
+use proto::names::{host_key, world_key};
 
 /// The subject a host's frames are sealed for.
 fn subject(host: &str) -> Vec<u8> {
@@ -342,7 +336,7 @@ impl HostGate {
     /// Decodes one frame a relay sent; joins and answers become arrivals.
     fn decode(&mut self, sample: &Sample, out: &mut Vec<Arrival>, drops: &mut DropCounts) {
         let key = sample.key_expr().as_str();
-        let prefix = format!("cogswarm/{}/host/", self.run_id);
+        let prefix = proto::names::hosts_prefix(&self.run_id);
         let Some(name) = key
             .strip_prefix(prefix.as_str())
             .and_then(|rest| rest.strip_suffix("/up"))

@@ -32,7 +32,6 @@ pub mod clean;
 pub mod doorbell;
 pub mod exchange;
 pub mod floor;
-pub mod frames;
 pub mod hosts;
 pub mod hub;
 pub mod local;

@@ -28,28 +28,8 @@ use proto::wire::{
 };
 use std::time::{Duration, Instant};
 
-/// The names of a run's services (under `cogswarm/<run id>/`).
-pub mod services {
-    /// Perception batch of each tick (world -> agents); the agents are woken by the run's
-    /// doorbell (`crate::doorbell`).
-    pub const PERCEPTION: &str = "perception";
-    /// The event that wakes the world for joins (agents -> world); the joins and commands
-    /// themselves travel on the shards named by [`super::command_shard_name`].
-    pub const COMMAND: &str = "command";
-    /// Poses (agents -> observers: a recorder, a bridge, a viewer; peers read them relayed in the
-    /// perception batch).
-    pub const POSE: &str = "pose";
-    /// Control (world -> agents): join answers.
-    pub const CONTROL: &str = "control";
-    /// Events (world -> recorder).
-    pub const EVENTS: &str = "events";
-    /// The supervisor's answers to the world's fault requests (orchestrator -> world).
-    pub const SUPERVISOR: &str = "supervisor";
-    /// Bridges' joins and measured poses (bridges -> world).
-    pub const BODY: &str = "body";
-    /// The external bodies' commands (world -> bridges).
-    pub const BODY_COMMAND: &str = "body-command";
-}
+/// The services of a run, by name: the contract's (`proto::names`).
+pub use proto::names::services;
 
 /// Every size of a run's services, derived from the number of robots in one place.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -172,7 +152,7 @@ pub fn command_shard(robot: u32) -> usize {
 
 /// The name of shard `shard` of the command service (under `cogswarm/<run id>/`).
 pub fn command_shard_name(shard: usize) -> String {
-    format!("{}.{shard}", services::COMMAND)
+    proto::names::command_shard(shard)
 }
 
 /// Every service of a run, as the world creates them.

@@ -33,6 +33,12 @@ pub enum TransportError {
     Doorbell(#[from] crate::doorbell::DoorbellError),
 }
 
+impl From<proto::frames::FrameError> for TransportError {
+    fn from(e: proto::frames::FrameError) -> TransportError {
+        TransportError::Protocol(e.0)
+    }
+}
+
 impl TransportError {
     /// Wraps an iceoryx2 error with what was being done.
     pub fn iceoryx(what: impl Into<String>, error: impl std::fmt::Debug) -> TransportError {
@@ -318,7 +324,7 @@ pub(crate) fn config_in(root: &std::path::Path, prefix: &str) -> Result<Config, 
 
 /// The name of one of a run's services.
 pub fn service_name(run_id: &str, service: &str) -> Result<ServiceName, TransportError> {
-    ServiceName::new(&format!("cogswarm/{run_id}/{service}"))
+    ServiceName::new(&proto::names::service(run_id, service))
         .map_err(|e| TransportError::iceoryx(format!("service name {service}"), e))
 }
 

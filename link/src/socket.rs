@@ -18,13 +18,13 @@
 //! (stalled). There is no supervisor: the engine that hosts the route owns the agent processes.
 
 use crate::exchange::{Arrival, JoinAnswer, Proof, Route};
-use crate::frames::{
-    begin, put, read_tick, seal, sized, take, write_tick, FRAME_END, FRAME_JOINED, FRAME_REFUSED,
-    FRAME_TICK, MAX_FRAME,
-};
 use crate::hub::AgentId;
 use crate::run::run_tag;
 use crate::TransportError;
+use proto::frames::{
+    begin, put, read_tick, seal, sized, take, write_tick, FRAME_END, FRAME_JOINED, FRAME_REFUSED,
+    FRAME_TICK, MAX_FRAME,
+};
 use proto::wire::{AgentMessage, DropCounts, WireHeader, KIND_COMMAND, KIND_JOIN};
 use proto::{Command, PeerPose, Perception, Scenario};
 use std::io::{ErrorKind, Read, Write};
@@ -37,7 +37,7 @@ fn io(what: &str, e: std::io::Error) -> TransportError {
     TransportError::Protocol(format!("unix socket: {what}: {e}"))
 }
 
-pub use crate::frames::{FrameNext as SocketNext, SentPoses};
+pub use proto::frames::{FrameNext as SocketNext, SentPoses};
 
 /// One robot's agent over a Unix socket: joined, then stepping in lockstep.
 pub struct SocketAgent {

@@ -266,8 +266,7 @@ impl TrialError {
             self,
             TrialError::WorldKilled { .. }
                 | TrialError::Process(
-                    ProcessError::WorldDied { .. }
-                        | ProcessError::WorldFailed(_)
+                    ProcessError::WorldDied { .. } | ProcessError::WorldFailed(_)
                 )
         )
     }
@@ -292,9 +291,7 @@ impl TrialError {
             TrialError::Process(ProcessError::WorldDied { agents, .. }) => {
                 Some(agents.as_ref().clone())
             }
-            TrialError::Process(ProcessError::Stalled {
-                agents, after, ..
-            }) => {
+            TrialError::Process(ProcessError::Stalled { agents, after, .. }) => {
                 value["watchdog_s"] = serde_json::json!(after.as_secs_f64());
                 Some(agents.as_ref().clone())
             }

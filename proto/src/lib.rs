@@ -1,7 +1,9 @@
 //! `proto` owns the contract every other crate speaks, and nothing else: the scenario (world,
 //! population, model parameters, seed) read from TOML, the fixed-size messages exchanged each
 //! tick between the world and the robots ([`Perception`], [`Command`], [`PeerPose`]), the wire
-//! around them (`wire`: headers, batches, envelopes, the one bincode codec), the fault plan and the
+//! around them (`wire`: headers, batches, envelopes, the one bincode codec; `frames`: the same
+//! messages framed as bytes where no memory is shared; `names`: the names of a run's services
+//! and Zenoh keys), the fault plan and the
 //! state machine both engines drive (`faults`), the events of a tick (`events`), the derivation of
 //! every random stream's seed from (scenario seed, trial, robot id) (`seeds`), and the
 //! deterministic maths (`math`).
@@ -14,8 +16,10 @@
 pub mod events;
 pub mod faults;
 pub mod files;
+pub mod frames;
 pub mod math;
 pub mod messages;
+pub mod names;
 pub mod overrides;
 pub mod scenario;
 pub mod seeds;

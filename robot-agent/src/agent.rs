@@ -14,9 +14,9 @@
 //! The `robot-agent` binary and `cogswarm agent` are thin commands over [`run`].
 
 use crate::{checkpoint, maps, Brain, StepOutput};
-use link::frames::FrameNext;
 use link::socket::SocketAgent;
 use link::{AgentLink, JoinError, JoinOptions, Next, TransportError};
+use proto::frames::FrameNext;
 use proto::{Command, PeerPose, Scenario};
 use std::path::{Path, PathBuf};
 use std::time::Duration;

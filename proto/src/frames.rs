@@ -1,5 +1,6 @@
-//! The frames the world and a remote agent exchange when they share no memory: the socket peer
-//! ([`crate::socket`]) and the Zenoh link ([`crate::remote`]) send the same bytes.
+//! The frames the world and an agent exchange when they share no memory: the socket peer
+//! (`link::socket`) and an agent host's relay (`link::hosts`) send the same bytes. Part of the
+//! contract, beside the messages it frames.
 //!
 //! The messages are the contract's own fixed-size `#[repr(C)]` types sent as their bytes, as
 //! iceoryx2 copies them into shared memory. A frame is `[u32 length][u8 kind][body]`:
@@ -12,26 +13,30 @@
 //! Agent to world, the message is one [`AgentMessage`] (the join with the secret, then a command
 //! and pose per tick).
 
-use crate::TransportError;
-use proto::messages::{GoalSighting, LandmarkSighting, RobotSighting};
-use proto::wire::{AgentMessage, WireHeader};
-use proto::{
+use crate::messages::{GoalSighting, LandmarkSighting, RobotSighting};
+use crate::wire::{AgentMessage, WireHeader};
+use crate::{
     Command, PeerBoard, PeerPose, Perception, MAX_GOAL_TYPES, MAX_LANDMARKS, MAX_RAYS,
     MAX_SENSED_GOALS, MAX_VISIBLE_ROBOTS,
 };
+
+/// A frame that is not what the contract says, and why.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct FrameError(pub String);
 
 /// A message sent as its bytes: `#[repr(C)]`, plain numbers and arrays of them (every bit pattern
 /// is a value), and no implicit padding (checked below: each size is the sum of its fields').
 ///
 /// # Safety
 /// Implement only for such types.
-pub(crate) unsafe trait Plain: Copy {}
+pub unsafe trait Plain: Copy {}
 // SAFETY: the layouts below are checked field by field at compile time.
 unsafe impl Plain for Perception {}
 unsafe impl Plain for PeerPose {}
 unsafe impl Plain for AgentMessage {}
 
-pub(crate) const fn sized<T>() -> usize {
+pub const fn sized<T>() -> usize {
     std::mem::size_of::<T>()
 }
 // Each size is the sum of the declared fields (explicit `_pad` fields included): no hidden
@@ -65,7 +70,7 @@ const _: () = assert!(
         == sized::<WireHeader>() + sized::<Command>() + sized::<PeerPose>() + 8 + 16 + 16
 );
 
-pub(crate) fn put<T: Plain>(out: &mut Vec<u8>, value: &T) {
+pub fn put<T: Plain>(out: &mut Vec<u8>, value: &T) {
     // SAFETY: `T: Plain` has no padding: all its bytes are initialised.
     let bytes =
         unsafe { std::slice::from_raw_parts((value as *const T).cast::<u8>(), sized::<T>()) };
@@ -73,7 +78,7 @@ pub(crate) fn put<T: Plain>(out: &mut Vec<u8>, value: &T) {
 }
 
 /// The value in the first bytes of `bytes` (None when there are too few).
-pub(crate) fn take<T: Plain>(bytes: &[u8]) -> Option<T> {
+pub fn take<T: Plain>(bytes: &[u8]) -> Option<T> {
     if bytes.len() < sized::<T>() {
         return None;
     }
@@ -81,20 +86,20 @@ pub(crate) fn take<T: Plain>(bytes: &[u8]) -> Option<T> {
     Some(unsafe { std::ptr::read_unaligned(bytes.as_ptr().cast::<T>()) })
 }
 
-pub(crate) const FRAME_JOINED: u8 = 1;
-pub(crate) const FRAME_REFUSED: u8 = 2;
-pub(crate) const FRAME_TICK: u8 = 3;
-pub(crate) const FRAME_END: u8 = 4;
+pub const FRAME_JOINED: u8 = 1;
+pub const FRAME_REFUSED: u8 = 2;
+pub const FRAME_TICK: u8 = 3;
+pub const FRAME_END: u8 = 4;
 /// The largest frame an agent accepts (a scenario's TOML is the largest).
-pub(crate) const MAX_FRAME: usize = 1 << 24;
+pub const MAX_FRAME: usize = 1 << 24;
 
 /// Starts a frame of `kind` in `out` (its length is set by [`seal`]).
-pub(crate) fn begin(out: &mut Vec<u8>, kind: u8) {
+pub fn begin(out: &mut Vec<u8>, kind: u8) {
     out.clear();
     out.extend_from_slice(&[0, 0, 0, 0, kind]);
 }
 
-pub(crate) fn seal(out: &mut [u8]) {
+pub fn seal(out: &mut [u8]) {
     let len = (out.len() - 4) as u32;
     out[..4].copy_from_slice(&len.to_le_bytes());
 }
@@ -102,7 +107,7 @@ pub(crate) fn seal(out: &mut [u8]) {
 /// The poses an agent was sent with its perception: those of the robots in sight and of its
 /// imitation target, as they published them for the previous tick.
 #[derive(Clone, Debug, Default)]
-pub struct SentPoses(pub(crate) Vec<PeerPose>);
+pub struct SentPoses(pub Vec<PeerPose>);
 
 impl PeerBoard for SentPoses {
     fn published(&self, robot: u32) -> Option<PeerPose> {
@@ -139,18 +144,17 @@ pub fn read_tick(
     robot: u32,
     perception: &mut Perception,
     peers: &mut SentPoses,
-) -> Result<(), TransportError> {
-    let read: Perception =
-        take(body).ok_or_else(|| TransportError::Protocol("a short perception".into()))?;
+) -> Result<(), FrameError> {
+    let read: Perception = take(body).ok_or_else(|| FrameError("a short perception".into()))?;
     let poses = &body[sized::<Perception>()..];
     if !poses.len().is_multiple_of(sized::<PeerPose>()) {
-        return Err(TransportError::Protocol(format!(
+        return Err(FrameError(format!(
             "a tick frame's poses are {} bytes, not a whole number of poses",
             poses.len()
         )));
     }
     if read.robot_id != robot {
-        return Err(TransportError::Protocol(format!(
+        return Err(FrameError(format!(
             "robot {robot} got the perception of robot {}",
             read.robot_id
         )));
