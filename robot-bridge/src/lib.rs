@@ -2,7 +2,9 @@
 //! Zenoh middleware) from pure Rust, with no ROS installation.
 //!
 //! - [`msgs`]: the messages (`Twist`, `Odometry`, `PoseStamped`, `LaserScan`, ...) and their CDR
-//!   encoding and total, checked decoding;
+//!   encoding and total, checked decoding (also the scene and log messages `cogswarm export
+//!   --mcap` writes: the project's one CDR codec);
+//! - [`ros2msg`]: their ROS 2 Jazzy `.msg` definitions, complete as rosbag2 stores them;
 //! - [`keys`]: rmw_zenoh's key expressions, liveliness tokens and sample attachment;
 //! - [`units`]: the one conversion between the world's command (heading, speed fraction, per
 //!   tick) and ROS's velocities (m/s, rad/s);
@@ -17,6 +19,7 @@
 pub mod filter;
 pub mod keys;
 pub mod msgs;
+pub mod ros2msg;
 pub mod ros_side;
 pub mod units;
 

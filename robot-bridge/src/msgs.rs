@@ -1,5 +1,9 @@
 //! The ROS 2 messages the bridge exchanges, and their CDR wire form as rmw_zenoh carries it:
-//! plain CDR (XCDR1), little endian, behind the 4-byte encapsulation header `00 01 00 00`.
+//! plain CDR (XCDR1), little endian, behind the 4-byte encapsulation header `00 01 00 00`. The
+//! same codec writes the messages of `cogswarm export --mcap` (the arena as a `MarkerArray`, the
+//! run's events as `rcl_interfaces/msg/Log`, modes as `std_msgs/msg/String`, counts as
+//! `std_msgs/msg/UInt32`): there is one CDR implementation in the project, this one. Their
+//! `.msg` definitions are in [`crate::ros2msg`].
 //!
 //! Alignment follows the CDR rules: a primitive of size n (1, 2, 4, 8) starts at an offset that is
 //! a multiple of n, counted from the first byte after the encapsulation header. A string is a
@@ -205,6 +209,129 @@ pub struct LaserScan {
     pub intensities: Vec<f32>,
 }
 
+/// `builtin_interfaces/msg/Duration` (named so beside `std::time::Duration`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct DurationMsg {
+    pub sec: i32,
+    pub nanosec: u32,
+}
+
+/// `std_msgs/msg/ColorRGBA` (each channel in [0, 1]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ColorRgba {
+    pub r: f32,
+    pub g: f32,
+    pub b: f32,
+    pub a: f32,
+}
+
+/// `std_msgs/msg/String` (named so beside `std::string::String`).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct StringMsg {
+    pub data: String,
+}
+
+/// `std_msgs/msg/UInt32`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct UInt32 {
+    pub data: u32,
+}
+
+/// `sensor_msgs/msg/CompressedImage` (a [`Marker`]'s texture; empty in what cogswarm writes).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CompressedImage {
+    pub header: Header,
+    pub format: String,
+    pub data: Vec<u8>,
+}
+
+/// `visualization_msgs/msg/UVCoordinate`.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct UvCoordinate {
+    pub u: f32,
+    pub v: f32,
+}
+
+/// `visualization_msgs/msg/MeshFile`.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct MeshFile {
+    pub filename: String,
+    pub data: Vec<u8>,
+}
+
+/// `visualization_msgs/msg/Marker` (ROS 2 Jazzy's fields, in its order).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Marker {
+    pub header: Header,
+    pub ns: String,
+    pub id: i32,
+    /// The field `type`: one of the shape constants ([`Marker::LINE_LIST`], ...).
+    pub kind: i32,
+    pub action: i32,
+    pub pose: Pose,
+    pub scale: Vector3,
+    pub color: ColorRgba,
+    /// Zero: the marker stays until replaced or deleted.
+    pub lifetime: DurationMsg,
+    pub frame_locked: bool,
+    pub points: Vec<Vector3>,
+    pub colors: Vec<ColorRgba>,
+    pub texture_resource: String,
+    pub texture: CompressedImage,
+    pub uv_coordinates: Vec<UvCoordinate>,
+    pub text: String,
+    pub mesh_resource: String,
+    pub mesh_file: MeshFile,
+    pub mesh_use_embedded_materials: bool,
+}
+
+impl Marker {
+    pub const ARROW: i32 = 0;
+    pub const CUBE: i32 = 1;
+    pub const SPHERE: i32 = 2;
+    pub const CYLINDER: i32 = 3;
+    pub const LINE_STRIP: i32 = 4;
+    pub const LINE_LIST: i32 = 5;
+    pub const CUBE_LIST: i32 = 6;
+    pub const SPHERE_LIST: i32 = 7;
+    pub const POINTS: i32 = 8;
+    pub const TEXT_VIEW_FACING: i32 = 9;
+    pub const MESH_RESOURCE: i32 = 10;
+    pub const TRIANGLE_LIST: i32 = 11;
+    pub const ARROW_STRIP: i32 = 12;
+    pub const ADD: i32 = 0;
+    pub const MODIFY: i32 = 0;
+    pub const DELETE: i32 = 2;
+    pub const DELETEALL: i32 = 3;
+}
+
+/// `visualization_msgs/msg/MarkerArray`.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct MarkerArray {
+    pub markers: Vec<Marker>,
+}
+
+/// `rcl_interfaces/msg/Log` (what `/rosout` carries).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Log {
+    pub stamp: Time,
+    /// One of [`Log::DEBUG`] .. [`Log::FATAL`].
+    pub level: u8,
+    pub name: String,
+    pub msg: String,
+    pub file: String,
+    pub function: String,
+    pub line: u32,
+}
+
+impl Log {
+    pub const DEBUG: u8 = 10;
+    pub const INFO: u8 = 20;
+    pub const WARN: u8 = 30;
+    pub const ERROR: u8 = 40;
+    pub const FATAL: u8 = 50;
+}
+
 /// A message with a CDR form.
 pub trait CdrMessage: Sized {
     /// Writes the body (no encapsulation header).
@@ -252,6 +379,15 @@ impl CdrWriter {
         }
     }
 
+    pub fn u8(&mut self, v: u8) {
+        self.buf.push(v);
+    }
+
+    /// A `bool`: one byte, 0 or 1.
+    pub fn bool(&mut self, v: bool) {
+        self.u8(u8::from(v));
+    }
+
     pub fn u32(&mut self, v: u32) {
         self.align(4);
         self.buf.extend_from_slice(&v.to_le_bytes());
@@ -276,6 +412,16 @@ impl CdrWriter {
         self.u32(s.len() as u32 + 1);
         self.buf.extend_from_slice(s.as_bytes());
         self.buf.push(0);
+    }
+
+    /// A sequence's element count (the elements follow, written by the caller).
+    pub fn seq_len(&mut self, n: usize) {
+        self.u32(n as u32);
+    }
+
+    pub fn u8_seq(&mut self, v: &[u8]) {
+        self.u32(v.len() as u32);
+        self.buf.extend_from_slice(v);
     }
 
     pub fn f32_seq(&mut self, v: &[f32]) {
@@ -327,6 +473,22 @@ impl<'a> CdrReader<'a> {
         }
         self.pos = start + n;
         Ok(&self.body[start..start + n])
+    }
+
+    pub fn u8(&mut self, field: &'static str) -> Result<u8, CdrError> {
+        Ok(self.take(field, 1, 1)?[0])
+    }
+
+    /// A `bool`: a byte that must be 0 or 1.
+    pub fn bool(&mut self, field: &'static str) -> Result<bool, CdrError> {
+        match self.u8(field)? {
+            0 => Ok(false),
+            1 => Ok(true),
+            _ => Err(CdrError::Invalid {
+                field,
+                why: "a bool byte other than 0 or 1",
+            }),
+        }
     }
 
     pub fn u32(&mut self, field: &'static str) -> Result<u32, CdrError> {
@@ -386,6 +548,32 @@ impl<'a> CdrReader<'a> {
             .chunks_exact(4)
             .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
             .collect())
+    }
+
+    /// A sequence's element count, checked against what is left (each element takes at least
+    /// `min_element_bytes`) before the caller allocates anything for it.
+    pub fn seq_len(
+        &mut self,
+        field: &'static str,
+        min_element_bytes: usize,
+    ) -> Result<usize, CdrError> {
+        let n = self.u32(field)? as usize;
+        let have = self.body.len() - self.pos;
+        let need = n.saturating_mul(min_element_bytes.max(1));
+        if need > have {
+            return Err(CdrError::Truncated {
+                field,
+                at: self.pos + 4,
+                need,
+                have,
+            });
+        }
+        Ok(n)
+    }
+
+    pub fn u8_seq(&mut self, field: &'static str) -> Result<Vec<u8>, CdrError> {
+        let n = self.u32(field)? as usize;
+        Ok(self.take(field, 1, n)?.to_vec())
     }
 
     /// Everything was read, but for at most 7 bytes of padding.
@@ -592,6 +780,219 @@ impl CdrMessage for LaserScan {
     }
 }
 
+impl CdrMessage for DurationMsg {
+    fn write(&self, w: &mut CdrWriter) {
+        w.i32(self.sec);
+        w.u32(self.nanosec);
+    }
+    fn read(r: &mut CdrReader<'_>) -> Result<Self, CdrError> {
+        let sec = r.i32("duration.sec")?;
+        let nanosec = r.u32("duration.nanosec")?;
+        if nanosec >= 1_000_000_000 {
+            return Err(CdrError::Invalid {
+                field: "duration.nanosec",
+                why: "nanosec >= 1e9",
+            });
+        }
+        Ok(DurationMsg { sec, nanosec })
+    }
+}
+
+impl CdrMessage for ColorRgba {
+    fn write(&self, w: &mut CdrWriter) {
+        for v in [self.r, self.g, self.b, self.a] {
+            w.f32(v);
+        }
+    }
+    fn read(r: &mut CdrReader<'_>) -> Result<Self, CdrError> {
+        let f = "color";
+        Ok(ColorRgba {
+            r: r.f32(f)?,
+            g: r.f32(f)?,
+            b: r.f32(f)?,
+            a: r.f32(f)?,
+        })
+    }
+}
+
+impl CdrMessage for StringMsg {
+    fn write(&self, w: &mut CdrWriter) {
+        w.string(&self.data);
+    }
+    fn read(r: &mut CdrReader<'_>) -> Result<Self, CdrError> {
+        Ok(StringMsg {
+            data: r.string("data")?,
+        })
+    }
+}
+
+impl CdrMessage for UInt32 {
+    fn write(&self, w: &mut CdrWriter) {
+        w.u32(self.data);
+    }
+    fn read(r: &mut CdrReader<'_>) -> Result<Self, CdrError> {
+        Ok(UInt32 {
+            data: r.u32("data")?,
+        })
+    }
+}
+
+impl CdrMessage for CompressedImage {
+    fn write(&self, w: &mut CdrWriter) {
+        self.header.write(w);
+        w.string(&self.format);
+        w.u8_seq(&self.data);
+    }
+    fn read(r: &mut CdrReader<'_>) -> Result<Self, CdrError> {
+        Ok(CompressedImage {
+            header: Header::read(r)?,
+            format: r.string("texture.format")?,
+            data: r.u8_seq("texture.data")?,
+        })
+    }
+}
+
+impl CdrMessage for MeshFile {
+    fn write(&self, w: &mut CdrWriter) {
+        w.string(&self.filename);
+        w.u8_seq(&self.data);
+    }
+    fn read(r: &mut CdrReader<'_>) -> Result<Self, CdrError> {
+        Ok(MeshFile {
+            filename: r.string("mesh_file.filename")?,
+            data: r.u8_seq("mesh_file.data")?,
+        })
+    }
+}
+
+impl CdrMessage for Marker {
+    fn write(&self, w: &mut CdrWriter) {
+        self.header.write(w);
+        w.string(&self.ns);
+        w.i32(self.id);
+        w.i32(self.kind);
+        w.i32(self.action);
+        write_pose(w, &self.pose);
+        write_vector3(w, &self.scale);
+        self.color.write(w);
+        self.lifetime.write(w);
+        w.bool(self.frame_locked);
+        w.seq_len(self.points.len());
+        for p in &self.points {
+            write_vector3(w, p);
+        }
+        w.seq_len(self.colors.len());
+        for c in &self.colors {
+            c.write(w);
+        }
+        w.string(&self.texture_resource);
+        self.texture.write(w);
+        w.seq_len(self.uv_coordinates.len());
+        for uv in &self.uv_coordinates {
+            w.f32(uv.u);
+            w.f32(uv.v);
+        }
+        w.string(&self.text);
+        w.string(&self.mesh_resource);
+        self.mesh_file.write(w);
+        w.bool(self.mesh_use_embedded_materials);
+    }
+    fn read(r: &mut CdrReader<'_>) -> Result<Self, CdrError> {
+        let header = Header::read(r)?;
+        let ns = r.string("ns")?;
+        let id = r.i32("id")?;
+        let kind = r.i32("type")?;
+        let action = r.i32("action")?;
+        let pose = read_pose(r)?;
+        let scale = read_vector3(r, "scale")?;
+        let color = ColorRgba::read(r)?;
+        let lifetime = DurationMsg::read(r)?;
+        let frame_locked = r.bool("frame_locked")?;
+        let n = r.seq_len("points", 24)?;
+        let mut points = Vec::with_capacity(n);
+        for _ in 0..n {
+            points.push(read_vector3(r, "points")?);
+        }
+        let n = r.seq_len("colors", 16)?;
+        let mut colors = Vec::with_capacity(n);
+        for _ in 0..n {
+            colors.push(ColorRgba::read(r)?);
+        }
+        let texture_resource = r.string("texture_resource")?;
+        let texture = CompressedImage::read(r)?;
+        let n = r.seq_len("uv_coordinates", 8)?;
+        let mut uv_coordinates = Vec::with_capacity(n);
+        for _ in 0..n {
+            uv_coordinates.push(UvCoordinate {
+                u: r.f32("uv_coordinates")?,
+                v: r.f32("uv_coordinates")?,
+            });
+        }
+        Ok(Marker {
+            header,
+            ns,
+            id,
+            kind,
+            action,
+            pose,
+            scale,
+            color,
+            lifetime,
+            frame_locked,
+            points,
+            colors,
+            texture_resource,
+            texture,
+            uv_coordinates,
+            text: r.string("text")?,
+            mesh_resource: r.string("mesh_resource")?,
+            mesh_file: MeshFile::read(r)?,
+            mesh_use_embedded_materials: r.bool("mesh_use_embedded_materials")?,
+        })
+    }
+}
+
+impl CdrMessage for MarkerArray {
+    fn write(&self, w: &mut CdrWriter) {
+        w.seq_len(self.markers.len());
+        for m in &self.markers {
+            m.write(w);
+        }
+    }
+    fn read(r: &mut CdrReader<'_>) -> Result<Self, CdrError> {
+        // A marker takes well over 100 bytes; 100 bounds the count before allocating.
+        let n = r.seq_len("markers", 100)?;
+        let mut markers = Vec::with_capacity(n);
+        for _ in 0..n {
+            markers.push(Marker::read(r)?);
+        }
+        Ok(MarkerArray { markers })
+    }
+}
+
+impl CdrMessage for Log {
+    fn write(&self, w: &mut CdrWriter) {
+        self.stamp.write(w);
+        w.u8(self.level);
+        w.string(&self.name);
+        w.string(&self.msg);
+        w.string(&self.file);
+        w.string(&self.function);
+        w.u32(self.line);
+    }
+    fn read(r: &mut CdrReader<'_>) -> Result<Self, CdrError> {
+        Ok(Log {
+            stamp: Time::read(r)?,
+            level: r.u8("level")?,
+            name: r.string("name")?,
+            msg: r.string("msg")?,
+            file: r.string("file")?,
+            function: r.string("function")?,
+            line: r.u32("line")?,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -711,6 +1112,106 @@ mod tests {
         assert!(matches!(
             Twist::from_cdr(&be),
             Err(CdrError::UnsupportedEncapsulation { .. })
+        ));
+    }
+
+    fn marker_array() -> MarkerArray {
+        let p = |x, y| Vector3 { x, y, z: 0.0 };
+        MarkerArray {
+            markers: vec![
+                Marker {
+                    header: Header {
+                        stamp: Time::default(),
+                        frame_id: "arena".into(),
+                    },
+                    ns: "walls".into(),
+                    kind: Marker::LINE_LIST,
+                    scale: p(0.05, 0.0),
+                    color: ColorRgba {
+                        r: 0.5,
+                        g: 0.5,
+                        b: 0.5,
+                        a: 1.0,
+                    },
+                    points: vec![p(-1.0, -1.0), p(1.0, -1.0)],
+                    ..Marker::default()
+                },
+                Marker {
+                    ns: "goals".into(),
+                    id: 7,
+                    kind: Marker::CYLINDER,
+                    frame_locked: true,
+                    colors: vec![ColorRgba::default()],
+                    uv_coordinates: vec![UvCoordinate { u: 0.25, v: 0.5 }],
+                    text: "goal 1".into(),
+                    mesh_file: MeshFile {
+                        filename: "m".into(),
+                        data: vec![1, 2, 3],
+                    },
+                    mesh_use_embedded_materials: true,
+                    ..Marker::default()
+                },
+            ],
+        }
+    }
+
+    #[test]
+    fn markers_and_logs_round_trip_and_every_truncation_is_an_error() {
+        let m = marker_array();
+        let bytes = m.to_cdr();
+        assert_eq!(MarkerArray::from_cdr(&bytes).unwrap(), m);
+        for cut in 0..bytes.len() - 7 {
+            assert!(
+                MarkerArray::from_cdr(&bytes[..cut]).is_err(),
+                "cut at {cut}"
+            );
+        }
+        let log = Log {
+            stamp: Time {
+                sec: 3,
+                nanosec: 100,
+            },
+            level: Log::WARN,
+            name: "cogswarm".into(),
+            msg: "robot 2 starved".into(),
+            ..Log::default()
+        };
+        let bytes = log.to_cdr();
+        assert_eq!(Log::from_cdr(&bytes).unwrap(), log);
+        for cut in 0..bytes.len() - 7 {
+            assert!(Log::from_cdr(&bytes[..cut]).is_err(), "cut at {cut}");
+        }
+        let s = StringMsg {
+            data: "planning".into(),
+        };
+        assert_eq!(StringMsg::from_cdr(&s.to_cdr()).unwrap(), s);
+        assert_eq!(
+            UInt32::from_cdr(&UInt32 { data: 3 }.to_cdr()),
+            Ok(UInt32 { data: 3 })
+        );
+    }
+
+    #[test]
+    fn a_hostile_marker_count_allocates_nothing_and_a_bad_bool_is_named() {
+        let mut bytes = MarkerArray::default().to_cdr();
+        bytes[4..8].copy_from_slice(&u32::MAX.to_le_bytes());
+        assert!(matches!(
+            MarkerArray::from_cdr(&bytes),
+            Err(CdrError::Truncated {
+                field: "markers",
+                ..
+            })
+        ));
+        let m = Marker::default();
+        let mut bytes = m.to_cdr();
+        // The last byte is mesh_use_embedded_materials.
+        *bytes.last_mut().unwrap() = 2;
+        assert!(matches!(
+            Marker::from_cdr(&bytes),
+            Err(CdrError::Invalid {
+                field: "mesh_use_embedded_materials",
+                ..
+            })
         ));
     }
 }
