@@ -4,12 +4,13 @@
 //! the reason (never a panic).
 
 use crate::run_dir::{
-    ModeCounts, Summary, TrajectoryPoint, FAILURE_FILE, MAPS_DIR, MODES_FILE, SCENARIO_FILE,
-    SUMMARY_FILE, TRAJECTORIES_FILE,
+    ModeCounts, Summary, TrajectoryPoint, FAILURE_FILE, FAULTS_FILE, FAULTS_SCHEMA, MAPS_DIR,
+    MODES_FILE, SCENARIO_FILE, SUMMARY_FILE, TRAJECTORIES_FILE,
 };
 use crate::sweep_dir::{
     override_label, show_value, trial_dir, Cell, SweepPlan, PLAN_FILE, PLAN_SCHEMA,
 };
+use proto::faults::FaultRecord;
 use proto::{Mode, Scenario};
 use robot_agent::CognitiveMapDump;
 use std::path::{Path, PathBuf};
@@ -184,6 +185,30 @@ impl RunDir {
             })
         })
         .map(Some)
+    }
+
+    /// The `faults` of `faults.json`: every fault and how it ended, in the order they happened;
+    /// `Ok(None)` if the run has no such file (no fault plan and no fault).
+    pub fn faults(&self) -> Result<Option<Vec<FaultRecord>>, ReadError> {
+        #[derive(serde::Deserialize)]
+        struct FaultsFile {
+            schema: String,
+            faults: Vec<FaultRecord>,
+        }
+        let path = self.path.join(FAULTS_FILE);
+        if !path.exists() {
+            return Ok(None);
+        }
+        let text = read_text(&path)?;
+        let file: FaultsFile = serde_json::from_str(&text)
+            .map_err(|e| invalid(&path, format!("not a faults file: {e}")))?;
+        if file.schema != FAULTS_SCHEMA {
+            return Err(invalid(
+                &path,
+                format!("schema: expected {FAULTS_SCHEMA}, got {}", file.schema),
+            ));
+        }
+        Ok(Some(file.faults))
     }
 
     /// `maps/robot-<id>.json`; `Ok(None)` if the run did not dump it.
@@ -375,6 +400,31 @@ fn csv_rows<T>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn faults_parse_and_a_wrong_schema_is_named() {
+        let dir = std::env::temp_dir().join(format!("cogswarm-faults-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let run = RunDir::new(&dir);
+        assert!(run.faults().unwrap().is_none());
+        let path = dir.join(FAULTS_FILE);
+        std::fs::write(
+            &path,
+            r#"{"schema": "cogswarm.faults/1", "attempt": 1, "plan": {}, "faults": [
+                {"kind": "kill", "robot": 3, "tick": 50, "detected_at": 51, "outcome": "crashed"}]}"#,
+        )
+        .unwrap();
+        let faults = run.faults().unwrap().unwrap();
+        assert_eq!(faults.len(), 1);
+        assert_eq!((faults[0].robot, faults[0].tick), (Some(3), 50));
+        std::fs::write(&path, r#"{"schema": "cogswarm.faults/9", "faults": []}"#).unwrap();
+        let err = run.faults().unwrap_err().to_string();
+        assert!(
+            err.contains("faults.json") && err.contains("schema"),
+            "{err}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn trajectories_parse_and_reject_garbage() {

@@ -1,5 +1,6 @@
 //! The output contract of a run directory: `summary.json` (schema `cogswarm.summary/1`),
-//! `robots.csv`, `modes.csv`, `trajectories.csv`, `scenario.toml` and `maps/robot-<id>.json`, all
+//! `robots.csv`, `modes.csv`, `trajectories.csv`, `scenario.toml`, `faults.json` (schema
+//! `cogswarm.faults/1`, written by the orchestrator's `trial`) and `maps/robot-<id>.json`, all
 //! written atomically. The types and the csv writers are here; reading them back is
 //! [`crate::readers`]'.
 
@@ -15,6 +16,11 @@ pub const SUMMARY_FILE: &str = "summary.json";
 pub const SCENARIO_FILE: &str = "scenario.toml";
 pub const MODES_FILE: &str = "modes.csv";
 pub const TRAJECTORIES_FILE: &str = "trajectories.csv";
+/// Every fault of the run and how it ended (schema [`FAULTS_SCHEMA`]); only in runs with a fault
+/// plan or a fault.
+pub const FAULTS_FILE: &str = "faults.json";
+/// Version tag of `faults.json`.
+pub const FAULTS_SCHEMA: &str = "cogswarm.faults/1";
 /// The folder of the dumped cognitive maps, `maps/robot-<id>.json`.
 pub const MAPS_DIR: &str = "maps";
 /// Why a run failed (schema `cogswarm.failure/1`): a run directory holding it is not complete,
