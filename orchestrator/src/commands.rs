@@ -1,6 +1,6 @@
-//! The `sweep`, `report`, `replay` and `clean` subcommands of `cogswarm`: argument parsing,
-//! progress display and messages around `orchestrator::sweep`,
-//! `cogswarm_analysis::{report, replay}` and `link::clean`.
+//! The `sweep`, `report`, `replay`, `export` and `clean` subcommands of `cogswarm`: argument
+//! parsing, progress display and messages around `orchestrator::sweep`,
+//! `cogswarm_analysis::{report, replay}`, `orchestrator::export` and `link::clean`.
 
 use anyhow::{bail, Context, Result};
 use cogswarm_analysis::replay::write_replay;
@@ -89,6 +89,16 @@ pub struct ReplayArgs {
     /// Output file (default: RUN/replay.html).
     #[arg(long)]
     out: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+pub struct ExportArgs {
+    /// Run directory with trajectories.csv (e.g. `cogswarm run --trajectory-every 10`, or a
+    /// sweep's DIR/trials/<condition>/trial-0).
+    run: PathBuf,
+    /// The MCAP file to write (ROS 2 messages in CDR: Foxglove, `ros2 bag info/play`).
+    #[arg(long, value_name = "FILE")]
+    mcap: PathBuf,
 }
 
 pub fn sweep(args: SweepArgs) -> Result<()> {
@@ -390,5 +400,11 @@ pub fn replay(args: ReplayArgs) -> Result<()> {
     let out = args.out.unwrap_or_else(|| args.run.join("replay.html"));
     write_replay(&args.run, &out)?;
     writeln!(std::io::stdout().lock(), "{}", out.display())?;
+    Ok(())
+}
+
+pub fn export(args: ExportArgs) -> Result<()> {
+    orchestrator::export::export_mcap(&args.run, &args.mcap)?;
+    writeln!(std::io::stdout().lock(), "{}", args.mcap.display())?;
     Ok(())
 }

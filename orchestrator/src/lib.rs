@@ -5,10 +5,14 @@
 //! holds every command-line type (clap): the run flags, the fault flags (`fault_flags.rs`) and the
 //! subcommands' arguments.
 //!
+//! `export` writes a finished run as an MCAP file of ROS 2 messages (`cogswarm export --mcap`)
+//! through channels a live Foxglove view can share.
+//!
 //! The format of run and sweep directories, reading them back, the statistics, the report, the
 //! figures and the replay are `cogswarm_analysis`'s (orchestrator/analysis), which runs nothing.
 
 pub mod bench;
+pub mod export;
 pub mod inproc;
 pub mod plan_check;
 pub mod process;

@@ -37,6 +37,8 @@ enum Command {
     Report(commands::ReportArgs),
     /// Write replay.html for one run directory.
     Replay(commands::ReplayArgs),
+    /// Write one run directory as an MCAP file (ROS 2 messages: Foxglove, ros2 bag).
+    Export(commands::ExportArgs),
     /// Remove what dead runs of this user left behind (never a live run's files).
     Clean(commands::CleanArgs),
     /// Serve one world of a run over iceoryx2 (what the process engine starts; also by hand).
@@ -439,6 +441,7 @@ fn main() -> std::process::ExitCode {
         Command::Sweep(args) => commands::sweep(args),
         Command::Report(args) => commands::report(args),
         Command::Replay(args) => commands::replay(args),
+        Command::Export(args) => commands::export(args),
         Command::Agents(args) => agents(&args),
         Command::Clean(args) => commands::clean(args),
         Command::World(_) | Command::Agent(_) | Command::FloorAgent(_) => {
