@@ -1,7 +1,12 @@
 //! The independent checkers' Python: a venv with `requirements.txt` installed from PyPI (no pip
 //! cache), made once per test binary in the target directory and reused while the requirements
-//! are the same (`COGSWARM_TEST_VENV` names another place). If pip cannot install them the test
-//! fails, saying so: these checks never pass by being skipped.
+//! are the same (`COGSWARM_TEST_VENV` names another folder for the venvs). If pip cannot install
+//! them the test fails, saying so: these checks never pass by being skipped.
+//!
+//! One helper for every crate with independent checks: `tests/tests/export.rs` includes this
+//! file too (`#[path]`), and each crate gets its own venv (`independent-venv/<crate>`) from its
+//! own `tests/pyenv/requirements.txt` (robot-bridge) or `tests/tests/pyenv/requirements.txt`
+//! (tests), beside its own scripts.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -23,7 +28,8 @@ fn make() -> PathBuf {
     let wanted = std::fs::read_to_string(&requirements).expect("requirements.txt");
     let venv = std::env::var_os("COGSWARM_TEST_VENV")
         .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_TARGET_TMPDIR")).join("independent-venv"));
+        .unwrap_or_else(|| Path::new(env!("CARGO_TARGET_TMPDIR")).join("independent-venv"))
+        .join(env!("CARGO_PKG_NAME"));
     let python = venv.join("bin/python");
     let stamp = venv.join("requirements.installed");
     if python.exists() && std::fs::read_to_string(&stamp).is_ok_and(|s| s == wanted) {
