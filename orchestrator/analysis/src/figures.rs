@@ -10,7 +10,7 @@
 use crate::readers::{ReadError, SweepData, TrialData};
 use crate::run_dir::{write_file, TrajectoryPoint, WriteError};
 use crate::stats::KaplanMeier;
-use crate::sweep_dir::{show_value, IMITATION_KEY};
+use crate::sweep_dir::{show_value, Cell, IMITATION_KEY};
 use crate::sweep_stats::{Analysis, ArmStats, CellStats, PAPER_SURVIVAL};
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -174,21 +174,66 @@ pub fn draw_all(
     analysis: &Analysis,
     dir: &Path,
 ) -> Result<Vec<FigureFile>, FigureError> {
+    let sweep = SweepFigures::new(data, analysis, dir);
     let mut out = Vec::new();
-    let baseline: Vec<&CellStats> = analysis
-        .cells
-        .iter()
-        .filter(|c| c.variant.is_none())
-        .collect();
-    let plan = &data.plan;
-    let crossed_keys: Vec<String> = plan
-        .cells
-        .iter()
-        .find(|c| c.variant.is_none())
-        .map(|c| c.crossed.iter().map(|(k, _)| k.clone()).collect())
-        .unwrap_or_default();
-    let category = |cell_id: &str| -> String {
-        plan.cells
+    if !sweep.baseline.is_empty() {
+        out.push(sweep.draw_survival_figure()?);
+        out.extend(sweep.draw_km_figures()?);
+        out.extend(sweep.draw_imitation_figure()?);
+    }
+    out.extend(sweep.draw_reactive_leaders_figure()?);
+    if let Some(cell) = data.showcase_cell() {
+        out.extend(sweep.draw_showcase_figures(cell)?);
+    }
+    out.extend(sweep.draw_sensitivity_figure()?);
+    Ok(out)
+}
+
+/// What the figures of one sweep share: its files, its analysis, its baseline cells and the
+/// directory they are drawn into.
+struct SweepFigures<'a> {
+    data: &'a SweepData,
+    analysis: &'a Analysis,
+    dir: &'a Path,
+    /// The cells without a one-at-a-time variant.
+    baseline: Vec<&'a CellStats>,
+    /// The keys of the crossed factors that tell the baseline cells apart.
+    crossed_keys: Vec<String>,
+    /// The key of the factor the arms contrast, if any.
+    contrast: Option<String>,
+}
+
+impl<'a> SweepFigures<'a> {
+    /// Gathers what the figures share from the sweep's data and analysis.
+    fn new(data: &'a SweepData, analysis: &'a Analysis, dir: &'a Path) -> SweepFigures<'a> {
+        let baseline: Vec<&CellStats> = analysis
+            .cells
+            .iter()
+            .filter(|c| c.variant.is_none())
+            .collect();
+        let plan = &data.plan;
+        let crossed_keys: Vec<String> = plan
+            .cells
+            .iter()
+            .find(|c| c.variant.is_none())
+            .map(|c| c.crossed.iter().map(|(k, _)| k.clone()).collect())
+            .unwrap_or_default();
+        let contrast = plan.contrast.as_ref().map(|c| c.key.clone());
+        SweepFigures {
+            data,
+            analysis,
+            dir,
+            baseline,
+            crossed_keys,
+            contrast,
+        }
+    }
+
+    /// A cell's crossed values joined by commas (`all` without any), for legends and captions.
+    fn category(&self, cell_id: &str) -> String {
+        self.data
+            .plan
+            .cells
             .iter()
             .find(|c| c.id == cell_id)
             .map(|c| {
@@ -203,25 +248,25 @@ pub fn draw_all(
                 }
             })
             .unwrap_or_default()
-    };
-    let contrast = plan.contrast.as_ref().map(|c| c.key.clone());
+    }
 
-    // Survival by cell and arm.
-    if !baseline.is_empty() {
+    /// Survival by cell and arm (`survival`).
+    fn draw_survival_figure(&self) -> Result<FigureFile, FigureError> {
+        let baseline = &self.baseline;
         let fig = SurvivalFigure {
-            categories: baseline.iter().map(|c| category(&c.id)).collect(),
-            x_label: if crossed_keys.is_empty() {
+            categories: baseline.iter().map(|c| self.category(&c.id)).collect(),
+            x_label: if self.crossed_keys.is_empty() {
                 "cell".into()
             } else {
-                crossed_keys.join(", ")
+                self.crossed_keys.join(", ")
             },
             arms: baseline.iter().map(|c| c.arms.clone()).collect(),
-            arm_names: arm_names(&baseline, contrast.as_deref()),
-            paper: contrast.as_deref() == Some(IMITATION_KEY),
+            arm_names: arm_names(baseline, self.contrast.as_deref()),
+            paper: self.contrast.as_deref() == Some(IMITATION_KEY),
         };
-        out.push(render(
+        render(
             &fig,
-            dir,
+            self.dir,
             "survival",
             "Survival by population and condition",
             format!(
@@ -229,61 +274,74 @@ pub fn draw_all(
                  and arm; dashed lines: the paper's pooled survival without and with imitation.",
                 fig.x_label
             ),
-        )?);
+        )
+    }
 
-        let curves = |pick: &dyn Fn(&ArmStats) -> &KaplanMeier| -> Vec<KmCurve> {
-            let arms_per_cell = baseline.iter().map(|c| c.arms.len()).max().unwrap_or(1);
-            baseline
-                .iter()
-                .enumerate()
-                .flat_map(|(i, cell)| {
-                    let names = arm_names(&baseline, contrast.as_deref());
-                    let cat = category(&cell.id);
-                    cell.arms
-                        .iter()
-                        .enumerate()
-                        .map(move |(a, arm)| KmCurve {
-                            label: format!("{cat}, {}", names.get(a).cloned().unwrap_or_default()),
-                            km: pick(arm).clone(),
-                            colour: SERIES[i % SERIES.len()],
-                            dashed: arms_per_cell > 1 && a == 0,
-                        })
-                        .collect::<Vec<_>>()
-                })
-                .collect()
-        };
+    /// One Kaplan-Meier curve per baseline cell and arm, of the estimate `pick` chooses.
+    fn km_curves(&self, pick: &dyn Fn(&ArmStats) -> &KaplanMeier) -> Vec<KmCurve> {
+        let baseline = &self.baseline;
+        let arms_per_cell = baseline.iter().map(|c| c.arms.len()).max().unwrap_or(1);
+        baseline
+            .iter()
+            .enumerate()
+            .flat_map(|(i, cell)| {
+                let names = arm_names(baseline, self.contrast.as_deref());
+                let cat = self.category(&cell.id);
+                cell.arms
+                    .iter()
+                    .enumerate()
+                    .map(move |(a, arm)| KmCurve {
+                        label: format!("{cat}, {}", names.get(a).cloned().unwrap_or_default()),
+                        km: pick(arm).clone(),
+                        colour: SERIES[i % SERIES.len()],
+                        dashed: arms_per_cell > 1 && a == 0,
+                    })
+                    .collect::<Vec<_>>()
+            })
+            .collect()
+    }
+
+    /// The Kaplan-Meier curves of lifetime (`km-lifetime`) and of the time to discover all goal
+    /// types (`km-all-goals`).
+    fn draw_km_figures(&self) -> Result<[FigureFile; 2], FigureError> {
+        let steps = self.data.plan.steps as f64;
         let lifetime = KmFigure {
             title: "Lifetime (Kaplan-Meier, robots pooled per condition)".into(),
             y_label: "robots still alive".into(),
-            tau: plan.steps as f64,
-            curves: curves(&|a| &a.lifetime_km),
+            tau: steps,
+            curves: self.km_curves(&|a| &a.lifetime_km),
         };
-        out.push(render(
+        let lifetime = render(
             &lifetime,
-            dir,
+            self.dir,
             "km-lifetime",
             "Kaplan-Meier curves of lifetime",
             "Share of robots still alive against the tick (starvation is the event; survivors are \
              censored at the end). Colour: population; dashed: control arm, solid: treatment."
                 .into(),
-        )?);
+        )?;
         let all_goals = KmFigure {
             title: "Time to discover all goal types (Kaplan-Meier)".into(),
             y_label: "robots still missing a goal type".into(),
-            tau: plan.steps as f64,
-            curves: curves(&|a| &a.all_goals_km),
+            tau: steps,
+            curves: self.km_curves(&|a| &a.all_goals_km),
         };
-        out.push(render(
+        let all_goals = render(
             &all_goals,
-            dir,
+            self.dir,
             "km-all-goals",
             "Kaplan-Meier curves of the time to discover all goal types",
             "Share of robots that have not yet discovered every goal type; a robot that died or \
              reached the end first is censored there. Colour: population; dashed: control arm."
                 .into(),
-        )?);
+        )?;
+        Ok([lifetime, all_goals])
+    }
 
-        // Robots in imitation over time (the paper's fig. 6).
+    /// Robots in imitation over time (`imitation-over-time`, the paper's fig. 6), when some
+    /// baseline cell's last arm imitated at all.
+    fn draw_imitation_figure(&self) -> Result<Option<FigureFile>, FigureError> {
+        let plan = &self.data.plan;
         let mut series = Vec::new();
         for (i, cell) in plan
             .cells
@@ -294,25 +352,27 @@ pub fn draw_all(
             let Some(arm) = cell.arms.last() else {
                 continue;
             };
-            let trials: Vec<&TrialData> = data.trials_of(std::slice::from_ref(arm)).collect();
+            let trials: Vec<&TrialData> = self.data.trials_of(std::slice::from_ref(arm)).collect();
             if let Some(points) = mean_imitating(&trials)? {
                 if points.iter().any(|p| p.1 > 0.0) {
-                    series.push((category(&cell.id), SERIES[i % SERIES.len()], points));
+                    series.push((self.category(&cell.id), SERIES[i % SERIES.len()], points));
                 }
             }
         }
-        if !series.is_empty() {
-            let fig = ImitationFigure {
-                series,
-                steps: plan.steps as f64,
-            };
-            out.push(render(
-                &fig,
-                dir,
-                "imitation-over-time",
-                "Robots in imitation over time (the paper's fig. 6)",
-                format!(
-                    "Mean number of robots imitating at each tick (averaged over the trials and over \
+        if series.is_empty() {
+            return Ok(None);
+        }
+        let fig = ImitationFigure {
+            series,
+            steps: plan.steps as f64,
+        };
+        render(
+            &fig,
+            self.dir,
+            "imitation-over-time",
+            "Robots in imitation over time (the paper's fig. 6)",
+            format!(
+                "Mean number of robots imitating at each tick (averaged over the trials and over \
                  bins of 10 ticks or more), by population, imitation on{}.",
                 if plan.steps as f64 > EARLY_TICKS {
                     "; left: the first 2000 ticks, right: the whole trial"
@@ -320,12 +380,16 @@ pub fn draw_all(
                     ""
                 }
             ),
-            )?);
-        }
+        )
+        .map(Some)
     }
 
-    // Section VI: the reactive robot's time to both goals beside leaders, per arm.
-    if let Some(h) = &analysis.headline {
+    /// Section VI: the reactive robot's time to both goals beside leaders, per arm
+    /// (`km-reactive-leaders`), when the headline has reactive robots beside leaders.
+    fn draw_reactive_leaders_figure(&self) -> Result<Option<FigureFile>, FigureError> {
+        let Some(h) = &self.analysis.headline else {
+            return Ok(None);
+        };
         let curves: Vec<KmCurve> = h
             .arms
             .iter()
@@ -339,32 +403,54 @@ pub fn draw_all(
                 })
             })
             .collect();
-        if !curves.is_empty() {
-            let fig = KmFigure {
-                title: "Reactive robot beside leaders: time to find both goals".into(),
-                y_label: "reactive robots still missing a goal".into(),
-                tau: plan.steps as f64,
-                curves,
-            };
-            out.push(render(
-                &fig,
-                dir,
-                "km-reactive-leaders",
-                "Section VI: the reactive robot's time to find every goal type",
-                "Share of the reactive robots (one per trial) that have not yet found every goal \
-                 type, Kaplan-Meier; a robot that died or reached the end first is censored there. \
-                 Dashed: imitation off (the leaders are obstacles only); solid: imitation on."
-                    .into(),
-            )?);
+        if curves.is_empty() {
+            return Ok(None);
         }
+        let fig = KmFigure {
+            title: "Reactive robot beside leaders: time to find both goals".into(),
+            y_label: "reactive robots still missing a goal".into(),
+            tau: self.data.plan.steps as f64,
+            curves,
+        };
+        render(
+            &fig,
+            self.dir,
+            "km-reactive-leaders",
+            "Section VI: the reactive robot's time to find every goal type",
+            "Share of the reactive robots (one per trial) that have not yet found every goal \
+             type, Kaplan-Meier; a robot that died or reached the end first is censored there. \
+             Dashed: imitation off (the leaders are obstacles only); solid: imitation on."
+                .into(),
+        )
+        .map(Some)
     }
 
-    // Cognitive maps, gradient and trajectories of the showcase cell.
-    if let Some(cell) = data.showcase_cell() {
+    /// Cognitive maps, gradient and trajectories of the showcase cell, those its detailed
+    /// trials allow.
+    fn draw_showcase_figures(&self, cell: &Cell) -> Result<Vec<FigureFile>, FigureError> {
+        let (maps, trails) = self.showcase_panels(cell)?;
+        let population = self.category(&cell.id);
+        let mut out = Vec::new();
+        if !maps.is_empty() {
+            out.extend(self.draw_map_figures(&maps, &population)?);
+        }
+        if !trails.is_empty() {
+            out.push(self.draw_trajectories_figure(trails, &population)?);
+        }
+        Ok(out)
+    }
+
+    /// The map panels and trajectory panels of the showcase cell's detailed trials: the
+    /// control's then the treatment's (the one arm's alone without a contrast).
+    fn showcase_panels(
+        &self,
+        cell: &Cell,
+    ) -> Result<(Vec<MapPanel>, Vec<TrajectoryPanel>), FigureError> {
+        let data = self.data;
         let names: Vec<String> = cell.arms.iter().map(|a| data.arm_label(a)).collect();
         let label_of = |treated: bool| -> String {
             let name = if treated { names.last() } else { names.first() };
-            match &contrast {
+            match &self.contrast {
                 Some(k) if k == IMITATION_KEY => {
                     format!("imitation {}", name.cloned().unwrap_or_default())
                 }
@@ -416,76 +502,92 @@ pub fn draw_all(
                         "{}, trial {}: ticks 0-{}",
                         label_of(treated),
                         trial.trial,
-                        TRAJECTORY_TICKS.min(plan.steps)
+                        TRAJECTORY_TICKS.min(data.plan.steps)
                     ),
                     arena,
                     rows,
                 });
             }
         }
-        let population = category(&cell.id);
-        if !maps.is_empty() {
-            let fig = MapsFigure {
-                panels: maps.clone(),
-            };
-            out.push(render(
-                &fig,
-                dir,
-                "cognitive-maps",
-                "One robot's cognitive map, without and with imitation (the paper's fig. 4)",
-                format!(
-                    "Place cells (dots, at the position where each was recruited) and transitions \
-                     (lines, darker = stronger) at the end of trial {} of the {population} cell, \
-                     drawn over the arena (walls, landmarks as triangles, goal discs); cells tagged \
-                     with a goal's motivation are coloured as that goal. The robot shown is the \
-                     survivor with the median time to discover all goal types.",
-                    data.showcase_trial(true).map_or(0, |t| t.trial)
-                ),
-            )?);
-            let panel = maps
-                .iter()
-                .find(|m| m.treated)
-                .cloned()
-                .unwrap_or_else(|| maps[0].clone());
-            if let Some(fig) = GradientFigure::new(panel) {
-                let caption = format!(
-                    "Motivation for goal type {} propagated through the robot's transitions \
-                     (max-product fixed point, computed with robot-agent's Dijkstra on its dumped \
-                     map): colour is log10 of each place cell's activity; the red line is the path \
-                     planning follows from the cell of lowest activity, taking at each place the \
-                     transition of largest W * a.",
-                    fig.goal_type
-                );
-                out.push(render(
-                    &fig,
-                    dir,
-                    "gradient",
-                    "The propagated motivation gradient on a map (the paper's fig. 5)",
-                    caption,
-                )?);
-            }
-        }
-        if !trails.is_empty() {
-            let fig = TrajectoriesFigure { panels: trails };
-            out.push(render(
-                &fig,
-                dir,
-                "trajectories",
-                "Trajectories",
-                format!(
-                    "Every robot's path during the first {} ticks of the detailed trial of the \
-                     {population} cell, coloured by mode: grey exploring, blue planning, orange \
-                     imitating.",
-                    TRAJECTORY_TICKS.min(plan.steps)
-                ),
-            )?);
-        }
+        Ok((maps, trails))
     }
 
-    // Sensitivity forest plot.
-    if !analysis.sensitivity.is_empty() {
+    /// One robot's cognitive map per arm (`cognitive-maps`, the paper's fig. 4), then the
+    /// propagated gradient on the treated one's (`gradient`, fig. 5) when it has a goal cell.
+    fn draw_map_figures(
+        &self,
+        maps: &[MapPanel],
+        population: &str,
+    ) -> Result<Vec<FigureFile>, FigureError> {
+        let mut out = Vec::new();
+        let fig = MapsFigure {
+            panels: maps.to_vec(),
+        };
+        out.push(render(
+            &fig,
+            self.dir,
+            "cognitive-maps",
+            "One robot's cognitive map, without and with imitation (the paper's fig. 4)",
+            format!(
+                "Place cells (dots, at the position where each was recruited) and transitions \
+                 (lines, darker = stronger) at the end of trial {} of the {population} cell, \
+                 drawn over the arena (walls, landmarks as triangles, goal discs); cells tagged \
+                 with a goal's motivation are coloured as that goal. The robot shown is the \
+                 survivor with the median time to discover all goal types.",
+                self.data.showcase_trial(true).map_or(0, |t| t.trial)
+            ),
+        )?);
+        let panel = maps
+            .iter()
+            .find(|m| m.treated)
+            .cloned()
+            .unwrap_or_else(|| maps[0].clone());
+        if let Some(fig) = GradientFigure::new(panel) {
+            let caption = format!(
+                "Motivation for goal type {} propagated through the robot's transitions \
+                 (max-product fixed point, computed with robot-agent's Dijkstra on its dumped \
+                 map): colour is log10 of each place cell's activity; the red line is the path \
+                 planning follows from the cell of lowest activity, taking at each place the \
+                 transition of largest W * a.",
+                fig.goal_type
+            );
+            out.push(render(
+                &fig,
+                self.dir,
+                "gradient",
+                "The propagated motivation gradient on a map (the paper's fig. 5)",
+                caption,
+            )?);
+        }
+        Ok(out)
+    }
+
+    /// Every robot's path early in the showcase cell's detailed trials (`trajectories`).
+    fn draw_trajectories_figure(
+        &self,
+        trails: Vec<TrajectoryPanel>,
+        population: &str,
+    ) -> Result<FigureFile, FigureError> {
+        let fig = TrajectoriesFigure { panels: trails };
+        render(
+            &fig,
+            self.dir,
+            "trajectories",
+            "Trajectories",
+            format!(
+                "Every robot's path during the first {} ticks of the detailed trial of the \
+                 {population} cell, coloured by mode: grey exploring, blue planning, orange \
+                 imitating.",
+                TRAJECTORY_TICKS.min(self.data.plan.steps)
+            ),
+        )
+    }
+
+    /// The sensitivity forest plot (`sensitivity`), when some sensitivity row has a difference.
+    fn draw_sensitivity_figure(&self) -> Result<Option<FigureFile>, FigureError> {
         let fig = ForestFigure {
-            rows: analysis
+            rows: self
+                .analysis
                 .sensitivity
                 .iter()
                 .filter_map(|r| {
@@ -494,20 +596,21 @@ pub fn draw_all(
                 })
                 .collect(),
         };
-        if !fig.rows.is_empty() {
-            out.push(render(
-                &fig,
-                dir,
-                "sensitivity",
-                "Sensitivity: effect on survival by rule and value",
-                "Difference in per-trial survival (treatment minus control, percentage points) with \
-                 Welch's 95 % interval, one row per cell; green: helps, red: hurts (Holm-adjusted \
-                 Mann-Whitney p < 0.05), grey: no detectable effect."
-                    .into(),
-            )?);
+        if fig.rows.is_empty() {
+            return Ok(None);
         }
+        render(
+            &fig,
+            self.dir,
+            "sensitivity",
+            "Sensitivity: effect on survival by rule and value",
+            "Difference in per-trial survival (treatment minus control, percentage points) with \
+             Welch's 95 % interval, one row per cell; green: helps, red: hurts (Holm-adjusted \
+             Mann-Whitney p < 0.05), grey: no detectable effect."
+                .into(),
+        )
+        .map(Some)
     }
-    Ok(out)
 }
 
 fn arm_names(cells: &[&CellStats], contrast: Option<&str>) -> Vec<String> {
