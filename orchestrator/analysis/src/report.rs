@@ -20,8 +20,8 @@ use crate::section_six::{SectionSix, PAPER_RATIO};
 use crate::stats::{Difference, MannWhitney, MeanCi, PMethod};
 use crate::sweep_dir::show_value;
 use crate::sweep_stats::{
-    Analysis, ArmStats, Comparison, DiscoveryFigures, QuantileTicks, ReactiveDiscovery, ALPHA,
-    LEVEL, PAPER_DISCOVERY, PAPER_LEADERS_MINUTES, PAPER_SURVIVAL,
+    Analysis, ArmStats, CellStats, Comparison, DiscoveryFigures, QuantileTicks, ReactiveDiscovery,
+    ALPHA, LEVEL, PAPER_DISCOVERY, PAPER_LEADERS_MINUTES, PAPER_SURVIVAL,
 };
 use std::fmt::Write as _;
 use std::path::Path;
@@ -711,7 +711,36 @@ pub fn report_md(
     figures: &[FigureFile],
 ) -> String {
     let mut md = String::new();
-    let plan = &data.plan;
+    header_md(&mut md, a);
+    method_md(&mut md);
+    if let Some(h) = &a.headline {
+        headline_md(&mut md, h);
+    }
+    leaders_md(&mut md, a);
+    if let Some(s) = &extras.section_six {
+        section_six_md(&mut md, s);
+    }
+    if let Some(m) = &extras.map_shape {
+        map_shape_md(&mut md, m);
+    }
+    discovery_md(&mut md, a);
+    crowding_md(&mut md, a);
+    if data.plan.contrast.is_some() {
+        comparisons_md(&mut md, a);
+    }
+    if !a.sensitivity.is_empty() {
+        sensitivity_md(&mut md, a);
+    }
+    conditions_md(&mut md, a);
+    if !figures.is_empty() {
+        figures_md(&mut md, data, figures);
+    }
+    files_md(&mut md);
+    md
+}
+
+/// The title, what was swept and run, and the trials missing from an incomplete sweep.
+fn header_md(md: &mut String, a: &Analysis) {
     let _ = writeln!(
         md,
         "# Sweep `{}`: does imitation raise survival and cut discovery time?\n",
@@ -738,6 +767,10 @@ pub fn report_md(
             a.missing.join(", ")
         );
     }
+}
+
+/// How the numbers are computed: the unit of analysis, the intervals and the tests.
+fn method_md(md: &mut String) {
     let _ = writeln!(
         md,
         "The unit of analysis is the trial (robots of one trial share a world and follow one \
@@ -754,202 +787,216 @@ pub fn report_md(
          populations and its discovery times for one example robot each.\n",
         100.0 * LEVEL
     );
+}
 
-    if let Some(h) = &a.headline {
-        let _ = writeln!(md, "## The paper and this reproduction\n");
-        let _ = writeln!(md, "Populations {}.\n", h.label);
-        let (off, on) = (h.arms.first(), h.arms.last());
-        let surv = |arm: Option<&ArmStats>| {
-            arm.and_then(|x| {
-                x.survival
-                    .map(|m| format!("{} {}", pct(m.mean), pct_ci(&m)))
-            })
-            .unwrap_or_else(|| "n/a".into())
-        };
-        let disc = |arm: Option<&ArmStats>| {
-            arm.map(|x| {
-                format!(
-                    "KM median {} ticks (robots pooled); restricted mean {:.0} ticks (mean of trials)",
-                    fmt_ticks(x.all_goals_median),
-                    x.all_goals_trial_rmst.map_or(x.all_goals_rmst, |m| m.mean)
-                )
-            })
-            .unwrap_or_else(|| "n/a".into())
-        };
-        let _ = writeln!(
-            md,
-            "| measure | paper, imitation off | paper, imitation on | ours, {} | ours, {} |",
-            off.map_or("control".into(), |x| format!("imitation {}", x.label)),
-            on.map_or("treatment".into(), |x| format!("imitation {}", x.label))
-        );
-        let _ = writeln!(md, "| --- | --- | --- | --- | --- |");
-        let _ = writeln!(
-            md,
-            "| survival (mean of trials, 95 % CI) | {:.2} % | {:.2} % | {} | {} |",
-            PAPER_SURVIVAL.0,
-            PAPER_SURVIVAL.1,
-            surv(off),
-            surv(on)
-        );
-        let pooled = |arm: Option<&ArmStats>| {
-            arm.filter(|x| x.robots > 0)
-                .map(|x| {
-                    format!(
-                        "{} ({} / {})",
-                        pct(x.survivors as f64 / x.robots as f64),
-                        x.survivors,
-                        x.robots
-                    )
-                })
-                .unwrap_or_else(|| "n/a".into())
-        };
-        let _ = writeln!(
-            md,
-            "| survival (robots pooled) | | | {} | {} |",
-            pooled(off),
-            pooled(on)
-        );
-        let _ = writeln!(
-            md,
-            "| time to discover all goal types, over robots | not given | not given | {} | {} |",
-            disc(off),
-            disc(on)
-        );
-        let by = |arm: Option<&ArmStats>, tick: f64| {
-            arm.and_then(|x| {
-                let f = &x.discovery.all_robots;
-                f.found_all_by
-                    .iter()
-                    .find(|s| s.tick as f64 == tick)
-                    .map(|s| format!("{} ({} / {})", pct(s.share), s.found, f.robots))
-            })
-            .unwrap_or_else(|| "n/a".into())
-        };
-        let _ = writeln!(
-            md,
-            "| the paper's one example robot found all goal types at (ticks); ours: share of robots that had by then | {:.0} | {:.0} | {} by {:.0} | {} by {:.0} |",
-            PAPER_DISCOVERY.0,
-            PAPER_DISCOVERY.1,
-            by(off, PAPER_DISCOVERY.0),
-            PAPER_DISCOVERY.0,
-            by(on, PAPER_DISCOVERY.1),
-            PAPER_DISCOVERY.1
-        );
-        let _ = writeln!(
-            md,
-            "| robots that found every goal type (pooled) | | | {} | {} |\n",
-            off.map_or("n/a".into(), |x| format!(
-                "{} / {}",
-                x.all_goals_found, x.robots
-            )),
-            on.map_or("n/a".into(), |x| format!(
-                "{} / {}",
-                x.all_goals_found, x.robots
-            ))
-        );
-        if let Some(c) = h.comparisons.first() {
+/// The paper and this reproduction: the headline's measures beside the paper's, then its test.
+fn headline_md(md: &mut String, h: &CellStats) {
+    let _ = writeln!(md, "## The paper and this reproduction\n");
+    let _ = writeln!(md, "Populations {}.\n", h.label);
+    headline_table_md(md, h.arms.first(), h.arms.last());
+    if let Some(c) = h.comparisons.first() {
+        headline_tests_md(md, c);
+    }
+}
+
+/// The table of measures: the paper's without and with imitation, ours for the control arm
+/// `off` and the treatment arm `on`.
+fn headline_table_md(md: &mut String, off: Option<&ArmStats>, on: Option<&ArmStats>) {
+    let _ = writeln!(
+        md,
+        "| measure | paper, imitation off | paper, imitation on | ours, {} | ours, {} |",
+        off.map_or("control".into(), |x| format!("imitation {}", x.label)),
+        on.map_or("treatment".into(), |x| format!("imitation {}", x.label))
+    );
+    let _ = writeln!(md, "| --- | --- | --- | --- | --- |");
+    let _ = writeln!(
+        md,
+        "| survival (mean of trials, 95 % CI) | {:.2} % | {:.2} % | {} | {} |",
+        PAPER_SURVIVAL.0,
+        PAPER_SURVIVAL.1,
+        survival_mean_cell(off),
+        survival_mean_cell(on)
+    );
+    let _ = writeln!(
+        md,
+        "| survival (robots pooled) | | | {} | {} |",
+        survival_pooled_cell(off),
+        survival_pooled_cell(on)
+    );
+    let _ = writeln!(
+        md,
+        "| time to discover all goal types, over robots | not given | not given | {} | {} |",
+        discovery_time_cell(off),
+        discovery_time_cell(on)
+    );
+    let _ = writeln!(
+        md,
+        "| the paper's one example robot found all goal types at (ticks); ours: share of robots that had by then | {:.0} | {:.0} | {} by {:.0} | {} by {:.0} |",
+        PAPER_DISCOVERY.0,
+        PAPER_DISCOVERY.1,
+        found_all_by_cell(off, PAPER_DISCOVERY.0),
+        PAPER_DISCOVERY.0,
+        found_all_by_cell(on, PAPER_DISCOVERY.1),
+        PAPER_DISCOVERY.1
+    );
+    let _ = writeln!(
+        md,
+        "| robots that found every goal type (pooled) | | | {} | {} |\n",
+        off.map_or("n/a".into(), |x| format!(
+            "{} / {}",
+            x.all_goals_found, x.robots
+        )),
+        on.map_or("n/a".into(), |x| format!(
+            "{} / {}",
+            x.all_goals_found, x.robots
+        ))
+    );
+}
+
+/// An arm's mean survival over trials with its interval, or `n/a`.
+fn survival_mean_cell(arm: Option<&ArmStats>) -> String {
+    arm.and_then(|x| {
+        x.survival
+            .map(|m| format!("{} {}", pct(m.mean), pct_ci(&m)))
+    })
+    .unwrap_or_else(|| "n/a".into())
+}
+
+/// An arm's survival over its robots pooled (survivors / robots), or `n/a`.
+fn survival_pooled_cell(arm: Option<&ArmStats>) -> String {
+    arm.filter(|x| x.robots > 0)
+        .map(|x| {
+            format!(
+                "{} ({} / {})",
+                pct(x.survivors as f64 / x.robots as f64),
+                x.survivors,
+                x.robots
+            )
+        })
+        .unwrap_or_else(|| "n/a".into())
+}
+
+/// An arm's Kaplan-Meier median and restricted mean time to all goal types, or `n/a`.
+fn discovery_time_cell(arm: Option<&ArmStats>) -> String {
+    arm.map(|x| {
+        format!(
+            "KM median {} ticks (robots pooled); restricted mean {:.0} ticks (mean of trials)",
+            fmt_ticks(x.all_goals_median),
+            x.all_goals_trial_rmst.map_or(x.all_goals_rmst, |m| m.mean)
+        )
+    })
+    .unwrap_or_else(|| "n/a".into())
+}
+
+/// The share of an arm's robots that had found every goal type by `tick`, or `n/a`.
+fn found_all_by_cell(arm: Option<&ArmStats>, tick: f64) -> String {
+    arm.and_then(|x| {
+        let f = &x.discovery.all_robots;
+        f.found_all_by
+            .iter()
+            .find(|s| s.tick as f64 == tick)
+            .map(|s| format!("{} ({} / {})", pct(s.share), s.found, f.robots))
+    })
+    .unwrap_or_else(|| "n/a".into())
+}
+
+/// The headline's tests of survival and of the time to all goals, and the verdict sentence.
+fn headline_tests_md(md: &mut String, c: &Comparison) {
+    let (d, dci) = fmt_diff_points(&c.survival_diff);
+    let (u, p, delta) = fmt_test(&c.survival_test);
+    let (rd, rdci) = fmt_diff_ticks(&c.all_goals_rmst_diff);
+    let (_, rp, rdelta) = fmt_test(&c.all_goals_rmst_test);
+    let _ = writeln!(
+        md,
+        "| test (imitation {} vs {}) | difference (95 % CI) | Mann-Whitney U | p | Cliff's δ | Fisher p (pooled robots) |",
+        c.treatment, c.control
+    );
+    let _ = writeln!(md, "| --- | --- | --- | --- | --- | --- |");
+    let _ = writeln!(
+        md,
+        "| survival, percentage points | {d} {dci} | {u} | {p} | {delta} | {} |",
+        fmt_p(c.survival_fisher_pooled.p)
+    );
+    let _ = writeln!(
+        md,
+        "| time to all goals, RMST ticks | {rd} {rdci} | {} | {rp} | {rdelta} | |\n",
+        c.all_goals_rmst_test
+            .map_or("n/a".into(), |t| t.u.to_string())
+    );
+    let _ = writeln!(md, "{}\n", verdict_sentence(c));
+}
+
+/// Comparisons by cell: every cell's treatment arm against its control.
+fn comparisons_md(md: &mut String, a: &Analysis) {
+    let _ = writeln!(md, "## Comparisons by cell\n");
+    let _ = writeln!(
+        md,
+        "| cell | arms | Δ survival, points | 95 % CI (Welch) | U | p (Mann-Whitney) | Cliff's δ | Fisher p (pooled robots) | Δ RMST all goals, ticks | p (RMST) |"
+    );
+    let _ = writeln!(
+        md,
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+    );
+    for cell in &a.cells {
+        for c in &cell.comparisons {
             let (d, dci) = fmt_diff_points(&c.survival_diff);
             let (u, p, delta) = fmt_test(&c.survival_test);
-            let (rd, rdci) = fmt_diff_ticks(&c.all_goals_rmst_diff);
-            let (_, rp, rdelta) = fmt_test(&c.all_goals_rmst_test);
+            let (rd, _) = fmt_diff_ticks(&c.all_goals_rmst_diff);
+            let (_, rp, _) = fmt_test(&c.all_goals_rmst_test);
             let _ = writeln!(
                 md,
-                "| test (imitation {} vs {}) | difference (95 % CI) | Mann-Whitney U | p | Cliff's δ | Fisher p (pooled robots) |",
-                c.treatment, c.control
-            );
-            let _ = writeln!(md, "| --- | --- | --- | --- | --- | --- |");
-            let _ = writeln!(
-                md,
-                "| survival, percentage points | {d} {dci} | {u} | {p} | {delta} | {} |",
+                "| {} | {} vs {} | {d} | {dci} | {u} | {p} | {delta} | {} | {rd} | {rp} |",
+                cell.label,
+                c.treatment,
+                c.control,
                 fmt_p(c.survival_fisher_pooled.p)
             );
-            let _ = writeln!(
-                md,
-                "| time to all goals, RMST ticks | {rd} {rdci} | {} | {rp} | {rdelta} | |\n",
-                c.all_goals_rmst_test
-                    .map_or("n/a".into(), |t| t.u.to_string())
-            );
-            let _ = writeln!(md, "{}\n", verdict_sentence(c));
         }
     }
+    md.push('\n');
+}
 
-    leaders_md(&mut md, a);
-    if let Some(s) = &extras.section_six {
-        section_six_md(&mut md, s);
+/// Sensitivity: a row per one-at-a-time cell, with its Holm-adjusted verdict.
+fn sensitivity_md(md: &mut String, a: &Analysis) {
+    let _ = writeln!(
+        md,
+        "## Sensitivity: which rules and values make imitation help\n"
+    );
+    let _ = writeln!(
+        md,
+        "Each row compares the treatment arm with its control in one cell; p-values are \
+         Mann-Whitney on per-trial survival, Holm-adjusted over the {} rows for the verdict.\n",
+        a.sensitivity.len()
+    );
+    let _ = writeln!(
+        md,
+        "| cell | survival control | survival treatment | Δ, points | 95 % CI | p | p (Holm) | Cliff's δ | Δ RMST, ticks | p (RMST) | verdict |"
+    );
+    let _ = writeln!(
+        md,
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+    );
+    for r in &a.sensitivity {
+        let (d, dci) = fmt_diff_points(&r.diff);
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {d} | {dci} | {} | {} | {} | {} | {} | {} |",
+            r.label,
+            r.control_survival.map_or("n/a".into(), pct),
+            r.treatment_survival.map_or("n/a".into(), pct),
+            r.p.map_or("n/a".into(), fmt_p),
+            r.p_holm.map_or("n/a".into(), fmt_p),
+            r.cliffs_delta.map_or("n/a".into(), |x| format!("{x:+.3}")),
+            r.rmst_diff.map_or("n/a".into(), |x| format!("{x:+.0}")),
+            r.rmst_p.map_or("n/a".into(), fmt_p),
+            r.verdict
+        );
     }
-    if let Some(m) = &extras.map_shape {
-        map_shape_md(&mut md, m);
-    }
-    discovery_md(&mut md, a);
-    crowding_md(&mut md, a);
+    md.push('\n');
+}
 
-    if plan.contrast.is_some() {
-        let _ = writeln!(md, "## Comparisons by cell\n");
-        let _ = writeln!(
-            md,
-            "| cell | arms | Δ survival, points | 95 % CI (Welch) | U | p (Mann-Whitney) | Cliff's δ | Fisher p (pooled robots) | Δ RMST all goals, ticks | p (RMST) |"
-        );
-        let _ = writeln!(
-            md,
-            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
-        );
-        for cell in &a.cells {
-            for c in &cell.comparisons {
-                let (d, dci) = fmt_diff_points(&c.survival_diff);
-                let (u, p, delta) = fmt_test(&c.survival_test);
-                let (rd, _) = fmt_diff_ticks(&c.all_goals_rmst_diff);
-                let (_, rp, _) = fmt_test(&c.all_goals_rmst_test);
-                let _ = writeln!(
-                    md,
-                    "| {} | {} vs {} | {d} | {dci} | {u} | {p} | {delta} | {} | {rd} | {rp} |",
-                    cell.label,
-                    c.treatment,
-                    c.control,
-                    fmt_p(c.survival_fisher_pooled.p)
-                );
-            }
-        }
-        md.push('\n');
-    }
-
-    if !a.sensitivity.is_empty() {
-        let _ = writeln!(
-            md,
-            "## Sensitivity: which rules and values make imitation help\n"
-        );
-        let _ = writeln!(
-            md,
-            "Each row compares the treatment arm with its control in one cell; p-values are \
-             Mann-Whitney on per-trial survival, Holm-adjusted over the {} rows for the verdict.\n",
-            a.sensitivity.len()
-        );
-        let _ = writeln!(
-            md,
-            "| cell | survival control | survival treatment | Δ, points | 95 % CI | p | p (Holm) | Cliff's δ | Δ RMST, ticks | p (RMST) | verdict |"
-        );
-        let _ = writeln!(
-            md,
-            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
-        );
-        for r in &a.sensitivity {
-            let (d, dci) = fmt_diff_points(&r.diff);
-            let _ = writeln!(
-                md,
-                "| {} | {} | {} | {d} | {dci} | {} | {} | {} | {} | {} | {} |",
-                r.label,
-                r.control_survival.map_or("n/a".into(), pct),
-                r.treatment_survival.map_or("n/a".into(), pct),
-                r.p.map_or("n/a".into(), fmt_p),
-                r.p_holm.map_or("n/a".into(), fmt_p),
-                r.cliffs_delta.map_or("n/a".into(), |x| format!("{x:+.3}")),
-                r.rmst_diff.map_or("n/a".into(), |x| format!("{x:+.0}")),
-                r.rmst_p.map_or("n/a".into(), fmt_p),
-                r.verdict
-            );
-        }
-        md.push('\n');
-    }
-
+/// Conditions: a row per condition of the plan, every trial of it pooled.
+fn conditions_md(md: &mut String, a: &Analysis) {
     let _ = writeln!(md, "## Conditions\n");
     let _ = writeln!(
         md,
@@ -980,36 +1027,40 @@ pub fn report_md(
         );
     }
     md.push('\n');
+}
 
-    if !figures.is_empty() {
-        let _ = writeln!(md, "## Figures\n");
-        for f in figures {
-            let svg = f
-                .svg
-                .strip_prefix(&data.dir)
-                .unwrap_or(&f.svg)
-                .display()
-                .to_string();
-            let png = f
-                .png
-                .strip_prefix(&data.dir)
-                .unwrap_or(&f.png)
-                .display()
-                .to_string();
-            let _ = writeln!(
-                md,
-                "### {}\n\n{}\n\n![{}]({svg}) ([PNG]({png}))\n",
-                f.title, f.caption, f.title
-            );
-        }
+/// Figures: each figure's title, caption, SVG and a link to its PNG, relative to the sweep.
+fn figures_md(md: &mut String, data: &SweepData, figures: &[FigureFile]) {
+    let _ = writeln!(md, "## Figures\n");
+    for f in figures {
+        let svg = f
+            .svg
+            .strip_prefix(&data.dir)
+            .unwrap_or(&f.svg)
+            .display()
+            .to_string();
+        let png = f
+            .png
+            .strip_prefix(&data.dir)
+            .unwrap_or(&f.png)
+            .display()
+            .to_string();
+        let _ = writeln!(
+            md,
+            "### {}\n\n{}\n\n![{}]({svg}) ([PNG]({png}))\n",
+            f.title, f.caption, f.title
+        );
     }
+}
+
+/// The closing line: the other files the report wrote.
+fn files_md(md: &mut String) {
     let _ = writeln!(
         md,
         "Files: `trials.csv` (a row per trial), `robots.csv` (a row per robot per trial, with the \
          censored durations), `report.json` (every number above), `replay.html` (one trial to \
          watch in a browser)."
     );
-    md
 }
 
 /// One sentence on what the headline comparison shows.
