@@ -186,252 +186,35 @@ impl SweepPlanning for SweepPlan {
             file: file.to_string(),
             message: e.to_string().trim_end().to_string(),
         })?;
-        let invalid = |key: &str, reason: String| SweepError::Invalid {
-            file: file.to_string(),
-            key: key.to_string(),
-            reason,
-        };
-        proto::check_name(&raw.name).map_err(|reason| invalid("name", reason))?;
+        proto::check_name(&raw.name).map_err(|reason| invalid(file, "name", reason))?;
         let trials = cli.trials.unwrap_or(raw.trials);
         if !(1..=MAX_TRIALS).contains(&trials) {
             return Err(invalid(
+                file,
                 "trials",
                 format!("must lie in 1..={MAX_TRIALS}, got {trials}"),
             ));
         }
-        let base = if raw.base == "paper" {
-            Scenario::paper()
-        } else {
-            let path = dir.join(&raw.base);
-            Scenario::from_file(&path).map_err(|source| SweepError::Base {
-                file: file.to_string(),
-                source,
-            })?
-        };
+        let base = base_scenario(&raw.base, dir, file)?;
         let set = flatten(&raw.set);
-        let mut factors = Vec::new();
-        for (table, design, section) in [
-            (&raw.crossed, Design::Crossed, "crossed"),
-            (&raw.one_at_a_time, Design::OneAtATime, "one_at_a_time"),
-        ] {
-            for (key, value) in flatten(table) {
-                let toml::Value::Array(values) = value else {
-                    return Err(invalid(
-                        &format!("{section}.{key}"),
-                        "must be a list of values".into(),
-                    ));
-                };
-                if values.is_empty() {
-                    return Err(invalid(
-                        &format!("{section}.{key}"),
-                        "must list at least one value".into(),
-                    ));
-                }
-                if factors.iter().any(|f: &Factor| f.key == key) {
-                    return Err(invalid(&key, "is varied twice".into()));
-                }
-                factors.push(Factor {
-                    key,
-                    values,
-                    design,
-                });
-            }
-        }
-        for key in set
-            .iter()
-            .map(|(k, _)| k)
-            .chain(factors.iter().map(|f| &f.key))
-        {
-            if key == "trial" {
-                return Err(invalid(
-                    key,
-                    "is set by the sweep (trial k of every condition runs with trial = k)".into(),
-                ));
-            }
-        }
+        let factors = parse_factors(&raw, file)?;
+        check_no_trial_key(&set, &factors, file)?;
         // Every value alone must make a valid scenario: errors then name the key.
-        let mut fixed = scenario_tree(&base);
-        for (key, value) in &set {
-            set_key(&mut fixed, key, value.clone()).map_err(|r| invalid(key, r))?;
-        }
-        if let Some(steps) = cli.steps.or(raw.steps) {
-            let steps = i64::try_from(steps).map_err(|_| {
-                invalid(
-                    "steps",
-                    format!("must lie in 1..={}, got {steps}", proto::MAX_STEPS),
-                )
-            })?;
-            set_key(&mut fixed, "steps", toml::Value::Integer(steps))
-                .map_err(|r| invalid("steps", r))?;
-        }
-        let fixed_scenario = match scenario_from_value(&fixed, file, "set") {
-            Ok(s) => s,
-            Err(e) => {
-                // Name the [set] key that is wrong by itself, if one is.
-                let alone = scenario_tree(&base);
-                for (key, value) in &set {
-                    let mut tree = alone.clone();
-                    if set_key(&mut tree, key, value.clone()).is_ok() {
-                        let what = format!("set.{key} = {}", show_value(value));
-                        scenario_from_value(&tree, file, &what)?;
-                    }
-                }
-                return Err(e);
-            }
-        };
-        let steps = fixed_scenario.steps;
-        for f in &factors {
-            for v in &f.values {
-                let mut tree = fixed.clone();
-                set_key(&mut tree, &f.key, v.clone()).map_err(|r| invalid(&f.key, r))?;
-                scenario_from_value(&tree, file, &format!("{} = {}", f.key, show_value(v)))?;
-            }
-        }
-        let contrast_key = match &raw.contrast {
-            Some(key) => {
-                if !factors
-                    .iter()
-                    .any(|f| &f.key == key && f.design == Design::Crossed)
-                {
-                    return Err(invalid(
-                        "contrast",
-                        format!("`{key}` is not one of the [crossed] factors"),
-                    ));
-                }
-                Some(key.clone())
-            }
-            None => factors
-                .iter()
-                .find(|f| f.key == IMITATION_KEY && f.design == Design::Crossed)
-                .map(|f| f.key.clone()),
-        };
+        let fixed = fixed_tree(&base, &set, cli.steps.or(raw.steps), file)?;
+        let steps = fixed_scenario(&base, &fixed, &set, file)?.steps;
+        check_factor_values(&fixed, &factors, file)?;
+        let contrast_key = contrast_key(raw.contrast.as_ref(), &factors, file)?;
         for &k in &raw.detail_trials {
             if k >= trials {
                 tracing::debug!(trial = k, trials, "detail trial beyond the trial count");
             }
         }
-
-        // Expand: the crossed product, times the baseline and each one-at-a-time value. Its size
-        // is bounded, with checked arithmetic, before anything is expanded.
-        let crossed: Vec<&Factor> = factors
-            .iter()
-            .filter(|f| f.design == Design::Crossed)
-            .collect();
-        let count = crossed
-            .iter()
-            .try_fold(1usize, |n, f| n.checked_mul(f.values.len()))
-            .and_then(|product| {
-                factors
-                    .iter()
-                    .filter(|f| f.design == Design::OneAtATime)
-                    .try_fold(1usize, |n, f| n.checked_add(f.values.len()))
-                    .and_then(|variants| product.checked_mul(variants))
-            })
-            .filter(|&n| n <= MAX_CONDITIONS);
-        let Some(count) = count else {
-            let sizes: Vec<String> = factors
-                .iter()
-                .map(|f| format!("{} x{}", f.key, f.values.len()))
-                .collect();
-            return Err(invalid(
-                "crossed",
-                format!(
-                    "at most {MAX_CONDITIONS} conditions (the crossed product times 1 + the \
-                     one-at-a-time values); these factors give more: {}",
-                    sizes.join(", ")
-                ),
-            ));
-        };
-        if (count as u64).saturating_mul(trials) > MAX_SWEEP_TRIALS {
-            return Err(invalid(
-                "trials",
-                format!(
-                    "at most {MAX_SWEEP_TRIALS} trials in a sweep; {count} conditions x \
-                     {trials} trials is {}",
-                    (count as u64).saturating_mul(trials)
-                ),
-            ));
-        }
-        let mut variants: Vec<Option<Override>> = vec![None];
-        for f in factors.iter().filter(|f| f.design == Design::OneAtATime) {
-            variants.extend(f.values.iter().map(|v| Some((f.key.clone(), v.clone()))));
-        }
-        let mut combos: Vec<Vec<Override>> = vec![Vec::new()];
-        for f in &crossed {
-            combos = combos
-                .into_iter()
-                .flat_map(|c| {
-                    f.values.iter().map(move |v| {
-                        let mut c = c.clone();
-                        c.push((f.key.clone(), v.clone()));
-                        c
-                    })
-                })
-                .collect();
-        }
-        let mut conditions: Vec<Condition> = Vec::new();
-        let mut cells: Vec<Cell> = Vec::new();
-        for variant in &variants {
-            for combo in &combos {
-                let mut overrides = combo.clone();
-                if let Some(v) = variant {
-                    overrides.push(v.clone());
-                }
-                let condition = make_condition(&fixed, &overrides, file)?;
-                // A value equal to the base's (or any two overrides giving the same scenario)
-                // is one condition, run once, under the first id that named it.
-                let id = match conditions
-                    .iter()
-                    .find(|c| c.id == condition.id || c.scenario == condition.scenario)
-                {
-                    Some(existing) => existing.id.clone(),
-                    None => {
-                        let id = condition.id.clone();
-                        conditions.push(condition);
-                        id
-                    }
-                };
-                let rest: Vec<Override> = combo
-                    .iter()
-                    .filter(|(k, _)| Some(k) != contrast_key.as_ref())
-                    .cloned()
-                    .collect();
-                let mut cell_overrides = rest.clone();
-                if let Some(v) = variant {
-                    cell_overrides.push(v.clone());
-                }
-                let cell_id = override_id(&cell_overrides);
-                match cells.iter_mut().find(|c| c.id == cell_id) {
-                    Some(cell) => cell.arms.push(id),
-                    None => cells.push(Cell {
-                        id: cell_id,
-                        crossed: rest,
-                        variant: variant.clone(),
-                        arms: vec![id],
-                    }),
-                }
-            }
-        }
+        check_size(&factors, trials, file)?;
+        let (conditions, mut cells) = expand(&fixed, &factors, contrast_key.as_ref(), file)?;
         // Arms in the contrast's order.
         if let Some(key) = &contrast_key {
             let contrast = factors.iter().find(|f| &f.key == key).expect("checked");
-            for cell in &mut cells {
-                let position = |id: &String| {
-                    let c = conditions.iter().find(|c| &c.id == id).expect("planned");
-                    let v = c
-                        .overrides
-                        .iter()
-                        .find(|(k, _)| k == key)
-                        .map(|(_, v)| v.clone());
-                    contrast
-                        .values
-                        .iter()
-                        .position(|x| Some(x) == v.as_ref())
-                        .unwrap_or(usize::MAX)
-                };
-                cell.arms.sort_by_key(position);
-                cell.arms.dedup();
-            }
+            order_arms(&mut cells, &conditions, contrast);
         }
         let contrast = contrast_key.and_then(|k| factors.iter().find(|f| f.key == k).cloned());
         Ok(SweepPlan {
@@ -449,6 +232,324 @@ impl SweepPlanning for SweepPlan {
             conditions,
             cells,
         })
+    }
+}
+
+/// The error of sweep file `file` at `key`.
+fn invalid(file: &str, key: &str, reason: String) -> SweepError {
+    SweepError::Invalid {
+        file: file.to_string(),
+        key: key.to_string(),
+        reason,
+    }
+}
+
+/// The base scenario: the embedded `paper` one, or a scenario file relative to `dir`.
+fn base_scenario(base: &str, dir: &Path, file: &str) -> Result<Scenario, SweepError> {
+    if base == "paper" {
+        return Ok(Scenario::paper());
+    }
+    let path = dir.join(base);
+    Scenario::from_file(&path).map_err(|source| SweepError::Base {
+        file: file.to_string(),
+        source,
+    })
+}
+
+/// The factors of `[crossed]` then of `[one_at_a_time]`: each a non-empty list, no key twice.
+fn parse_factors(raw: &SweepFile, file: &str) -> Result<Vec<Factor>, SweepError> {
+    let mut factors = Vec::new();
+    for (table, design, section) in [
+        (&raw.crossed, Design::Crossed, "crossed"),
+        (&raw.one_at_a_time, Design::OneAtATime, "one_at_a_time"),
+    ] {
+        for (key, value) in flatten(table) {
+            let toml::Value::Array(values) = value else {
+                return Err(invalid(
+                    file,
+                    &format!("{section}.{key}"),
+                    "must be a list of values".into(),
+                ));
+            };
+            if values.is_empty() {
+                return Err(invalid(
+                    file,
+                    &format!("{section}.{key}"),
+                    "must list at least one value".into(),
+                ));
+            }
+            if factors.iter().any(|f: &Factor| f.key == key) {
+                return Err(invalid(file, &key, "is varied twice".into()));
+            }
+            factors.push(Factor {
+                key,
+                values,
+                design,
+            });
+        }
+    }
+    Ok(factors)
+}
+
+/// Refuses `trial` among the set keys and the factors: the sweep numbers the trials itself.
+fn check_no_trial_key(set: &[Override], factors: &[Factor], file: &str) -> Result<(), SweepError> {
+    for key in set
+        .iter()
+        .map(|(k, _)| k)
+        .chain(factors.iter().map(|f| &f.key))
+    {
+        if key == "trial" {
+            return Err(invalid(
+                file,
+                key,
+                "is set by the sweep (trial k of every condition runs with trial = k)".into(),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The base scenario's tree with the `[set]` overrides and the steps (the command line's, else
+/// the file's) applied.
+fn fixed_tree(
+    base: &Scenario,
+    set: &[Override],
+    steps: Option<u64>,
+    file: &str,
+) -> Result<toml::Value, SweepError> {
+    let mut fixed = scenario_tree(base);
+    for (key, value) in set {
+        set_key(&mut fixed, key, value.clone()).map_err(|r| invalid(file, key, r))?;
+    }
+    if let Some(steps) = steps {
+        let steps = i64::try_from(steps).map_err(|_| {
+            invalid(
+                file,
+                "steps",
+                format!("must lie in 1..={}, got {steps}", proto::MAX_STEPS),
+            )
+        })?;
+        set_key(&mut fixed, "steps", toml::Value::Integer(steps))
+            .map_err(|r| invalid(file, "steps", r))?;
+    }
+    Ok(fixed)
+}
+
+/// The fixed tree as a scenario; when it is invalid, the error names the `[set]` key that is
+/// wrong by itself, if one is.
+fn fixed_scenario(
+    base: &Scenario,
+    fixed: &toml::Value,
+    set: &[Override],
+    file: &str,
+) -> Result<Scenario, SweepError> {
+    match scenario_from_value(fixed, file, "set") {
+        Ok(s) => Ok(s),
+        Err(e) => {
+            let alone = scenario_tree(base);
+            for (key, value) in set {
+                let mut tree = alone.clone();
+                if set_key(&mut tree, key, value.clone()).is_ok() {
+                    let what = format!("set.{key} = {}", show_value(value));
+                    scenario_from_value(&tree, file, &what)?;
+                }
+            }
+            Err(e)
+        }
+    }
+}
+
+/// Checks that every value of every factor, alone on the fixed tree, makes a valid scenario.
+fn check_factor_values(
+    fixed: &toml::Value,
+    factors: &[Factor],
+    file: &str,
+) -> Result<(), SweepError> {
+    for f in factors {
+        for v in &f.values {
+            let mut tree = fixed.clone();
+            set_key(&mut tree, &f.key, v.clone()).map_err(|r| invalid(file, &f.key, r))?;
+            scenario_from_value(&tree, file, &format!("{} = {}", f.key, show_value(v)))?;
+        }
+    }
+    Ok(())
+}
+
+/// The factor the arms contrast: the file's `contrast`, which must be a crossed factor, else
+/// `imitation.enabled` when it is crossed.
+fn contrast_key(
+    contrast: Option<&String>,
+    factors: &[Factor],
+    file: &str,
+) -> Result<Option<String>, SweepError> {
+    match contrast {
+        Some(key) => {
+            if !factors
+                .iter()
+                .any(|f| &f.key == key && f.design == Design::Crossed)
+            {
+                return Err(invalid(
+                    file,
+                    "contrast",
+                    format!("`{key}` is not one of the [crossed] factors"),
+                ));
+            }
+            Ok(Some(key.clone()))
+        }
+        None => Ok(factors
+            .iter()
+            .find(|f| f.key == IMITATION_KEY && f.design == Design::Crossed)
+            .map(|f| f.key.clone())),
+    }
+}
+
+/// Bounds the expansion, with checked arithmetic, before anything is expanded: at most
+/// [`MAX_CONDITIONS`] conditions (the crossed product times the baseline and each
+/// one-at-a-time value) and [`MAX_SWEEP_TRIALS`] trials.
+fn check_size(factors: &[Factor], trials: u64, file: &str) -> Result<(), SweepError> {
+    let count = factors
+        .iter()
+        .filter(|f| f.design == Design::Crossed)
+        .try_fold(1usize, |n, f| n.checked_mul(f.values.len()))
+        .and_then(|product| {
+            factors
+                .iter()
+                .filter(|f| f.design == Design::OneAtATime)
+                .try_fold(1usize, |n, f| n.checked_add(f.values.len()))
+                .and_then(|variants| product.checked_mul(variants))
+        })
+        .filter(|&n| n <= MAX_CONDITIONS);
+    let Some(count) = count else {
+        let sizes: Vec<String> = factors
+            .iter()
+            .map(|f| format!("{} x{}", f.key, f.values.len()))
+            .collect();
+        return Err(invalid(
+            file,
+            "crossed",
+            format!(
+                "at most {MAX_CONDITIONS} conditions (the crossed product times 1 + the \
+                 one-at-a-time values); these factors give more: {}",
+                sizes.join(", ")
+            ),
+        ));
+    };
+    if (count as u64).saturating_mul(trials) > MAX_SWEEP_TRIALS {
+        return Err(invalid(
+            file,
+            "trials",
+            format!(
+                "at most {MAX_SWEEP_TRIALS} trials in a sweep; {count} conditions x \
+                 {trials} trials is {}",
+                (count as u64).saturating_mul(trials)
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The baseline (`None`) then each one-at-a-time value, in the file's order.
+fn one_at_a_time_variants(factors: &[Factor]) -> Vec<Option<Override>> {
+    let mut variants: Vec<Option<Override>> = vec![None];
+    for f in factors.iter().filter(|f| f.design == Design::OneAtATime) {
+        variants.extend(f.values.iter().map(|v| Some((f.key.clone(), v.clone()))));
+    }
+    variants
+}
+
+/// Every combination of the crossed factors' values, the first factor varying slowest.
+fn crossed_combinations(factors: &[Factor]) -> Vec<Vec<Override>> {
+    let mut combos: Vec<Vec<Override>> = vec![Vec::new()];
+    for f in factors.iter().filter(|f| f.design == Design::Crossed) {
+        combos = combos
+            .into_iter()
+            .flat_map(|c| {
+                f.values.iter().map(move |v| {
+                    let mut c = c.clone();
+                    c.push((f.key.clone(), v.clone()));
+                    c
+                })
+            })
+            .collect();
+    }
+    combos
+}
+
+/// Expands the factors into conditions and cells: the crossed product, times the baseline and
+/// each one-at-a-time value; a cell groups the conditions that differ only by the contrast.
+fn expand(
+    fixed: &toml::Value,
+    factors: &[Factor],
+    contrast_key: Option<&String>,
+    file: &str,
+) -> Result<(Vec<Condition>, Vec<Cell>), SweepError> {
+    let variants = one_at_a_time_variants(factors);
+    let combos = crossed_combinations(factors);
+    let mut conditions: Vec<Condition> = Vec::new();
+    let mut cells: Vec<Cell> = Vec::new();
+    for variant in &variants {
+        for combo in &combos {
+            let mut overrides = combo.clone();
+            if let Some(v) = variant {
+                overrides.push(v.clone());
+            }
+            let condition = make_condition(fixed, &overrides, file)?;
+            // A value equal to the base's (or any two overrides giving the same scenario)
+            // is one condition, run once, under the first id that named it.
+            let id = match conditions
+                .iter()
+                .find(|c| c.id == condition.id || c.scenario == condition.scenario)
+            {
+                Some(existing) => existing.id.clone(),
+                None => {
+                    let id = condition.id.clone();
+                    conditions.push(condition);
+                    id
+                }
+            };
+            let rest: Vec<Override> = combo
+                .iter()
+                .filter(|(k, _)| Some(k) != contrast_key)
+                .cloned()
+                .collect();
+            let mut cell_overrides = rest.clone();
+            if let Some(v) = variant {
+                cell_overrides.push(v.clone());
+            }
+            let cell_id = override_id(&cell_overrides);
+            match cells.iter_mut().find(|c| c.id == cell_id) {
+                Some(cell) => cell.arms.push(id),
+                None => cells.push(Cell {
+                    id: cell_id,
+                    crossed: rest,
+                    variant: variant.clone(),
+                    arms: vec![id],
+                }),
+            }
+        }
+    }
+    Ok((conditions, cells))
+}
+
+/// Sorts every cell's arms in the order of the contrast factor's values (and drops repeats).
+fn order_arms(cells: &mut [Cell], conditions: &[Condition], contrast: &Factor) {
+    let key = &contrast.key;
+    for cell in cells {
+        let position = |id: &String| {
+            let c = conditions.iter().find(|c| &c.id == id).expect("planned");
+            let v = c
+                .overrides
+                .iter()
+                .find(|(k, _)| k == key)
+                .map(|(_, v)| v.clone());
+            contrast
+                .values
+                .iter()
+                .position(|x| Some(x) == v.as_ref())
+                .unwrap_or(usize::MAX)
+        };
+        cell.arms.sort_by_key(position);
+        cell.arms.dedup();
     }
 }
 
