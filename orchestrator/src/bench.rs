@@ -223,6 +223,7 @@ pub fn measure(
                 view: true,
                 view_addr: "127.0.0.1:0".parse().expect("a valid address"),
                 view_rate: 20,
+                foxglove: None,
             };
             args.plan()
         })

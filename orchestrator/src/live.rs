@@ -40,6 +40,23 @@ pub struct ViewArgs {
     #[arg(long, value_name = "N", default_value_t = 20, requires = "view",
           value_parser = clap::value_parser!(u32).range(1..=60))]
     pub view_rate: u32,
+    /// Also serve the run on Foxglove's WebSocket protocol (Foxglove: Open connection, Foxglove
+    /// WebSocket, `ws://ADDR`), on loopback only: the protocol carries no token (default
+    /// 127.0.0.1:8765; port 0: any free port).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = DEFAULT_FOXGLOVE_ADDR,
+          requires = "view")]
+    pub foxglove: Option<SocketAddr>,
+}
+
+/// Where `--foxglove` listens unless told otherwise (Foxglove's own default port).
+pub const DEFAULT_FOXGLOVE_ADDR: &str = "127.0.0.1:8765";
+
+/// `addr` bound and let go: a port that is taken is named now, before anything starts, and port
+/// 0 becomes the port the system gives.
+fn free_addr(addr: SocketAddr, flag: &str) -> Result<SocketAddr> {
+    let probe =
+        TcpListener::bind(addr).with_context(|| format!("{flag} {addr}: cannot listen there"))?;
+    probe.local_addr().with_context(|| format!("{flag} {addr}"))
 }
 
 impl ViewArgs {
@@ -49,21 +66,24 @@ impl ViewArgs {
         if !self.view {
             return Ok(None);
         }
-        // Bound and let go: a port that is taken is named now, before anything starts, and
-        // port 0 becomes the port the system gives.
-        let probe = TcpListener::bind(self.view_addr)
-            .with_context(|| format!("--view-addr {}: cannot listen there", self.view_addr))?;
-        let addr = probe
-            .local_addr()
-            .with_context(|| format!("--view-addr {}", self.view_addr))?;
-        drop(probe);
+        let addr = free_addr(self.view_addr, "--view-addr")?;
         if !addr.ip().is_loopback() {
             tracing::warn!(%addr, "the view listens beyond this host: only its token guards it");
         }
+        let foxglove = match self.foxglove {
+            Some(fox) if !fox.ip().is_loopback() => bail!(
+                "--foxglove {fox}: Foxglove's WebSocket protocol carries no token, so it is \
+                 served on loopback only (127.0.0.1); from another machine, tunnel to it \
+                 (ssh -L 8765:127.0.0.1:8765 HOST)"
+            ),
+            Some(fox) => Some(free_addr(fox, "--foxglove")?),
+            None => None,
+        };
         Ok(Some(ViewPlan {
             addr,
             token: view::new_token(),
             rate: self.view_rate,
+            foxglove,
         }))
     }
 }
@@ -78,14 +98,19 @@ pub struct WorldViewArgs {
     #[arg(long, value_name = "N", default_value_t = 20, requires = "view_addr",
           value_parser = clap::value_parser!(u32).range(1..=60))]
     pub view_rate: u32,
+    /// Also serve the run on Foxglove's WebSocket protocol here (loopback).
+    #[arg(long, value_name = "ADDR", requires = "view_addr")]
+    pub foxglove_addr: Option<SocketAddr>,
     /// Where the agents write the checkpoints the view reads robots' maps from.
     #[arg(long, value_name = "DIR", requires = "view_addr")]
     pub view_maps: Option<PathBuf>,
 }
 
-/// A view being served: its server (stopped when dropped) and the lockstep's observer.
+/// A view being served: its server (stopped when dropped), the Foxglove feed if asked for, and
+/// the lockstep's observer.
 pub struct Watching {
     pub server: ViewServer,
+    pub foxglove: Option<FoxgloveFeed>,
     pub observer: LiveView,
 }
 
@@ -95,8 +120,16 @@ impl Watching {
         let shared = Shared::new(&Scene::of(scenario, engine));
         let server = ViewServer::start(plan.addr, plan.token.clone(), shared.clone())?;
         tracing::info!(url = %server.url(), "the live view is served");
+        let foxglove = match plan.foxglove {
+            Some(addr) => Some(FoxgloveFeed::start(addr, shared.clone(), scenario)?),
+            None => None,
+        };
         let observer = LiveView::new(shared, plan.rate, scenario.steps, scenario.goal_types());
-        Ok(Watching { server, observer })
+        Ok(Watching {
+            server,
+            foxglove,
+            observer,
+        })
     }
 
     pub fn shared(&self) -> &Arc<Shared> {
@@ -134,6 +167,7 @@ pub fn world_observer(args: &WorldViewArgs) -> Result<Option<world_server::hub::
         addr,
         token,
         rate: args.view_rate,
+        foxglove: args.foxglove_addr,
     };
     let maps = args.view_maps.clone();
     Ok(Some(Box::new(move |scenario: &Scenario, heartbeat| {
@@ -263,4 +297,144 @@ pub fn follow(plan: &ViewPlan, going: &std::sync::atomic::AtomicBool) -> u64 {
         }
     }
     frames
+}
+
+/// `--foxglove`: the live run on Foxglove's WebSocket protocol, through the Foxglove SDK's server,
+/// fed from the view's frames by a thread of its own (under `SCHED_IDLE`, as the page's server:
+/// never on the tick's path) with the same channels as `cogswarm export` (`crate::export`):
+/// every robot's pose, mode and discovered goal types, the arena (again every few seconds, for
+/// a client that connects late) and the deaths and faults on `/rosout`.
+pub struct FoxgloveFeed {
+    going: Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    pub port: u16,
+}
+
+/// How often the arena is sent again, for Foxglove clients that connected after the start.
+const SCENE_EVERY: std::time::Duration = std::time::Duration::from_secs(2);
+
+impl FoxgloveFeed {
+    /// Starts the server on `addr` and its feed from `shared`'s frames.
+    pub fn start(
+        addr: SocketAddr,
+        shared: Arc<Shared>,
+        scenario: &Scenario,
+    ) -> Result<FoxgloveFeed> {
+        let going = Arc::new(std::sync::atomic::AtomicBool::new(true));
+        let (started, answer) = std::sync::mpsc::channel();
+        let scenario = scenario.clone();
+        let feeding = going.clone();
+        let thread = std::thread::Builder::new()
+            .name("foxglove".into())
+            .spawn(move || {
+                // The SDK's runtime threads start from here and inherit the policy.
+                view::idle_priority();
+                let ctx = foxglove::Context::new();
+                let server = match ctx
+                    .websocket_server()
+                    .name("cogswarm")
+                    .bind(addr.ip().to_string(), addr.port())
+                    .start_blocking()
+                {
+                    Ok(server) => server,
+                    Err(e) => {
+                        let _ = started.send(Err(format!("--foxglove {addr}: {e}")));
+                        return;
+                    }
+                };
+                let channels = match crate::export::RunChannels::new(&ctx, &scenario) {
+                    Ok(c) => c,
+                    Err(e) => {
+                        let _ = started.send(Err(format!("--foxglove: {e}")));
+                        return;
+                    }
+                };
+                let _ = started.send(Ok(server.port()));
+                feed(&channels, &shared, &scenario, &feeding);
+                server.stop().wait_blocking();
+            })
+            .context("cannot start the Foxglove server's thread")?;
+        let port = match answer.recv() {
+            Ok(Ok(port)) => port,
+            Ok(Err(why)) => bail!("{why}"),
+            Err(_) => bail!("the Foxglove server's thread ended before it listened"),
+        };
+        tracing::info!(port, "the run is served on Foxglove's WebSocket protocol");
+        Ok(FoxgloveFeed {
+            going,
+            thread: Some(thread),
+            port,
+        })
+    }
+}
+
+impl Drop for FoxgloveFeed {
+    fn drop(&mut self) {
+        self.going.store(false, std::sync::atomic::Ordering::SeqCst);
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+/// Logs every new frame of `shared` on `channels` until the run is over or `going` is unset.
+fn feed(
+    channels: &crate::export::RunChannels,
+    shared: &Shared,
+    scenario: &Scenario,
+    going: &std::sync::atomic::AtomicBool,
+) {
+    use crate::export::{EventLevel, RobotSample};
+    let (mut seq, mut event_seq) = (0u64, 0u64);
+    let mut scene_at: Option<std::time::Instant> = None;
+    let mut samples = Vec::new();
+    while going.load(std::sync::atomic::Ordering::SeqCst) {
+        if scene_at.is_none_or(|t| t.elapsed() >= SCENE_EVERY) {
+            scene_at = Some(std::time::Instant::now());
+            if let Err(e) = channels.log_scene(scenario) {
+                tracing::warn!("Foxglove: cannot send the arena: {e}");
+            }
+        }
+        let Some(frame) = shared.frame_after(seq, std::time::Duration::from_millis(500)) else {
+            continue;
+        };
+        if frame.seq == seq {
+            continue;
+        }
+        seq = frame.seq;
+        samples.clear();
+        samples.extend(
+            frame
+                .robots
+                .iter()
+                .enumerate()
+                .filter(|(_, r)| r.alive)
+                .map(|(id, r)| RobotSample {
+                    id: id as u32,
+                    x: f64::from(r.x),
+                    y: f64::from(r.y),
+                    heading: f64::from(r.heading),
+                    mode: proto::Mode::from_byte(r.mode).unwrap_or_default(),
+                    discovered: r.discovered,
+                }),
+        );
+        if let Err(e) = channels.log_robots(frame.tick, &samples) {
+            tracing::warn!("Foxglove: cannot send the robots: {e}");
+        }
+        let seen = event_seq;
+        for event in frame.events.iter().filter(|e| e.seq > seen) {
+            event_seq = event.seq;
+            let level = if event.kind == "death" {
+                EventLevel::Warn
+            } else {
+                EventLevel::Info
+            };
+            if let Err(e) = channels.log_event(event.tick, level, &event.text) {
+                tracing::warn!("Foxglove: cannot send an event: {e}");
+            }
+        }
+        if frame.over {
+            break;
+        }
+    }
 }

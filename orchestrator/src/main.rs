@@ -771,6 +771,9 @@ fn run(args: RunArgs) -> Result<()> {
     if let Some(plan) = &view {
         // Printed whatever --quiet says: it is the one way in.
         eprintln!("cogswarm: watch the run at {}", plan.url());
+        if let Some(fox) = plan.foxglove {
+            eprintln!("cogswarm: Foxglove: open connection, Foxglove WebSocket, ws://{fox}");
+        }
     }
     let stop = Arc::new(AtomicBool::new(false));
     {

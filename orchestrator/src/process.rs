@@ -360,6 +360,9 @@ fn run_in(
             "--view-maps".into(),
             place.arg(dir),
         ]);
+        if let Some(fox) = plan.foxglove {
+            world_args.extend(["--foxglove-addr".into(), fox.to_string()]);
+        }
         world_env.push((crate::live::VIEW_TOKEN_ENV, plan.token.clone()));
     }
     let world = spawn_role(

@@ -8,11 +8,16 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use tests::{binary, comparable, read_json, run_ok, temp_dir, wait_exit};
 
+#[path = "../../robot-bridge/tests/pyenv/mod.rs"]
+mod pyenv;
+
 /// A run with `--view` on a free port, and the URL it printed.
 struct Watched {
     child: Child,
     base: String,
     token: String,
+    /// `ws://...` with `--foxglove`.
+    foxglove: Option<String>,
 }
 
 impl Watched {
@@ -43,6 +48,16 @@ impl Watched {
                 break url.to_string();
             }
         };
+        let foxglove = extra.contains(&"--foxglove").then(|| {
+            let line = lines
+                .next()
+                .expect("cogswarm printed the Foxglove URL")
+                .unwrap();
+            line.rsplit_once(' ')
+                .map(|(_, ws)| ws.to_string())
+                .filter(|ws| ws.starts_with("ws://127.0.0.1:"))
+                .unwrap_or_else(|| panic!("not a Foxglove URL: {line}"))
+        });
         // The rest of stderr is drained, so that the run never blocks on it.
         std::thread::spawn(move || for _ in lines {});
         let (base, token) = url.split_once("/?token=").expect("a URL with its token");
@@ -51,6 +66,7 @@ impl Watched {
             child,
             base: base.to_string(),
             token: token.to_string(),
+            foxglove,
         }
     }
 
@@ -370,4 +386,73 @@ fn a_pause_under_the_real_time_clock_counts_no_overrun() {
     assert_eq!(clock["mode"], "realtime");
     assert_eq!(clock["overruns"], 0, "{clock}");
     assert_eq!(clock["late_commands"], 0, "{clock}");
+}
+
+/// `--foxglove`: an independent client of Foxglove's WebSocket protocol (Python `websockets`,
+/// rosbags decoding from the advertised schemas) subscribes to a robot's pose, the arena and
+/// `/rosout` of a live process run, and gets the poses as the run goes; the run's results are
+/// those of the same run without the view and the server.
+#[test]
+fn a_foxglove_client_follows_a_live_run_and_the_results_do_not_change() {
+    let dir = temp_dir();
+    let args = [
+        "--robots",
+        "12",
+        "--steps",
+        "6000",
+        "--seed",
+        "7",
+        "--trajectory-every",
+        "100",
+    ];
+    let watched_dir = dir.path().join("watched");
+    let mut run = Watched::start(
+        &watched_dir,
+        &[&args[..], &["--foxglove", "127.0.0.1:0"]].concat(),
+    );
+    let ws = run.foxglove.clone().expect("a ws:// URL");
+    let out = Command::new(pyenv::python())
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/pyenv/foxglove_live.py"))
+        .args([ws.as_str(), "3", "15"])
+        .output()
+        .expect("python starts");
+    assert!(
+        out.status.success(),
+        "the Foxglove client failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let seen: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert_eq!(seen["server"], "cogswarm");
+    let poses = seen["poses"].as_array().unwrap();
+    assert!(poses.len() >= 15, "the poses came as the run went: {seen}");
+    let stamps: Vec<u64> = poses
+        .iter()
+        .map(|p| p["stamp_ns"].as_u64().unwrap())
+        .collect();
+    assert!(
+        stamps.windows(2).all(|w| w[0] < w[1]),
+        "later and later: {stamps:?}"
+    );
+    for p in poses {
+        assert_eq!(p["frame_id"], "arena");
+        assert_eq!(p["log_time"], p["stamp_ns"], "{p}");
+        let (x, y) = (p["x"].as_f64().unwrap(), p["y"].as_f64().unwrap());
+        assert!(
+            x.abs() <= 5.0 && y.abs() <= 5.0,
+            "inside the paper's arena: {p}"
+        );
+    }
+    assert!(
+        seen["arena"].as_u64().unwrap() >= 1,
+        "the arena came: {seen}"
+    );
+    assert!(
+        seen["walls"].as_u64().unwrap() >= 4,
+        "with its walls: {seen}"
+    );
+    let status = wait_exit(&mut run.child, Duration::from_secs(120));
+    assert!(status.success(), "the watched run ends well: {status}");
+    let plain = dir.path().join("plain");
+    run_ok(&plain, &args);
+    same_files(&watched_dir, &plain);
 }

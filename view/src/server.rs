@@ -43,6 +43,8 @@ pub struct ViewPlan {
     pub addr: SocketAddr,
     pub token: String,
     pub rate: u32,
+    /// Also serve the run on Foxglove's WebSocket protocol here (loopback).
+    pub foxglove: Option<SocketAddr>,
 }
 
 impl ViewPlan {
