@@ -207,8 +207,11 @@ impl Supervision<'_> {
                 args.push("--resume".into());
             }
         } else if let Some(dir) = &self.view_maps {
+            // The view's own checkpoints: one robot's a tick, not all at once.
             args.push("--checkpoint-dir".into());
             args.push(self.place.arg(dir));
+            args.push("--checkpoint-phase".into());
+            args.push(robot.to_string());
         }
         args
     }

@@ -139,7 +139,7 @@ impl Watching {
 
 impl Drop for Watching {
     fn drop(&mut self) {
-        self.observer.shared().finish();
+        self.observer.finish();
     }
 }
 

@@ -48,6 +48,11 @@ pub struct AgentArgs {
     /// ticks.
     #[arg(long, value_name = "DIR")]
     pub checkpoint_dir: Option<PathBuf>,
+    /// Shift the checkpoint schedule by this many ticks: checkpoints that only a live view reads
+    /// (`cogswarm run --view`), spread over the robots so that they do not all write at one
+    /// tick. A restart never reads them.
+    #[arg(long, default_value_t = 0, requires = "checkpoint_dir", hide = true)]
+    pub checkpoint_phase: u64,
     /// Start from the checkpoint in --checkpoint-dir (a restart after a fault).
     #[arg(long, requires = "checkpoint_dir")]
     pub resume: bool,
@@ -218,8 +223,8 @@ pub fn drive(
             Stepped::End => break,
         };
         if let Some((dir, every)) = &checkpoints {
-            if let Some(label) = proto::faults::checkpoint_after(tick, *every) {
-                if let Err(e) = checkpoint::write(dir, &brain, label, &key) {
+            if proto::faults::checkpoint_after(tick + args.checkpoint_phase, *every).is_some() {
+                if let Err(e) = checkpoint::write(dir, &brain, tick + 1, &key) {
                     tracing::warn!(robot = id, tick, "cannot write a checkpoint: {e}");
                 }
             }

@@ -115,6 +115,16 @@ impl Watched {
     }
 }
 
+/// A test that fails midway leaves no run behind (a paused one would wait forever).
+impl Drop for Watched {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
 /// One HTTP request with curl (an HTTP client nobody here wrote): the status and JSON body.
 fn call(method: &str, url: &str) -> (u16, serde_json::Value) {
     let out = Command::new("curl")

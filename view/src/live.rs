@@ -209,8 +209,6 @@ struct State {
     frame: Option<Arc<Frame>>,
     /// Ticks a held clock may still let go (a viewer's step).
     steps_allowed: u64,
-    events: VecDeque<ViewEvent>,
-    event_seq: u64,
     /// The newest map answer: robot, answer number, JSON.
     map: Option<(u32, u64, Arc<String>)>,
     map_seq: u64,
@@ -322,38 +320,32 @@ impl Shared {
         self.paused.load(Ordering::SeqCst)
     }
 
-    fn publish(&self, frame: Frame) {
-        let mut state = self.lock();
-        state.frame = Some(Arc::new(frame));
-        self.news.notify_all();
-    }
-
-    fn push_event(&self, tick: u64, robot: Option<u32>, kind: &str, text: String) {
-        let mut state = self.lock();
-        state.event_seq += 1;
-        let seq = state.event_seq;
-        state.events.push_back(ViewEvent {
-            seq,
-            tick,
-            robot,
-            kind: kind.to_string(),
-            text,
-        });
-        if state.events.len() > EVENTS_KEPT {
-            state.events.pop_front();
+    /// Hands `frame` to the viewers, unless a server thread holds the state: the tick's thread
+    /// never waits for one (they run under `SCHED_IDLE` and may sit preempted with the lock),
+    /// and gets the frame back to offer again after the next tick.
+    fn offer(&self, frame: Frame) -> Option<Frame> {
+        match self.state.try_lock() {
+            Ok(mut state) => {
+                state.frame = Some(Arc::new(frame));
+                self.news.notify_all();
+                None
+            }
+            Err(_) => Some(frame),
         }
     }
 
-    fn events(&self) -> Vec<ViewEvent> {
-        self.lock().events.iter().cloned().collect()
-    }
-
-    fn answer_map(&self, robot: u32, json: String) {
-        let mut state = self.lock();
-        state.map_seq += 1;
-        let seq = state.map_seq;
-        state.map = Some((robot, seq, Arc::new(json)));
-        self.news.notify_all();
+    /// Hands a map answer to the viewer that asked, on the same terms as [`Shared::offer`].
+    fn offer_map(&self, robot: u32, json: String) -> Option<(u32, String)> {
+        match self.state.try_lock() {
+            Ok(mut state) => {
+                state.map_seq += 1;
+                let seq = state.map_seq;
+                state.map = Some((robot, seq, Arc::new(json)));
+                self.news.notify_all();
+                None
+            }
+            Err(_) => Some((robot, json)),
+        }
     }
 
     /// The run is over: waiting viewers get the last frame at once.
@@ -367,7 +359,7 @@ impl Shared {
                 ticks_per_s: 0.0,
                 robots: f.robots.clone(),
                 essential: f.essential.clone(),
-                events: state.events.iter().cloned().collect(),
+                events: f.events.clone(),
                 seq: f.seq + 1,
                 json: OnceLock::new(),
                 ..*f
@@ -420,6 +412,12 @@ pub struct LiveView {
     heartbeat: Option<Box<dyn FnMut(u64)>>,
     fallback: Option<MapFallback>,
     no_map: String,
+    /// The newest deaths and faults (at most [`EVENTS_KEPT`]), carried by every frame.
+    events: VecDeque<ViewEvent>,
+    event_seq: u64,
+    /// A frame or map answer a server thread's lock kept back, offered again after a tick.
+    pending: Option<Frame>,
+    pending_map: Option<(u32, String)>,
 }
 
 impl LiveView {
@@ -438,6 +436,10 @@ impl LiveView {
             heartbeat: None,
             fallback: None,
             no_map: "this engine's brains are in other processes, and they wrote no map".into(),
+            events: VecDeque::new(),
+            event_seq: 0,
+            pending: None,
+            pending_map: None,
         }
     }
 
@@ -467,8 +469,42 @@ impl LiveView {
             return;
         }
         let sketch = maps(robot).or_else(|| self.fallback.as_mut().and_then(|f| f(robot)));
-        self.shared
-            .answer_map(robot, map_json(robot, sketch, &self.no_map));
+        self.pending_map = self
+            .shared
+            .offer_map(robot, map_json(robot, sketch, &self.no_map));
+    }
+
+    /// The run is over: the last frame goes out (waiting for the lock this once) and the viewers
+    /// are told.
+    pub fn finish(&mut self) {
+        if let Some(frame) = self.pending.take() {
+            self.shared.lock().frame = Some(Arc::new(frame));
+        }
+        self.shared.finish();
+    }
+
+    /// Offers again what a server thread's lock kept back.
+    fn offer_pending(&mut self) {
+        if let Some(frame) = self.pending.take() {
+            self.pending = self.shared.offer(frame);
+        }
+        if let Some((robot, json)) = self.pending_map.take() {
+            self.pending_map = self.shared.offer_map(robot, json);
+        }
+    }
+
+    fn push_event(&mut self, tick: u64, robot: Option<u32>, kind: &str, text: String) {
+        self.event_seq += 1;
+        self.events.push_back(ViewEvent {
+            seq: self.event_seq,
+            tick,
+            robot,
+            kind: kind.to_string(),
+            text,
+        });
+        if self.events.len() > EVENTS_KEPT {
+            self.events.pop_front();
+        }
     }
 
     fn take_frame(&mut self, done: u64, world: &World, poses: &[PeerPose], now: Instant) {
@@ -510,7 +546,7 @@ impl LiveView {
         }
         self.seq += 1;
         let paused = self.shared.is_paused();
-        self.shared.publish(Frame {
+        self.pending = self.shared.offer(Frame {
             seq: self.seq,
             tick: done,
             steps: self.steps,
@@ -521,7 +557,7 @@ impl LiveView {
             robots,
             essential,
             goal_types: k,
-            events: self.shared.events(),
+            events: self.events.iter().cloned().collect(),
             json: OnceLock::new(),
         });
     }
@@ -570,6 +606,7 @@ impl Observer for LiveView {
                 drop(state);
             }
             self.serve_map(maps);
+            self.offer_pending();
             if stop.load(Ordering::SeqCst) {
                 return Err(Interrupt::Stopped);
             }
@@ -599,13 +636,14 @@ impl Observer for LiveView {
                 Fate::Crashed => "crashed",
                 Fate::Alive => "died",
             };
-            self.shared.push_event(
+            self.push_event(
                 death.tick,
                 Some(death.robot),
                 "death",
                 format!("robot {} {how}", death.robot),
             );
         }
+        self.offer_pending();
         self.serve_map(maps);
         let done = tick + 1;
         let now = Instant::now();
@@ -627,7 +665,7 @@ impl Observer for LiveView {
         let who = record
             .robot
             .map_or_else(|| "the world".to_string(), |r| format!("robot {r}"));
-        self.shared.push_event(
+        self.push_event(
             record.tick,
             record.robot,
             &kind,
