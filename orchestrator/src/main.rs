@@ -88,45 +88,6 @@ fn floor_agent(args: &FloorAgentArgs) -> std::process::ExitCode {
     }
 }
 
-/// Zenoh endpoints with their certificates: where the world listens for remote agents, or
-/// where remote agents reach it.
-#[derive(clap::Args, Clone)]
-struct ZenohArgs {
-    /// TLS: the CA certificate (PEM) that signed the world's and the agents' certificates.
-    #[arg(long, value_name = "FILE")]
-    tls_ca: Option<PathBuf>,
-    /// TLS: this side's certificate (PEM).
-    #[arg(long, value_name = "FILE")]
-    tls_cert: Option<PathBuf>,
-    /// TLS: this side's private key (PEM).
-    #[arg(long, value_name = "FILE")]
-    tls_key: Option<PathBuf>,
-    /// The Zenoh lease (ms): a host that drops off the network is seen gone within it.
-    #[arg(long, value_name = "MS", default_value_t = link::remote::DEFAULT_LEASE_MS)]
-    lease_ms: u64,
-}
-
-impl ZenohArgs {
-    fn endpoints(&self, endpoints: &[String], flag: &str) -> Result<link::remote::RemoteEndpoints> {
-        // Absolute: the world runs in its scratch directory.
-        let absolute = |p: &Option<PathBuf>| -> Result<Option<PathBuf>> {
-            p.as_ref()
-                .map(|p| std::path::absolute(p).with_context(|| p.display().to_string()))
-                .transpose()
-        };
-        let tls = link::remote::TlsFiles::from_flags(
-            absolute(&self.tls_ca)?,
-            absolute(&self.tls_cert)?,
-            absolute(&self.tls_key)?,
-        )?;
-        let mut e = link::remote::RemoteEndpoints::new(endpoints.to_vec(), tls);
-        e.lease_ms = self.lease_ms;
-        e.check()
-            .with_context(|| format!("{flag} {}", endpoints.join(" ")))?;
-        Ok(e)
-    }
-}
-
 #[derive(clap::Args)]
 struct RemoteAgentsArgs {
     /// Run id of the world to join (printed by `cogswarm run --run-id`).
@@ -140,7 +101,7 @@ struct RemoteAgentsArgs {
     #[arg(long, value_name = "ENDPOINT", required = true)]
     connect: Vec<String>,
     #[command(flatten)]
-    zenoh: ZenohArgs,
+    zenoh: world_server::hub::ZenohArgs,
     /// Each agent's log: DIR/robot-<K>.log (default: ./agents-<run id>/).
     #[arg(long, value_name = "DIR")]
     log_dir: Option<PathBuf>,
@@ -350,7 +311,7 @@ struct RunArgs {
     #[arg(long, value_name = "ENDPOINT")]
     listen: Vec<String>,
     #[command(flatten)]
-    zenoh: ZenohArgs,
+    zenoh: world_server::hub::ZenohArgs,
     /// Robot ids whose body is external (`bridge.robots`, process engine, real-time clock): a
     /// `robot-bridge` started by hand reports its measured pose and carries its commands out
     /// (docs/bridge.md). Repeatable.

@@ -66,18 +66,57 @@ pub struct WorldArgs {
     /// loopback, `tls/ADDRESS:PORT` with the certificates otherwise.
     #[arg(long, value_name = "ENDPOINT")]
     pub listen: Vec<String>,
-    /// TLS: the CA certificate (PEM) that signed the world's and every agent's certificate.
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+/// The Zenoh and TLS flags, one definition for every command that opens a Zenoh session
+/// (`cogswarm world`, `cogswarm run --remote`, `cogswarm agents`); the endpoints themselves are
+/// each command's own flag (`--listen`, `--connect`).
+#[derive(Clone, Debug, clap::Args)]
+pub struct ZenohArgs {
+    /// TLS: the CA certificate (PEM) that signed the world's and every agent host's certificate.
     #[arg(long, value_name = "FILE")]
     pub tls_ca: Option<PathBuf>,
-    /// TLS: the world's certificate (PEM).
+    /// TLS: this side's certificate (PEM).
     #[arg(long, value_name = "FILE")]
     pub tls_cert: Option<PathBuf>,
-    /// TLS: the world's private key (PEM).
+    /// TLS: this side's private key (PEM).
     #[arg(long, value_name = "FILE")]
     pub tls_key: Option<PathBuf>,
-    /// The Zenoh lease (ms): a remote host that drops off the network is seen gone within it.
+    /// The Zenoh lease (ms): a host that drops off the network is seen gone within it.
     #[arg(long, value_name = "MS", default_value_t = link::remote::DEFAULT_LEASE_MS)]
     pub lease_ms: u64,
+}
+
+impl ZenohArgs {
+    /// The endpoints given after `flag` with these flags' TLS files (made absolute: a world
+    /// runs in its scratch directory) and lease, checked.
+    pub fn endpoints(
+        &self,
+        endpoints: &[String],
+        flag: &str,
+    ) -> Result<RemoteEndpoints, TransportError> {
+        let absolute = |p: &Option<PathBuf>| -> Result<Option<PathBuf>, TransportError> {
+            p.as_ref()
+                .map(|p| {
+                    std::path::absolute(p)
+                        .map_err(|e| TransportError::Protocol(format!("{}: {e}", p.display())))
+                })
+                .transpose()
+        };
+        let tls = TlsFiles::from_flags(
+            absolute(&self.tls_ca)?,
+            absolute(&self.tls_cert)?,
+            absolute(&self.tls_key)?,
+        )?;
+        let mut e = RemoteEndpoints::new(endpoints.to_vec(), tls);
+        e.lease_ms = self.lease_ms;
+        e.check().map_err(|err| {
+            TransportError::Protocol(format!("{flag} {}: {err}", endpoints.join(" ")))
+        })?;
+        Ok(e)
+    }
 }
 
 /// A `--remote` value: a robot, and the host it must run on after an `@`.
@@ -100,14 +139,7 @@ impl WorldArgs {
         let remote = if self.remote.is_empty() {
             None
         } else {
-            let tls = TlsFiles::from_flags(
-                self.tls_ca.clone(),
-                self.tls_cert.clone(),
-                self.tls_key.clone(),
-            )?;
-            let mut endpoints = RemoteEndpoints::new(self.listen.clone(), tls);
-            endpoints.lease_ms = self.lease_ms;
-            endpoints.check()?;
+            let endpoints = self.zenoh.endpoints(&self.listen, "--listen")?;
             Some(RemoteHubOptions {
                 robots: self.remote.iter().map(|(k, _)| *k).collect(),
                 hosts: self.remote.iter().map(|(_, h)| h.clone()).collect(),
