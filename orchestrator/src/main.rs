@@ -646,6 +646,70 @@ fn run(args: RunArgs) -> Result<()> {
         let stamp = chrono::Utc::now().format("%Y%m%dT%H%M%SZ");
         PathBuf::from("runs").join(format!("{}-{}-{stamp}", scenario.name, scenario.seed))
     });
+    let remote = remote_options(&args, &scenario)?;
+    if let Some(why) =
+        orchestrator::engine::engine(args.engine).refusal(&scenario, &TrialOptions::default())
+    {
+        bail!("{why}");
+    }
+    if out.join("summary.json").exists() {
+        bail!(
+            "{}: already holds a run (summary.json); choose another --out",
+            out.display()
+        );
+    }
+    let view = args.view.plan()?;
+    if let Some(plan) = &view {
+        // Printed whatever --quiet says: it is the one way in.
+        eprintln!("cogswarm: watch the run at {}", plan.url());
+        if let Some(fox) = plan.foxglove {
+            eprintln!("cogswarm: Foxglove: open connection, Foxglove WebSocket, ws://{fox}");
+        }
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst))
+            .context("cannot install the Ctrl-C handler")?;
+    }
+    let (bar, progress) = progress_of(&args, scenario.steps);
+    let save_maps = match &args.save_maps {
+        Some(dir) => Some(
+            std::path::absolute(dir).with_context(|| format!("--save-maps {}", dir.display()))?,
+        ),
+        None => None,
+    };
+    let options = TrialOptions {
+        dump_maps: args.dump_maps,
+        save_maps,
+        trajectory_every: args.trajectory_every,
+        log_dir: (args.engine != EngineKind::Inproc).then(|| out.join("logs")),
+        run_id: args.run_id.clone(),
+        external_agents: args.external.clone(),
+        remote,
+        stop: stop.clone(),
+        progress,
+        watchdog: args.watchdog.map(std::time::Duration::from_secs),
+        view: view.clone(),
+    };
+    // Nothing gathered is lost: what the trial gathered is written whatever ended it (a failure
+    // that kept it, a signal), as far as the disk allows, and `failure.json` names the cause and
+    // every file that could not be written.
+    let (output, cause) = match run_trial(&scenario, args.engine, &options) {
+        Ok(output) => (Some(output), None),
+        Err(mut e) => (e.take_gathered(), Some(e)),
+    };
+    if let Some(bar) = bar {
+        bar.finish_and_clear();
+    }
+    finish_run(&args, &scenario, &out, output, cause)
+}
+
+/// The agent hosts of `--remote`, checked against the scenario and the other flags.
+fn remote_options(
+    args: &RunArgs,
+    scenario: &proto::Scenario,
+) -> Result<Option<link::hub::RemoteHubOptions>> {
     if let Some(&k) = args
         .external
         .iter()
@@ -717,32 +781,17 @@ fn run(args: RunArgs) -> Result<()> {
             endpoints,
         })
     };
-    if let Some(why) =
-        orchestrator::engine::engine(args.engine).refusal(&scenario, &TrialOptions::default())
-    {
-        bail!("{why}");
-    }
-    if out.join("summary.json").exists() {
-        bail!(
-            "{}: already holds a run (summary.json); choose another --out",
-            out.display()
-        );
-    }
-    let view = args.view.plan()?;
-    if let Some(plan) = &view {
-        // Printed whatever --quiet says: it is the one way in.
-        eprintln!("cogswarm: watch the run at {}", plan.url());
-        if let Some(fox) = plan.foxglove {
-            eprintln!("cogswarm: Foxglove: open connection, Foxglove WebSocket, ws://{fox}");
-        }
-    }
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst))
-            .context("cannot install the Ctrl-C handler")?;
-    }
-    let steps = scenario.steps;
+    Ok(remote)
+}
+
+/// The progress bar on a terminal (log lines otherwise), and the trial's progress callback.
+fn progress_of(
+    args: &RunArgs,
+    steps: u64,
+) -> (
+    Option<indicatif::ProgressBar>,
+    Option<orchestrator::trial::Progress>,
+) {
     let bar = (!args.quiet && std::io::stderr().is_terminal()).then(|| {
         let bar = indicatif::ProgressBar::new(steps);
         bar.set_style(
@@ -769,35 +818,18 @@ fn run(args: RunArgs) -> Result<()> {
             }
         })),
     };
-    let save_maps = match &args.save_maps {
-        Some(dir) => Some(
-            std::path::absolute(dir).with_context(|| format!("--save-maps {}", dir.display()))?,
-        ),
-        None => None,
-    };
-    let options = TrialOptions {
-        dump_maps: args.dump_maps,
-        save_maps,
-        trajectory_every: args.trajectory_every,
-        log_dir: (args.engine != EngineKind::Inproc).then(|| out.join("logs")),
-        run_id: args.run_id.clone(),
-        external_agents: args.external.clone(),
-        remote,
-        stop: stop.clone(),
-        progress,
-        watchdog: args.watchdog.map(std::time::Duration::from_secs),
-        view: view.clone(),
-    };
-    // Nothing gathered is lost: what the trial gathered is written whatever ended it (a failure
-    // that kept it, a signal), as far as the disk allows, and `failure.json` names the cause and
-    // every file that could not be written.
-    let (output, mut cause) = match run_trial(&scenario, args.engine, &options) {
-        Ok(output) => (Some(output), None),
-        Err(mut e) => (e.take_gathered(), Some(e)),
-    };
-    if let Some(bar) = bar {
-        bar.finish_and_clear();
-    }
+    (bar, progress)
+}
+
+/// Writes what the trial gathered (whatever ended it) and, on a failure, `failure.json`; prints
+/// the summary; the error names the cause.
+fn finish_run(
+    args: &RunArgs,
+    scenario: &proto::Scenario,
+    out: &std::path::Path,
+    output: Option<orchestrator::TrialOutput>,
+    mut cause: Option<TrialError>,
+) -> Result<()> {
     let mut unwritten = None;
     if let Some(output) = &output {
         if cause.is_none() && !output.summary.complete {
@@ -805,19 +837,19 @@ fn run(args: RunArgs) -> Result<()> {
                 tick: output.modes.len() as u64,
             });
         }
-        if let Err(e) = output.write(&scenario, &out) {
+        if let Err(e) = output.write(scenario, out) {
             unwritten = Some(e);
         }
     }
     let failure = match (&cause, &unwritten) {
         (Some(cause), unwritten) => {
-            let mut failure = cause.failure_json(&scenario, args.engine);
+            let mut failure = cause.failure_json(scenario, args.engine);
             if let Some(TrialError::Write { failed, .. }) = unwritten {
                 failure["unwritten"] = serde_json::to_value(failed).expect("paths serialise");
             }
             Some(failure)
         }
-        (None, Some(unwritten)) => Some(unwritten.failure_json(&scenario, args.engine)),
+        (None, Some(unwritten)) => Some(unwritten.failure_json(scenario, args.engine)),
         (None, None) => None,
     };
     if let Some(output) = &output {
@@ -832,7 +864,7 @@ fn run(args: RunArgs) -> Result<()> {
     let Some(failure) = failure else {
         let output = output.expect("a trial without a failure has an output");
         if !args.quiet {
-            print_summary(&output.summary, &out)?;
+            print_summary(&output.summary, out)?;
         }
         return Ok(());
     };
@@ -844,7 +876,7 @@ fn run(args: RunArgs) -> Result<()> {
     }
     if let (Some(output), false) = (&output, args.quiet) {
         if unwritten.is_none() {
-            print_summary(&output.summary, &out)?;
+            print_summary(&output.summary, out)?;
         }
     }
     let see = match written {
