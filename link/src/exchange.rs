@@ -479,6 +479,8 @@ impl Exchange {
         if let Some(pacer) = self.pacer.as_mut() {
             pacer.restart();
         }
+        // A hold is no agent's silence: lateness is counted again from the next tick.
+        self.late_since.iter_mut().for_each(|l| *l = None);
     }
 
     /// The start of `tick`: in a real-time run, waits for its slot (an overrun is counted).

@@ -119,7 +119,8 @@ impl Watching {
     pub fn start(plan: &ViewPlan, scenario: &Scenario, engine: &str) -> Result<Watching> {
         let shared = Shared::new(&Scene::of(scenario, engine));
         let server = ViewServer::start(plan.addr, plan.token.clone(), shared.clone())?;
-        tracing::info!(url = %server.url(), "the live view is served");
+        // The address only: the token is in no log (a world's log may be read by others).
+        tracing::info!(addr = %server.addr(), "the live view is served");
         let foxglove = match plan.foxglove {
             Some(addr) => Some(FoxgloveFeed::start(addr, shared.clone(), scenario)?),
             None => None,
@@ -320,6 +321,12 @@ impl FoxgloveFeed {
         shared: Arc<Shared>,
         scenario: &Scenario,
     ) -> Result<FoxgloveFeed> {
+        if !addr.ip().is_loopback() {
+            bail!(
+                "--foxglove {addr}: Foxglove's WebSocket protocol carries no token, so it is \
+                 served on loopback only"
+            );
+        }
         let going = Arc::new(std::sync::atomic::AtomicBool::new(true));
         let (started, answer) = std::sync::mpsc::channel();
         let scenario = scenario.clone();

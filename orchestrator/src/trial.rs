@@ -347,7 +347,7 @@ impl TrialOutput {
         put("modes.csv", modes_csv(&self.modes).as_bytes());
         if !self.faults.is_empty() || !scenario.faults.is_default() {
             let json = serde_json::to_vec_pretty(&serde_json::json!({
-                "schema": "cogswarm.faults/1",
+                "schema": cogswarm_analysis::run_dir::FAULTS_SCHEMA,
                 "attempt": self.attempt,
                 "plan": scenario.faults,
                 "faults": self.faults,

@@ -139,11 +139,11 @@ impl ViewServer {
 }
 
 impl Drop for ViewServer {
+    /// Stops accepting and lets the accept thread go without waiting for it: a client that
+    /// never reads its answers may hold it, and must never hold up the end of a run.
     fn drop(&mut self) {
         self.server.unblock();
-        if let Some(thread) = self.thread.take() {
-            let _ = thread.join();
-        }
+        drop(self.thread.take());
     }
 }
 

@@ -663,13 +663,21 @@ pub fn serve_observed(
     }
     let mut observer: Box<dyn Observer> = match observe {
         Some(make) => {
-            let events = events.clone();
-            make(
+            let held = events.clone();
+            match make(
                 &scenario,
                 Box::new(move |tick| {
-                    let _ = events.publish(WorldEvent::Held { tick });
+                    let _ = held.publish(WorldEvent::Held { tick });
                 }),
-            )?
+            ) {
+                Ok(observer) => observer,
+                Err(e) => {
+                    let _ = events.publish(WorldEvent::Failed {
+                        reason: e.to_string(),
+                    });
+                    return Err(e);
+                }
+            }
         }
         None => Box::new(()),
     };
