@@ -4,7 +4,8 @@ decoding every message with rosbags from the schema the server advertised: nothi
 Foxglove SDK or of this project. Prints what it saw as JSON on stdout (tests/tests/live_view.rs).
 
 Usage: python foxglove_live.py ws://127.0.0.1:PORT ROBOT POSES
-  subscribes to /robot_ROBOT/pose, /arena and /rosout, and reads until POSES poses came (or 30 s).
+  subscribes to /robot_ROBOT/pose, /arena and /rosout, and reads until POSES poses and the arena
+  came (the server sends the arena again every 2 s), or 30 s passed.
 """
 
 import asyncio
@@ -43,7 +44,7 @@ async def main(url, robot, wanted):
         topics = {f"/robot_{robot}/pose", "/arena", "/rosout"}
         next_id = 1
         until = time.monotonic() + 30
-        while time.monotonic() < until and len(seen["poses"]) < wanted:
+        while time.monotonic() < until and (len(seen["poses"]) < wanted or not seen["arena"]):
             try:
                 message = await asyncio.wait_for(ws.recv(), timeout=until - time.monotonic())
             except asyncio.TimeoutError:
