@@ -312,7 +312,7 @@ pub struct FoxgloveFeed {
 }
 
 /// How often the arena is sent again, for Foxglove clients that connected after the start.
-const SCENE_EVERY: std::time::Duration = std::time::Duration::from_secs(2);
+const SCENE_EVERY: std::time::Duration = std::time::Duration::from_millis(500);
 
 impl FoxgloveFeed {
     /// Starts the server on `addr` and its feed from `shared`'s frames.

@@ -165,7 +165,7 @@ fn pause_step_resume(engine: &str) {
         "--robots",
         "12",
         "--steps",
-        "6000",
+        "30000",
         "--seed",
         "5",
         "--trajectory-every",
@@ -176,6 +176,10 @@ fn pause_step_resume(engine: &str) {
     let first = run.frame_until(Duration::from_secs(60), |f| tick_of(f) > 0);
     assert_eq!(first["robots"], 12);
     assert_eq!(first["x"].as_array().unwrap().len(), 12);
+    // Held at once: an in-process run of 12 robots is over in a second.
+    let (status, body) = run.call("POST", "/api/control?do=pause");
+    assert_eq!(status, 200, "{body}");
+    assert_eq!(body["paused"], true);
 
     // Refused: no token, another token, a bad control, an unknown path, a wrong method.
     let bare = format!("{}/api/frame", run.base);
@@ -197,12 +201,9 @@ fn pause_step_resume(engine: &str) {
     assert_eq!(run.call("GET", "/api/robot?id=99").0, 404);
     assert_eq!(run.call("GET", "/api/robot?id=x").0, 400);
 
-    let (status, body) = run.call("POST", "/api/control?do=pause");
-    assert_eq!(status, 200, "{body}");
-    assert_eq!(body["paused"], true);
     let held = run.frame_until(Duration::from_secs(10), |f| f["paused"] == true);
     let at = tick_of(&held);
-    assert!(at < 6000, "paused before the end: {held}");
+    assert!(at < 30000, "paused before the end: {held}");
     std::thread::sleep(Duration::from_millis(1500));
     let still = run.frame(0);
     assert_eq!(tick_of(&still), at, "a held clock does not tick");

@@ -5,7 +5,7 @@ Foxglove SDK or of this project. Prints what it saw as JSON on stdout (tests/tes
 
 Usage: python foxglove_live.py ws://127.0.0.1:PORT ROBOT POSES
   subscribes to /robot_ROBOT/pose, /arena and /rosout, and reads until POSES poses and the arena
-  came (the server sends the arena again every 2 s), or 30 s passed.
+  came (the server sends the arena again every 0.5 s), or 30 s passed.
 """
 
 import asyncio
