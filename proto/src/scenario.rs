@@ -649,6 +649,14 @@ impl Scenario {
         self.goals.iter().map(|g| g.goal_type).max().unwrap_or(0)
     }
 
+    /// Every goal as a drawing takes it: `[type, x, y, radius]` (the replay page, the live view).
+    pub fn goal_discs(&self) -> Vec<[f64; 4]> {
+        self.goals
+            .iter()
+            .map(|g| [f64::from(g.goal_type), g.x, g.y, g.radius])
+            .collect()
+    }
+
     /// All landmark positions, ring first, in id order.
     pub fn landmark_positions(&self) -> Vec<[f64; 2]> {
         let mut out = Vec::new();

@@ -60,11 +60,7 @@ impl Scene {
             hh: scenario.arena.height / 2.0,
             walls: scenario.arena.walls.clone(),
             landmarks: scenario.landmark_positions(),
-            goals: scenario
-                .goals
-                .iter()
-                .map(|g| [f64::from(g.goal_type), g.x, g.y, g.radius])
-                .collect(),
+            goals: scenario.goal_discs(),
         }
     }
 }
