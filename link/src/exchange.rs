@@ -149,11 +149,11 @@ pub trait Route {
     fn end(&mut self, ticks: u64, goal_types: u32) -> Result<(), TransportError>;
 }
 
-/// How an exchange is set up: the run's population and the admission's rules and bounds.
+/// How an exchange is set up: the run's population and the admission's rules and bounds. A
+/// world hub's options hold one ([`crate::hub::HubOptions::exchange`]).
+#[derive(Clone)]
 pub struct ExchangeOptions {
     pub robots: usize,
-    /// The run's tag (every message carries it).
-    pub tag: u64,
     /// The scenario each accepted agent builds its brain from.
     pub scenario_toml: String,
     /// The secret of the agents the orchestrator starts (`None`: any agent is admitted).
@@ -207,8 +207,10 @@ pub struct Exchange {
 }
 
 impl Exchange {
-    /// An exchange whose robots are all reached by `first`, but those `others` name.
+    /// An exchange of the run tagged `tag` (every message carries it) whose robots are all
+    /// reached by `first`, but those `others` name.
     pub fn new(
+        tag: u64,
         options: ExchangeOptions,
         first: Box<dyn Route>,
         others: Vec<(Box<dyn Route>, Vec<u32>)>,
@@ -249,7 +251,7 @@ impl Exchange {
         Ok(Exchange {
             here,
             robots: n,
-            tag: options.tag,
+            tag,
             external_secret: options.external_secret,
             deadline: options.deadline,
             hang: options.hang,

@@ -26,7 +26,7 @@ use proto::wire::{
     codec, BodyCommand, BodyReport, ClockReport, Control, DropCounts, EventEnvelope, FaultReply,
     SupervisorEnvelope, WorldEvent, PROTOCOL_VERSION,
 };
-use proto::{ClockParams, Command, PeerPose, Perception};
+use proto::{Command, PeerPose, Perception};
 use std::rc::Rc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -221,19 +221,12 @@ impl EventsOut {
     }
 }
 
-/// How a world hub is set up.
+/// How a world hub is set up: its exchange's options, and what the hub adds around them.
 pub struct HubOptions {
     pub run_id: String,
-    pub robots: usize,
-    /// The scenario each accepted agent builds its brain from.
-    pub scenario_toml: String,
-    pub secret: Option<u64>,
-    pub external_secret: Option<u64>,
-    pub external: Vec<u32>,
-    /// How long to wait for a robot's command before checking that its agent lives.
-    pub deadline: Duration,
-    /// A live agent silent for this long is declared hung.
-    pub hang: Duration,
+    /// The population, the admission's rules and the exchange's deadlines and clock (the tag is
+    /// the run id's).
+    pub exchange: ExchangeOptions,
     /// Admission's bound: how long to wait for every agent, the recorder and the supervisor
     /// to connect (`faults.admission_timeout_ms`).
     pub connect_timeout: Duration,
@@ -248,15 +241,10 @@ pub struct HubOptions {
     /// Robots whose bodies come through bridges (`bridge.robots`): their bridges join before
     /// tick 0 like the agents.
     pub bridged: Vec<u32>,
-    /// The lockstep, or the real-time clock (`[clock]`).
-    pub clock: ClockParams,
     /// Robots whose agents run on other hosts and join through their host's relay over Zenoh
     /// ([`crate::hosts`]), with the endpoints the world listens on. They join with
-    /// `external_secret`.
+    /// `exchange.external_secret`.
     pub remote: Option<RemoteHubOptions>,
-    /// The robots whose agents join this hub (`None`: every robot): an agent host's relay
-    /// serves its host's robots only.
-    pub serves: Option<Vec<u32>>,
 }
 
 /// The remote agents of a run: which robots (each with the one host it must run on, if
@@ -305,13 +293,13 @@ impl WorldHub {
         let tag = run::run_tag(&run_id);
         let config = run::run_config(&run_id)?;
         let node = run::create_node(&config, "world")?;
-        let limits = ServiceLimits::for_robots(options.robots)
+        let limits = ServiceLimits::for_robots(options.exchange.robots)
             .with_bridges(options.bridged.len())
-            .with_scenario_bytes(options.scenario_toml.len());
+            .with_scenario_bytes(options.exchange.scenario_toml.len());
         let perception = ports::create_perception(&node, &run_id, &limits)?;
         // Once the run's first service is ours: a second world of this run id failed above and
         // cannot take the doorbell of this one.
-        let doorbell = Doorbell::create(&run_id, options.robots)?;
+        let doorbell = Doorbell::create(&run_id, options.exchange.robots)?;
         let WorldServices {
             limits,
             perception,
@@ -332,7 +320,7 @@ impl WorldHub {
         ));
         // At once: an agent's join sent before the world subscribes would be lost.
         let local = LocalAgents::open(
-            options.robots,
+            options.exchange.robots,
             tag,
             node.config().clone(),
             perception,
@@ -380,13 +368,13 @@ impl WorldHub {
                 &run_id,
                 &limits,
                 &options.bridged,
-                options.secret,
-                options.external_secret,
+                options.exchange.secret,
+                options.exchange.external_secret,
             )?)
         };
         let mut others: Vec<(Box<dyn Route>, Vec<u32>)> = Vec::new();
         if let Some(r) = &options.remote {
-            let secret = options.external_secret.ok_or_else(|| {
+            let secret = options.exchange.external_secret.ok_or_else(|| {
                 TransportError::Protocol(
                     "remote robots need the secret their agents join with (the external secret)"
                         .into(),
@@ -394,7 +382,7 @@ impl WorldHub {
             })?;
             let gate = HostGate::open(HostGateOptions {
                 run_id: run_id.clone(),
-                robots: options.robots,
+                robots: options.exchange.robots,
                 remote: r
                     .robots
                     .iter()
@@ -403,26 +391,11 @@ impl WorldHub {
                     .collect(),
                 endpoints: r.endpoints.clone(),
                 secret,
-                scenario_toml: options.scenario_toml.clone(),
+                scenario_toml: options.exchange.scenario_toml.clone(),
             })?;
             others.push((Box::new(gate), r.robots.clone()));
         }
-        let exchange = Exchange::new(
-            ExchangeOptions {
-                robots: options.robots,
-                tag,
-                scenario_toml: options.scenario_toml.clone(),
-                secret: options.secret,
-                external_secret: options.external_secret,
-                external: options.external.clone(),
-                deadline: options.deadline,
-                hang: options.hang,
-                clock: options.clock.clone(),
-                serves: options.serves.clone(),
-            },
-            Box::new(local),
-            others,
-        )?;
+        let exchange = Exchange::new(tag, options.exchange.clone(), Box::new(local), others)?;
         Ok(WorldHub {
             tag,
             exchange,
@@ -435,7 +408,7 @@ impl WorldHub {
             bodies,
             pending_poses: Vec::new(),
             body_joins: Vec::new(),
-            refused_at_admission: vec![None; options.robots],
+            refused_at_admission: vec![None; options.exchange.robots],
             _pose: pose,
             _control: control,
             options,
@@ -486,7 +459,7 @@ impl WorldHub {
                     robot: join.robot,
                     node: join.node,
                     tick: self.exchange.join_tick(),
-                    scenario_toml: self.options.scenario_toml.clone(),
+                    scenario_toml: self.options.exchange.scenario_toml.clone(),
                 })?,
                 Err(reason) => {
                     self.control.publish(Control::JoinRefused {
@@ -543,7 +516,7 @@ impl WorldHub {
     /// still without an agent is one whose agents are started by hand, and its join was refused
     /// for the run's secret.
     pub fn admit(&mut self) -> Result<(), HubError> {
-        let n = self.options.robots;
+        let n = self.options.exchange.robots;
         let started = Instant::now();
         tracing::info!(run_id = %self.options.run_id, robots = n, "waiting for agents");
         loop {
@@ -552,7 +525,7 @@ impl WorldHub {
             }
             self.exchange.take_joins()?;
             for (robot, reason) in self.exchange.take_refusals() {
-                let by_hand = self.options.external.contains(&robot);
+                let by_hand = self.options.exchange.external.contains(&robot);
                 if by_hand && reason.contains("secret does not match") {
                     self.refused_at_admission[robot as usize] = Some(reason.clone());
                 }
@@ -670,7 +643,7 @@ impl WorldHub {
                 match codec::decode::<SupervisorEnvelope>(sample.payload()) {
                     Ok(e) if e.protocol != PROTOCOL_VERSION => drops.wrong_protocol += 1,
                     Ok(e) if e.run_tag != self.tag => drops.wrong_run += 1,
-                    Ok(e) if Some(e.secret) != self.options.secret => {
+                    Ok(e) if Some(e.secret) != self.options.exchange.secret => {
                         tracing::warn!("a supervisor message without the run's secret dropped");
                         drops.wrong_robot += 1;
                     }
@@ -802,7 +775,7 @@ impl WorldHub {
                     tracing::warn!(robot, %e, "the supervisor could not kill the hung agent");
                 }
                 self.exchange
-                    .confirm_gone(robot as usize, self.options.deadline);
+                    .confirm_gone(robot as usize, self.options.exchange.deadline);
             } else {
                 self.exchange.forget(robot as usize);
             }

@@ -2,6 +2,7 @@
 //! iceoryx2 services and doorbell, no spawned process): the join with its secret check, one
 //! tick's exchange read in place, and the end of the run.
 
+use link::exchange::ExchangeOptions;
 use link::hub::{HubOptions, WorldHub};
 use link::{AgentLink, JoinError, JoinOptions, Next};
 use proto::{Command, PeerPose, Scenario};
@@ -28,22 +29,24 @@ fn an_agent_joins_with_the_secret_steps_one_tick_and_sees_the_end() {
         std::thread::spawn(move || {
             let mut hub = WorldHub::create(HubOptions {
                 run_id,
-                robots: 1,
-                scenario_toml,
-                secret: Some(42),
-                external_secret: None,
-                external: Vec::new(),
-                deadline: Duration::from_secs(5),
-                hang: Duration::from_secs(15),
+                exchange: ExchangeOptions {
+                    robots: 1,
+                    scenario_toml,
+                    secret: Some(42),
+                    external_secret: None,
+                    external: Vec::new(),
+                    deadline: Duration::from_secs(5),
+                    hang: Duration::from_secs(15),
+                    clock: proto::ClockParams::default(),
+                    serves: None,
+                },
                 connect_timeout: Duration::from_secs(20),
                 bounds: link::hub::HubBounds::default(),
                 supervised: false,
                 needs_supervisor: false,
                 stop: Arc::new(AtomicBool::new(false)),
                 bridged: Vec::new(),
-                clock: proto::ClockParams::default(),
                 remote: None,
-                serves: None,
             })
             .expect("the world's services");
             hub.admit().expect("the agent joins");

@@ -14,6 +14,7 @@
 use crate::children::{executable, RunPlace, Supervision, EXIT_GRACE};
 use crate::trial::ProcessError;
 use link::hosts::{local_run_id, HostJoin, HostLink, HostNext};
+use link::exchange::ExchangeOptions;
 use link::hub::{HubBounds, HubError, HubOptions, WorldHub};
 use link::remote::RemoteEndpoints;
 use link::run::{check_run_id, run_tag};
@@ -154,23 +155,25 @@ pub fn serve(options: &RelayOptions) -> Result<Vec<AgentOutcome>, RelayError> {
     let scenario_toml = scenario.to_toml_string();
     let mut hub = WorldHub::create(HubOptions {
         run_id: local_id.clone(),
-        robots: n,
-        scenario_toml,
-        secret: Some(local_secret),
-        external_secret: None,
-        external: Vec::new(),
-        deadline,
-        hang: deadline * plan.hang_ticks_to_crash,
+        exchange: ExchangeOptions {
+            robots: n,
+            scenario_toml,
+            secret: Some(local_secret),
+            external_secret: None,
+            external: Vec::new(),
+            deadline,
+            hang: deadline * plan.hang_ticks_to_crash,
+            // The world's clock paces the run; the relay answers as soon as it can.
+            clock: ClockParams::default(),
+            serves: Some(options.robots.clone()),
+        },
         connect_timeout: WaitBound::ADMISSION.duration(plan),
         bounds: HubBounds::of(plan),
         supervised: false,
         needs_supervisor: false,
         stop: options.stop.clone(),
         bridged: Vec::new(),
-        // The world's clock paces the run; the relay answers as soon as it can.
-        clock: ClockParams::default(),
         remote: None,
-        serves: Some(options.robots.clone()),
     })?;
     let here = std::env::current_dir().map_err(|source| ProcessError::Io {
         path: ".".into(),

@@ -239,9 +239,9 @@ fn run_attempt(
     let socket = scratch.join("world.sock");
     let route = SocketRoute::bind(&socket, n).map_err(crate::trial::ProcessError::from)?;
     let exchange = Exchange::new(
+        run_tag(&run_id),
         ExchangeOptions {
             robots: n,
-            tag: run_tag(&run_id),
             scenario_toml: scenario.to_toml_string(),
             secret: Some(secret),
             external_secret: None,

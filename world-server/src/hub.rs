@@ -8,6 +8,7 @@ use crate::external::ExternalBodies;
 use crate::lockstep::{self, AgentFaults, Agents, Interrupt, LockstepError, Observer, TickSink};
 use crate::World;
 use link::body_hub::BodyReading;
+use link::exchange::ExchangeOptions;
 use link::hub::{EventsOut, HubBounds, HubError, HubOptions, RemoteHubOptions, WorldHub};
 use link::remote::{RemoteEndpoints, TlsFiles};
 use link::secret::{secret_from_env, EXTERNAL_SECRET_ENV, SECRET_ENV};
@@ -355,7 +356,7 @@ impl AgentFaults for HubAgents {
         if let Some(e) = self.ask(tick, FaultAction::KillAgent { robot })?.error {
             tracing::warn!(robot, %e, "the supervisor could not kill the agent");
         }
-        let deadline = self.hub.options().deadline;
+        let deadline = self.hub.options().exchange.deadline;
         if !self.hub.confirm_gone(robot as usize, deadline) {
             tracing::warn!(robot, "the killed agent's node still looks alive");
         }
@@ -618,22 +619,24 @@ pub fn serve_observed(
     };
     let mut hub = WorldHub::create(HubOptions {
         run_id: options.run_id.clone(),
-        robots: n,
-        scenario_toml: scenario.to_toml_string(),
-        secret,
-        external_secret,
-        external: admitted_by_hand,
-        deadline,
-        hang,
+        exchange: ExchangeOptions {
+            robots: n,
+            scenario_toml: scenario.to_toml_string(),
+            secret,
+            external_secret,
+            external: admitted_by_hand,
+            deadline,
+            hang,
+            clock: scenario.clock.clone(),
+            serves: None,
+        },
         connect_timeout,
         bounds: HubBounds::of(&plan),
         supervised,
         needs_supervisor: faults.needs_supervisor(),
         stop: stop.clone(),
         bridged: scenario.bridge.robots.clone(),
-        clock: scenario.clock.clone(),
         remote: options.remote.clone(),
-        serves: None,
     })?;
     match hub.admit() {
         Ok(()) => {}
