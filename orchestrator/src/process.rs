@@ -22,7 +22,7 @@ use link::run as transport;
 use link::secret::{fresh_secret, secret_from_env, EXTERNAL_SECRET_ENV, SECRET_ENV};
 use link::SupervisorLink;
 use proto::faults::FaultAction;
-use proto::wire::{DropCounts, FaultReply, WorldEvent};
+use proto::wire::{BodyReport, ClockReport, DropCounts, FaultReply, WorldEvent};
 use proto::Scenario;
 use std::path::{Path, PathBuf};
 use std::process::Child;
@@ -258,85 +258,95 @@ fn remote_world_args(remote: &link::hub::RemoteHubOptions) -> Vec<String> {
     args
 }
 
-/// Checks one of the world's fault requests against the plan; a request the plan could not have
-/// produced is counted (`dropped.off_plan_requests`) and logged, and `true` says: refuse it.
-fn refuse_off_plan(
-    requests: &mut RequestCheck,
-    dropped: &mut DropCounts,
-    tick: u64,
-    action: FaultAction,
-    running: bool,
-) -> bool {
-    match requests.check(tick, action, running) {
-        Ok(()) => false,
-        Err(reason) => {
-            tracing::error!(tick, ?action, %reason, "a fault request off the plan refused");
-            dropped.off_plan_requests += 1;
-            true
+/// The files and folders of one attempt, in its scratch directory (the logs may lie elsewhere).
+struct RunFiles {
+    /// The children's logs: `--log-dir`, else the scratch directory's `logs/`; a retry keeps
+    /// the first attempt's and writes its own to `attempt-<k>/` beside them.
+    logs: PathBuf,
+    /// The world's log, in `logs`.
+    world_log: PathBuf,
+    /// The scenario, as the world reads it.
+    scenario: PathBuf,
+    /// Where the agents write their maps at the end (`--dump-maps`).
+    maps: PathBuf,
+    /// Where the agents checkpoint, when the scenario makes checkpoints.
+    checkpoints: Option<PathBuf>,
+    /// Where a watched run's agents write checkpoints for the view's maps.
+    view_maps: Option<PathBuf>,
+}
+
+impl RunFiles {
+    /// Creates the logs' folder, writes the scenario and creates the checkpoints' folders.
+    fn prepare(
+        scenario: &Scenario,
+        options: &TrialOptions,
+        scratch: &Path,
+        attempt: u32,
+    ) -> Result<RunFiles, ProcessError> {
+        let logs = options
+            .log_dir
+            .clone()
+            .unwrap_or_else(|| scratch.join("logs"));
+        // A retry keeps the first attempt's logs: its own go to `attempt-<k>/` beside them.
+        let logs = if attempt > 0 {
+            logs.join(format!("attempt-{attempt}"))
+        } else {
+            logs
+        };
+        create_dir(&logs)?;
+        let scenario_path = scratch.join("scenario.toml");
+        std::fs::write(&scenario_path, scenario.to_toml_string()).map_err(|source| {
+            ProcessError::Io {
+                path: scenario_path.display().to_string(),
+                source,
+            }
+        })?;
+        let checkpoints = scenario
+            .faults
+            .checkpoints()
+            .then(|| scratch.join("checkpoints"));
+        // A watched run's agents write checkpoints for the view's maps; where the scenario makes
+        // none, they go to a folder of their own that no restart reads.
+        let view_maps = match (&options.view, &checkpoints) {
+            (None, _) => None,
+            (Some(_), Some(dir)) => Some(dir.clone()),
+            (Some(_), None) => Some(scratch.join("view-maps")),
+        };
+        for dir in checkpoints.iter().chain(&view_maps) {
+            create_dir(dir)?;
         }
+        Ok(RunFiles {
+            world_log: logs.join("world.log"),
+            logs,
+            scenario: scenario_path,
+            maps: scratch.join("maps"),
+            checkpoints,
+            view_maps,
+        })
     }
 }
 
-fn run_in(
-    scenario: &Scenario,
-    options: &TrialOptions,
-    run_id: &str,
-    (secret, user_secret): (u64, Option<u64>),
-    scratch: &Path,
-    started: Instant,
-    attempt: u32,
-) -> Result<TrialOutput, TrialError> {
-    let n = scenario.robot_count();
-    let logs = options
-        .log_dir
-        .clone()
-        .unwrap_or_else(|| scratch.join("logs"));
-    // A retry keeps the first attempt's logs: its own go to `attempt-<k>/` beside them.
-    let logs = if attempt > 0 {
-        logs.join(format!("attempt-{attempt}"))
-    } else {
-        logs
-    };
-    std::fs::create_dir_all(&logs).map_err(|source| ProcessError::Io {
-        path: logs.display().to_string(),
+/// Creates `dir` and its parents.
+fn create_dir(dir: &Path) -> Result<(), ProcessError> {
+    std::fs::create_dir_all(dir).map_err(|source| ProcessError::Io {
+        path: dir.display().to_string(),
         source,
-    })?;
-    let scenario_path = scratch.join("scenario.toml");
-    std::fs::write(&scenario_path, scenario.to_toml_string()).map_err(|source| {
-        ProcessError::Io {
-            path: scenario_path.display().to_string(),
-            source,
-        }
-    })?;
-    let maps_dir = scratch.join("maps");
-    let checkpoint_dir = scenario
-        .faults
-        .checkpoints()
-        .then(|| scratch.join("checkpoints"));
-    // A watched run's agents write checkpoints for the view's maps; where the scenario makes
-    // none, they go to a folder of their own that no restart reads.
-    let view_maps = match (&options.view, &checkpoint_dir) {
-        (None, _) => None,
-        (Some(_), Some(dir)) => Some(dir.clone()),
-        (Some(_), None) => Some(scratch.join("view-maps")),
-    };
-    for dir in checkpoint_dir.iter().chain(&view_maps) {
-        std::fs::create_dir_all(dir).map_err(|source| ProcessError::Io {
-            path: dir.display().to_string(),
-            source,
-        })?;
-    }
+    })
+}
 
-    let exe = executable()?;
-    let world_log = logs.join("world.log");
-    let place = RunPlace {
-        run_id,
-        secret,
-        scratch,
-    };
+/// Starts the world process: on the run's scenario, leaving the external and remote robots to
+/// agents started by others, serving the live view if the run is watched.
+fn spawn_world(
+    exe: &Path,
+    place: &RunPlace,
+    files: &RunFiles,
+    options: &TrialOptions,
+    user_secret: Option<u64>,
+    attempt: u32,
+) -> Result<Child, ProcessError> {
     let mut world_args = vec![
         "--scenario".into(),
-        place.arg(&scenario_path),
+        place.arg(&files.scenario),
         "--attempt".into(),
         attempt.to_string(),
     ];
@@ -351,7 +361,7 @@ fn run_in(
         .map(|s| (EXTERNAL_SECRET_ENV, s.to_string()))
         .into_iter()
         .collect();
-    if let (Some(plan), Some(dir)) = (&options.view, &view_maps) {
+    if let (Some(plan), Some(dir)) = (&options.view, &files.view_maps) {
         world_args.extend([
             "--view-addr".into(),
             plan.addr.to_string(),
@@ -365,36 +375,26 @@ fn run_in(
         }
         world_env.push((crate::live::VIEW_TOKEN_ENV, plan.token.clone()));
     }
-    let world = spawn_role(
-        &exe,
-        &place,
+    spawn_role(
+        exe,
+        place,
         "world",
         &world_args,
-        log_file(&world_log, false)?,
+        log_file(&files.world_log, false)?,
         &world_env,
         "the world".into(),
-    )?;
-    let mut swarm = Swarm {
-        world,
-        agents: Vec::with_capacity(n),
-    };
-    let remote_robots: Vec<u32> = options
-        .remote
-        .as_ref()
-        .map(|r| r.robots.clone())
-        .unwrap_or_default();
-    let supervision = Supervision {
-        remote: &remote_robots,
-        exe,
-        logs: &logs,
-        place,
-        secret,
-        maps_dir: options.dump_maps.then(|| maps_dir.clone()),
-        save_maps: options.save_maps.clone(),
-        checkpoint_dir: checkpoint_dir.clone(),
-        view_maps: view_maps.clone(),
-    };
-    // The recorder connects before the world starts its clock: the world waits for it.
+    )
+}
+
+/// Connects this process to the world as its recorder and supervisor. It connects before the
+/// world starts its clock: the world waits for it. A world that dies meanwhile fails the
+/// attempt, after its agents were given time to exit.
+fn connect_supervisor(
+    run_id: &str,
+    secret: u64,
+    swarm: &mut Swarm,
+    world_log: &Path,
+) -> Result<SupervisorLink, TrialError> {
     let mut world_exit: Option<String> = None;
     let connected = SupervisorLink::connect(
         run_id,
@@ -408,26 +408,32 @@ fn run_in(
             _ => None,
         },
     );
-    let mut link = match connected {
-        Ok(link) => link,
-        Err(e) => {
-            return Err(match world_exit {
-                Some(status) => ProcessError::WorldDied {
-                    status,
-                    log: world_log.display().to_string(),
-                    tick: 0,
-                    agents: Box::new(swarm.watch_agents_exit(EXIT_GRACE)),
-                    gathered: None,
-                },
-                None => ProcessError::from(e),
-            }
-            .into())
+    connected.map_err(|e| {
+        match world_exit {
+            Some(status) => ProcessError::WorldDied {
+                status,
+                log: world_log.display().to_string(),
+                tick: 0,
+                agents: Box::new(swarm.watch_agents_exit(EXIT_GRACE)),
+                gathered: None,
+            },
+            None => ProcessError::from(e),
         }
-    };
-    // The agents start once the world's services exist: they join at once, in robot-id order of
-    // their start, rather than racing each other (and any process started by hand) in retries.
-    for id in 0..n {
-        if remote_robots.contains(&(id as u32)) {
+        .into()
+    })
+}
+
+/// Starts one agent process per robot, in robot-id order, but for the robots left to others
+/// (external agents, remote hosts' relays).
+fn spawn_agents(
+    swarm: &mut Swarm,
+    supervision: &Supervision,
+    options: &TrialOptions,
+    robots: usize,
+) -> Result<(), ProcessError> {
+    let run_id = supervision.place.run_id;
+    for id in 0..robots {
+        if supervision.remote.contains(&(id as u32)) {
             tracing::info!(
                 robot = id,
                 run_id,
@@ -444,254 +450,484 @@ fn run_in(
         let child = supervision.spawn_agent(id, false)?;
         swarm.agents.push(Some(child));
     }
+    Ok(())
+}
 
-    let mut requests = RequestCheck::new(
-        &scenario.faults,
-        scenario.seed,
-        scenario.trial,
-        n,
-        scenario.steps,
-        attempt,
-    );
-    let mut recorder = Recorder::new(scenario, options.trajectory_every);
-    let mut dropped = DropCounts::default();
-    let mut clock = None;
-    let mut bodies = Vec::new();
-    let mut stop_sent = false;
-    let mut stop_deadline = None;
-    let mut finished = false;
-    let mut last_reap = Instant::now();
-    // Tick 0 of a bridged run may wait for first poses (`bridge.first_pose_timeout_ms`).
+/// The progress watchdog of a run: `--watchdog`, else [`default_watchdog`], but never shorter
+/// than tick 0 of a bridged run may wait for first poses (`bridge.first_pose_timeout_ms`).
+fn progress_watchdog(scenario: &Scenario, options: &TrialOptions) -> Duration {
     let first_pose = match scenario.bridge.robots.is_empty() {
         true => Duration::ZERO,
         false => Duration::from_millis(scenario.bridge.first_pose_timeout_ms) + WATCHDOG_SLACK,
     };
-    let watchdog = options
+    options
         .watchdog
-        .unwrap_or_else(|| default_watchdog(&scenario.faults).max(first_pose));
-    let mut last_event = Instant::now();
-    let mut ticking = false;
-    while !finished {
-        if options.stop.load(Ordering::Relaxed) && !stop_sent {
-            // SAFETY: kill(2) on our own child's pid.
-            unsafe {
-                libc::kill(swarm.world.id() as i32, libc::SIGTERM);
-            }
-            stop_sent = true;
-            stop_deadline = Some(Instant::now() + EXIT_GRACE);
-        }
-        let mut got_any = false;
-        while let Some(event) = link.receive(&mut dropped).map_err(ProcessError::from)? {
-            got_any = true;
-            match event {
-                WorldEvent::Started { robots } => {
-                    ticking = true;
-                    tracing::info!(robots, run_id, "every agent joined, tick 0");
-                }
-                WorldEvent::Refused { robot, reason } => {
-                    tracing::warn!(robot, %reason, "the world refused an agent");
-                }
-                WorldEvent::Held { tick } => {
-                    tracing::debug!(tick, "a viewer holds the clock");
-                }
-                WorldEvent::Tick(record) => {
-                    recorder.record_tick(
-                        record.tick,
-                        &record.commands,
-                        &record.poses,
-                        &record.events,
-                    );
-                    if let Some(progress) = &options.progress {
-                        progress(record.tick + 1);
-                    }
-                }
-                WorldEvent::Fault(record) => {
-                    tracing::info!(?record, "fault");
-                    recorder.record_fault(record);
-                }
-                WorldEvent::FaultRequest {
-                    tick,
-                    action: FaultAction::KillWorld,
-                    ..
-                } if refuse_off_plan(
-                    &mut requests,
-                    &mut dropped,
-                    tick,
-                    FaultAction::KillWorld,
-                    false,
-                ) => {}
-                WorldEvent::FaultRequest {
-                    tick,
-                    action: FaultAction::KillWorld,
-                    ..
-                } => {
-                    tracing::warn!(tick, "killing the world, as the fault plan says");
-                    let _ = swarm.world.kill();
-                    let _ = swarm.world.wait();
-                    let agents = swarm.watch_agents_exit(EXIT_GRACE);
-                    tracing::warn!(tick, %agents, "the world is dead");
-                    return Err(TrialError::WorldKilled {
-                        tick,
-                        agents: Some(Box::new(agents)),
-                        gathered: gathered(recorder, started, dropped, attempt),
-                    });
-                }
-                WorldEvent::FaultRequest { id, tick, action } => {
-                    // A restarted robot's old agent may still be on its way out.
-                    let grace = match action {
-                        FaultAction::RestartAgent { .. } => EXIT_GRACE / 2,
-                        _ => Duration::ZERO,
-                    };
-                    let robot = action_robot(action);
-                    // A remote agent runs on another host, out of our sight: the world found it
-                    // silent (a stall kill) only while it ran, and restarts it only once lost.
-                    let running = if remote_robots.contains(&(robot as u32)) {
-                        !matches!(action, FaultAction::RestartAgent { .. })
-                    } else {
-                        swarm.agent_running(robot, grace)
-                    };
-                    let mut reply =
-                        if refuse_off_plan(&mut requests, &mut dropped, tick, action, running) {
-                            FaultReply {
-                                id,
-                                error: Some(format!(
-                                    "refused: {action:?} at tick {tick} is not in the fault plan"
-                                )),
-                                checkpoint: None,
-                                checkpoint_error: None,
-                            }
-                        } else {
-                            supervision.act(&mut swarm.agents, tick, action)
-                        };
-                    reply.id = id;
-                    if let Some(e) = &reply.error {
-                        tracing::warn!(?action, tick, %e, "a fault request failed");
-                    }
-                    link.answer(reply).map_err(ProcessError::from)?;
-                }
-                WorldEvent::Finished {
-                    dropped: d,
-                    clock: c,
-                    bodies: b,
-                    ..
-                } => {
-                    dropped.add(&d);
-                    if c.overruns > 0 || c.late_commands > 0 {
-                        tracing::warn!(
-                            overruns = c.overruns,
-                            max_overrun_ms = c.max_overrun_ms,
-                            late_commands = c.late_commands,
-                            "the real-time clock did not keep every tick"
-                        );
-                    }
-                    clock = Some(c);
-                    bodies = b;
-                    finished = true;
-                    break;
-                }
-                WorldEvent::Failed { reason } => {
-                    return Err(ProcessError::WorldFailed(reason).into());
-                }
-            }
-        }
-        if finished {
-            break;
-        }
-        if got_any {
-            last_event = Instant::now();
-        } else if !stop_sent && last_event.elapsed() > watchdog {
-            tracing::error!(
-                after_s = watchdog.as_secs_f64(),
-                tick = recorder.ticks_done(),
-                "the world sent nothing within the progress watchdog: killing it"
-            );
-            let _ = swarm.world.kill();
-            let _ = swarm.world.wait();
-            let agents = swarm.watch_agents_exit(EXIT_GRACE);
-            return Err(ProcessError::Stalled {
-                after: watchdog,
-                log: world_log.display().to_string(),
-                tick: recorder.ticks_done(),
-                agents: Box::new(agents),
-                gathered: gathered(recorder, started, dropped, attempt),
-            }
-            .into());
-        }
-        if last_reap.elapsed() >= REAP_EVERY {
-            swarm.reap_exited();
-            last_reap = Instant::now();
-            if !ticking && !stop_sent {
-                // An agent that dies before tick 0 would stall admission until its timeout (and
-                // count as joined): fail at once, naming it.
-                if let Some((robot, status)) = swarm.first_exited_agent() {
-                    tracing::error!(robot, %status, "an agent died during admission");
-                    swarm.wind_down(Duration::ZERO);
-                    return Err(ProcessError::AgentDiedAtAdmission {
-                        robot,
-                        status,
-                        log: supervision.agent_log(robot).display().to_string(),
-                    }
-                    .into());
-                }
-            }
-        }
-        if !got_any {
-            if let Ok(Some(status)) = swarm.world.try_wait() {
-                // Drain what it published before exiting, then give up.
-                if link.has_events() {
-                    continue;
-                }
-                if stop_sent {
-                    break;
-                }
-                let agents = swarm.watch_agents_exit(EXIT_GRACE);
-                return Err(ProcessError::WorldDied {
-                    status: status.to_string(),
-                    log: world_log.display().to_string(),
-                    tick: recorder.ticks_done(),
-                    agents: Box::new(agents),
-                    gathered: gathered(recorder, started, dropped, attempt),
-                }
-                .into());
-            }
-            if stop_deadline.is_some_and(|d| Instant::now() > d) {
-                tracing::warn!("the world did not stop in time; killing the swarm");
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(2));
-        }
-    }
-    // Let go of the events first: the world waits for that to exit.
-    link.close_events();
-    swarm.wind_down(EXIT_GRACE);
-    drop(link);
-
-    let maps = if options.dump_maps {
-        Some(read_maps(&maps_dir, n)?)
-    } else {
-        None
-    };
-    let mut output =
-        recorder.into_output(EngineKind::Process, started, maps, Some(dropped), attempt);
-    output.clock = clock;
-    output.bodies = bodies;
-    Ok(output)
+        .unwrap_or_else(|| default_watchdog(&scenario.faults).max(first_pose))
 }
 
-/// What a run that ends early gathered up to then (no maps: the agents did not write theirs).
-fn gathered(
-    recorder: Recorder,
+/// Starts the run's processes (the world, then the recorder's link, then the agents) and
+/// watches the attempt to its end.
+fn run_in(
+    scenario: &Scenario,
+    options: &TrialOptions,
+    run_id: &str,
+    (secret, user_secret): (u64, Option<u64>),
+    scratch: &Path,
     started: Instant,
-    dropped: DropCounts,
     attempt: u32,
-) -> Option<Box<TrialOutput>> {
-    Some(Box::new(recorder.into_output(
-        EngineKind::Process,
+) -> Result<TrialOutput, TrialError> {
+    let n = scenario.robot_count();
+    let files = RunFiles::prepare(scenario, options, scratch, attempt)?;
+    let exe = executable()?;
+    let place = RunPlace {
+        run_id,
+        secret,
+        scratch,
+    };
+    let world = spawn_world(&exe, &place, &files, options, user_secret, attempt)?;
+    let mut swarm = Swarm {
+        world,
+        agents: Vec::with_capacity(n),
+    };
+    let remote_robots: Vec<u32> = options
+        .remote
+        .as_ref()
+        .map(|r| r.robots.clone())
+        .unwrap_or_default();
+    let supervision = Supervision {
+        remote: &remote_robots,
+        exe,
+        logs: &files.logs,
+        place,
+        secret,
+        maps_dir: options.dump_maps.then(|| files.maps.clone()),
+        save_maps: options.save_maps.clone(),
+        checkpoint_dir: files.checkpoints.clone(),
+        view_maps: files.view_maps.clone(),
+    };
+    let link = connect_supervisor(run_id, secret, &mut swarm, &files.world_log)?;
+    // The agents start once the world's services exist: they join at once, in robot-id order of
+    // their start, rather than racing each other (and any process started by hand) in retries.
+    spawn_agents(&mut swarm, &supervision, options, n)?;
+    RunningTrial {
+        options,
+        run_id,
+        files: &files,
+        robots: n,
         started,
-        None,
-        Some(dropped),
         attempt,
-    )))
+        link,
+        swarm,
+        supervision,
+        requests: RequestCheck::new(
+            &scenario.faults,
+            scenario.seed,
+            scenario.trial,
+            n,
+            scenario.steps,
+            attempt,
+        ),
+        recorder: Recorder::new(scenario, options.trajectory_every),
+        dropped: DropCounts::default(),
+        watchdog: progress_watchdog(scenario, options),
+        last_event: Instant::now(),
+        last_reap: Instant::now(),
+        ticking: false,
+        stop_deadline: None,
+    }
+    .run()
+}
+
+/// An attempt whose processes run: its children and their supervision, the link to the world,
+/// what the world reported so far, and the event loop's clocks.
+struct RunningTrial<'a> {
+    options: &'a TrialOptions,
+    run_id: &'a str,
+    files: &'a RunFiles,
+    robots: usize,
+    started: Instant,
+    attempt: u32,
+    /// Before `swarm`: on an early return the link goes before the children are killed.
+    link: SupervisorLink,
+    swarm: Swarm,
+    supervision: Supervision<'a>,
+    /// The fault plan, to check the world's requests against.
+    requests: RequestCheck,
+    recorder: Recorder,
+    dropped: DropCounts,
+    /// How long the world may send nothing before it is taken for stalled.
+    watchdog: Duration,
+    last_event: Instant,
+    /// When exited agents were last reaped.
+    last_reap: Instant,
+    /// Whether tick 0 came (every agent joined).
+    ticking: bool,
+    /// Once a stop (Ctrl-C, a signal) was passed on to the world: until when it may take to exit.
+    stop_deadline: Option<Instant>,
+}
+
+/// How the event loop ends.
+enum End {
+    /// The world finished the run, with how its clock kept time and what its bridges sent.
+    Finished {
+        clock: ClockReport,
+        bodies: Vec<BodyReport>,
+    },
+    /// The run was stopped: the world exited, or did not in time.
+    Stopped,
+    /// The fault plan kills the world at `tick`.
+    KillWorld { tick: u64 },
+    /// The world sent nothing within the progress watchdog.
+    Stalled,
+    /// The world exited on its own, with this status.
+    WorldDied { status: String },
+}
+
+/// What one read of the world's events came to.
+enum Heard {
+    Nothing,
+    Events,
+    End(End),
+}
+
+impl RunningTrial<'_> {
+    /// Watches the world's events to the end of the attempt and ends it.
+    fn run(mut self) -> Result<TrialOutput, TrialError> {
+        match self.watch()? {
+            End::Finished { clock, bodies } => self.wind_down(Some(clock), bodies),
+            End::Stopped => self.wind_down(None, Vec::new()),
+            End::KillWorld { tick } => Err(self.kill_world(tick)),
+            End::Stalled => Err(self.stalled()),
+            End::WorldDied { status } => Err(self.world_died(status)),
+        }
+    }
+
+    /// The event loop: passes a stop on, reads the world's events, and watches the world's
+    /// silence, the agents' deaths before tick 0 and the world's exit.
+    fn watch(&mut self) -> Result<End, TrialError> {
+        loop {
+            self.pass_on_stop();
+            let heard = match self.read_events()? {
+                Heard::End(end) => return Ok(end),
+                Heard::Events => true,
+                Heard::Nothing => false,
+            };
+            if heard {
+                self.last_event = Instant::now();
+            } else if !self.stop_sent() && self.last_event.elapsed() > self.watchdog {
+                return Ok(End::Stalled);
+            }
+            self.reap_agents()?;
+            if !heard {
+                if let Some(end) = self.when_quiet() {
+                    return Ok(end);
+                }
+            }
+        }
+    }
+
+    fn stop_sent(&self) -> bool {
+        self.stop_deadline.is_some()
+    }
+
+    /// Once the run is asked to stop: asks the world to (SIGTERM), giving it `EXIT_GRACE`.
+    fn pass_on_stop(&mut self) {
+        if self.options.stop.load(Ordering::Relaxed) && !self.stop_sent() {
+            // SAFETY: kill(2) on our own child's pid.
+            unsafe {
+                libc::kill(self.swarm.world.id() as i32, libc::SIGTERM);
+            }
+            self.stop_deadline = Some(Instant::now() + EXIT_GRACE);
+        }
+    }
+
+    /// Reads and acts on every event the world published so far, up to one that ends the loop.
+    fn read_events(&mut self) -> Result<Heard, TrialError> {
+        let mut heard = Heard::Nothing;
+        while let Some(event) = self
+            .link
+            .receive(&mut self.dropped)
+            .map_err(ProcessError::from)?
+        {
+            heard = Heard::Events;
+            if let Some(end) = self.on_event(event)? {
+                return Ok(Heard::End(end));
+            }
+        }
+        Ok(heard)
+    }
+
+    /// Acts on one event of the world; `Some` when it ends the loop.
+    fn on_event(&mut self, event: WorldEvent) -> Result<Option<End>, TrialError> {
+        match event {
+            WorldEvent::Started { robots } => {
+                self.ticking = true;
+                tracing::info!(robots, run_id = self.run_id, "every agent joined, tick 0");
+            }
+            WorldEvent::Refused { robot, reason } => {
+                tracing::warn!(robot, %reason, "the world refused an agent");
+            }
+            WorldEvent::Held { tick } => {
+                tracing::debug!(tick, "a viewer holds the clock");
+            }
+            WorldEvent::Tick(record) => {
+                self.recorder.record_tick(
+                    record.tick,
+                    &record.commands,
+                    &record.poses,
+                    &record.events,
+                );
+                if let Some(progress) = &self.options.progress {
+                    progress(record.tick + 1);
+                }
+            }
+            WorldEvent::Fault(record) => {
+                tracing::info!(?record, "fault");
+                self.recorder.record_fault(record);
+            }
+            WorldEvent::FaultRequest {
+                tick,
+                action: FaultAction::KillWorld,
+                ..
+            } => {
+                // Refused, it is not carried out: the world waits for its death, not an answer.
+                if !self.refuse_off_plan(tick, FaultAction::KillWorld, false) {
+                    return Ok(Some(End::KillWorld { tick }));
+                }
+            }
+            WorldEvent::FaultRequest { id, tick, action } => {
+                self.on_fault_request(id, tick, action)?;
+            }
+            WorldEvent::Finished {
+                dropped,
+                clock,
+                bodies,
+                ..
+            } => return Ok(Some(self.on_finished(&dropped, clock, bodies))),
+            WorldEvent::Failed { reason } => {
+                return Err(ProcessError::WorldFailed(reason).into());
+            }
+        }
+        Ok(None)
+    }
+
+    /// Checks one of the world's fault requests against the plan; a request the plan could not
+    /// have produced is counted (`dropped.off_plan_requests`) and logged, and `true` says:
+    /// refuse it.
+    fn refuse_off_plan(&mut self, tick: u64, action: FaultAction, running: bool) -> bool {
+        match self.requests.check(tick, action, running) {
+            Ok(()) => false,
+            Err(reason) => {
+                tracing::error!(tick, ?action, %reason, "a fault request off the plan refused");
+                self.dropped.off_plan_requests += 1;
+                true
+            }
+        }
+    }
+
+    /// Carries out the world's fault request `id` on an agent (kill, stop, resume, restart),
+    /// unless the plan could not have produced it, and answers it.
+    fn on_fault_request(
+        &mut self,
+        id: u64,
+        tick: u64,
+        action: FaultAction,
+    ) -> Result<(), TrialError> {
+        // A restarted robot's old agent may still be on its way out.
+        let grace = match action {
+            FaultAction::RestartAgent { .. } => EXIT_GRACE / 2,
+            _ => Duration::ZERO,
+        };
+        let robot = action_robot(action);
+        // A remote agent runs on another host, out of our sight: the world found it
+        // silent (a stall kill) only while it ran, and restarts it only once lost.
+        let running = if self.supervision.remote.contains(&(robot as u32)) {
+            !matches!(action, FaultAction::RestartAgent { .. })
+        } else {
+            self.swarm.agent_running(robot, grace)
+        };
+        let mut reply = if self.refuse_off_plan(tick, action, running) {
+            FaultReply {
+                id,
+                error: Some(format!(
+                    "refused: {action:?} at tick {tick} is not in the fault plan"
+                )),
+                checkpoint: None,
+                checkpoint_error: None,
+            }
+        } else {
+            self.supervision.act(&mut self.swarm.agents, tick, action)
+        };
+        reply.id = id;
+        if let Some(e) = &reply.error {
+            tracing::warn!(?action, tick, %e, "a fault request failed");
+        }
+        self.link.answer(reply).map_err(ProcessError::from)?;
+        Ok(())
+    }
+
+    /// The world finished the run: counts what it dropped, warns of a real-time clock that
+    /// did not keep every tick.
+    fn on_finished(
+        &mut self,
+        dropped: &DropCounts,
+        clock: ClockReport,
+        bodies: Vec<BodyReport>,
+    ) -> End {
+        self.dropped.add(dropped);
+        if clock.overruns > 0 || clock.late_commands > 0 {
+            tracing::warn!(
+                overruns = clock.overruns,
+                max_overrun_ms = clock.max_overrun_ms,
+                late_commands = clock.late_commands,
+                "the real-time clock did not keep every tick"
+            );
+        }
+        End::Finished { clock, bodies }
+    }
+
+    /// Every `REAP_EVERY`, reaps the agents that exited; before tick 0, an agent that died fails
+    /// the attempt at once.
+    fn reap_agents(&mut self) -> Result<(), TrialError> {
+        if self.last_reap.elapsed() < REAP_EVERY {
+            return Ok(());
+        }
+        self.swarm.reap_exited();
+        self.last_reap = Instant::now();
+        if self.ticking || self.stop_sent() {
+            return Ok(());
+        }
+        // An agent that dies before tick 0 would stall admission until its timeout (and
+        // count as joined): fail at once, naming it.
+        let Some((robot, status)) = self.swarm.first_exited_agent() else {
+            return Ok(());
+        };
+        tracing::error!(robot, %status, "an agent died during admission");
+        self.swarm.wind_down(Duration::ZERO);
+        Err(ProcessError::AgentDiedAtAdmission {
+            robot,
+            status,
+            log: self.supervision.agent_log(robot).display().to_string(),
+        }
+        .into())
+    }
+
+    /// After a round without events: whether the world exited (once what it published before
+    /// is read) or did not stop in time, which ends the loop; else a short wait.
+    fn when_quiet(&mut self) -> Option<End> {
+        if let Ok(Some(status)) = self.swarm.world.try_wait() {
+            // Drain what it published before exiting, then give up.
+            if self.link.has_events() {
+                return None;
+            }
+            if self.stop_sent() {
+                return Some(End::Stopped);
+            }
+            return Some(End::WorldDied {
+                status: status.to_string(),
+            });
+        }
+        if self.stop_deadline.is_some_and(|d| Instant::now() > d) {
+            tracing::warn!("the world did not stop in time; killing the swarm");
+            return Some(End::Stopped);
+        }
+        std::thread::sleep(Duration::from_millis(2));
+        None
+    }
+
+    /// Kills the world, as the fault plan says, and watches its agents exit.
+    fn kill_world(mut self, tick: u64) -> TrialError {
+        tracing::warn!(tick, "killing the world, as the fault plan says");
+        let _ = self.swarm.world.kill();
+        let _ = self.swarm.world.wait();
+        let agents = self.swarm.watch_agents_exit(EXIT_GRACE);
+        tracing::warn!(tick, %agents, "the world is dead");
+        TrialError::WorldKilled {
+            tick,
+            agents: Some(Box::new(agents)),
+            gathered: self.gathered(),
+        }
+    }
+
+    /// Kills a world that sent nothing within the watchdog, and watches its agents exit.
+    fn stalled(mut self) -> TrialError {
+        tracing::error!(
+            after_s = self.watchdog.as_secs_f64(),
+            tick = self.recorder.ticks_done(),
+            "the world sent nothing within the progress watchdog: killing it"
+        );
+        let _ = self.swarm.world.kill();
+        let _ = self.swarm.world.wait();
+        let agents = self.swarm.watch_agents_exit(EXIT_GRACE);
+        ProcessError::Stalled {
+            after: self.watchdog,
+            log: self.files.world_log.display().to_string(),
+            tick: self.recorder.ticks_done(),
+            agents: Box::new(agents),
+            gathered: self.gathered(),
+        }
+        .into()
+    }
+
+    /// The world exited on its own: watches its agents exit.
+    fn world_died(mut self, status: String) -> TrialError {
+        let agents = self.swarm.watch_agents_exit(EXIT_GRACE);
+        ProcessError::WorldDied {
+            status,
+            log: self.files.world_log.display().to_string(),
+            tick: self.recorder.ticks_done(),
+            agents: Box::new(agents),
+            gathered: self.gathered(),
+        }
+        .into()
+    }
+
+    /// What an attempt that ends early gathered up to then (no maps: the agents did not write
+    /// theirs).
+    fn gathered(self) -> Option<Box<TrialOutput>> {
+        Some(Box::new(self.recorder.into_output(
+            EngineKind::Process,
+            self.started,
+            None,
+            Some(self.dropped),
+            self.attempt,
+        )))
+    }
+
+    /// The end of an attempt the world finished, or that was stopped: lets every process exit,
+    /// reads the maps and makes the output.
+    fn wind_down(
+        self,
+        clock: Option<ClockReport>,
+        bodies: Vec<BodyReport>,
+    ) -> Result<TrialOutput, TrialError> {
+        let RunningTrial {
+            options,
+            files,
+            robots,
+            started,
+            attempt,
+            mut link,
+            mut swarm,
+            recorder,
+            dropped,
+            ..
+        } = self;
+        // Let go of the events first: the world waits for that to exit.
+        link.close_events();
+        swarm.wind_down(EXIT_GRACE);
+        drop(link);
+        let maps = if options.dump_maps {
+            Some(read_maps(&files.maps, robots)?)
+        } else {
+            None
+        };
+        let mut output =
+            recorder.into_output(EngineKind::Process, started, maps, Some(dropped), attempt);
+        output.clock = clock;
+        output.bodies = bodies;
+        Ok(output)
+    }
 }
 
 #[cfg(test)]
