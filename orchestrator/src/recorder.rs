@@ -44,6 +44,11 @@ pub struct Recorder {
     restarts: Vec<u32>,
     /// Restart records waiting for the robot's first pose back: (record index, robot, tick).
     awaiting_pose: Vec<(usize, usize, u64)>,
+    /// When the first and the latest tick were recorded (the summary's steady pace).
+    first_tick_at: Option<std::time::Instant>,
+    last_tick_at: Option<std::time::Instant>,
+    /// Ticks recorded in this process (a world resumed from a checkpoint skips some).
+    ticks_recorded: u64,
 }
 
 impl Recorder {
@@ -78,6 +83,9 @@ impl Recorder {
             faults: Vec::new(),
             restarts: vec![0; n],
             awaiting_pose: Vec::new(),
+            first_tick_at: None,
+            last_tick_at: None,
+            ticks_recorded: 0,
         }
     }
 
@@ -109,6 +117,10 @@ impl Recorder {
         poses: &[PeerPose],
         events: &TickEvents,
     ) {
+        let now = std::time::Instant::now();
+        self.first_tick_at.get_or_insert(now);
+        self.last_tick_at = Some(now);
+        self.ticks_recorded += 1;
         let mut counts = ModeCounts {
             tick,
             ..ModeCounts::default()
@@ -264,6 +276,33 @@ impl Recorder {
         }
     }
 
+    /// The wall-clock figures of a trial that took `wall_seconds`, ending now.
+    fn timing(&self, wall_seconds: f64) -> Timing {
+        let per_second = |ticks: f64, seconds: f64| {
+            if seconds > 0.0 {
+                ticks / seconds
+            } else {
+                0.0
+            }
+        };
+        let (startup_seconds, steady_ticks_per_second) = match (self.first_tick_at, self.last_tick_at) {
+            (Some(first), Some(last)) => (
+                (wall_seconds - first.elapsed().as_secs_f64()).max(0.0),
+                per_second(
+                    self.ticks_recorded.saturating_sub(1) as f64,
+                    (last - first).as_secs_f64(),
+                ),
+            ),
+            _ => (wall_seconds, 0.0),
+        };
+        Timing {
+            wall_seconds,
+            ticks_per_second: per_second(self.ticks_done as f64, wall_seconds),
+            startup_seconds,
+            steady_ticks_per_second,
+        }
+    }
+
     /// The summary of what was recorded; `complete` says whether the trial reached its end.
     pub fn summary(&self, engine: &str, wall_seconds: f64) -> Summary {
         let k = self.goal_types as usize;
@@ -332,14 +371,7 @@ impl Recorder {
             median_all_goals_at,
             robots_detail,
             faults: self.fault_counts(),
-            timing: Timing {
-                wall_seconds,
-                ticks_per_second: if wall_seconds > 0.0 {
-                    self.ticks_done as f64 / wall_seconds
-                } else {
-                    0.0
-                },
-            },
+            timing: self.timing(wall_seconds),
         }
     }
 }

@@ -80,8 +80,18 @@ pub struct FaultCounts {
 /// Wall-clock figures of a run; the only part of the summary that may differ between runs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Timing {
+    /// From the trial's start to its end: start-up and admission included.
     pub wall_seconds: f64,
+    /// Ticks over `wall_seconds`.
     pub ticks_per_second: f64,
+    /// From the trial's start to its first recorded tick: the processes' start-up, admission,
+    /// the first perception. (Absent in summaries of older versions: 0.)
+    #[serde(default)]
+    pub startup_seconds: f64,
+    /// Ticks per second from the first recorded tick to the last: the run's steady pace,
+    /// start-up left out (0 for a run of fewer than two ticks, and in older summaries).
+    #[serde(default)]
+    pub steady_ticks_per_second: f64,
 }
 
 /// `summary.json`.

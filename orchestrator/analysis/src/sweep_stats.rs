@@ -742,6 +742,8 @@ mod tests {
                 timing: Timing {
                     wall_seconds: 0.0,
                     ticks_per_second: 0.0,
+                    startup_seconds: 0.0,
+                    steady_ticks_per_second: 0.0,
                 },
             },
         }
