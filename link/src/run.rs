@@ -541,8 +541,21 @@ pub(crate) fn read_owner(dir: &std::path::Path) -> Option<(bool, String)> {
     let pid: u32 = parts.next()?.parse().ok()?;
     let start: u64 = parts.next()?.parse().ok()?;
     let run_id = parts.next()?.to_string();
-    let alive = process_start_time(pid).is_some_and(|s| start == 0 || s == start);
+    let alive = process_start_time(pid).is_some_and(|s| start == 0 || s == start)
+        && !process_exited(pid);
     Some((alive, run_id))
+}
+
+/// Whether process `pid` has exited but is not yet reaped by its parent (a zombie): it holds
+/// nothing of a run any more.
+fn process_exited(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|stat| {
+            let state = stat.rsplit_once(')')?.1.split_whitespace().next()?;
+            Some(matches!(state, "Z" | "X"))
+        })
+        .unwrap_or(false)
 }
 
 /// Whether the process named by `dir/cogswarm-owner` lives (`None`: no readable owner file).
@@ -838,6 +851,22 @@ mod tests {
         assert_eq!(read_owner(&dir), Some((true, "r1-x".to_string())));
         std::fs::write(dir.join(OWNER_FILE), "999999999 5 r1-x\n").unwrap();
         assert_eq!(owner_alive(&dir), Some(false));
+        // An owner that exited but is not reaped yet (a killed relay whose parent has not
+        // waited for it) is dead too.
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let start = std::time::Instant::now();
+        while !process_exited(child.id()) {
+            assert!(start.elapsed().as_secs() < 10, "`true` did not exit");
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        let child_start = process_start_time(child.id()).unwrap();
+        std::fs::write(
+            dir.join(OWNER_FILE),
+            format!("{} {child_start} r1-x\n", child.id()),
+        )
+        .unwrap();
+        assert_eq!(owner_alive(&dir), Some(false));
+        child.wait().unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
