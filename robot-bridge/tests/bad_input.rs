@@ -103,7 +103,9 @@ fn bad_input_is_counted_and_never_returned() {
     // Nothing of it got through.
     assert_eq!(robot.latest_pose().unwrap().stamp_ns, good.stamp_ns);
 
-    // A flood: 2000 valid poses as fast as they go, at most 100/s taken.
+    // A flood: 2000 valid poses as fast as they go, at most 100/s taken. Counted by the
+    // bridge's own tally of poses taken: what Zenoh itself drops of a flood never arrives.
+    let taken_before = robot.poses_accepted();
     let t0 = Instant::now();
     for i in 0..2000 {
         put(odom(100 + i, "robot1/base_link", 0.5, 0.1).to_cdr());
@@ -114,7 +116,12 @@ fn bad_input_is_counted_and_never_returned() {
     });
     std::thread::sleep(Duration::from_millis(300));
     let s = robot.rejections().snapshot();
-    let accepted_in_flood = 2000 - (s.flood - before.flood);
+    let accepted_in_flood = robot.poses_accepted() - taken_before;
+    assert!(
+        accepted_in_flood + (s.flood - before.flood) <= 2000,
+        "{accepted_in_flood} taken and {} refused of 2000",
+        s.flood - before.flood
+    );
     assert!(
         (accepted_in_flood as f64) <= 100.0 * (flood_secs + 1.5) + 100.0,
         "{accepted_in_flood} taken in {flood_secs} s"
