@@ -21,13 +21,18 @@
 //! | `cogswarm/<run>/world` | the world | liveliness token: the world lives |
 //!
 //! Every frame is sealed with the run's key ([`LinkKey`], [`crate::remote`]) over the direction
-//! and the host's name: a frame sealed for one host does not open as another's. A
+//! and the host's name: a frame sealed for one host does not open as another's. Over TLS the
+//! relay's join also proves it holds its host's certificate, and every frame after it is
+//! encrypted with that host's keys ([`crate::hostauth`]). A
 //! host is seen gone when its token is withdrawn (its relay exits, or the Zenoh lease expires
 //! when its link is cut); all its robots are then lost at once.
 
 use crate::exchange::{Arrival, JoinAnswer, Proof, Route};
+use crate::hostauth::{
+    ephemeral, transcript, FrameCipher, HostAuthority, HostCredential, JoinProof, Side,
+};
 use crate::hub::AgentId;
-use crate::remote::{zerr, LinkKey, RemoteEndpoints, TO_AGENT, TO_WORLD};
+use crate::remote::{zerr, LinkKey, RemoteEndpoints, SEAL_LEN, TO_AGENT, TO_WORLD};
 use crate::run::run_tag;
 use crate::{JoinError, Joined, TransportError};
 use proto::faults::{FaultAction, LostAgent};
@@ -172,6 +177,12 @@ struct Host {
     down: Publisher<'static>,
     /// The agents of the host the world admitted and has not seen lost: node -> robot.
     agents: HashMap<u128, u32>,
+    /// Over TLS: this host's frame keys, agreed in its relay's join.
+    cipher: Option<FrameCipher>,
+    /// The ephemeral key of the join that was answered, and the answer (sealed with the run's
+    /// key), sent again when the relay asks again before it heard it.
+    joined_with: Vec<u8>,
+    answer: Vec<u8>,
 }
 
 /// How the world's gate to agent hosts is set up.
@@ -193,6 +204,8 @@ pub struct HostGate {
     run_id: String,
     tag: u64,
     key: LinkKey,
+    /// Over TLS: the run's CA, which every host's certificate must chain to and name it.
+    authority: Option<HostAuthority>,
     scenario_toml: String,
     /// Per robot: whether it is remote, and the host it must run on.
     remote: Vec<bool>,
@@ -243,6 +256,12 @@ impl HostGate {
         }
         let run_id = options.run_id.clone();
         let mut config = options.endpoints.config(true, Duration::ZERO)?;
+        let authority = options
+            .endpoints
+            .tls
+            .as_ref()
+            .map(HostAuthority::load)
+            .transpose()?;
         let acl = access_control(&run_id);
         config
             .insert_json5("access_control", &acl)
@@ -273,6 +292,7 @@ impl HostGate {
         Ok(HostGate {
             tag: run_tag(&run_id),
             key: LinkKey::new(&run_id, options.secret),
+            authority,
             scenario_toml: options.scenario_toml,
             remote,
             assigned,
@@ -321,12 +341,16 @@ impl HostGate {
         }
     }
 
-    /// Sends `frame` down to `host`, sealed for it.
-    fn send_down(&self, host: usize, frame: &[u8]) -> Result<(), TransportError> {
-        let h = &self.hosts[host];
-        let mut sealed = Vec::with_capacity(frame.len() + crate::remote::SEAL_LEN);
+    /// Sends `frame` down to `host`, sealed for it (over TLS, encrypted with its keys).
+    fn send_down(&mut self, host: usize, frame: &[u8]) -> Result<(), TransportError> {
+        let h = &mut self.hosts[host];
+        let mut sealed =
+            Vec::with_capacity(frame.len() + crate::hostauth::CIPHER_OVERHEAD.max(SEAL_LEN));
         sealed.extend_from_slice(frame);
-        self.key.seal_for(TO_AGENT, &subject(&h.name), &mut sealed);
+        match &mut h.cipher {
+            Some(cipher) => cipher.seal(&mut sealed)?,
+            None => self.key.seal_for(TO_AGENT, &subject(&h.name), &mut sealed),
+        }
         h.down
             .put(sealed)
             .wait()
@@ -346,6 +370,25 @@ impl HostGate {
             return;
         };
         let bytes = sample.payload().to_bytes();
+        // Over TLS a joined host's frames open with its keys alone.
+        let deciphered = self
+            .hosts
+            .iter()
+            .position(|h| h.name == name)
+            .and_then(|i| Some((i, self.hosts[i].cipher.as_mut()?.open(&bytes)?)));
+        if let Some((host, plain)) = deciphered {
+            match body(&plain) {
+                Some((kind, b)) if kind != HOST_JOIN && read_u128(b, 0).is_some() => {
+                    if read_u128(b, 0) == Some(self.hosts[host].node) {
+                        self.host_frame(host, kind, &b[16..], out, drops);
+                    } else {
+                        drops.wrong_robot += 1;
+                    }
+                }
+                _ => drops.malformed += 1,
+            }
+            return;
+        }
         let opened = self.key.open_for(TO_WORLD, &subject(&name), &bytes);
         let plain = bytes
             .len()
@@ -356,7 +399,8 @@ impl HostGate {
             return;
         };
         let sealed = opened.is_some();
-        if !sealed && kind != HOST_JOIN {
+        if kind != HOST_JOIN && (!sealed || self.authority.is_some()) {
+            // Not sealed, or (over TLS) not encrypted with a joined host's keys.
             drops.unsealed += 1;
             return;
         }
@@ -408,6 +452,7 @@ impl HostGate {
             drops.malformed += 1;
             return;
         };
+        let rest = &b[4 + 4 * count as usize..];
         if !sealed {
             // Its relay holds another secret: each robot it asked for is refused for it, so
             // that admission fails at once when nobody else can serve them.
@@ -425,6 +470,30 @@ impl HostGate {
                 "the run's secret does not match (the join's seal)",
             );
             return;
+        }
+        // Over TLS: the relay holds the certificate of the host it calls itself.
+        let mut bound = None;
+        if let Some(authority) = &self.authority {
+            let checked = JoinProof::read(rest)
+                .ok_or_else(|| {
+                    format!(
+                        "host {name:?} joined without its certificate's proof (over TLS a relay \
+                         signs its join with its host's --tls-cert and --tls-key)"
+                    )
+                })
+                .and_then(|proof| {
+                    let t = transcript(&self.run_id, name, node, &robots, proof.ephemeral);
+                    authority.check(name, &proof, &t)?;
+                    Ok((proof.ephemeral.to_vec(), t))
+                });
+            match checked {
+                Ok(b) => bound = Some(b),
+                Err(reason) => {
+                    tracing::warn!(host = name, %reason, "agent host refused");
+                    let _ = self.refuse_host(name, node, &reason);
+                    return;
+                }
+            }
         }
         let verdict = robots.iter().try_for_each(|&k| {
             let i = k as usize;
@@ -454,10 +523,25 @@ impl HostGate {
             let _ = self.refuse_host(name, node, &reason);
             return;
         }
+        let relay_key = bound.as_ref().map_or(&[][..], |(k, _)| k.as_slice());
+        if let Some(h) = self
+            .hosts
+            .iter()
+            .find(|h| h.name == name && h.node == node && h.joined_with == relay_key)
+        {
+            // Asked again before it heard the answer: the same answer (the same keys).
+            if !h.answer.is_empty() {
+                if let Err(e) = h.down.put(h.answer.clone()).wait() {
+                    tracing::warn!(host = name, %e, "cannot answer a host's join");
+                }
+            }
+            return;
+        }
         let host = match self.hosts.iter().position(|h| h.name == name) {
             Some(i) => {
                 self.hosts[i].node = node;
                 self.hosts[i].robots = robots.clone();
+                self.hosts[i].cipher = None;
                 i
             }
             None => {
@@ -480,6 +564,9 @@ impl HostGate {
                     robots: robots.clone(),
                     down,
                     agents: HashMap::new(),
+                    cipher: None,
+                    joined_with: Vec::new(),
+                    answer: Vec::new(),
                 });
                 self.hosts.len() - 1
             }
@@ -488,15 +575,45 @@ impl HostGate {
             self.host_of[k as usize] = Some(host);
         }
         tracing::info!(host = name, robots = robots.len(), "agent host joined");
-        begin(&mut self.frame, HOST_JOINED);
-        self.frame.extend_from_slice(&node.to_le_bytes());
-        self.frame.extend_from_slice(self.scenario_toml.as_bytes());
-        seal(&mut self.frame);
-        let frame = std::mem::take(&mut self.frame);
-        if let Err(e) = self.send_down(host, &frame) {
+        let mut answer = Vec::new();
+        begin(&mut answer, HOST_JOINED);
+        answer.extend_from_slice(&node.to_le_bytes());
+        if let Some((relay_key, t)) = &bound {
+            // The world's half of the key agreement; from here on this host's frames are
+            // encrypted with the keys both sides derive.
+            let agreed = ephemeral().and_then(|(private, public)| {
+                let cipher = FrameCipher::agree(
+                    Side::World,
+                    private,
+                    relay_key,
+                    &public,
+                    &self.key,
+                    &subject(name),
+                    t,
+                )?;
+                Ok((cipher, public))
+            });
+            match agreed {
+                Ok((cipher, public)) => {
+                    answer.extend_from_slice(&public);
+                    self.hosts[host].cipher = Some(cipher);
+                }
+                Err(e) => {
+                    tracing::warn!(host = name, %e, "cannot agree on a host's keys");
+                    let _ = self.refuse_host(name, node, &e.to_string());
+                    return;
+                }
+            }
+        }
+        answer.extend_from_slice(self.scenario_toml.as_bytes());
+        seal(&mut answer);
+        self.key.seal_for(TO_AGENT, &subject(name), &mut answer);
+        let h = &mut self.hosts[host];
+        h.joined_with = relay_key.to_vec();
+        if let Err(e) = h.down.put(answer.clone()).wait() {
             tracing::warn!(host = name, %e, "cannot answer a host's join");
         }
-        self.frame = frame;
+        h.answer = answer;
     }
 
     /// Refuses the join of the relay `node` of host `name` (over a publisher declared for it).
@@ -929,6 +1046,8 @@ pub struct HostLink {
     ignored: u64,
     frame: Vec<u8>,
     tick: TickFrame,
+    /// Over TLS: this host's frame keys, agreed in the join.
+    cipher: Option<FrameCipher>,
     _token: LivelinessToken,
     _session: zenoh::Session,
 }
@@ -990,6 +1109,7 @@ impl HostLink {
             ignored: 0,
             frame: Vec::new(),
             tick: TickFrame::default(),
+            cipher: None,
             _token: token,
             _session: session,
         };
@@ -997,6 +1117,16 @@ impl HostLink {
         join.extend_from_slice(&(options.robots.len() as u32).to_le_bytes());
         for k in &options.robots {
             join.extend_from_slice(&k.to_le_bytes());
+        }
+        // Over TLS the join proves that this relay holds its host's certificate, and carries
+        // the relay's half of the key agreement.
+        let mut agreement = None;
+        if let Some(tls) = &options.endpoints.tls {
+            let credential = HostCredential::load(tls)?;
+            let (private, public) = ephemeral()?;
+            let t = transcript(run_id, &options.host, node, &options.robots, &public);
+            join.extend_from_slice(&credential.prove(&t, &public)?);
+            agreement = Some((private, t));
         }
         let started = Instant::now();
         let until = started + options.connect_timeout;
@@ -1045,7 +1175,23 @@ impl HostLink {
             }
             match kind {
                 HOST_JOINED => {
-                    let toml = std::str::from_utf8(&b[16..]).map_err(|_| {
+                    let mut toml = &b[16..];
+                    if let Some((private, t)) = agreement.take() {
+                        let world_key = toml.get(..32).ok_or_else(|| {
+                            TransportError::Protocol("zenoh: a short join answer".into())
+                        })?;
+                        link.cipher = Some(FrameCipher::agree(
+                            Side::Relay,
+                            private,
+                            world_key,
+                            world_key,
+                            &link.key,
+                            &link.subject,
+                            &t,
+                        )?);
+                        toml = &toml[32..];
+                    }
+                    let toml = std::str::from_utf8(toml).map_err(|_| {
                         TransportError::Protocol("zenoh: the scenario is not UTF-8".into())
                     })?;
                     let scenario = Scenario::from_toml_str(toml, "the world's scenario")?;
@@ -1078,7 +1224,10 @@ impl HostLink {
         self.frame.extend_from_slice(payload);
         seal(&mut self.frame);
         let mut sealed = std::mem::take(&mut self.frame);
-        self.key.seal_for(TO_WORLD, &self.subject, &mut sealed);
+        match &mut self.cipher {
+            Some(cipher) => cipher.seal(&mut sealed)?,
+            None => self.key.seal_for(TO_WORLD, &self.subject, &mut sealed),
+        }
         let sent = self
             .up
             .put(sealed.clone())
@@ -1160,11 +1309,23 @@ impl HostLink {
             Err(e) => return Err(TransportError::Protocol(format!("zenoh: {e}"))),
         };
         let sealed = sample.payload().to_bytes();
-        let Some((kind, b)) = self
-            .key
-            .open_for(TO_AGENT, &self.subject, &sealed)
-            .and_then(body)
-        else {
+        let opened = match &mut self.cipher {
+            Some(cipher) => cipher.open(&sealed),
+            None => self
+                .key
+                .open_for(TO_AGENT, &self.subject, &sealed)
+                .map(<[u8]>::to_vec),
+        };
+        let Some((kind, b)) = opened.as_deref().and_then(body) else {
+            if self.cipher.is_some()
+                && self
+                    .key
+                    .open_for(TO_AGENT, &self.subject, &sealed)
+                    .is_some()
+            {
+                // A join answer sealed with the run's key: another relay's of this host.
+                return Ok(HostNext::Idle);
+            }
             self.ignored += 1;
             if self.ignored == 1 {
                 tracing::warn!(

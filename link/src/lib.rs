@@ -11,7 +11,8 @@
 //!   [`exchange::Route`], one implementation per way of reaching agents: [`local::LocalAgents`]
 //!   (iceoryx2 and the doorbell), [`socket::SocketRoute`] (the socket peer),
 //!   [`hosts::HostGate`] (agent hosts over Zenoh, a relay each; [`hosts::HostLink`] is a
-//!   relay's side); [`remote`]: the Zenoh endpoints, TLS and the seal;
+//!   relay's side); [`remote`]: the Zenoh endpoints, TLS and the seal; [`hostauth`]: over TLS,
+//!   a host's certificate bound to its name, and its frames encrypted for it alone;
 //! - [`hub`]: [`WorldHub`], the world process's side of a run: its services, admission, the
 //!   exchange over its routes, fault requests to the supervisor, the event stream;
 //! - [`body`]: [`body::BodyLink`], what a bridge calls to carry a robot's body (its measured pose
@@ -32,6 +33,7 @@ pub mod clean;
 pub mod doorbell;
 pub mod exchange;
 pub mod floor;
+pub mod hostauth;
 pub mod hosts;
 pub mod hub;
 pub mod local;

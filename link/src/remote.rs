@@ -247,6 +247,18 @@ impl LinkKey {
         mac
     }
 
+    /// A 32-byte key of this run for `label`, `subject` and `bytes` (the salt of a host's
+    /// frame keys, [`crate::hostauth`]): only holders of the run's secret can make it.
+    pub(crate) fn derive(&self, label: &[u8], subject: &[u8], bytes: &[u8]) -> [u8; 32] {
+        let mut mac = self.0.clone();
+        mac.update(b"derive\0");
+        mac.update(label);
+        mac.update(&[0]);
+        mac.update(subject);
+        mac.update(bytes);
+        mac.finalize().into_bytes().into()
+    }
+
     /// Appends the seal of `out` (sent towards `direction`, about `subject`: a robot's id, or
     /// an agent host's name) to it.
     pub(crate) fn seal_for(&self, direction: u8, subject: &[u8], out: &mut Vec<u8>) {

@@ -1,8 +1,8 @@
 //! Agents on other hosts, end to end: `cogswarm run --remote` serves some robots over Zenoh and
 //! `cogswarm agents` on another "host" is that host's relay: it joins once for its robots and
-//! runs their agents on its own iceoryx2 services. As root, the world's host and the agents' host
-//! are network namespaces joined by a veth pair, and the link is mutual TLS with certificates made
-//! here by `openssl` (one per host, named for it); otherwise (no root, or no `ip netns`) the hosts
+//! runs their agents on its own iceoryx2 services. As root, the world's host and each agents' host
+//! are network namespaces, each agent host's veth on a bridge in the world's, and the link is mutual
+//! TLS with certificates made here by `openssl` (one per host, named for it); otherwise (no root, or no `ip netns`) the hosts
 //! share 127.0.0.1 with plain TCP, and the tests that need a cut link or certificates say why they
 //! are skipped. No shared memory is shared between the world and a relay (each has its own run
 //! key), and none is left behind by either.
@@ -28,84 +28,97 @@ fn sh(program: &str, args: &[&str]) -> bool {
         .is_ok_and(|s| s.success())
 }
 
-/// The two "hosts" of a test: network namespaces joined by a veth pair (as root), or the
-/// loopback of this one.
+/// The "hosts" of a test: the world's and one or more agent hosts, each a network namespace with
+/// a veth to a bridge in the world's (as root), or all the loopback of this one.
 struct Hosts {
-    /// (world's namespace, agents' namespace, the agents' end of the veth).
-    namespaces: Option<(String, String, String)>,
+    namespaces: Option<Network>,
     world_ip: String,
+    /// The agent hosts' names, in the order of their namespaces (a relay of another name runs on
+    /// the first).
+    names: Vec<String>,
     certs: Option<Certificates>,
     _dir: tempfile::TempDir,
+}
+
+/// The namespaces of a test's hosts.
+struct Network {
+    world: String,
+    /// Each agent host's namespace and its end of the veth.
+    agents: Vec<(String, String)>,
 }
 
 static NEXT_NET: AtomicU32 = AtomicU32::new(0);
 
 impl Hosts {
+    /// The world's host and one agent host (every relay runs there).
     fn new() -> Hosts {
+        Hosts::with_agent_hosts(&["agent"])
+    }
+
+    /// The world's host and one agent host per name, each relay on the host of its name.
+    fn with_agent_hosts(names: &[&str]) -> Hosts {
         let dir = temp_dir();
         let k = NEXT_NET.fetch_add(1, Ordering::SeqCst);
         let tag = format!("{}{k}", std::process::id() % 100_000);
-        let (w, a) = (format!("csw-w{tag}"), format!("csw-a{tag}"));
-        let (vw, va) = (format!("vw{tag}"), format!("va{tag}"));
+        let world = format!("csw-w{tag}");
+        let bridge = format!("br{tag}");
         // SAFETY: getuid has no preconditions.
         let root = unsafe { libc::getuid() } == 0;
         let net = 200 + (std::process::id() % 50) as u8;
         let world_ip = format!("10.{net}.{k}.1");
-        let agents_ip = format!("10.{net}.{k}.2");
-        let made = root
-            && sh("ip", &["netns", "add", &w])
-            && sh("ip", &["netns", "add", &a])
-            && sh(
-                "ip",
-                &["link", "add", &vw, "type", "veth", "peer", "name", &va],
-            )
-            && sh("ip", &["link", "set", &vw, "netns", &w])
-            && sh("ip", &["link", "set", &va, "netns", &a])
-            && sh(
-                "ip",
-                &[
-                    "-n",
-                    &w,
-                    "addr",
-                    "add",
-                    &format!("{world_ip}/30"),
-                    "dev",
-                    &vw,
-                ],
-            )
-            && sh(
-                "ip",
-                &[
-                    "-n",
-                    &a,
-                    "addr",
-                    "add",
-                    &format!("{agents_ip}/30"),
-                    "dev",
-                    &va,
-                ],
-            )
-            && sh("ip", &["-n", &w, "link", "set", "lo", "up"])
-            && sh("ip", &["-n", &a, "link", "set", "lo", "up"])
-            && sh("ip", &["-n", &w, "link", "set", &vw, "up"])
-            && sh("ip", &["-n", &a, "link", "set", &va, "up"]);
+        let in_world = |args: &[&str]| sh("ip", &[&["-n", world.as_str()][..], args].concat());
+        let mut made = root
+            && sh("ip", &["netns", "add", &world])
+            && in_world(&["link", "set", "lo", "up"])
+            && in_world(&["link", "add", &bridge, "type", "bridge"])
+            && in_world(&["addr", "add", &format!("{world_ip}/24"), "dev", &bridge])
+            && in_world(&["link", "set", &bridge, "up"]);
+        let mut agents = Vec::new();
+        for i in 0..names.len() {
+            if !made {
+                break;
+            }
+            let (ns, vw, va) = (
+                format!("csw-a{tag}-{i}"),
+                format!("vw{tag}-{i}"),
+                format!("va{tag}-{i}"),
+            );
+            let ip = format!("10.{net}.{k}.{}/24", i + 2);
+            let in_agents = |args: &[&str]| sh("ip", &[&["-n", ns.as_str()][..], args].concat());
+            made = sh("ip", &["netns", "add", &ns])
+                && sh(
+                    "ip",
+                    &["link", "add", &vw, "type", "veth", "peer", "name", &va],
+                )
+                && sh("ip", &["link", "set", &vw, "netns", &world])
+                && sh("ip", &["link", "set", &va, "netns", &ns])
+                && in_world(&["link", "set", &vw, "master", &bridge])
+                && in_world(&["link", "set", &vw, "up"])
+                && in_agents(&["addr", "add", &ip, "dev", &va])
+                && in_agents(&["link", "set", "lo", "up"])
+                && in_agents(&["link", "set", &va, "up"]);
+            agents.push((ns, va));
+        }
+        let network = Network { world, agents };
+        let names = names.iter().map(|n| n.to_string()).collect();
         if !made {
-            let _ = sh("ip", &["netns", "del", &w]);
-            let _ = sh("ip", &["netns", "del", &a]);
+            drop(network);
             eprintln!(
-                "no network namespaces here (root: {root}): the two hosts share 127.0.0.1, plain TCP"
+                "no network namespaces here (root: {root}): the hosts share 127.0.0.1, plain TCP"
             );
             return Hosts {
                 namespaces: None,
                 world_ip: "127.0.0.1".into(),
+                names,
                 certs: None,
                 _dir: dir,
             };
         }
-        let certs = Certificates::make(dir.path(), &world_ip);
+        let certs = Certificates::make(dir.path(), &world_ip, &names);
         Hosts {
-            namespaces: Some((w, a, va)),
+            namespaces: Some(network),
             world_ip,
+            names,
             certs: Some(certs),
             _dir: dir,
         }
@@ -136,13 +149,23 @@ impl Hosts {
         self.endpoint(port)
     }
 
-    /// `program` on the world's host (`agents`: false) or the agents' host.
+    /// The agent host a relay called `host` runs on (the first, for a name not given).
+    fn host_of(&self, host: &str) -> usize {
+        self.names.iter().position(|n| n == host).unwrap_or(0)
+    }
+
+    /// `program` on the world's host (`agents`: false) or the (first) agents' host.
     fn on_host(&self, agents: bool, program: &Path) -> Command {
+        self.on(agents.then_some(0), program)
+    }
+
+    /// `program` on the world's host (`None`) or agent host `host`.
+    fn on(&self, host: Option<usize>, program: &Path) -> Command {
         match &self.namespaces {
-            Some((w, a, _)) => {
+            Some(net) => {
+                let ns = host.map_or(&net.world, |i| &net.agents[i].0);
                 let mut c = Command::new("ip");
-                c.args(["netns", "exec", if agents { a } else { w }])
-                    .arg(program);
+                c.args(["netns", "exec", ns]).arg(program);
                 c
             }
             None => Command::new(program),
@@ -151,7 +174,12 @@ impl Hosts {
 
     /// `cogswarm ARGS` on the world's host (`agents`: false) or the agents' host.
     fn cogswarm(&self, agents: bool, args: &[String]) -> Command {
-        let mut command = self.on_host(agents, &binary("cogswarm"));
+        self.cogswarm_on(agents.then_some(0), args)
+    }
+
+    /// `cogswarm ARGS` on the world's host (`None`) or agent host `host`.
+    fn cogswarm_on(&self, host: Option<usize>, args: &[String]) -> Command {
+        let mut command = self.on(host, &binary("cogswarm"));
         command
             .args(args)
             .env("COGSWARM_LOG", "warn")
@@ -169,21 +197,43 @@ impl Hosts {
         }
     }
 
-    /// Cuts the agents' host off the network (its end of the veth down).
+    /// Cuts the (first) agents' host off the network (its end of the veth down).
     fn cut(&self) -> bool {
         match &self.namespaces {
-            Some((_, a, va)) => sh("ip", &["-n", a, "link", "set", va, "down"]),
+            Some(net) => sh(
+                "ip",
+                &["-n", &net.agents[0].0, "link", "set", &net.agents[0].1, "down"],
+            ),
             None => false,
         }
     }
+
+    /// Kills every process of agent host `host` at once (SIGKILL), as a host loses its power;
+    /// returns how many there were (`None` without namespaces).
+    fn kill_host(&self, host: usize) -> Option<usize> {
+        let net = self.namespaces.as_ref()?;
+        let out = Command::new("ip")
+            .args(["netns", "pids", &net.agents[host].0])
+            .output()
+            .ok()?;
+        let pids: Vec<i32> = String::from_utf8_lossy(&out.stdout)
+            .split_whitespace()
+            .filter_map(|p| p.parse().ok())
+            .collect();
+        for &pid in &pids {
+            // SAFETY: killing a process of this test's own namespace.
+            unsafe { libc::kill(pid, libc::SIGKILL) };
+        }
+        Some(pids.len())
+    }
 }
 
-impl Drop for Hosts {
+impl Drop for Network {
     fn drop(&mut self) {
-        if let Some((w, a, _)) = &self.namespaces {
-            let _ = sh("ip", &["netns", "del", w]);
-            let _ = sh("ip", &["netns", "del", a]);
+        for (ns, _) in &self.agents {
+            let _ = sh("ip", &["netns", "del", ns]);
         }
+        let _ = sh("ip", &["netns", "del", &self.world]);
     }
 }
 
@@ -194,7 +244,7 @@ struct Certificates {
 }
 
 impl Certificates {
-    fn make(dir: &Path, world_ip: &str) -> Certificates {
+    fn make(dir: &Path, world_ip: &str, hosts: &[String]) -> Certificates {
         let run = |args: &[&str]| {
             let out = Command::new("openssl")
                 .args(args)
@@ -229,13 +279,19 @@ impl Certificates {
             ]);
             run(&args.iter().map(String::as_str).collect::<Vec<_>>());
         }
-        for (name, ca, san) in [
+        let mut names = vec![
             ("world", "ca", format!("IP:{world_ip},IP:127.0.0.1")),
-            ("agent", "ca", "DNS:agent".to_string()),
-            ("hostb", "ca", "DNS:hostb".to_string()),
-            ("hostc", "ca", "DNS:hostc".to_string()),
             ("rogue", "rogue-ca", "DNS:agent".to_string()),
-        ] {
+        ];
+        for host in ["agent", "hostb", "hostc"]
+            .into_iter()
+            .chain(hosts.iter().map(String::as_str))
+        {
+            if !names.iter().any(|(n, _, _)| *n == host) {
+                names.push((host, "ca", format!("DNS:{host}")));
+            }
+        }
+        for (name, ca, san) in names {
             let mut args = strings(&["req"]);
             args.extend(strings(&ec));
             args.extend([
@@ -365,7 +421,7 @@ fn relay_command(
             .display()
             .to_string(),
     ]);
-    let mut c = hosts.cogswarm(true, &args);
+    let mut c = hosts.cogswarm_on(Some(hosts.host_of(host)), &args);
     // Each agent's log says when it joined; the relay's, what it ignored.
     c.env("COGSWARM_LOG", "warn,link::agent=info");
     c
@@ -621,6 +677,28 @@ fn a_host_asking_for_another_hosts_robots_is_refused() {
     let stderr = String::from_utf8_lossy(&other.stderr);
     assert_eq!(other.status.code(), Some(2), "{stderr}");
     assert!(stderr.contains("given to host \"hostb\""), "{stderr}");
+    if hosts.certs.is_some() {
+        // Over TLS a relay calling itself hostb with hostc's certificate is refused: the
+        // certificate names the host, not the relay's flag.
+        let borrowed = relay_command(
+            &hosts,
+            dir.path(),
+            &run_id,
+            port,
+            "2-3",
+            "hostb",
+            tls("hostc"),
+        )
+        .args(["--connect-timeout-s", "20"])
+        .output()
+        .expect("cogswarm agents runs");
+        let stderr = String::from_utf8_lossy(&borrowed.stderr);
+        assert_eq!(borrowed.status.code(), Some(2), "{stderr}");
+        assert!(
+            stderr.contains("names [\"hostc\"], not \"hostb\""),
+            "{stderr}"
+        );
+    }
     // The right hosts serve them, and the run completes.
     let mut c = start_relay(
         &hosts,
@@ -802,6 +880,124 @@ fn a_remote_host_cut_off_ends_in_crashed_robots_and_a_complete_run() {
         agents.0.try_wait().ok().flatten().is_some()
     });
     eprintln!("cogswarm agents on the cut host ended within 5 s of the run: {ended}");
+}
+
+/// The world's host and four agent hosts of 50 robots each (`--remote 50-99@h1` and so on, 50
+/// robots on the world's host): the run equals the in-process run. Then the same swarm again with
+/// one host killed mid-run, every process of it at once: its robots crash when its lease runs
+/// out, the other hosts' robots go on, and the run completes.
+#[test]
+fn four_agent_hosts_of_fifty_equal_the_in_process_run_and_outlive_a_killed_host() {
+    let names = ["h1", "h2", "h3", "h4"];
+    let hosts = Hosts::with_agent_hosts(&names);
+    let dir = temp_dir();
+    let port = hosts.port();
+    let ranges: Vec<(u32, u32)> = (0..4).map(|i| (50 + 50 * i, 99 + 50 * i)).collect();
+    let mut remote: Vec<String> = Vec::new();
+    for ((first, last), host) in ranges.iter().zip(names) {
+        remote.extend(["--remote".into(), format!("{first}-{last}@{host}")]);
+    }
+    let shm_before = shm_files();
+    let swarm = |name: &str, steps: &str, extra: &[&str]| {
+        let run_id = format!("t-remote-four-{name}-{}", std::process::id());
+        let out = dir.path().join(name);
+        let mut args: Vec<&str> = remote.iter().map(String::as_str).collect();
+        args.extend(["--robots", "250", "--seed", "5", "--steps", steps]);
+        args.extend(extra);
+        let run = start_run(&hosts, &out, &run_id, port, &args);
+        let relays: Vec<Reaped> = ranges
+            .iter()
+            .zip(names)
+            .map(|((first, last), host)| {
+                let tls = hosts.certs.as_ref().map_or(Vec::new(), |c| c.flags(host));
+                let logs = dir.path().join(name);
+                std::fs::create_dir_all(&logs).unwrap();
+                start_relay(&hosts, &logs, &run_id, port, &format!("{first}-{last}"), host, tls)
+            })
+            .collect();
+        (run, relays, out, run_id)
+    };
+
+    // Undisturbed: the in-process run's results, field for field and byte for byte.
+    let (mut run, mut relays, out, _) = swarm("equal", "300", &[]);
+    let (status, stderr) = finish(&mut run, Duration::from_secs(180));
+    assert!(status.success(), "cogswarm run over four hosts failed: {stderr}");
+    for relay in &mut relays {
+        let (status, stderr) = finish(relay, Duration::from_secs(30));
+        assert!(status.success(), "cogswarm agents failed: {stderr}");
+    }
+    let inproc = run_ok(
+        &dir.path().join("inproc"),
+        &["--engine", "inproc", "--robots", "250", "--seed", "5", "--steps", "300"],
+    );
+    assert_eq!(comparable(read_json(&out.join("summary.json"))), comparable(inproc));
+    for file in ["robots.csv", "modes.csv"] {
+        assert_eq!(
+            std::fs::read(out.join(file)).unwrap(),
+            std::fs::read(dir.path().join("inproc").join(file)).unwrap(),
+            "{file} over four hosts differs from the in-process engine's"
+        );
+    }
+
+    // Host h3 (robots 150-199) killed once every agent has joined and the run ticks.
+    if hosts.namespaces.is_none() {
+        eprintln!("skipped the killed host: it needs network namespaces (root and `ip netns`)");
+        return;
+    }
+    let (mut run, mut relays, out, run_id) = swarm(
+        "killed",
+        "6000",
+        &["--restart", "never", "--lease-ms", "1000", "--deadline-ms", "200"],
+    );
+    let joined = |k: u32| {
+        let host = names[(k as usize - 50) / 50];
+        let log = dir.path().join(format!("killed/{host}-logs/robot-{k}.log"));
+        std::fs::read_to_string(log).is_ok_and(|log| log.contains("joined"))
+    };
+    assert!(
+        eventually(Duration::from_secs(90), || (50..250).all(joined)),
+        "the agents of the four hosts join"
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let killed = hosts.kill_host(2).expect("namespaces");
+    eprintln!("killed host h3: {killed} processes");
+    assert!(killed > 50, "the relay and its 50 agents were killed: {killed}");
+    let (status, stderr) = finish(&mut run, Duration::from_secs(240));
+    assert!(status.success(), "cogswarm run with a killed host failed: {stderr}");
+    for (i, relay) in relays.iter_mut().enumerate().filter(|(i, _)| *i != 2) {
+        let (status, stderr) = finish(relay, Duration::from_secs(30));
+        assert!(status.success(), "cogswarm agents on h{} failed: {stderr}", i + 1);
+    }
+    let summary = read_json(&out.join("summary.json"));
+    assert_eq!(summary["complete"], true, "the run reached its last tick");
+    assert_eq!(summary["faults"]["unplanned_losses"], 50, "{}", summary["faults"]);
+    for (k, r) in summary["robots_detail"].as_array().unwrap().iter().enumerate() {
+        let on_killed_host = (150..200).contains(&k);
+        assert_eq!(r["fate"] == "crashed", on_killed_host, "robot {k}: {r}");
+    }
+    let dropped = &read_json(&out.join("transport.json"))["dropped"];
+    assert_eq!(dropped["off_plan_requests"], 0, "{dropped}");
+    // Nothing of Zenoh's is left in /dev/shm. The killed host's own iceoryx2 files are its to
+    // clean when it is back (the namespaces here share one /dev/shm): `cogswarm clean` there.
+    let left: Vec<String> = shm_files()
+        .difference(&shm_before)
+        .filter(|f| f.ends_with(".zenoh"))
+        .cloned()
+        .collect();
+    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+    let h3 = link::hosts::local_run_id(&run_id, "h3");
+    let clean = hosts
+        .cogswarm_on(Some(2), &strings(&["clean"]))
+        .output()
+        .expect("cogswarm clean runs");
+    assert!(clean.status.success(), "{}", String::from_utf8_lossy(&clean.stderr));
+    assert_eq!(
+        link::run::run_leftovers(&h3),
+        Vec::<PathBuf>::new(),
+        "after `cogswarm clean` on h3: {}{}",
+        String::from_utf8_lossy(&clean.stdout),
+        String::from_utf8_lossy(&clean.stderr)
+    );
 }
 
 /// A relay without the right certificate never reaches the world, and one without any is
