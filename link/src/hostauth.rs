@@ -336,16 +336,17 @@ impl FrameCipher {
         transcript: &[u8; 32],
     ) -> Result<FrameCipher, TransportError> {
         let salt = run_key.derive(b"host frames", subject, transcript);
-        let derive = |direction: u8, shared: &[u8]| -> Result<LessSafeKey, ring::error::Unspecified> {
-            let prk = hkdf::Salt::new(hkdf::HKDF_SHA256, &salt).extract(shared);
-            let mut bytes = [0u8; 32];
-            prk.expand(&[b"cogswarm frames v1", &[direction], world_key], KeyLen)?
-                .fill(&mut bytes)?;
-            Ok(LessSafeKey::new(UnboundKey::new(
-                &aead::CHACHA20_POLY1305,
-                &bytes,
-            )?))
-        };
+        let derive =
+            |direction: u8, shared: &[u8]| -> Result<LessSafeKey, ring::error::Unspecified> {
+                let prk = hkdf::Salt::new(hkdf::HKDF_SHA256, &salt).extract(shared);
+                let mut bytes = [0u8; 32];
+                prk.expand(&[b"cogswarm frames v1", &[direction], world_key], KeyLen)?
+                    .fill(&mut bytes)?;
+                Ok(LessSafeKey::new(UnboundKey::new(
+                    &aead::CHACHA20_POLY1305,
+                    &bytes,
+                )?))
+            };
         let (send_direction, receive_direction) = match side {
             Side::World => (TO_AGENT, TO_WORLD),
             Side::Relay => (TO_WORLD, TO_AGENT),
@@ -354,7 +355,10 @@ impl FrameCipher {
             mine,
             &UnparsedPublicKey::new(&agreement::X25519, theirs),
             |shared| -> Result<(LessSafeKey, LessSafeKey), ring::error::Unspecified> {
-                Ok((derive(send_direction, shared)?, derive(receive_direction, shared)?))
+                Ok((
+                    derive(send_direction, shared)?,
+                    derive(receive_direction, shared)?,
+                ))
             },
         )
         .ok()
@@ -467,7 +471,10 @@ mod tests {
     #[test]
     fn another_hosts_certificate_a_foreign_ca_or_a_server_certificate_is_refused() {
         let other = join_as("hostb", "hostc").unwrap_err();
-        assert!(other.contains("\"hostb\"") && other.contains("hostc"), "{other}");
+        assert!(
+            other.contains("\"hostb\"") && other.contains("hostc"),
+            "{other}"
+        );
         let foreign = join_as("hostb", "rogue").unwrap_err();
         assert!(foreign.contains("run's CA"), "{foreign}");
         let server = join_as("hosth", "hosth").unwrap_err();

@@ -13,8 +13,8 @@
 
 use crate::children::{executable, RunPlace, Supervision, EXIT_GRACE};
 use crate::trial::ProcessError;
-use link::hosts::{local_run_id, HostJoin, HostLink, HostNext};
 use link::exchange::ExchangeOptions;
+use link::hosts::{local_run_id, HostJoin, HostLink, HostNext};
 use link::hub::{HubBounds, HubError, HubOptions, WorldHub};
 use link::remote::RemoteEndpoints;
 use link::run::{check_run_id, run_tag};

@@ -202,7 +202,14 @@ impl Hosts {
         match &self.namespaces {
             Some(net) => sh(
                 "ip",
-                &["-n", &net.agents[0].0, "link", "set", &net.agents[0].1, "down"],
+                &[
+                    "-n",
+                    &net.agents[0].0,
+                    "link",
+                    "set",
+                    &net.agents[0].1,
+                    "down",
+                ],
             ),
             None => false,
         }
@@ -912,7 +919,15 @@ fn four_agent_hosts_of_fifty_equal_the_in_process_run_and_outlive_a_killed_host(
                 let tls = hosts.certs.as_ref().map_or(Vec::new(), |c| c.flags(host));
                 let logs = dir.path().join(name);
                 std::fs::create_dir_all(&logs).unwrap();
-                start_relay(&hosts, &logs, &run_id, port, &format!("{first}-{last}"), host, tls)
+                start_relay(
+                    &hosts,
+                    &logs,
+                    &run_id,
+                    port,
+                    &format!("{first}-{last}"),
+                    host,
+                    tls,
+                )
             })
             .collect();
         (run, relays, out, run_id)
@@ -921,16 +936,24 @@ fn four_agent_hosts_of_fifty_equal_the_in_process_run_and_outlive_a_killed_host(
     // Undisturbed: the in-process run's results, field for field and byte for byte.
     let (mut run, mut relays, out, _) = swarm("equal", "300", &[]);
     let (status, stderr) = finish(&mut run, Duration::from_secs(180));
-    assert!(status.success(), "cogswarm run over four hosts failed: {stderr}");
+    assert!(
+        status.success(),
+        "cogswarm run over four hosts failed: {stderr}"
+    );
     for relay in &mut relays {
         let (status, stderr) = finish(relay, Duration::from_secs(30));
         assert!(status.success(), "cogswarm agents failed: {stderr}");
     }
     let inproc = run_ok(
         &dir.path().join("inproc"),
-        &["--engine", "inproc", "--robots", "250", "--seed", "5", "--steps", "300"],
+        &[
+            "--engine", "inproc", "--robots", "250", "--seed", "5", "--steps", "300",
+        ],
     );
-    assert_eq!(comparable(read_json(&out.join("summary.json"))), comparable(inproc));
+    assert_eq!(
+        comparable(read_json(&out.join("summary.json"))),
+        comparable(inproc)
+    );
     for file in ["robots.csv", "modes.csv"] {
         assert_eq!(
             std::fs::read(out.join(file)).unwrap(),
@@ -947,7 +970,14 @@ fn four_agent_hosts_of_fifty_equal_the_in_process_run_and_outlive_a_killed_host(
     let (mut run, mut relays, out, run_id) = swarm(
         "killed",
         "6000",
-        &["--restart", "never", "--lease-ms", "1000", "--deadline-ms", "200"],
+        &[
+            "--restart",
+            "never",
+            "--lease-ms",
+            "1000",
+            "--deadline-ms",
+            "200",
+        ],
     );
     let joined = |k: u32| {
         let host = names[(k as usize - 50) / 50];
@@ -961,17 +991,36 @@ fn four_agent_hosts_of_fifty_equal_the_in_process_run_and_outlive_a_killed_host(
     std::thread::sleep(Duration::from_millis(500));
     let killed = hosts.kill_host(2).expect("namespaces");
     eprintln!("killed host h3: {killed} processes");
-    assert!(killed > 50, "the relay and its 50 agents were killed: {killed}");
+    assert!(
+        killed > 50,
+        "the relay and its 50 agents were killed: {killed}"
+    );
     let (status, stderr) = finish(&mut run, Duration::from_secs(240));
-    assert!(status.success(), "cogswarm run with a killed host failed: {stderr}");
+    assert!(
+        status.success(),
+        "cogswarm run with a killed host failed: {stderr}"
+    );
     for (i, relay) in relays.iter_mut().enumerate().filter(|(i, _)| *i != 2) {
         let (status, stderr) = finish(relay, Duration::from_secs(30));
-        assert!(status.success(), "cogswarm agents on h{} failed: {stderr}", i + 1);
+        assert!(
+            status.success(),
+            "cogswarm agents on h{} failed: {stderr}",
+            i + 1
+        );
     }
     let summary = read_json(&out.join("summary.json"));
     assert_eq!(summary["complete"], true, "the run reached its last tick");
-    assert_eq!(summary["faults"]["unplanned_losses"], 50, "{}", summary["faults"]);
-    for (k, r) in summary["robots_detail"].as_array().unwrap().iter().enumerate() {
+    assert_eq!(
+        summary["faults"]["unplanned_losses"], 50,
+        "{}",
+        summary["faults"]
+    );
+    for (k, r) in summary["robots_detail"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .enumerate()
+    {
         let on_killed_host = (150..200).contains(&k);
         assert_eq!(r["fate"] == "crashed", on_killed_host, "robot {k}: {r}");
     }
@@ -990,7 +1039,11 @@ fn four_agent_hosts_of_fifty_equal_the_in_process_run_and_outlive_a_killed_host(
         .cogswarm_on(Some(2), &strings(&["clean"]))
         .output()
         .expect("cogswarm clean runs");
-    assert!(clean.status.success(), "{}", String::from_utf8_lossy(&clean.stderr));
+    assert!(
+        clean.status.success(),
+        "{}",
+        String::from_utf8_lossy(&clean.stderr)
+    );
     assert_eq!(
         link::run::run_leftovers(&h3),
         Vec::<PathBuf>::new(),
