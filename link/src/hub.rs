@@ -24,7 +24,7 @@ use iceoryx2::prelude::*;
 use proto::faults::{FaultAction, FaultPlan, LostAgent, WaitBound};
 use proto::wire::{
     codec, BodyCommand, BodyReport, ClockReport, Control, DropCounts, EventEnvelope, FaultReply,
-    SupervisorEnvelope, WorldEvent, PROTOCOL_VERSION,
+    SupervisorEnvelope, WorldCpu, WorldEvent, PROTOCOL_VERSION,
 };
 use proto::{Command, PeerPose, Perception};
 use std::rc::Rc;
@@ -279,6 +279,8 @@ pub struct WorldHub {
     /// for the secret during admission: when every robot still missing is one, admission cannot
     /// succeed and fails at once.
     refused_at_admission: Vec<Option<String>>,
+    /// This process's CPU time when tick 0 began.
+    cpu_at_start: WorldCpu,
     _pose: PoseService,
     _control: BytesService,
     // Last: the node outlives every port and service of it.
@@ -409,6 +411,7 @@ impl WorldHub {
             pending_poses: Vec::new(),
             body_joins: Vec::new(),
             refused_at_admission: vec![None; options.exchange.robots],
+            cpu_at_start: WorldCpu::default(),
             _pose: pose,
             _control: control,
             options,
@@ -588,6 +591,7 @@ impl WorldHub {
             self.exchange.wait_joins(Duration::from_millis(5));
         }
         self.exchange.accept_only(None, 0);
+        self.cpu_at_start = run::process_cpu();
         self.events
             .publish(WorldEvent::Started { robots: n as u32 })?;
         tracing::info!(
@@ -784,6 +788,15 @@ impl WorldHub {
         Ok(())
     }
 
+    /// This process's CPU time since tick 0 began.
+    fn cpu_since_start(&self) -> WorldCpu {
+        let now = run::process_cpu();
+        WorldCpu {
+            user_seconds: now.user_seconds - self.cpu_at_start.user_seconds,
+            system_seconds: now.system_seconds - self.cpu_at_start.system_seconds,
+        }
+    }
+
     /// How the clock kept time so far.
     pub fn clock_report(&self) -> ClockReport {
         self.exchange.clock_report()
@@ -816,6 +829,7 @@ impl WorldHub {
             dropped,
             clock: self.clock_report(),
             bodies,
+            cpu: self.cpu_since_start(),
         })?;
         tracing::info!(ticks, complete, "run finished");
         let until = Instant::now() + self.options.bounds.recorder_linger;

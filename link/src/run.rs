@@ -520,6 +520,19 @@ pub fn process_start_time(pid: u32) -> Option<u64> {
     rest.split_whitespace().nth(19)?.parse().ok()
 }
 
+/// This process's CPU time so far, every thread of it (`getrusage(RUSAGE_SELF)`).
+pub fn process_cpu() -> proto::wire::WorldCpu {
+    // SAFETY: getrusage only writes the struct it is given.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: a valid pointer to a rusage struct; RUSAGE_SELF cannot fail.
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) };
+    let seconds = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    proto::wire::WorldCpu {
+        user_seconds: seconds(usage.ru_utime),
+        system_seconds: seconds(usage.ru_stime),
+    }
+}
+
 /// Writes `dir/cogswarm-owner` naming this process (pid and start time) and the run.
 pub fn write_owner_file(dir: &std::path::Path, run_id: &str) -> std::io::Result<()> {
     use std::os::unix::fs::OpenOptionsExt;
@@ -541,8 +554,8 @@ pub(crate) fn read_owner(dir: &std::path::Path) -> Option<(bool, String)> {
     let pid: u32 = parts.next()?.parse().ok()?;
     let start: u64 = parts.next()?.parse().ok()?;
     let run_id = parts.next()?.to_string();
-    let alive = process_start_time(pid).is_some_and(|s| start == 0 || s == start)
-        && !process_exited(pid);
+    let alive =
+        process_start_time(pid).is_some_and(|s| start == 0 || s == start) && !process_exited(pid);
     Some((alive, run_id))
 }
 

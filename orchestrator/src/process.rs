@@ -22,7 +22,7 @@ use link::run as transport;
 use link::secret::{fresh_secret, secret_from_env, EXTERNAL_SECRET_ENV, SECRET_ENV};
 use link::SupervisorLink;
 use proto::faults::FaultAction;
-use proto::wire::{BodyReport, ClockReport, DropCounts, FaultReply, WorldEvent};
+use proto::wire::{BodyReport, ClockReport, DropCounts, FaultReply, WorldCpu, WorldEvent};
 use proto::Scenario;
 use std::path::{Path, PathBuf};
 use std::process::Child;
@@ -568,11 +568,8 @@ struct RunningTrial<'a> {
 
 /// How the event loop ends.
 enum End {
-    /// The world finished the run, with how its clock kept time and what its bridges sent.
-    Finished {
-        clock: ClockReport,
-        bodies: Vec<BodyReport>,
-    },
+    /// The world finished the run.
+    Finished(WorldFinish),
     /// The run was stopped: the world exited, or did not in time.
     Stopped,
     /// The fault plan kills the world at `tick`.
@@ -581,6 +578,14 @@ enum End {
     Stalled,
     /// The world exited on its own, with this status.
     WorldDied { status: String },
+}
+
+/// What the world said of a run it finished: how its clock kept time, what its bridges sent,
+/// and what its ticks cost it.
+struct WorldFinish {
+    clock: ClockReport,
+    bodies: Vec<BodyReport>,
+    cpu: WorldCpu,
 }
 
 /// What one read of the world's events came to.
@@ -594,8 +599,8 @@ impl RunningTrial<'_> {
     /// Watches the world's events to the end of the attempt and ends it.
     fn run(mut self) -> Result<TrialOutput, TrialError> {
         match self.watch()? {
-            End::Finished { clock, bodies } => self.wind_down(Some(clock), bodies),
-            End::Stopped => self.wind_down(None, Vec::new()),
+            End::Finished(finish) => self.wind_down(Some(finish)),
+            End::Stopped => self.wind_down(None),
             End::KillWorld { tick } => Err(self.kill_world(tick)),
             End::Stalled => Err(self.stalled()),
             End::WorldDied { status } => Err(self.world_died(status)),
@@ -702,8 +707,12 @@ impl RunningTrial<'_> {
                 dropped,
                 clock,
                 bodies,
+                cpu,
                 ..
-            } => return Ok(Some(self.on_finished(&dropped, clock, bodies))),
+            } => {
+                let finish = WorldFinish { clock, bodies, cpu };
+                return Ok(Some(self.on_finished(&dropped, finish)));
+            }
             WorldEvent::Failed { reason } => {
                 return Err(ProcessError::WorldFailed(reason).into());
             }
@@ -768,13 +777,9 @@ impl RunningTrial<'_> {
 
     /// The world finished the run: counts what it dropped, warns of a real-time clock that
     /// did not keep every tick.
-    fn on_finished(
-        &mut self,
-        dropped: &DropCounts,
-        clock: ClockReport,
-        bodies: Vec<BodyReport>,
-    ) -> End {
+    fn on_finished(&mut self, dropped: &DropCounts, finish: WorldFinish) -> End {
         self.dropped.add(dropped);
+        let clock = &finish.clock;
         if clock.overruns > 0 || clock.late_commands > 0 {
             tracing::warn!(
                 overruns = clock.overruns,
@@ -783,7 +788,7 @@ impl RunningTrial<'_> {
                 "the real-time clock did not keep every tick"
             );
         }
-        End::Finished { clock, bodies }
+        End::Finished(finish)
     }
 
     /// Every `REAP_EVERY`, reaps the agents that exited; before tick 0, an agent that died fails
@@ -896,11 +901,7 @@ impl RunningTrial<'_> {
 
     /// The end of an attempt the world finished, or that was stopped: lets every process exit,
     /// reads the maps and makes the output.
-    fn wind_down(
-        self,
-        clock: Option<ClockReport>,
-        bodies: Vec<BodyReport>,
-    ) -> Result<TrialOutput, TrialError> {
+    fn wind_down(self, finish: Option<WorldFinish>) -> Result<TrialOutput, TrialError> {
         let RunningTrial {
             options,
             files,
@@ -924,8 +925,11 @@ impl RunningTrial<'_> {
         };
         let mut output =
             recorder.into_output(EngineKind::Process, started, maps, Some(dropped), attempt);
-        output.clock = clock;
-        output.bodies = bodies;
+        if let Some(finish) = finish {
+            output.clock = Some(finish.clock);
+            output.bodies = finish.bodies;
+            output.world_cpu = Some(finish.cpu);
+        }
         Ok(output)
     }
 }

@@ -271,6 +271,7 @@ impl Recorder {
             dropped,
             clock: None,
             bodies: Vec::new(),
+            world_cpu: None,
             faults: self.faults().to_vec(),
             attempt,
         }
@@ -285,16 +286,17 @@ impl Recorder {
                 0.0
             }
         };
-        let (startup_seconds, steady_ticks_per_second) = match (self.first_tick_at, self.last_tick_at) {
-            (Some(first), Some(last)) => (
-                (wall_seconds - first.elapsed().as_secs_f64()).max(0.0),
-                per_second(
-                    self.ticks_recorded.saturating_sub(1) as f64,
-                    (last - first).as_secs_f64(),
+        let (startup_seconds, steady_ticks_per_second) =
+            match (self.first_tick_at, self.last_tick_at) {
+                (Some(first), Some(last)) => (
+                    (wall_seconds - first.elapsed().as_secs_f64()).max(0.0),
+                    per_second(
+                        self.ticks_recorded.saturating_sub(1) as f64,
+                        (last - first).as_secs_f64(),
+                    ),
                 ),
-            ),
-            _ => (wall_seconds, 0.0),
-        };
+                _ => (wall_seconds, 0.0),
+            };
         Timing {
             wall_seconds,
             ticks_per_second: per_second(self.ticks_done as f64, wall_seconds),

@@ -123,6 +123,8 @@ pub struct TrialOutput {
     pub clock: Option<proto::wire::ClockReport>,
     /// What each external body's bridge sent (runs with `bridge.robots`), in `transport.json`.
     pub bodies: Vec<proto::wire::BodyReport>,
+    /// The world process's CPU time over the ticks (process engine only), in `transport.json`.
+    pub world_cpu: Option<proto::wire::WorldCpu>,
     /// Every fault and how it ended, written to `faults.json`.
     pub faults: Vec<proto::faults::FaultRecord>,
     /// Which attempt of the trial this is (1 after a retry).
@@ -362,6 +364,15 @@ impl TrialOutput {
             }
             if !self.bodies.is_empty() {
                 report["bodies"] = serde_json::json!(self.bodies);
+            }
+            if let Some(cpu) = &self.world_cpu {
+                let robot_ticks = (self.summary.robots as f64) * (self.summary.steps as f64);
+                let seconds = cpu.user_seconds + cpu.system_seconds;
+                report["world_cpu"] = serde_json::json!({
+                    "user_seconds": cpu.user_seconds,
+                    "system_seconds": cpu.system_seconds,
+                    "us_per_robot_tick": if robot_ticks > 0.0 { seconds * 1e6 / robot_ticks } else { 0.0 },
+                });
             }
             let json = serde_json::to_vec_pretty(&report).expect("counts serialise");
             put("transport.json", &json);

@@ -405,6 +405,15 @@ impl DropCounts {
     }
 }
 
+/// The world process's CPU time (every thread of it, user and system, as `getrusage` counts
+/// it) from tick 0 to the end of the run: what the world's side of the ticks cost
+/// (`transport.json`: `world_cpu`).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct WorldCpu {
+    pub user_seconds: f64,
+    pub system_seconds: f64,
+}
+
 /// How the world's clock kept time over a run (`transport.json`).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ClockReport {
@@ -470,6 +479,8 @@ pub enum WorldEvent {
         clock: ClockReport,
         /// What each external body's bridge sent and what became of it.
         bodies: Vec<BodyReport>,
+        /// The world process's own CPU time from tick 0 to the end.
+        cpu: WorldCpu,
     },
     /// The world could not go on.
     Failed { reason: String },
