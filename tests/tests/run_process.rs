@@ -58,6 +58,18 @@ fn assert_engine_agrees_with(
     }
     if engine == "process" {
         assert!(dir.path().join("process/logs/world.log").exists());
+        // The world's own CPU time over the ticks: some, and less than the whole run's wall
+        // time on this machine's cores.
+        let cpu = &transport["world_cpu"];
+        let seconds =
+            cpu["user_seconds"].as_f64().unwrap() + cpu["system_seconds"].as_f64().unwrap();
+        let wall = process["timing"]["wall_seconds"].as_f64().unwrap();
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
+        assert!(
+            seconds > 0.0 && seconds <= wall * cores,
+            "world_cpu {cpu} in {wall} s"
+        );
+        assert!(cpu["us_per_robot_tick"].as_f64().unwrap() > 0.0, "{cpu}");
     }
     assert!(dir.path().join("process/logs/robot-0.log").exists());
     process
