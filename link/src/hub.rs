@@ -1,8 +1,8 @@
 //! The world's side of a run: it creates the run's services (sized by [`ServiceLimits`]),
 //! admits one agent per robot ([`Admission`]) and exchanges each tick's perceptions for
 //! commands over the run's routes to agents ([`crate::exchange`]: the local agents over
-//! iceoryx2, [`crate::local`], and the remote ones over Zenoh, [`crate::remote`]), carries the
-//! bridges' bodies ([`crate::body_hub`]), asks its supervisor (the orchestrator) to act on
+//! iceoryx2, [`crate::local`], and the agent hosts' relays over Zenoh, [`crate::hosts`]),
+//! carries the bridges' bodies ([`crate::body_hub`]), asks its supervisor (the orchestrator) to act on
 //! agents, and streams what happens to the recorder on `events`.
 //!
 //! It knows nothing of the world's physics: the caller fills each robot's perception through a
