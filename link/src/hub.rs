@@ -2,8 +2,8 @@
 //! admits one agent per robot ([`Admission`]) and exchanges each tick's perceptions for
 //! commands over the run's routes to agents ([`crate::exchange`]: the local agents over
 //! iceoryx2, [`crate::local`], and the agent hosts' relays over Zenoh, [`crate::hosts`]),
-//! carries the bridges' bodies ([`crate::body_hub`]), asks its supervisor (the orchestrator) to act on
-//! agents, and streams what happens to the recorder on `events`.
+//! carries the bridges' bodies ([`crate::body_hub`]), asks its supervisor (the orchestrator) to
+//! act on agents, and streams what happens to the recorder on `events`.
 //!
 //! It knows nothing of the world's physics: the caller fills each robot's perception through a
 //! closure, and decides what a lost agent means (the lockstep in `world-server` does).
