@@ -177,7 +177,8 @@ impl<'a> JoinProof<'a> {
     }
 }
 
-/// The names a certificate gives its holder: its DNS subjectAltNames and common names.
+/// The names a certificate gives its holder: its DNS subjectAltNames, or where it has none, its
+/// common names.
 pub(crate) fn certificate_names(der: &[u8]) -> Vec<String> {
     let Ok((_, cert)) = x509_parser::parse_x509_certificate(der) else {
         return Vec::new();
@@ -190,9 +191,10 @@ pub(crate) fn certificate_names(der: &[u8]) -> Vec<String> {
             }
         }
     }
-    for cn in cert.subject().iter_common_name() {
-        if let Ok(cn) = cn.as_str() {
-            if !names.iter().any(|n| n == cn) {
+    // The common name counts only where there is no DNS subjectAltName (RFC 6125, 6.4.4).
+    if names.is_empty() {
+        for cn in cert.subject().iter_common_name() {
+            if let Ok(cn) = cn.as_str() {
                 names.push(cn.to_string());
             }
         }
@@ -390,7 +392,11 @@ impl FrameCipher {
 
     /// Encrypts `frame` in place and appends its tag and counter.
     pub(crate) fn seal(&mut self, frame: &mut Vec<u8>) -> Result<(), TransportError> {
-        self.sent += 1;
+        // Never a nonce twice: a counter that ran out ends the host's frames.
+        self.sent = self
+            .sent
+            .checked_add(1)
+            .ok_or_else(|| protocol("a host's frame counter ran out".into()))?;
         let counter = self.sent;
         self.send
             .seal_in_place_append_tag(
@@ -475,6 +481,10 @@ mod tests {
             other.contains("\"hostb\"") && other.contains("hostc"),
             "{other}"
         );
+        // hoste's common name is "somebody", but its certificate has a DNS subjectAltName:
+        // the common name does not name a host then.
+        let by_cn = join_as("somebody", "hoste").unwrap_err();
+        assert!(by_cn.contains("[\"hoste\"]"), "{by_cn}");
         let foreign = join_as("hostb", "rogue").unwrap_err();
         assert!(foreign.contains("run's CA"), "{foreign}");
         let server = join_as("hosth", "hosth").unwrap_err();

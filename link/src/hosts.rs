@@ -349,6 +349,11 @@ impl HostGate {
         sealed.extend_from_slice(frame);
         match &mut h.cipher {
             Some(cipher) => cipher.seal(&mut sealed)?,
+            // Over TLS a host's frames go out encrypted or not at all.
+            None if self.authority.is_some() => {
+                tracing::warn!(host = %h.name, "no frame keys agreed with this host: frame not sent");
+                return Ok(());
+            }
             None => self.key.seal_for(TO_AGENT, &subject(&h.name), &mut sealed),
         }
         h.down
@@ -509,7 +514,10 @@ impl HostGate {
             }
             if let Some(other) = self.host_of[i] {
                 let other = &self.hosts[other];
-                if other.node != node && self.alive.contains(&other.node) {
+                // Another live relay serves it: refused whether it is another node or another
+                // host's join claiming that relay's node.
+                let same_relay = other.name == name && other.node == node;
+                if !same_relay && self.alive.contains(&other.node) {
                     return Err(format!(
                         "robot {k} is served by host {:?} already",
                         other.name
