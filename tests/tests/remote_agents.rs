@@ -889,6 +889,89 @@ fn a_remote_host_cut_off_ends_in_crashed_robots_and_a_complete_run() {
     eprintln!("cogswarm agents on the cut host ended within 5 s of the run: {ended}");
 }
 
+/// Faults planned for remote robots are carried out by their host's relay, not refused: a kill
+/// restarted from the host's checkpoint, a long hang declared, killed and restarted, a short one
+/// that goes on. The run's results and fault records are the in-process engine's.
+#[test]
+fn planned_faults_on_remote_robots_are_carried_out_by_their_relay_as_in_process() {
+    let hosts = Hosts::new();
+    let dir = temp_dir();
+    let run_id = format!("t-remote-plan-{}", std::process::id());
+    let port = hosts.port();
+    let out = dir.path().join("remote");
+    let plan = [
+        "--robots",
+        "10",
+        "--steps",
+        "1500",
+        "--seed",
+        "7",
+        "--kill",
+        "5@200",
+        "--hang",
+        "7@300:50",
+        "--hang",
+        "8@250:2",
+        "--restart",
+        "on-failure",
+        "--backoff-ticks",
+        "20",
+        "--checkpoint-every",
+        "100",
+    ];
+    let mut run = start_run(
+        &hosts,
+        &out,
+        &run_id,
+        port,
+        &[&["--remote", "4-9"][..], &plan].concat(),
+    );
+    let mut relay = start_agents(&hosts, dir.path(), &run_id, port, "4-9");
+    let (status, stderr) = finish(&mut run, Duration::from_secs(180));
+    assert!(status.success(), "cogswarm run failed: {stderr}");
+    let (status, stderr) = finish(&mut relay, Duration::from_secs(30));
+    assert!(status.success(), "cogswarm agents failed: {stderr}");
+    let inproc = run_ok(
+        &dir.path().join("inproc"),
+        &[&plan[..], &["--engine", "inproc"]].concat(),
+    );
+    let summary = read_json(&out.join("summary.json"));
+    assert_eq!(
+        summary["faults"]["unplanned_losses"], 0,
+        "{}",
+        summary["faults"]
+    );
+    assert_eq!(
+        summary["robots_detail"][5]["restarts"], 1,
+        "{}",
+        summary["robots_detail"][5]
+    );
+    assert_eq!(
+        summary["robots_detail"][7]["restarts"], 1,
+        "{}",
+        summary["robots_detail"][7]
+    );
+    assert_eq!(comparable(summary), comparable(inproc));
+    // Fault records without their wall-clock figures (the in-process engine has none).
+    let records = |dir: &Path| {
+        let mut records = read_json(&dir.join("faults.json"))["faults"].clone();
+        for r in records.as_array_mut().expect("a list of faults") {
+            r.as_object_mut().unwrap().remove("wall");
+        }
+        records
+    };
+    assert_eq!(records(&out), records(&dir.path().join("inproc")));
+    for file in ["robots.csv", "modes.csv"] {
+        assert_eq!(
+            std::fs::read(out.join(file)).unwrap(),
+            std::fs::read(dir.path().join("inproc").join(file)).unwrap(),
+            "{file} differs from the in-process engine's"
+        );
+    }
+    let dropped = &read_json(&out.join("transport.json"))["dropped"];
+    assert_eq!(dropped["off_plan_requests"], 0, "{dropped}");
+}
+
 /// The world's host and four agent hosts of 50 robots each (`--remote 50-99@h1` and so on, 50
 /// robots on the world's host): the run equals the in-process run. Then the same swarm again with
 /// one host killed mid-run, every process of it at once: its robots crash when its lease runs
