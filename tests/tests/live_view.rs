@@ -363,7 +363,8 @@ fn the_page_draws_the_moving_swarm_in_headless_chromium() {
     assert!(status.code().is_some(), "the run ends on Ctrl-C: {status}");
 }
 
-/// Under the real-time clock a pause and a step restart the schedule: no tick is counted late.
+/// Under the real-time clock a pause and a step restart the schedule: no tick is counted late
+/// for them.
 #[test]
 fn a_pause_under_the_real_time_clock_counts_no_overrun() {
     let dir = temp_dir();
@@ -395,7 +396,13 @@ fn a_pause_under_the_real_time_clock_counts_no_overrun() {
     assert!(status.success(), "{status}");
     let clock = &read_json(&out.join("transport.json"))["clock"];
     assert_eq!(clock["mode"], "realtime");
-    assert_eq!(clock["overruns"], 0, "{clock}");
+    // The pause (1.2 s) and the step's wait (0.6 s) are not overruns; a busy machine may still
+    // start a tick a few ms late (a CI run saw one of 2.8 ms), never by a pause's length.
+    let max_overrun_ms = clock["max_overrun_ms"].as_f64().unwrap();
+    assert!(
+        max_overrun_ms < 200.0,
+        "a pause counted as an overrun: {clock}"
+    );
     assert_eq!(clock["late_commands"], 0, "{clock}");
 }
 
