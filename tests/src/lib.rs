@@ -51,6 +51,21 @@ pub fn read_json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: not JSON: {e}", path.display()))
 }
 
+/// The fault records of a run directory (`faults.json`), without their wall-clock part: what
+/// must be equal between engines.
+pub fn fault_records(dir: &Path) -> Vec<serde_json::Value> {
+    let mut records = read_json(&dir.join("faults.json"))["faults"]
+        .as_array()
+        .expect("a list of faults")
+        .clone();
+    for r in &mut records {
+        if let Some(r) = r.as_object_mut() {
+            r.remove("wall");
+        }
+    }
+    records
+}
+
 /// A summary with its wall-clock `timing` and `engine` removed: what must be equal between runs.
 pub fn comparable(mut summary: serde_json::Value) -> serde_json::Value {
     if let Some(map) = summary.as_object_mut() {

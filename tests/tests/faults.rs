@@ -9,21 +9,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 use tests::{
-    binary, children_of_orchestrator, cogswarm_run, comparable, eventually, read_json, run_ok,
-    temp_dir,
+    binary, children_of_orchestrator, cogswarm_run, comparable, eventually, fault_records,
+    read_json, run_ok, temp_dir,
 };
-
-/// The fault records of a run directory, without their wall-clock part.
-fn fault_records(dir: &Path) -> Vec<Value> {
-    let mut records = read_json(&dir.join("faults.json"))["faults"]
-        .as_array()
-        .expect("a list of faults")
-        .clone();
-    for r in &mut records {
-        r.as_object_mut().unwrap().remove("wall");
-    }
-    records
-}
 
 fn lines(path: &Path) -> Vec<String> {
     std::fs::read_to_string(path)

@@ -14,7 +14,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
-use tests::{binary, comparable, eventually, read_json, run_ok, temp_dir, wait_exit, Reaped};
+use tests::{
+    binary, comparable, eventually, fault_records, read_json, run_ok, temp_dir, wait_exit, Reaped,
+};
 
 const SECRET: &str = "424242";
 const PORT: u16 = 7447;
@@ -669,38 +671,22 @@ fn a_host_asking_for_another_hosts_robots_is_refused() {
         ],
     );
     let tls = |name: &str| hosts.certs.as_ref().map_or(Vec::new(), |c| c.flags(name));
-    let other = relay_command(
-        &hosts,
-        dir.path(),
-        &run_id,
-        port,
-        "2-3",
-        "hostc",
-        tls("hostc"),
-    )
-    .args(["--connect-timeout-s", "20"])
-    .output()
-    .expect("cogswarm agents runs");
-    let stderr = String::from_utf8_lossy(&other.stderr);
-    assert_eq!(other.status.code(), Some(2), "{stderr}");
+    // A relay for robots 2-3 as `host` with `cert`'s certificate, refused (exit 2): its stderr.
+    let refused = |host: &str, cert: &str| {
+        let relay = relay_command(&hosts, dir.path(), &run_id, port, "2-3", host, tls(cert))
+            .args(["--connect-timeout-s", "20"])
+            .output()
+            .expect("cogswarm agents runs");
+        let stderr = String::from_utf8_lossy(&relay.stderr).into_owned();
+        assert_eq!(relay.status.code(), Some(2), "{stderr}");
+        stderr
+    };
+    let stderr = refused("hostc", "hostc");
     assert!(stderr.contains("given to host \"hostb\""), "{stderr}");
     if hosts.certs.is_some() {
         // Over TLS a relay calling itself hostb with hostc's certificate is refused: the
         // certificate names the host, not the relay's flag.
-        let borrowed = relay_command(
-            &hosts,
-            dir.path(),
-            &run_id,
-            port,
-            "2-3",
-            "hostb",
-            tls("hostc"),
-        )
-        .args(["--connect-timeout-s", "20"])
-        .output()
-        .expect("cogswarm agents runs");
-        let stderr = String::from_utf8_lossy(&borrowed.stderr);
-        assert_eq!(borrowed.status.code(), Some(2), "{stderr}");
+        let stderr = refused("hostb", "hostc");
         assert!(
             stderr.contains("names [\"hostc\"], not \"hostb\""),
             "{stderr}"
@@ -952,15 +938,10 @@ fn planned_faults_on_remote_robots_are_carried_out_by_their_relay_as_in_process(
         summary["robots_detail"][7]
     );
     assert_eq!(comparable(summary), comparable(inproc));
-    // Fault records without their wall-clock figures (the in-process engine has none).
-    let records = |dir: &Path| {
-        let mut records = read_json(&dir.join("faults.json"))["faults"].clone();
-        for r in records.as_array_mut().expect("a list of faults") {
-            r.as_object_mut().unwrap().remove("wall");
-        }
-        records
-    };
-    assert_eq!(records(&out), records(&dir.path().join("inproc")));
+    assert_eq!(
+        fault_records(&out),
+        fault_records(&dir.path().join("inproc"))
+    );
     for file in ["robots.csv", "modes.csv"] {
         assert_eq!(
             std::fs::read(out.join(file)).unwrap(),
