@@ -5,8 +5,26 @@
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::{RwLock, RwLockReadGuard, RwLockWriteGuard};
 use std::time::{Duration, Instant};
 use tests::{binary, comparable, read_json, run_ok, temp_dir, wait_exit};
+
+/// The tests of this file run side by side, except the one that times the real-time clock:
+/// it has the machine's two cores to itself (a CI run saw its 6 agents miss 18 ms windows while
+/// Chromium and another run shared the cores).
+static MACHINE: RwLock<()> = RwLock::new(());
+
+fn share_the_machine() -> RwLockReadGuard<'static, ()> {
+    MACHINE
+        .read()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+fn have_the_machine() -> RwLockWriteGuard<'static, ()> {
+    MACHINE
+        .write()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
 
 #[path = "../../robot-bridge/tests/pyenv/mod.rs"]
 mod pyenv;
@@ -158,6 +176,7 @@ fn same_files(a: &Path, b: &Path) {
 /// robot's detail and map, is refused without the token and on bad requests, resumes; the run's
 /// results are those of the same run without a view.
 fn pause_step_resume(engine: &str) {
+    let _machine = share_the_machine();
     let dir = temp_dir();
     let args = [
         "--engine",
@@ -302,6 +321,7 @@ fn screenshot(url: &str, frames: u32, png: &Path) -> Vec<u8> {
 
 #[test]
 fn the_page_draws_the_moving_swarm_in_headless_chromium() {
+    let _machine = share_the_machine();
     let dir = temp_dir();
     let mut run = Watched::start(
         &dir.path().join("run"),
@@ -367,6 +387,7 @@ fn the_page_draws_the_moving_swarm_in_headless_chromium() {
 /// for them.
 #[test]
 fn a_pause_under_the_real_time_clock_counts_no_overrun() {
+    let _machine = have_the_machine();
     let dir = temp_dir();
     let out = dir.path().join("run");
     let mut run = Watched::start(
@@ -375,11 +396,11 @@ fn a_pause_under_the_real_time_clock_counts_no_overrun() {
             "--robots",
             "6",
             "--steps",
-            "250",
+            "150",
             "--clock",
             "realtime",
             "--tick-ms",
-            "20",
+            "40",
         ],
     );
     run.frame_until(Duration::from_secs(60), |f| tick_of(f) > 20);
@@ -397,7 +418,8 @@ fn a_pause_under_the_real_time_clock_counts_no_overrun() {
     let clock = &read_json(&out.join("transport.json"))["clock"];
     assert_eq!(clock["mode"], "realtime");
     // The pause (1.2 s) and the step's wait (0.6 s) are not overruns; a busy machine may still
-    // start a tick a few ms late (a CI run saw one of 2.8 ms), never by a pause's length.
+    // start a tick a few ms late (a CI run saw one of 2.8 ms), never by a pause's length. With
+    // the machine to itself and a 36 ms window, no command is late.
     let max_overrun_ms = clock["max_overrun_ms"].as_f64().unwrap();
     assert!(
         max_overrun_ms < 200.0,
@@ -412,6 +434,7 @@ fn a_pause_under_the_real_time_clock_counts_no_overrun() {
 /// those of the same run without the view and the server.
 #[test]
 fn a_foxglove_client_follows_a_live_run_and_the_results_do_not_change() {
+    let _machine = share_the_machine();
     let dir = temp_dir();
     let args = [
         "--robots",
