@@ -168,6 +168,78 @@ fn needed_poses(perceptions: &[Perception], published: &[PeerPose], seen: &mut [
     needed
 }
 
+/// Writes the sealed tick frame of one host: the tick, its robots' perceptions, then each pose
+/// they need after the index of the robot whose slot it is. The index, not the pose's
+/// `robot_id`, names the slot: a robot that did not answer (dead, given up) has the default
+/// pose in the world's table, whose `robot_id` is 0, and the host's table must hold the same.
+fn write_tick_frame(
+    frame: &mut Vec<u8>,
+    tick: u64,
+    perceptions: &[Perception],
+    needed: &[u32],
+    published: &[PeerPose],
+) {
+    begin(frame, HOST_TICK);
+    frame.extend_from_slice(&tick.to_le_bytes());
+    frame.extend_from_slice(&(perceptions.len() as u32).to_le_bytes());
+    for p in perceptions {
+        put(frame, p);
+    }
+    frame.extend_from_slice(&(needed.len() as u32).to_le_bytes());
+    for &k in needed {
+        frame.extend_from_slice(&k.to_le_bytes());
+        put(frame, &published[k as usize]);
+    }
+    seal(frame);
+}
+
+/// Reads the body of a tick frame (after its kind) into `into`: the perceptions of `robots`
+/// (host `host`'s, in its order; `None` where the world sent none) and the poses it carries,
+/// each into its robot's slot; the other slots keep what they held.
+fn read_tick_frame(
+    b: &[u8],
+    robots: &[u32],
+    host: &str,
+    into: &mut TickFrame,
+) -> Result<(), TransportError> {
+    let bad = || TransportError::Protocol("zenoh: a short tick frame".into());
+    let tick = read_u64(b, 0).ok_or_else(bad)?;
+    let count = read_u32(b, 8).ok_or_else(bad)? as usize;
+    let p_len = sized::<Perception>();
+    let mut at = 12;
+    into.tick = tick;
+    into.perceptions.clear();
+    into.perceptions.resize(robots.len(), None);
+    for _ in 0..count {
+        let p: Perception = b.get(at..at + p_len).and_then(take).ok_or_else(bad)?;
+        at += p_len;
+        let Some(i) = robots.iter().position(|&k| k == p.robot_id) else {
+            return Err(TransportError::Protocol(format!(
+                "zenoh: the world sent robot {}'s perception to host {host:?}",
+                p.robot_id
+            )));
+        };
+        into.perceptions[i] = Some(p);
+    }
+    let poses = read_u32(b, at).ok_or_else(bad)? as usize;
+    at += 4;
+    let pose_len = sized::<PeerPose>();
+    for _ in 0..poses {
+        let robot = read_u32(b, at).ok_or_else(bad)? as usize;
+        at += 4;
+        let pose: PeerPose = b.get(at..at + pose_len).and_then(take).ok_or_else(bad)?;
+        at += pose_len;
+        let Some(slot) = into.published.get_mut(robot) else {
+            return Err(TransportError::Protocol(format!(
+                "zenoh: the world sent the pose of robot {robot} to host {host:?}, of a run of {}",
+                into.published.len()
+            )));
+        };
+        *slot = pose;
+    }
+    Ok(())
+}
+
 /// One agent host, as the world knows it once its relay joined.
 struct Host {
     name: String,
@@ -798,19 +870,7 @@ impl Route for HostGate {
                 self.perceptions.push(perception);
             }
             let needed = needed_poses(&self.perceptions, published, &mut self.seen);
-            begin(&mut self.frame, HOST_TICK);
-            self.frame.extend_from_slice(&tick.to_le_bytes());
-            self.frame
-                .extend_from_slice(&(self.perceptions.len() as u32).to_le_bytes());
-            for p in &self.perceptions {
-                put(&mut self.frame, p);
-            }
-            self.frame
-                .extend_from_slice(&(needed.len() as u32).to_le_bytes());
-            for k in needed {
-                put(&mut self.frame, &published[k as usize]);
-            }
-            seal(&mut self.frame);
+            write_tick_frame(&mut self.frame, tick, &self.perceptions, &needed, published);
             let frame = std::mem::take(&mut self.frame);
             if let Err(e) = self.send_down(host, &frame) {
                 result = Err(e);
@@ -1353,39 +1413,7 @@ impl HostLink {
                     self.ignored += 1;
                     return Ok(HostNext::Idle);
                 }
-                let count = read_u32(b, 8).ok_or_else(|| bad("tick"))? as usize;
-                let p_len = sized::<Perception>();
-                let mut at = 12;
-                self.tick.tick = tick;
-                self.tick.perceptions.clear();
-                self.tick.perceptions.resize(robots.len(), None);
-                for _ in 0..count {
-                    let p: Perception = b
-                        .get(at..at + p_len)
-                        .and_then(take)
-                        .ok_or_else(|| bad("tick"))?;
-                    at += p_len;
-                    let Some(i) = robots.iter().position(|&k| k == p.robot_id) else {
-                        return Err(TransportError::Protocol(format!(
-                            "zenoh: the world sent robot {}'s perception to host {:?}",
-                            p.robot_id, self.host
-                        )));
-                    };
-                    self.tick.perceptions[i] = Some(p);
-                }
-                let poses = read_u32(b, at).ok_or_else(|| bad("tick"))? as usize;
-                at += 4;
-                let pose_len = sized::<PeerPose>();
-                for _ in 0..poses {
-                    let pose: PeerPose = b
-                        .get(at..at + pose_len)
-                        .and_then(take)
-                        .ok_or_else(|| bad("tick"))?;
-                    at += pose_len;
-                    if let Some(slot) = self.tick.published.get_mut(pose.robot_id as usize) {
-                        *slot = pose;
-                    }
-                }
+                read_tick_frame(b, robots, &self.host, &mut self.tick)?;
                 self.last_tick = Some(tick);
                 Ok(HostNext::Tick(tick))
             }
@@ -1475,6 +1503,57 @@ mod tests {
             seen.iter().all(|s| !s),
             "the marks are cleared for the next frame"
         );
+    }
+
+    fn pose(robot: u32, tick: u64, x: f64) -> PeerPose {
+        PeerPose {
+            tick,
+            robot_id: robot,
+            alive: 1,
+            x,
+            ..PeerPose::default()
+        }
+    }
+
+    /// A dead robot's slot in the world's table holds the default pose (`robot_id` 0): the
+    /// host's table gets it in that robot's slot, and robot 0's pose stays robot 0's.
+    #[test]
+    fn a_tick_frame_files_each_pose_in_its_robots_slot_a_dead_robots_too() {
+        let mut world = vec![PeerPose::default(); 6];
+        world[0] = pose(0, 7, 1.5);
+        world[2] = pose(2, 7, 2.5);
+        let mut frame = Vec::new();
+        let perceptions = [Perception::empty(2, 1), Perception::empty(3, 1)];
+        write_tick_frame(&mut frame, 8, &perceptions, &[0, 5, 2], &world);
+        let mut host = TickFrame {
+            tick: 0,
+            perceptions: Vec::new(),
+            published: vec![PeerPose::default(); 6],
+        };
+        // What the host held from tick 6, when robot 5 was alive.
+        host.published[5] = pose(5, 6, 9.0);
+        let (kind, b) = body(&frame).expect("a whole frame");
+        assert_eq!(kind, HOST_TICK);
+        read_tick_frame(b, &[2, 3, 4], "h", &mut host).unwrap();
+        assert_eq!(host.tick, 8);
+        let ids: Vec<_> = host
+            .perceptions
+            .iter()
+            .map(|p| p.map(|p| p.robot_id))
+            .collect();
+        assert_eq!(ids, vec![Some(2), Some(3), None]);
+        for k in [0, 5, 2] {
+            assert_eq!(host.published[k], world[k], "slot {k}");
+        }
+        // A frame naming a slot the run does not have, or cut short, is refused.
+        write_tick_frame(&mut frame, 9, &perceptions, &[0], &world);
+        let at = frame.len() - sized::<PeerPose>() - 4;
+        frame[at..at + 4].copy_from_slice(&6u32.to_le_bytes());
+        let err = read_tick_frame(body(&frame).unwrap().1, &[2, 3], "h", &mut host).unwrap_err();
+        assert!(err.to_string().contains("robot 6"), "{err}");
+        let (_, b) = body(&frame).unwrap();
+        let err = read_tick_frame(&b[..b.len() - 1], &[2, 3], "h", &mut host).unwrap_err();
+        assert!(err.to_string().contains("short tick frame"), "{err}");
     }
 
     #[test]

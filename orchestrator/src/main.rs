@@ -214,8 +214,10 @@ fn agents(args: &RemoteAgentsArgs) -> Result<()> {
     let outcomes = orchestrator::relay::serve(&options)?;
     let failed: Vec<_> = outcomes.iter().filter(|o| o.failure.is_some()).collect();
     let restarts: u32 = outcomes.iter().map(|o| o.restarts).sum();
+    let killed = outcomes.iter().filter(|o| o.killed_by_plan).count();
     println!(
-        "cogswarm agents: host {}, {} robots, {} ended, {} failed, {restarts} restarts; logs in {}",
+        "cogswarm agents: host {}, {} robots, {} ended ({killed} killed by the fault plan), {} \
+         failed, {restarts} restarts; logs in {}",
         options.host,
         outcomes.len(),
         outcomes.len() - failed.len(),

@@ -54,8 +54,11 @@ pub struct RelayOptions {
 pub struct AgentOutcome {
     pub robot: u32,
     pub restarts: u32,
-    /// `None`: it ended normally (the run is over, or its body died).
+    /// `None`: it ended normally (the run is over, its body died, or the fault plan killed it).
     pub failure: Option<String>,
+    /// The world had it killed (its fault plan: a `--kill`, or a planned hang past its bound) and
+    /// it was not restarted: an end the run planned, not a failure of the host.
+    pub killed_by_plan: bool,
 }
 
 /// The relay's agent processes, by robot id; killed and reaped when dropped.
@@ -215,6 +218,7 @@ pub fn serve(options: &RelayOptions) -> Result<Vec<AgentOutcome>, RelayError> {
             robot,
             restarts: 0,
             failure: None,
+            killed_by_plan: false,
         })
         .collect();
     let tag = run_tag(&options.run_id);
@@ -412,11 +416,12 @@ fn act(
         match action {
             FaultAction::KillAgent { .. } => {
                 hub.confirm_gone(robot as usize, Duration::from_secs(2));
-                outcome.failure = Some("killed by the fault plan".into());
+                outcome.killed_by_plan = true;
             }
             FaultAction::RestartAgent { .. } => {
                 outcome.restarts += 1;
                 outcome.failure = None;
+                outcome.killed_by_plan = false;
             }
             _ => {}
         }

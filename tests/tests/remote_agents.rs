@@ -473,18 +473,23 @@ fn remote_run_equals_inproc(
     String,
     tempfile::TempDir,
 ) {
-    let (transport, sent, mut relays, dir) =
-        split_run_equals_inproc(name, steps, rogue, &[("10-19", "agent")], false);
+    let (transport, sent, mut relays, dir) = split_run_equals_inproc(
+        name,
+        &["--steps", steps, "--seed", "11"],
+        rogue,
+        &[("10-19", "agent")],
+        false,
+    );
     (transport, sent, relays.remove(0), dir)
 }
 
-/// Runs 20 robots for `steps` (seed 11) with each range of `split` served by the relay of its
-/// host (`--remote RANGE@HOST` when `named`, else `--remote RANGE`), and `zenoh-rogue` beside
-/// the first if `rogue`; checks the results against the in-process engine's, and that neither
-/// the world nor a relay left shared memory behind.
+/// Runs 20 robots with `settings` (`--steps`, `--seed`, faults) and each range of `split` served
+/// by the relay of its host (`--remote RANGE@HOST` when `named`, else `--remote RANGE`), and
+/// `zenoh-rogue` beside the first if `rogue`; checks the results against the in-process
+/// engine's, and that neither the world nor a relay left shared memory behind.
 fn split_run_equals_inproc(
     name: &str,
-    steps: &str,
+    settings: &[&str],
     rogue: bool,
     split: &[(&str, &str)],
     named: bool,
@@ -498,7 +503,7 @@ fn split_run_equals_inproc(
     let dir = temp_dir();
     let run_id = format!("t-remote-{name}-{}", std::process::id());
     let port = hosts.port();
-    let common = ["--robots", "20", "--steps", steps, "--seed", "11"];
+    let common = [&["--robots", "20"][..], settings].concat();
     let out = dir.path().join("remote");
     let shm_before = shm_files();
     let remote: Vec<String> = split
@@ -515,7 +520,7 @@ fn split_run_equals_inproc(
     for r in &remote {
         extra.extend(["--remote", r.as_str()]);
     }
-    extra.extend(common);
+    extra.extend(&common);
     let mut run = start_run(&hosts, &out, &run_id, port, &extra);
     let mut relays: Vec<Reaped> = split
         .iter()
@@ -638,10 +643,29 @@ fn a_party_with_the_certificate_but_not_the_secret_can_neither_drive_nor_mislead
 fn two_agent_hosts_give_the_in_process_results() {
     split_run_equals_inproc(
         "two",
-        "600",
+        &["--steps", "600", "--seed", "11"],
         false,
         &[("0-4", "hostb"), ("10-14", "hostc")],
         true,
+    );
+}
+
+/// Robots that die leave the default pose in the world's table of published poses; a host's
+/// table must hold the same in their slots (it once filed that pose, whose `robot_id` is 0, in
+/// robot 0's slot, and a long run of 60 robots diverged where robot 0 was imitated as a robot
+/// died): eight robots killed in 300 ticks, every robot on one host, equal the in-process run.
+#[test]
+fn dead_robots_leave_the_same_poses_on_an_agent_host_as_in_process() {
+    split_run_equals_inproc(
+        "dead",
+        &[
+            "--steps", "400", "--seed", "2", "--kill", "3@300", "--kill", "5@310", "--kill",
+            "7@320", "--kill", "9@330", "--kill", "11@340", "--kill", "13@350", "--kill", "15@360",
+            "--kill", "17@370",
+        ],
+        false,
+        &[("0-19", "agent")],
+        false,
     );
 }
 
