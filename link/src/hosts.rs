@@ -36,7 +36,7 @@ use crate::remote::{zerr, LinkKey, RemoteEndpoints, SEAL_LEN, TO_AGENT, TO_WORLD
 use crate::run::run_tag;
 use crate::{JoinError, Joined, TransportError};
 use proto::faults::{FaultAction, LostAgent};
-use proto::frames::{begin, put, seal, sized, take};
+use proto::frames::{begin, put, put_perception, seal, sized, take, take_perception};
 use proto::wire::{codec, AgentMessage, DropCounts, FaultReply, WireHeader, KIND_JOIN};
 use proto::{PeerPose, Perception, Scenario};
 use std::collections::{HashMap, HashSet};
@@ -183,7 +183,7 @@ fn write_tick_frame(
     frame.extend_from_slice(&tick.to_le_bytes());
     frame.extend_from_slice(&(perceptions.len() as u32).to_le_bytes());
     for p in perceptions {
-        put(frame, p);
+        put_perception(frame, p);
     }
     frame.extend_from_slice(&(needed.len() as u32).to_le_bytes());
     for &k in needed {
@@ -205,14 +205,14 @@ fn read_tick_frame(
     let bad = || TransportError::Protocol("zenoh: a short tick frame".into());
     let tick = read_u64(b, 0).ok_or_else(bad)?;
     let count = read_u32(b, 8).ok_or_else(bad)? as usize;
-    let p_len = sized::<Perception>();
     let mut at = 12;
     into.tick = tick;
     into.perceptions.clear();
     into.perceptions.resize(robots.len(), None);
     for _ in 0..count {
-        let p: Perception = b.get(at..at + p_len).and_then(take).ok_or_else(bad)?;
-        at += p_len;
+        let (p, used) = take_perception(b.get(at..).ok_or_else(bad)?)
+            .map_err(|e| TransportError::Protocol(format!("zenoh: a tick frame: {e}")))?;
+        at += used;
         let Some(i) = robots.iter().position(|&k| k == p.robot_id) else {
             return Err(TransportError::Protocol(format!(
                 "zenoh: the world sent robot {}'s perception to host {host:?}",
