@@ -137,6 +137,8 @@ pub struct AgentLink {
     doorbell: Doorbell,
     rings: u32,
     next_tick: u64,
+    /// Whether a tick came since the join (its first is logged: the world admitted every agent).
+    ticked: bool,
     silent_since: Option<Instant>,
     drops: DropCounts,
     node: Node<ipc::Service>,
@@ -189,12 +191,17 @@ impl AgentLink {
             doorbell,
             rings,
             next_tick: 0,
+            ticked: false,
             silent_since: None,
             drops: DropCounts::default(),
             node,
         };
         let mut last_join = None::<Instant>;
         let mut resend_after = FIRST_JOIN_RESEND;
+        // This robot's join word when the join was last sent: once it moved, the world
+        // answered, and an answer not in the queue then was lost to it (overwritten while this
+        // agent waited for a core): the join goes again at once, not after the backoff.
+        let mut word_at_send = None::<u32>;
         loop {
             if Instant::now() > deadline {
                 return Err(TransportError::Protocol(format!(
@@ -207,6 +214,7 @@ impl AgentLink {
             // answer came (one lost to a full queue), backing off.
             let world_listens = link.ports.command.dynamic_config().number_of_subscribers() > 0;
             if world_listens && last_join.is_none_or(|t| t.elapsed() > resend_after) {
+                word_at_send = link.doorbell.joins(robot);
                 if last_join.is_some() {
                     tracing::debug!(robot, "no answer to the join yet: sending it again");
                     resend_after = (resend_after * 2).min(MAX_JOIN_RESEND);
@@ -247,6 +255,11 @@ impl AgentLink {
                     }
                     Control::BodyAccepted { .. } => {}
                 }
+            }
+            if answers_seen.is_some() && word_at_send.is_some() && answers_seen != word_at_send {
+                tracing::debug!(robot, "the answer to the join was lost: sending it again");
+                last_join = None;
+                continue;
             }
             match (world_listens, answers_seen) {
                 // Asleep until the world answers this robot (its join word moves), or it is time
@@ -368,6 +381,10 @@ impl AgentLink {
             if slot.perception.alive == 0 {
                 tracing::info!(robot, tick, "the body died");
                 return Ok(Next::BodyDead { tick });
+            }
+            if !self.ticked {
+                self.ticked = true;
+                tracing::info!(robot, tick, "the first tick");
             }
             return Ok(Next::Tick(TickView {
                 sample: batch,

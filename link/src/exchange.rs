@@ -21,6 +21,11 @@ use proto::wire::{AgentMessage, ClockReport, DropCounts, FaultReply, KIND_COMMAN
 use proto::{ClockMode, ClockParams, Command, PeerPose, Perception};
 use std::time::{Duration, Instant};
 
+/// The longest a tick waits on its routes before it looks at what else came: an agent whose
+/// join answer was lost (overwritten in its control queue while it waited for a core) sends its
+/// join again, and is answered within this even while the first tick waits for it.
+const JOIN_POLL: Duration = Duration::from_millis(20);
+
 /// What an agent proves its right to join with.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Proof {
@@ -621,7 +626,10 @@ impl Exchange {
             let to_window = window_end.map_or(Duration::MAX, |end| {
                 end.saturating_duration_since(Instant::now())
             });
-            let wait = (next_check - waited).min(deadline).min(to_window);
+            let wait = (next_check - waited)
+                .min(deadline)
+                .min(to_window)
+                .min(JOIN_POLL);
             // Wait on the first route still owing answers; when it has nothing to wait on (every
             // one of its agents said it answered, yet a command is missing: dropped as invalid,
             // or someone else answered), poll, backing off, until the deadline's check.

@@ -858,15 +858,15 @@ fn a_remote_host_cut_off_ends_in_crashed_robots_and_a_complete_run() {
         ],
     );
     let mut agents = start_agents(&hosts, dir.path(), &run_id, port, "3-5");
-    // Cut once the run is ticking: every remote agent has joined (its log says so; the local
-    // ones join within milliseconds), and admission ends with the last join.
-    let joined = |k: u32| {
+    // Cut once the run is ticking: a remote agent's first tick comes once the world admitted
+    // every agent (its log says so).
+    let ticking = |k: u32| {
         std::fs::read_to_string(dir.path().join(format!("agent-logs/robot-{k}.log")))
-            .is_ok_and(|log| log.contains("joined"))
+            .is_ok_and(|log| log.contains("the first tick"))
     };
     assert!(
-        eventually(Duration::from_secs(60), || (3..6).all(joined)),
-        "the remote agents join"
+        eventually(Duration::from_secs(60), || (3..6).all(ticking)),
+        "the remote agents tick"
     );
     std::thread::sleep(Duration::from_millis(500));
     let cut_at = Instant::now();
@@ -1067,14 +1067,16 @@ fn four_agent_hosts_of_fifty_equal_the_in_process_run_and_outlive_a_killed_host(
             "200",
         ],
     );
-    let joined = |k: u32| {
+    // An agent's first tick comes once the world admitted every agent: the host is killed in
+    // the run, not in its admission (which would wait out the admission bound).
+    let ticking = |k: u32| {
         let host = names[(k as usize - 50) / 50];
         let log = dir.path().join(format!("killed/{host}-logs/robot-{k}.log"));
-        std::fs::read_to_string(log).is_ok_and(|log| log.contains("joined"))
+        std::fs::read_to_string(log).is_ok_and(|log| log.contains("the first tick"))
     };
     assert!(
-        eventually(Duration::from_secs(90), || (50..250).all(joined)),
-        "the agents of the four hosts join"
+        eventually(Duration::from_secs(90), || (50..250).all(ticking)),
+        "the agents of the four hosts tick"
     );
     std::thread::sleep(Duration::from_millis(500));
     let killed = hosts.kill_host(2).expect("namespaces");
