@@ -188,6 +188,13 @@ impl RemoteEndpoints {
                 connect_timeout.as_millis().max(1).to_string(),
             )?;
             set(&mut c, "connect/exit_on_failure", "true".into())?;
+            // Zenoh tries again after 1 s by default: a relay started with its world (a
+            // launcher, a test, the bench) would lose that second on every run.
+            set(
+                &mut c,
+                "connect/retry",
+                "{period_init_ms: 50, period_max_ms: 1000, period_increase_factor: 2}".into(),
+            )?;
         }
         set(&mut c, "transport/link/tx/lease", self.lease_ms.to_string())?;
         set(&mut c, "transport/link/tx/keep_alive", "4".into())?;
