@@ -400,6 +400,10 @@ impl Exchange {
             return Ok(());
         };
         if !self.drops.admit(&message.header, self.tag, KIND_JOIN) {
+            tracing::debug!(
+                robot = message.header.robot_id,
+                "a join of another run or protocol dropped"
+            );
             return Ok(());
         }
         let robot = message.header.robot_id;
@@ -407,6 +411,11 @@ impl Exchange {
         // iceoryx2); a robot of no route is the first route's to refuse.
         let of = self.route_of.get(robot as usize).copied().unwrap_or(0);
         if of != route {
+            tracing::debug!(
+                robot,
+                route = self.routes[route].name(),
+                "a join over another robot's route dropped"
+            );
             self.drops.wrong_robot += 1;
             return Ok(());
         }

@@ -459,10 +459,14 @@ impl HostGate {
                     if read_u128(b, 0) == Some(self.hosts[host].node) {
                         self.host_frame(host, kind, &b[16..], out, drops);
                     } else {
+                        tracing::debug!(host = %name, kind, "a host's frame of another relay dropped");
                         drops.wrong_robot += 1;
                     }
                 }
-                _ => drops.malformed += 1,
+                _ => {
+                    tracing::debug!(host = %name, "a host's malformed frame dropped");
+                    drops.malformed += 1;
+                }
             }
             return;
         }
@@ -472,12 +476,14 @@ impl HostGate {
             .checked_sub(crate::remote::SEAL_LEN)
             .map(|cut| &bytes[..cut]);
         let Some((kind, b)) = opened.or(plain).and_then(body) else {
+            tracing::debug!(host = %name, "a host's frame that opens with no key dropped");
             drops.malformed += 1;
             return;
         };
         let sealed = opened.is_some();
         if kind != HOST_JOIN && (!sealed || self.authority.is_some()) {
             // Not sealed, or (over TLS) not encrypted with a joined host's keys.
+            tracing::debug!(host = %name, kind, sealed, "a host's frame without its keys dropped");
             drops.unsealed += 1;
             return;
         }
@@ -729,9 +735,11 @@ impl HostGate {
                     return;
                 };
                 if !self.hosts[host].robots.contains(&robot) {
+                    tracing::debug!(host = %self.hosts[host].name, robot, "a join for a robot the host did not ask for dropped");
                     drops.wrong_robot += 1;
                     return;
                 }
+                tracing::debug!(host = %self.hosts[host].name, robot, "a host's agent joins");
                 out.push(Arrival::Join {
                     message: join_message(self.tag, robot),
                     node: agent,

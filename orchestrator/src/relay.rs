@@ -22,11 +22,12 @@ use link::secret::fresh_secret;
 use proto::faults::{FaultAction, LostAgent, WaitBound};
 use proto::wire::{AgentMessage, FaultReply};
 use proto::{ClockParams, Command, PeerPose, Perception};
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::Child;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// How an agent host's relay is set up.
 #[derive(Clone, Debug)]
@@ -206,9 +207,10 @@ pub fn serve(options: &RelayOptions) -> Result<Vec<AgentOutcome>, RelayError> {
     tracing::info!(host = %options.host, robots = options.robots.len(), run_id = %options.run_id,
         "the host's agents started");
     hub.admit()?;
+    let mut reports = JoinReports::default();
     for &k in &options.robots {
         if let Some(agent) = hub.agent_of(k as usize) {
-            world.robot_joined(k, agent.node)?;
+            reports.report(&mut world, k, agent.node)?;
         }
     }
     let mut outcomes: Vec<AgentOutcome> = options
@@ -241,8 +243,10 @@ pub fn serve(options: &RelayOptions) -> Result<Vec<AgentOutcome>, RelayError> {
             return Err(RelayError::Stopped);
         }
         match world.next(Duration::from_millis(200), &options.robots)? {
-            HostNext::Idle => {}
+            HostNext::Idle => reports.again(&mut world)?,
             HostNext::Tick(tick) => {
+                // The world ticks once it admitted every agent: no report is awaited.
+                reports.unanswered.clear();
                 next_tick = tick + 1;
                 relay.tick(&mut hub, &mut world, &options.robots, tick, goal_types, tag)?;
                 for l in &relay.lost {
@@ -257,6 +261,7 @@ pub fn serve(options: &RelayOptions) -> Result<Vec<AgentOutcome>, RelayError> {
                 }
             }
             HostNext::RobotAnswer { robot, answer } => {
+                reports.unanswered.remove(&robot);
                 if let Err(reason) = answer {
                     tracing::warn!(robot, %reason, "the world refused this host's agent");
                     agents.kill(robot as usize);
@@ -285,7 +290,7 @@ pub fn serve(options: &RelayOptions) -> Result<Vec<AgentOutcome>, RelayError> {
                     if reply.error.is_none() {
                         if hub.wait_join(robot as usize, next_tick)? {
                             if let Some(agent) = hub.agent_of(robot as usize) {
-                                world.robot_joined(robot, agent.node)?;
+                                reports.report(&mut world, robot, agent.node)?;
                             }
                         } else {
                             outcome_of(&mut outcomes, robot).failure =
@@ -373,6 +378,48 @@ impl Relay {
             }
         }
         world.send_answers(tick, &self.answers, &self.lost)?;
+        Ok(())
+    }
+}
+
+/// The joins of this host's agents, reported to the world (`ROBOT_JOIN`) and not answered yet.
+/// A report lost on the way is sent again until the world answers it, or ticks (it ticks only
+/// once it admitted every agent): over TLS on a busy 2-core machine, a world once got 8 of a
+/// relay's 60 reports and waited out the admission bound for the rest.
+#[derive(Default)]
+struct JoinReports {
+    /// Robot -> its agent's node.
+    unanswered: BTreeMap<u32, u128>,
+    sent_at: Option<Instant>,
+}
+
+impl JoinReports {
+    const AGAIN_AFTER: Duration = Duration::from_millis(500);
+
+    fn report(&mut self, world: &mut HostLink, robot: u32, node: u128) -> Result<(), RelayError> {
+        world.robot_joined(robot, node)?;
+        self.unanswered.insert(robot, node);
+        self.sent_at = Some(Instant::now());
+        Ok(())
+    }
+
+    /// Sends the reports not answered within [`JoinReports::AGAIN_AFTER`] again.
+    fn again(&mut self, world: &mut HostLink) -> Result<(), RelayError> {
+        if self.unanswered.is_empty()
+            || self
+                .sent_at
+                .is_some_and(|t| t.elapsed() < Self::AGAIN_AFTER)
+        {
+            return Ok(());
+        }
+        tracing::debug!(
+            robots = self.unanswered.len(),
+            "the world has not answered these agents' joins: reported again"
+        );
+        for (&robot, &node) in &self.unanswered {
+            world.robot_joined(robot, node)?;
+        }
+        self.sent_at = Some(Instant::now());
         Ok(())
     }
 }
