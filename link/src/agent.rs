@@ -37,6 +37,9 @@ use std::time::{Duration, Instant};
 /// may have been lost to a full control queue); the wait doubles up to [`MAX_JOIN_RESEND`].
 const FIRST_JOIN_RESEND: Duration = Duration::from_millis(200);
 const MAX_JOIN_RESEND: Duration = Duration::from_millis(1600);
+/// How soon a join whose answer was lost to the control queue goes again (at most this often,
+/// so that agents starved of a core do not push each other's answers out in a storm).
+const LOST_ANSWER_RESEND: Duration = Duration::from_millis(20);
 /// How long an agent sleeps on the doorbell, at most, while batches come.
 const TICK_WAIT: Duration = Duration::from_millis(100);
 
@@ -200,8 +203,10 @@ impl AgentLink {
         let mut resend_after = FIRST_JOIN_RESEND;
         // This robot's join word when the join was last sent: once it moved, the world
         // answered, and an answer not in the queue then was lost to it (overwritten while this
-        // agent waited for a core): the join goes again at once, not after the backoff.
+        // agent waited for a core): the join goes again after LOST_ANSWER_RESEND, not after the
+        // backoff (which it doubles, as any resend).
         let mut word_at_send = None::<u32>;
+        let mut answer_lost = false;
         loop {
             if Instant::now() > deadline {
                 return Err(TransportError::Protocol(format!(
@@ -213,8 +218,14 @@ impl AgentLink {
             // Only once the world subscribes (a message sent before is lost); again when no
             // answer came (one lost to a full queue), backing off.
             let world_listens = link.ports.command.dynamic_config().number_of_subscribers() > 0;
-            if world_listens && last_join.is_none_or(|t| t.elapsed() > resend_after) {
+            let wait_to_send = if answer_lost {
+                LOST_ANSWER_RESEND
+            } else {
+                resend_after
+            };
+            if world_listens && last_join.is_none_or(|t| t.elapsed() > wait_to_send) {
                 word_at_send = link.doorbell.joins(robot);
+                answer_lost = false;
                 if last_join.is_some() {
                     tracing::debug!(robot, "no answer to the join yet: sending it again");
                     resend_after = (resend_after * 2).min(MAX_JOIN_RESEND);
@@ -258,15 +269,20 @@ impl AgentLink {
             }
             if answers_seen.is_some() && word_at_send.is_some() && answers_seen != word_at_send {
                 tracing::debug!(robot, "the answer to the join was lost: sending it again");
-                last_join = None;
-                continue;
+                word_at_send = answers_seen;
+                answer_lost = true;
             }
             match (world_listens, answers_seen) {
                 // Asleep until the world answers this robot (its join word moves), or it is time
                 // to send the join again: not woken by the other agents' answers.
                 (true, Some(seen)) => {
+                    let wait_to_send = if answer_lost {
+                        LOST_ANSWER_RESEND
+                    } else {
+                        resend_after
+                    };
                     let next_send = last_join
-                        .map_or(Duration::ZERO, |t| resend_after.saturating_sub(t.elapsed()));
+                        .map_or(Duration::ZERO, |t| wait_to_send.saturating_sub(t.elapsed()));
                     link.doorbell.wait_join(robot, seen, next_send);
                 }
                 // The world does not listen yet, or the run has no such robot (its answer, a

@@ -57,9 +57,12 @@ pub struct AgentOutcome {
     pub restarts: u32,
     /// `None`: it ended normally (the run is over, its body died, or the fault plan killed it).
     pub failure: Option<String>,
-    /// The world had it killed (its fault plan: a `--kill`, or a planned hang past its bound) and
-    /// it was not restarted: an end the run planned, not a failure of the host.
+    /// The fault plan ended it and it was not restarted: the world had it killed (a `--kill`,
+    /// `faults.kill_rate`), or it hung while stopped at the world's request (a `--hang` past
+    /// its bound). An end the run planned, not a failure of the host.
     pub killed_by_plan: bool,
+    /// Stopped (SIGSTOP) at the world's request and not resumed since.
+    pub stopped_by_plan: bool,
 }
 
 /// The relay's agent processes, by robot id; killed and reaped when dropped.
@@ -221,6 +224,7 @@ pub fn serve(options: &RelayOptions) -> Result<Vec<AgentOutcome>, RelayError> {
             restarts: 0,
             failure: None,
             killed_by_plan: false,
+            stopped_by_plan: false,
         })
         .collect();
     let tag = run_tag(&options.run_id);
@@ -250,11 +254,16 @@ pub fn serve(options: &RelayOptions) -> Result<Vec<AgentOutcome>, RelayError> {
                 next_tick = tick + 1;
                 relay.tick(&mut hub, &mut world, &options.robots, tick, goal_types, tag)?;
                 for l in &relay.lost {
-                    outcome_of(&mut outcomes, l.robot).failure = Some(if l.stalled {
-                        "hung (killed)".to_string()
+                    let outcome = outcome_of(&mut outcomes, l.robot);
+                    if l.stalled && outcome.stopped_by_plan {
+                        outcome.killed_by_plan = true;
                     } else {
-                        "died".to_string()
-                    });
+                        outcome.failure = Some(if l.stalled {
+                            "hung (killed)".to_string()
+                        } else {
+                            "died".to_string()
+                        });
+                    }
                     if l.stalled {
                         agents.kill(l.robot as usize);
                     }
@@ -469,7 +478,10 @@ fn act(
                 outcome.restarts += 1;
                 outcome.failure = None;
                 outcome.killed_by_plan = false;
+                outcome.stopped_by_plan = false;
             }
+            FaultAction::StopAgent { .. } => outcome.stopped_by_plan = true,
+            FaultAction::ResumeAgent { .. } => outcome.stopped_by_plan = false,
             _ => {}
         }
     }

@@ -653,15 +653,35 @@ fn two_agent_hosts_give_the_in_process_results() {
 /// Robots that die leave the default pose in the world's table of published poses; a host's
 /// table must hold the same in their slots (it once filed that pose, whose `robot_id` is 0, in
 /// robot 0's slot, and a long run of 60 robots diverged where robot 0 was imitated as a robot
-/// died): eight robots killed in 300 ticks, every robot on one host, equal the in-process run.
+/// died): eight robots killed in 300 ticks and one hung past its bound, every robot on one
+/// host, equal the in-process run, and the relay exits 0 (the plan ended them).
 #[test]
 fn dead_robots_leave_the_same_poses_on_an_agent_host_as_in_process() {
     split_run_equals_inproc(
         "dead",
         &[
-            "--steps", "400", "--seed", "2", "--kill", "3@300", "--kill", "5@310", "--kill",
-            "7@320", "--kill", "9@330", "--kill", "11@340", "--kill", "13@350", "--kill", "15@360",
-            "--kill", "17@370",
+            "--steps",
+            "400",
+            "--seed",
+            "2",
+            "--kill",
+            "3@300",
+            "--kill",
+            "5@310",
+            "--kill",
+            "7@320",
+            "--kill",
+            "9@330",
+            "--kill",
+            "11@340",
+            "--kill",
+            "13@350",
+            "--kill",
+            "15@360",
+            "--kill",
+            "17@370",
+            "--hang",
+            "12@100:60",
         ],
         false,
         &[("0-19", "agent")],
