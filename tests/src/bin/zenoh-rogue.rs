@@ -1,7 +1,8 @@
 //! `zenoh-rogue`: a party inside a run's Zenoh network (it holds a certificate the world trusts)
 //! that does not hold the run's secret, for the agent-host tests. It learns the node of host
 //! H's relay from its liveliness token and the tick from the world's frames on H's `down` key,
-//! as any such party can, then on every tick frame it sees:
+//! as any such party can (over TLS a host's frames are encrypted with its keys: the tick is then
+//! a guess, one more per frame seen), then on every frame it sees (at most one per 10 ms):
 //! - sends the world an answers frame for that tick in the relay's name, with a command for
 //!   robot K, once bare and once with a seal it had to make up (the world must drop both, and
 //!   count the second as unsealed);
@@ -92,6 +93,7 @@ fn main() {
     let tag = run_tag(run_id);
     let (mut commands, mut frames, mut replays) = (0u64, 0u64, 0u64);
     let mut previous: Option<Vec<u8>> = None;
+    let (mut guessed, mut last_acted) = (0u64, None::<Instant>);
     while Instant::now() < until {
         if let Ok(Some(sample)) = world.try_recv() {
             if sample.kind() == SampleKind::Delete {
@@ -102,11 +104,19 @@ fn main() {
             continue;
         };
         let sealed = sample.payload().to_bytes().into_owned();
-        // [u32 length][u8 kind][body][seal]: a tick frame's body starts with the tick.
-        if sealed.len() < 5 + 8 + SEAL_LEN || sealed[4] != HOST_TICK {
+        guessed += 1;
+        if sealed.len() < 5 + 8 + SEAL_LEN
+            || last_acted.is_some_and(|t| t.elapsed() < Duration::from_millis(10))
+        {
             continue;
         }
-        let tick = u64::from_le_bytes(sealed[5..13].try_into().expect("8 bytes"));
+        last_acted = Some(Instant::now());
+        // [u32 length][u8 kind][body][seal]: a plain tick frame's body starts with the tick.
+        let tick = if sealed[4] == HOST_TICK {
+            u64::from_le_bytes(sealed[5..13].try_into().expect("8 bytes"))
+        } else {
+            guessed
+        };
         let command = proto::Command {
             robot_id: robot,
             tick,
