@@ -40,6 +40,16 @@ const MAX_JOIN_RESEND: Duration = Duration::from_millis(1600);
 /// How soon a join whose answer was lost to the control queue goes again (at most this often,
 /// so that agents starved of a core do not push each other's answers out in a storm).
 const LOST_ANSWER_RESEND: Duration = Duration::from_millis(20);
+/// How long after its last join an agent sends it again: soon when the answer was lost,
+/// else after the backoff.
+fn resend_wait(answer_lost: bool, backoff: Duration) -> Duration {
+    if answer_lost {
+        LOST_ANSWER_RESEND
+    } else {
+        backoff
+    }
+}
+
 /// How long an agent sleeps on the doorbell, at most, while batches come.
 const TICK_WAIT: Duration = Duration::from_millis(100);
 
@@ -218,11 +228,7 @@ impl AgentLink {
             // Only once the world subscribes (a message sent before is lost); again when no
             // answer came (one lost to a full queue), backing off.
             let world_listens = link.ports.command.dynamic_config().number_of_subscribers() > 0;
-            let wait_to_send = if answer_lost {
-                LOST_ANSWER_RESEND
-            } else {
-                resend_after
-            };
+            let wait_to_send = resend_wait(answer_lost, resend_after);
             if world_listens && last_join.is_none_or(|t| t.elapsed() > wait_to_send) {
                 word_at_send = link.doorbell.joins(robot);
                 answer_lost = false;
@@ -276,11 +282,7 @@ impl AgentLink {
                 // Asleep until the world answers this robot (its join word moves), or it is time
                 // to send the join again: not woken by the other agents' answers.
                 (true, Some(seen)) => {
-                    let wait_to_send = if answer_lost {
-                        LOST_ANSWER_RESEND
-                    } else {
-                        resend_after
-                    };
+                    let wait_to_send = resend_wait(answer_lost, resend_after);
                     let next_send = last_join
                         .map_or(Duration::ZERO, |t| wait_to_send.saturating_sub(t.elapsed()));
                     link.doorbell.wait_join(robot, seen, next_send);
